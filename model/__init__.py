@@ -1,0 +1,1 @@
+"""The PyTorch side of SAR Inbetween: data, graphs and FDAM, network, training, evaluation."""
