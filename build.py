@@ -4,7 +4,6 @@
 Every subcommand but `setup` re-runs itself inside `.venv`, creating it first if it is
 missing, so that `python3 build.py test` works on a fresh clone.
 """
-import argparse
 import hashlib
 import os
 import shutil
@@ -61,31 +60,33 @@ def run_module(module: str, args: list) -> int:
     return subprocess.call([sys.executable, "-m", module, *args], cwd=ROOT)
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="cmd", required=True)
-    sub.add_parser("setup", help="create .venv with the pinned requirements")
-    t = sub.add_parser("test", help="run the test suite")
-    t.add_argument("pytest_args", nargs=argparse.REMAINDER)
-    for name, help_ in [("cache", "parse the BVH data into the compressed array cache"),
-                        ("eval", "evaluate every method and regenerate docs/RESULTS.md"),
-                        ("train", "train the SAR model (resumes from its checkpoint)"),
-                        ("export", "export the trained model to TorchScript in sar_addon/")]:
-        p = sub.add_parser(name, help=help_)
-        p.add_argument("args", nargs=argparse.REMAINDER)
-    ns = parser.parse_args()
+COMMANDS = {
+    "setup": "create .venv with the pinned requirements",
+    "test": "run the test suite (extra arguments go to pytest)",
+    "cache": "parse the BVH data into the compressed array cache and write the split",
+    "eval": "evaluate every method and regenerate docs/RESULTS.md",
+    "train": "train the SAR model (resumes from its checkpoint)",
+    "export": "export the trained model to TorchScript in sar_addon/",
+}
+MODULES = {"cache": "model.data", "eval": "model.evaluate", "train": "model.train",
+           "export": "model.export"}
 
-    if ns.cmd == "setup":
+
+def main() -> int:
+    if len(sys.argv) < 2 or sys.argv[1] not in COMMANDS:
+        print("usage: python3 build.py COMMAND [ARGS...]\n\ncommands:")
+        for name, help_ in COMMANDS.items():
+            print(f"  {name:8} {help_}")
+        return 0 if len(sys.argv) > 1 and sys.argv[1] in ("-h", "--help") else 2
+    cmd, args = sys.argv[1], sys.argv[2:]
+    if cmd == "setup":
         setup()
         return 0
     if not in_venv():
         reexec_in_venv()
-    if ns.cmd == "test":
-        code = subprocess.call([sys.executable, "-m", "pytest", "-q", *ns.pytest_args], cwd=ROOT)
-        return code
-    modules = {"cache": "model.data", "eval": "model.evaluate", "train": "model.train",
-               "export": "model.export"}
-    return run_module(modules[ns.cmd], ns.args)
+    if cmd == "test":
+        return subprocess.call([sys.executable, "-m", "pytest", "-q", *args], cwd=ROOT)
+    return run_module(MODULES[cmd], args)
 
 
 if __name__ == "__main__":

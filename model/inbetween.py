@@ -1,0 +1,186 @@
+"""The complete fill: canonical frame, SLERP base, SAR generation along the graph, smoothing.
+
+`Inbetween.fill` is the TorchScript contract with the add-on (README, "Model interface"). Poses go
+in and out as the caller has them; the module moves them into its canonical frame (root of the first
+known frame at the origin of the ground plane, facing +Z) and back.
+"""
+from typing import List, Tuple
+
+import torch
+import torch.nn as nn
+from torch import Tensor
+
+from model import graph as G
+from model.network import SARConfig, SARNet
+from model.rotations_torch import (aa_to_quat, matrix_to_6d, matrix_to_quat, quat_conj, quat_mul,
+                                   quat_slerp, quat_to_aa, quat_to_matrix, sixd_to_matrix)
+
+
+def _rotate(q: Tensor, v: Tensor) -> Tensor:
+    u = q[..., 1:]
+    t = 2.0 * torch.cross(u, v, dim=-1)
+    return v + q[..., :1] * t + torch.cross(u, t, dim=-1)
+
+
+def _neighbours(known: Tensor) -> Tuple[Tensor, Tensor]:
+    """Index of the nearest known frame at or before / at or after each frame: (B, N) each."""
+    n = known.shape[1]
+    ar = torch.arange(n, device=known.device).expand_as(known)
+    prev = torch.where(known, ar, torch.full_like(ar, -1)).cummax(1)[0]
+    nxt = torch.where(known, ar, torch.full_like(ar, n)).flip(1).cummin(1)[0].flip(1)
+    prev = torch.where(prev < 0, nxt, prev)
+    nxt = torch.where(nxt >= n, prev, nxt)
+    return prev, nxt
+
+
+class Inbetween(nn.Module):
+    version: str
+    fps: float
+    max_frames: int
+    joint_names: List[str]
+    parent_list: List[int]
+    root_joint: int
+    spacing: int
+    level_ratio: int
+
+    def __init__(self, cfg: SARConfig, joint_names: List[str], parents: List[int],
+                 offsets: Tensor, root_joint: int, hips: Tuple[int, int],
+                 version: str = "0.1.0", fps: float = 30.0, spacing: int = 8):
+        super().__init__()
+        self.net = SARNet(cfg)
+        self.version = version
+        self.fps = fps
+        self.max_frames = cfg.max_frames
+        self.joint_names = list(joint_names)
+        self.parent_list = list(parents)
+        self.root_joint = root_joint
+        self.spacing = spacing
+        self.level_ratio = 4
+        self.register_buffer("parents", torch.tensor(parents, dtype=torch.long))
+        self.register_buffer("offsets", offsets.to(torch.float32))
+        # left minus right hip offset, in the root joint's frame: gives the facing direction
+        self.register_buffer("across", (offsets[hips[0]] - offsets[hips[1]]).to(torch.float32))
+
+    # ---- frames and features -------------------------------------------------------------
+
+    def canonical(self, quats: Tensor, root: Tensor, known: Tensor) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Move (B, N, J, 4), (B, N, 3) into the canonical frame; returns the yaw and the shift."""
+        first = known.long().argmax(1)  # (B,)
+        b = torch.arange(quats.shape[0], device=quats.device)
+        q_ref = quats[b, first, self.root_joint]  # (B, 4)
+        a = _rotate(q_ref, self.across.expand(q_ref.shape[0], 3))
+        yaw = torch.atan2(-a[:, 2], a[:, 0])  # heading of cross(across, up) about +Y
+        zero = torch.zeros_like(yaw)
+        qy = torch.stack([torch.cos(-0.5 * yaw), zero, torch.sin(-0.5 * yaw), zero], -1)  # (B, 4)
+        shift = root[b, first] * torch.tensor([1.0, 0.0, 1.0], device=root.device)  # (B, 3)
+        root_c = _rotate(qy[:, None], root - shift[:, None])
+        hips = quat_mul(qy[:, None], quats[:, :, self.root_joint])
+        quats_c = torch.cat([quats[:, :, :self.root_joint], hips.unsqueeze(2),
+                             quats[:, :, self.root_joint + 1:]], dim=2)
+        return quats_c, root_c, qy, shift
+
+    def uncanonical(self, quats: Tensor, root: Tensor, qy: Tensor, shift: Tensor) -> Tuple[Tensor, Tensor]:
+        inv = quat_conj(qy)[:, None]
+        hips = quat_mul(inv, quats[:, :, self.root_joint])
+        quats = torch.cat([quats[:, :, :self.root_joint], hips.unsqueeze(2),
+                           quats[:, :, self.root_joint + 1:]], dim=2)
+        return quats, _rotate(inv, root) + shift[:, None]
+
+    def base(self, quats: Tensor, root: Tensor, known: Tensor) -> Tuple[Tensor, Tensor]:
+        """SLERP between the nearest known frames (rotations), linear root: the residual's base."""
+        prev, nxt = _neighbours(known)
+        n = known.shape[1]
+        t = torch.arange(n, device=known.device).expand_as(prev)
+        span = (nxt - prev).clamp_min(1)
+        w = ((t - prev).to(torch.float32) / span.to(torch.float32))  # (B, N)
+        q0 = torch.gather(quats, 1, prev[:, :, None, None].expand(quats.shape))
+        q1 = torch.gather(quats, 1, nxt[:, :, None, None].expand(quats.shape))
+        r0 = torch.gather(root, 1, prev[:, :, None].expand(root.shape))
+        r1 = torch.gather(root, 1, nxt[:, :, None].expand(root.shape))
+        q = quat_slerp(q0, q1, w[:, :, None].expand(q0.shape[:-1]))
+        return q, r0 + (r1 - r0) * w[:, :, None]
+
+    # ---- SAR ------------------------------------------------------------------------------
+
+    def graphs(self, known: Tensor, kind: str) -> Tuple[Tensor, Tensor, Tensor]:
+        """Order (B, N), FDAM (B, N, N) and targets (B, N) for each window's known set."""
+        orders: List[Tensor] = []
+        masks: List[Tensor] = []
+        targets: List[Tensor] = []
+        gkind = "pipeline" if kind == "pipeline_nosmooth" else kind
+        rows: List[List[bool]] = known.tolist()
+        for k in rows:
+            order, deps, _ = G.build_graph(k, gkind, self.spacing, None, self.level_ratio)
+            m, tgt = G.fdam(order, deps)
+            orders.append(torch.tensor(order, dtype=torch.long))
+            masks.append(m)
+            targets.append(tgt)
+        dev = known.device
+        return (torch.stack(orders).to(dev), torch.stack(masks).to(dev),
+                torch.stack(targets).to(dev))
+
+    def generate(self, rot6d: Tensor, root: Tensor, base6d: Tensor, base_root: Tensor,
+                 known: Tensor, order: Tensor, mask: Tensor, target: Tensor) -> Tuple[Tensor, Tensor]:
+        """Stages one and two, one frame per step along `order`, with cached keys and values."""
+        bsz, n = known.shape
+        b = torch.arange(bsz, device=known.device)
+        caches = self.net.new_caches(bsz, n, known.device)
+        rot6d = rot6d.clone()
+        root = root.clone()
+        for s in range(n - 1):
+            rows = order[:, s]
+            tgt = target[b, rows]
+            d6, dr = self.net.step(rot6d[b, rows].unsqueeze(1), root[b, rows].unsqueeze(1),
+                                   known[b, rows].unsqueeze(1), rows, tgt,
+                                   mask[b, rows].unsqueeze(1), caches)
+            keep = known[b, tgt]
+            rot6d[b, tgt] = torch.where(keep[:, None, None], rot6d[b, tgt], base6d[b, tgt] + d6[:, 0])
+            root[b, tgt] = torch.where(keep[:, None], root[b, tgt], base_root[b, tgt] + dr[:, 0])
+        return rot6d, root
+
+    def smooth(self, rot6d: Tensor, root: Tensor, known: Tensor) -> Tuple[Tensor, Tensor]:
+        """Stage three: every frame again, in parallel, conditioned on every frame."""
+        bsz, n = known.shape
+        full = torch.ones(bsz, n, n, dtype=torch.bool, device=known.device)
+        tgt = torch.arange(n, device=known.device).expand(bsz, n)
+        d6, dr = self.net(rot6d, root, known, tgt, 1, full)
+        k = known[:, :, None, None]
+        return torch.where(k, rot6d, rot6d + d6), torch.where(k[..., 0], root, root + dr)
+
+    def prepare(self, quats: Tensor, root: Tensor, known: Tensor) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """Canonical features of the input, with unknown frames set to the SLERP base."""
+        quats_c, root_c, qy, shift = self.canonical(quats, root, known)
+        bq, br = self.base(quats_c, root_c, known)
+        base6d = matrix_to_6d(quat_to_matrix(bq))
+        k = known[:, :, None, None]
+        rot6d = torch.where(k, matrix_to_6d(quat_to_matrix(quats_c)), base6d)
+        root_in = torch.where(k[..., 0], root_c, br)
+        return rot6d, root_in, base6d, br, qy, shift
+
+    def fill_quats(self, quats: Tensor, root: Tensor, known: Tensor, kind: str) -> Tuple[Tensor, Tensor]:
+        rot6d, root_c, base6d, base_root, qy, shift = self.prepare(quats, root, known)
+        if kind != "parallel":
+            order, mask, target = self.graphs(known, kind)
+            rot6d, root_c = self.generate(rot6d, root_c, base6d, base_root, known, order, mask,
+                                          target)
+        if kind == "pipeline" or kind == "parallel":
+            rot6d, root_c = self.smooth(rot6d, root_c, known)
+        q = matrix_to_quat(sixd_to_matrix(rot6d))
+        return self.uncanonical(q, root_c, qy, shift)
+
+    @torch.jit.export
+    def fill(self, rotations: Tensor, root: Tensor, known: Tensor, graph: str = "pipeline") -> Tuple[Tensor, Tensor]:
+        """rotations (B, N, J, 3) axis-angle, root (B, N, 3) metres, known (B, N) bool."""
+        if graph not in ["pipeline", "pipeline_nosmooth", "binary", "ar", "parallel"]:
+            raise ValueError("graph must be one of pipeline, pipeline_nosmooth, binary, ar, parallel")
+        if rotations.dim() != 4 or rotations.shape[2] != len(self.joint_names) or rotations.shape[3] != 3:
+            raise ValueError("rotations must be (B, N, J, 3) axis-angle for the model's J joints")
+        if root.shape != rotations.shape[:2] + (3,) or known.shape != rotations.shape[:2]:
+            raise ValueError("root must be (B, N, 3) and known (B, N), matching rotations")
+        if not bool(known[:, 0].all()) or not bool(known[:, -1].all()):
+            raise ValueError("the first and last frames of every window must be known")
+        with torch.no_grad():
+            q, r = self.fill_quats(aa_to_quat(rotations), root, known, graph)
+            aa = quat_to_aa(q)
+        k = known[:, :, None]
+        return torch.where(k[..., None], rotations, aa), torch.where(k, root, r)

@@ -1,0 +1,182 @@
+"""Evaluation metrics for filled motion windows, in plain numpy (see docs/METRICS.md).
+
+Windows are quats (B, N, J, 4) local rotations, positions (B, N, J, 3) metres (Y up, after FK),
+known (B, N) bool, True on the given frames. Only generated frames (known == False) are scored:
+a model must not gain or lose anything on frames the animator supplied, so where a metric needs a
+given frame (a velocity across a keyframe) it takes the ground truth's.
+"""
+from collections import namedtuple
+
+import numpy as np
+
+from sar_addon.motion.rotations import quat_angle, quat_continuity
+
+FPS = 30
+# Foot contact: within 5 cm of the joint's lowest point in the window and slower than 0.3 m/s
+# (1 cm per frame at 30 fps). Stance-phase feet in mocap sit well inside both; swing feet move at
+# 1-4 m/s, so the speed test alone separates them and the height test drops slow lifted feet.
+CONTACT_HEIGHT = 0.05
+CONTACT_SPEED = 0.3
+
+FootSkating = namedtuple("FootSkating", "pred gt count")
+
+
+def _check(pred, gt, known, last):
+    pred = np.asarray(pred, dtype=np.float64)
+    gt = np.asarray(gt, dtype=np.float64)
+    known = np.asarray(known)
+    if pred.shape != gt.shape:
+        raise ValueError(f"pred shape {pred.shape} differs from gt shape {gt.shape}; pass matching windows")
+    if pred.ndim != 4 or pred.shape[-1] != last:
+        raise ValueError(f"expected windows of shape (B, N, J, {last}), got {pred.shape}")
+    if known.dtype != bool or known.shape != pred.shape[:2]:
+        raise ValueError(f"known must be a bool array of shape {pred.shape[:2]}, got {known.dtype} {known.shape}")
+    if known.all():
+        raise ValueError("every frame is known: there are no generated frames to score")
+    return pred, gt, known
+
+
+def _joints(x, joints):
+    return x if joints is None else x[:, :, list(joints)]
+
+
+def mpjae(pred_q, gt_q, known, joints=None):
+    """Mean per-joint angle error, radians: the geodesic angle 2*acos(|<p, g>|) between predicted
+    and ground-truth local rotations, averaged over generated frames and `joints` (default all)."""
+    pred_q, gt_q, known = _check(pred_q, gt_q, known, 4)
+    angle = _joints(quat_angle(pred_q, gt_q), joints)  # (B, N, J')
+    return float(angle[~known].mean())
+
+
+def mpjpe(pred_pos, gt_pos, known, joints=None):
+    """Mean per-joint position error, metres: Euclidean distance between predicted and ground-truth
+    global joint positions (FK including the root), averaged over generated frames and `joints`."""
+    pred_pos, gt_pos, known = _check(pred_pos, gt_pos, known, 3)
+    dist = _joints(np.linalg.norm(pred_pos - gt_pos, axis=-1), joints)  # (B, N, J')
+    return float(dist[~known].mean())
+
+
+def neighbour_l2_raw(pos, known):
+    """Mean L2 norm, metres, of pose[n+1] - pose[n] (pose = all J*3 positions flattened) over the
+    consecutive pairs that touch at least one generated frame: the motion's speed per frame."""
+    pos, _, known = _check(pos, pos, known, 3)
+    step = np.linalg.norm((pos[:, 1:] - pos[:, :-1]).reshape(pos.shape[0], pos.shape[1] - 1, -1), axis=-1)
+    touches = ~(known[:, 1:] & known[:, :-1])  # (B, N-1)
+    return float(step[touches].mean())
+
+
+def neighbour_l2(pred_pos, gt_pos, known):
+    """neighbour_l2_raw(pred) - neighbour_l2_raw(gt), metres (the paper's Table 1 convention):
+    negative means slower, more monotonous motion than the data; nearer zero is better."""
+    pred_pos, gt_pos, known = _check(pred_pos, gt_pos, known, 3)
+    pred_pos = np.where(known[..., None, None], gt_pos, pred_pos)
+    return neighbour_l2_raw(pred_pos, known) - neighbour_l2_raw(gt_pos, known)
+
+
+def generated_frames(x, known):
+    """The generated frames of each window, (B, T, ...), for NPSS; needs equal T in every window."""
+    x = np.asarray(x)
+    known = np.asarray(known, dtype=bool)
+    counts = np.unique((~known).sum(axis=1))
+    if counts.size != 1 or counts[0] == 0:
+        raise ValueError(f"windows have {counts.tolist()} generated frames; NPSS needs one positive count for all")
+    return x[~known].reshape((x.shape[0], counts[0]) + x.shape[2:])
+
+
+def npss(pred, gt):
+    """Normalised power spectrum similarity (Gopalakrishnan et al. 2019) as LaFAN1's benchmark
+    computes it (Harvey et al. 2020), on (B, T, D) features of the generated frames only.
+
+    Per window and feature: power P[f] = Re(FFT(x)[f])**2 over all T frequencies, normalised to sum 1,
+    cumulated over f; EMD = sum_f |C_pred[f] - C_gt[f]|. The result is the average of EMD over all
+    (window, feature) pairs weighted by the ground truth's total power sum_f P_gt[f]. Unitless, 0 is
+    identical. Only degenerate inputs differ from the reference: a zero-power feature normalises to
+    an all-zero spectrum instead of NaN (and carries no weight when it is the ground truth's).
+    """
+    pred = np.asarray(pred, dtype=np.float64)
+    gt = np.asarray(gt, dtype=np.float64)
+    if pred.shape != gt.shape or pred.ndim != 3:
+        raise ValueError(f"npss needs pred and gt of one shape (B, T, D), got {pred.shape} and {gt.shape}")
+
+    def cdf(x):
+        power = np.real(np.fft.fft(x, axis=1)) ** 2  # (B, T, D)
+        total = power.sum(axis=1)  # (B, D)
+        norm = power / np.where(total > 0, total, 1.0)[:, None]
+        return np.cumsum(norm, axis=1), total
+
+    cdf_pred, _ = cdf(pred)
+    cdf_gt, weight = cdf(gt)
+    if not weight.any():
+        raise ValueError("npss: the ground truth has zero power in every feature; nothing to weight by")
+    emd = np.abs(cdf_pred - cdf_gt).sum(axis=1)  # (B, D)
+    return float(np.average(emd, weights=weight))
+
+
+def foot_skating(pred_pos, gt_pos, known, feet, fps=FPS, height=CONTACT_HEIGHT, speed=CONTACT_SPEED):
+    """Horizontal foot speed, m/s, on ground-truth contact frames that were generated.
+
+    Speed at frame n is |xz[n] - xz[n-1]| * fps (frame 0 has none). Frame n of foot joint f is a
+    contact when the ground truth has it within `height` metres of f's lowest Y in the window and
+    moving slower than `speed`. Returns FootSkating(pred, gt, count): the prediction's mean speed
+    on those (window, frame, foot) contacts, the ground truth's own on the same ones (its floor of
+    residual slide), and how many there were; pred and gt are NaN when count is 0.
+    """
+    pred_pos, gt_pos, known = _check(pred_pos, gt_pos, known, 3)
+    feet = list(feet)
+    if not feet:
+        raise ValueError("foot_skating needs at least one foot joint index in `feet`")
+    pred_pos = np.where(known[..., None, None], gt_pos, pred_pos)[:, :, feet]  # (B, N, F, 3)
+    gt_pos = gt_pos[:, :, feet]
+
+    def horizontal_speed(p):
+        return np.linalg.norm(p[:, 1:, :, ::2] - p[:, :-1, :, ::2], axis=-1) * fps  # (B, N-1, F)
+
+    gt_speed = horizontal_speed(gt_pos)
+    y = gt_pos[..., 1]
+    low = (y - y.min(axis=1, keepdims=True))[:, 1:] < height
+    contact = low & (gt_speed < speed) & ~known[:, 1:, None]
+    count = int(contact.sum())
+    if count == 0:
+        return FootSkating(float("nan"), float("nan"), 0)
+    return FootSkating(float(horizontal_speed(pred_pos)[contact].mean()), float(gt_speed[contact].mean()), count)
+
+
+def align_quats(pred_gq, gt_gq):
+    """Signs fixed for comparing global quaternions: the ground truth's made continuous over time
+    (axis 1), each predicted quaternion put in its ground-truth partner's hemisphere. Feed NPSS
+    these too: a sign flip is the same rotation but a jump in the signal."""
+    gt_gq = quat_continuity(gt_gq, axis=1)
+    pred_gq = np.where(np.sum(pred_gq * gt_gq, axis=-1, keepdims=True) < 0, -pred_gq, pred_gq)
+    return pred_gq, gt_gq
+
+
+def l2q(pred_gq, gt_gq, known):
+    """LaFAN1's L2Q, unitless: mean over (window, generated frame) of the L2 norm over (J, 4) of the
+    global quaternion difference, after align_quats, so that q / -q ambiguity costs nothing."""
+    pred_gq, gt_gq, known = _check(pred_gq, gt_gq, known, 4)
+    pred_gq, gt_gq = align_quats(pred_gq, gt_gq)
+    dist = np.linalg.norm((pred_gq - gt_gq).reshape(known.shape + (-1,)), axis=-1)  # (B, N)
+    return float(dist[~known].mean())
+
+
+def position_stats(train_pos):
+    """(mean, std), each (J*3,), of training global positions (..., J, 3) for l2p; std is floored
+    at 1e-6 m so that a constant feature does not divide by zero."""
+    train_pos = np.asarray(train_pos, dtype=np.float64)
+    if train_pos.ndim < 2 or train_pos.shape[-1] != 3:
+        raise ValueError(f"training positions must be (..., J, 3), got {train_pos.shape}")
+    flat = train_pos.reshape(-1, train_pos.shape[-2] * 3)
+    return flat.mean(axis=0), np.maximum(flat.std(axis=0), 1e-6)
+
+
+def l2p(pred_pos, gt_pos, known, mean, std):
+    """LaFAN1's L2P, in training standard deviations: positions flattened to (J*3,) and z-scored
+    with position_stats' (mean, std), then the mean over (window, generated frame) of the L2 norm."""
+    pred_pos, gt_pos, known = _check(pred_pos, gt_pos, known, 3)
+    shape = known.shape + (-1,)
+    mean, std = np.ravel(mean), np.ravel(std)
+    if mean.shape != std.shape or mean.size != pred_pos.shape[2] * 3:
+        raise ValueError(f"mean/std must have J*3 = {pred_pos.shape[2] * 3} values, got {mean.size} and {std.size}")
+    z_pred = (pred_pos.reshape(shape) - mean) / std
+    z_gt = (gt_pos.reshape(shape) - mean) / std
+    return float(np.linalg.norm(z_pred - z_gt, axis=-1)[~known].mean())

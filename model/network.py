@@ -1,0 +1,167 @@
+"""The SAR regressor (paper section 3.2): spatial pose encoder, GPT-2 temporal decoder driven by
+the FDAM, MLP spatial pose decoder.
+
+Two additions to the paper, both functions of the graph and never of the data:
+- every input token also carries the position of the frame its output predicts (`target`), because
+  with a shuffled order the next frame is no longer "the one to the right";
+- a stage embedding tells the generation passes (row predicts `target`) from the smoothing pass
+  (row refines its own frame).
+The decoder's last layer starts at zero, so an untrained model returns its input interpolation.
+"""
+import math
+from dataclasses import dataclass
+from typing import List, Optional, Tuple
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from torch import Tensor
+
+
+@dataclass
+class SARConfig:
+    n_joints: int = 22        # joints of the canonical skeleton
+    joint_dim: int = 16       # spatial encoder width per joint (paper: 24)
+    spatial_layers: int = 2   # spatial transformer blocks (paper: 4)
+    spatial_heads: int = 4    # (paper: 12)
+    width: int = 192          # temporal decoder width (paper: 1248)
+    layers: int = 4           # temporal GPT-2 blocks (paper: 6)
+    heads: int = 6            # (paper: 8)
+    max_frames: int = 96      # longest window trained on; longer fills are split (docs/MODEL.md)
+    dropout: float = 0.0
+
+
+class Block(nn.Module):
+    """Pre-LN transformer block (GPT-2) with an optional boolean attention mask."""
+
+    def __init__(self, width: int, heads: int, dropout: float):
+        super().__init__()
+        self.heads = heads
+        self.ln1 = nn.LayerNorm(width)
+        self.qkv = nn.Linear(width, 3 * width)
+        self.proj = nn.Linear(width, width)
+        self.ln2 = nn.LayerNorm(width)
+        self.mlp = nn.Sequential(nn.Linear(width, 4 * width), nn.GELU(),
+                                 nn.Linear(4 * width, width), nn.Dropout(dropout))
+        self.dropout = dropout
+
+    def _split(self, x: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
+        b, t, c = x.shape
+        q, k, v = self.qkv(self.ln1(x)).split(c, dim=-1)
+        shape = (b, t, self.heads, c // self.heads)
+        return (q.view(shape).transpose(1, 2), k.view(shape).transpose(1, 2),
+                v.view(shape).transpose(1, 2))  # (B, H, T, D) each
+
+    def _finish(self, x: Tensor, y: Tensor) -> Tensor:
+        b, h, t, d = y.shape
+        x = x + self.proj(y.transpose(1, 2).reshape(b, t, h * d))
+        return x + self.mlp(self.ln2(x))
+
+    def forward(self, x: Tensor, mask: Optional[Tensor]) -> Tensor:
+        """x (B, T, C); mask (B, T, T) bool, mask[b, i, j]: row i may attend to column j."""
+        q, k, v = self._split(x)
+        m: Optional[Tensor] = None
+        if mask is not None:
+            m = mask.unsqueeze(1)
+        p = self.dropout if self.training else 0.0
+        return self._finish(x, F.scaled_dot_product_attention(q, k, v, attn_mask=m, dropout_p=p))
+
+    def step(self, x: Tensor, cols: Tensor, mask_row: Tensor, k_cache: Tensor,
+             v_cache: Tensor) -> Tensor:
+        """One new row per batch element, written into the caches at `cols`.
+
+        x (B, 1, C); cols (B,) long; mask_row (B, 1, S) bool; caches (B, H, S, D), updated in place.
+        """
+        q, k, v = self._split(x)
+        idx = cols.view(-1, 1, 1, 1).expand(k.shape)
+        k_cache.scatter_(2, idx, k)
+        v_cache.scatter_(2, idx, v)
+        y = F.scaled_dot_product_attention(q, k_cache, v_cache, attn_mask=mask_row.unsqueeze(1))
+        return self._finish(x, y)
+
+
+class SpatialEncoder(nn.Module):
+    """A transformer across the joints (and a root token) of each frame, flattened to one vector."""
+
+    def __init__(self, cfg: SARConfig):
+        super().__init__()
+        d = cfg.joint_dim
+        self.joint_in = nn.Linear(6, d)
+        self.root_in = nn.Linear(3, d)
+        self.joint_emb = nn.Parameter(torch.randn(cfg.n_joints + 1, d) * 0.02)
+        self.blocks = nn.ModuleList([Block(d, cfg.spatial_heads, cfg.dropout)
+                                     for _ in range(cfg.spatial_layers)])
+        self.out = nn.Linear((cfg.n_joints + 1) * d, cfg.width)
+
+    def forward(self, rot6d: Tensor, root: Tensor) -> Tensor:
+        b, t, j, _ = rot6d.shape  # (B, T, J, 6), root (B, T, 3)
+        x = torch.cat([self.joint_in(rot6d), self.root_in(root).unsqueeze(2)], dim=2)
+        x = (x + self.joint_emb).reshape(b * t, j + 1, -1)
+        for blk in self.blocks:
+            x = blk(x, None)
+        return self.out(x.reshape(b, t, -1))  # (B, T, C)
+
+
+def sinusoid(pos: Tensor, width: int) -> Tensor:
+    """Sinusoidal embedding of integer positions (...,) -> (..., width)."""
+    i = torch.arange(width // 2, device=pos.device, dtype=torch.float32)
+    freq = torch.exp(-math.log(10000.0) * 2.0 * i / width)
+    ang = pos.to(torch.float32).unsqueeze(-1) * freq
+    return torch.cat([torch.sin(ang), torch.cos(ang)], dim=-1)
+
+
+class SARNet(nn.Module):
+    def __init__(self, cfg: SARConfig):
+        super().__init__()
+        self.width = cfg.width
+        self.n_joints = cfg.n_joints
+        self.encoder = SpatialEncoder(cfg)
+        self.target_proj = nn.Linear(cfg.width, cfg.width)
+        self.stage_emb = nn.Embedding(2, cfg.width)
+        self.known_emb = nn.Embedding(2, cfg.width)
+        self.blocks = nn.ModuleList([Block(cfg.width, cfg.heads, cfg.dropout)
+                                     for _ in range(cfg.layers)])
+        self.ln_f = nn.LayerNorm(cfg.width)
+        self.decoder = nn.Sequential(nn.Linear(cfg.width, cfg.width), nn.GELU(),
+                                     nn.Linear(cfg.width, cfg.n_joints * 6 + 3))
+        nn.init.zeros_(self.decoder[2].weight)
+        nn.init.zeros_(self.decoder[2].bias)
+
+    def embed(self, rot6d: Tensor, root: Tensor, known: Tensor, pos: Tensor, target: Tensor,
+              stage: int) -> Tensor:
+        """Tokens (B, T, C) for frames at positions `pos` whose outputs predict `target`."""
+        x = self.encoder(rot6d, root)
+        x = x + sinusoid(pos, self.width) + self.target_proj(sinusoid(target, self.width))
+        return x + self.known_emb(known.long()) + self.stage_emb.weight[stage]
+
+    def decode(self, h: Tensor) -> Tuple[Tensor, Tensor]:
+        out = self.decoder(self.ln_f(h))
+        b, t, _ = out.shape
+        return out[..., :-3].reshape(b, t, self.n_joints, 6), out[..., -3:]  # deltas
+
+    def forward(self, rot6d: Tensor, root: Tensor, known: Tensor, target: Tensor, stage: int,
+                mask: Tensor) -> Tuple[Tensor, Tensor]:
+        """All rows at once: rot6d (B, N, J, 6), root (B, N, 3), known (B, N), target (B, N),
+        mask (B, N, N). Returns the deltas (B, N, J, 6), (B, N, 3) that row i predicts for
+        frame target[i]."""
+        pos = torch.arange(rot6d.shape[1], device=rot6d.device).expand(rot6d.shape[0], -1)
+        x = self.embed(rot6d, root, known, pos, target, stage)
+        for blk in self.blocks:
+            x = blk(x, mask)
+        return self.decode(x)
+
+    def new_caches(self, batch: int, frames: int, device: torch.device) -> List[Tensor]:
+        heads = self.blocks[0].heads
+        shape = (batch, heads, frames, self.width // heads)
+        return [torch.zeros(shape, device=device) for _ in range(2 * len(self.blocks))]
+
+    def step(self, rot6d: Tensor, root: Tensor, known: Tensor, rows: Tensor, target: Tensor,
+             mask_row: Tensor, caches: List[Tensor]) -> Tuple[Tensor, Tensor]:
+        """One row per batch element (the frame at `rows`, predicting `target`): rot6d (B, 1, J, 6),
+        root (B, 1, 3), known (B, 1), rows/target (B,), mask_row (B, 1, N)."""
+        x = self.embed(rot6d, root, known, rows.unsqueeze(1), target.unsqueeze(1), 0)
+        i = 0
+        for blk in self.blocks:
+            x = blk.step(x, rows, mask_row, caches[2 * i], caches[2 * i + 1])
+            i += 1
+        return self.decode(x)

@@ -1,0 +1,276 @@
+"""Training (paper section 3.3): teacher forcing, then full generation with a smoothing pass.
+
+`python3 build.py train [--name sar] [--steps N]` trains in the background-friendly way: it logs
+JSON lines to runs/NAME/log.jsonl, checkpoints to runs/NAME/ckpt.pt (config included) and resumes
+from that checkpoint when run again. `--mode parallel` trains the BERT-like baseline (same
+backbone, full attention, SLERP-interpolated input) under the same budget.
+"""
+import argparse
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from model.data import gather_windows, load_motion, split_names
+from model.inbetween import Inbetween
+from model.network import SARConfig
+from model.rotations_torch import matrix_to_6d, quat_to_matrix, sixd_to_matrix
+from model import graph as G
+from sar_addon.motion.skeleton import mirror
+
+ROOT = Path(__file__).resolve().parents[1]
+RUNS = ROOT / "runs"
+
+
+@dataclass
+class TrainConfig:
+    mode: str = "sar"            # "sar" or "parallel" (the BERT-like baseline)
+    steps: int = 3000            # optimiser steps in all
+    batch: int = 64
+    lr: float = 1e-3
+    warmup: int = 200
+    tf_fraction: float = 0.4     # share of the steps with teacher forcing only (step one)
+    smooth_every: int = 2        # in step two, a generation + smoothing loss every k steps
+    min_gap: int = 8
+    max_gap: int = 60
+    max_context: int = 10
+    pos_weight: float = 4.0      # weight of the FK position loss (metres) beside the 6D loss
+    seed: int = 0
+    threads: int = 2
+    val_every: int = 250
+
+
+def hip_pair(skeleton):
+    kids = [j for j in range(len(skeleton.names)) if skeleton.parents[j] == skeleton.root]
+    pairs = skeleton.mirror_pairs
+    left = [j for j in kids if pairs[j] != j and ("L" in skeleton.names[j].split("_")[-1]
+                                                  or "Left" in skeleton.names[j])]
+    return left[0], int(pairs[left[0]])
+
+
+def make_model(cfg: SARConfig, skeleton) -> Inbetween:
+    return Inbetween(cfg, list(skeleton.names), [int(p) for p in skeleton.parents],
+                     torch.tensor(skeleton.offsets, dtype=torch.float32), int(skeleton.root),
+                     hip_pair(skeleton))
+
+
+def fk(mats, root, parents, offsets, root_joint):
+    """Joint positions (B, N, J, 3) from local matrices (B, N, J, 3, 3) and the root (B, N, 3)."""
+    glob, pos = [], []
+    for j, p in enumerate(parents):
+        t = root if j == root_joint else offsets[j].expand_as(root)
+        if p < 0:
+            glob.append(mats[:, :, j])
+            pos.append(t)
+        else:
+            glob.append(glob[p] @ mats[:, :, j])
+            pos.append(pos[p] + (glob[p] @ t.unsqueeze(-1)).squeeze(-1))
+    return torch.stack(pos, dim=2)
+
+
+def sample_task(rng, tc: TrainConfig, max_frames: int):
+    """A known-frame set shared by the batch: two keys, several keys, or context + end key."""
+    u = rng.random()
+    if u < 0.5:
+        n = int(rng.integers(tc.min_gap, tc.max_gap + 1)) + 2
+        known = np.zeros(n, bool)
+    elif u < 0.75:
+        n = int(rng.integers(16, min(max_frames, 2 * tc.max_gap) + 1))
+        known = np.zeros(n, bool)
+        known[rng.choice(np.arange(2, n - 2), size=int(rng.integers(1, 4)), replace=False)] = True
+    else:
+        c = int(rng.integers(2, tc.max_context + 1))
+        n = c + int(rng.integers(5, tc.max_gap + 1)) + 1
+        known = np.zeros(n, bool)
+        known[:c] = True
+    known[0] = known[-1] = True
+    return known
+
+
+def sample_batch(rng, motion, lengths, n, batch, skeleton):
+    ok = np.flatnonzero(lengths >= n)
+    clips = rng.choice(ok, size=batch, p=lengths[ok] / lengths[ok].sum())
+    starts = (rng.random(batch) * (lengths[clips] - n + 1)).astype(np.int64)
+    q, r = gather_windows(motion, np.stack([clips, starts], 1), n)
+    flip = rng.random(batch) < 0.5
+    if flip.any():
+        mq, mr = mirror(q[flip], r[flip], skeleton)
+        q, r = q.copy(), r.copy()
+        q[flip], r[flip] = mq, mr
+    return torch.from_numpy(q.astype(np.float32)), torch.from_numpy(r.astype(np.float32))
+
+
+class Trainer:
+    def __init__(self, model: Inbetween, tc: TrainConfig):
+        self.model, self.tc = model, tc
+        self.parents = model.parent_list
+        self.offsets = model.offsets
+
+    def loss(self, pred6d, pred_root, gt6d, gt_root, valid):
+        """MSE on 6D rotations and root, plus FK joint positions; over `valid` (B, N) frames."""
+        w = valid.float()
+        denom = w.sum().clamp_min(1.0)
+        rot = (((pred6d - gt6d) ** 2).mean((-1, -2)) * w).sum() / denom
+        root = (((pred_root - gt_root) ** 2).mean(-1) * w).sum() / denom
+        p = fk(sixd_to_matrix(pred6d), pred_root, self.parents, self.offsets, self.model.root_joint)
+        g = fk(sixd_to_matrix(gt6d), gt_root, self.parents, self.offsets, self.model.root_joint)
+        pos = ((((p - g) ** 2).sum(-1).mean(-1)) * w).sum() / denom
+        return rot + root + self.tc.pos_weight * pos
+
+    def features(self, q, r, known):
+        m = self.model
+        qc, rc, _, _ = m.canonical(q, r, known)
+        gt6d = matrix_to_6d(quat_to_matrix(qc))
+        bq, br = m.base(qc, rc, known)
+        return gt6d, rc, matrix_to_6d(quat_to_matrix(bq)), br
+
+    def teacher_forcing(self, gt6d, gt_root, base6d, base_root, known, mask, target, last):
+        d6, dr = self.model.net(gt6d, gt_root, known, target, 0, mask)
+        idx = target[:, :, None, None].expand(gt6d.shape)
+        pred6d = torch.gather(base6d, 1, idx) + d6
+        pred_root = torch.gather(base_root, 1, target[:, :, None].expand(gt_root.shape)) + dr
+        valid = ~torch.gather(known, 1, target)
+        valid[:, last] = False
+        return self.loss(pred6d, pred_root, torch.gather(gt6d, 1, idx),
+                         torch.gather(gt_root, 1, target[:, :, None].expand(gt_root.shape)), valid)
+
+    def smoothing(self, gt6d, gt_root, base6d, base_root, known, graph):
+        k = known[:, :, None, None]
+        x6d = torch.where(k, gt6d, base6d)
+        xr = torch.where(k[..., 0], gt_root, base_root)
+        if graph is not None:
+            with torch.no_grad():
+                x6d, xr = self.model.generate(x6d, xr, base6d, base_root, known, *graph)
+        s6d, sr = self.model.smooth(x6d, xr, known)
+        return self.loss(s6d, sr, gt6d, gt_root, ~known)
+
+
+def lr_at(step, tc):
+    if step < tc.warmup:
+        return tc.lr * (step + 1) / tc.warmup
+    return tc.lr * 0.5 * (1 + math.cos(math.pi * (step - tc.warmup) / max(1, tc.steps - tc.warmup)))
+
+
+@torch.no_grad()
+def validate(model, val_q, val_r, known, kind):
+    """Mean joint position error (m) of the full fill on fixed validation windows, and SLERP's."""
+    model.eval()
+    kn = known.expand(val_q.shape[0], -1)
+    q, r = model.fill_quats(val_q, val_r, kn, kind)
+    bq, br = model.base(val_q, val_r, kn)
+    args = (model.parent_list, model.offsets, model.root_joint)
+    g = fk(quat_to_matrix(val_q), val_r, *args)
+    err = lambda a, b: ((a - b).norm(p=2, dim=-1).mean(-1)[~kn]).mean().item()
+    out = (err(fk(quat_to_matrix(q), r, *args), g), err(fk(quat_to_matrix(bq), br, *args), g))
+    model.train()
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--name", default=None, help="run folder under runs/ (default: the mode)")
+    for f, v in asdict(TrainConfig()).items():
+        p.add_argument(f"--{f.replace('_', '-')}", type=type(v), default=v)
+    for f, v in asdict(SARConfig()).items():
+        p.add_argument(f"--net-{f.replace('_', '-')}", type=type(v), default=v)
+    p.add_argument("--data", default=None)
+    args = p.parse_args(argv)
+    tc = TrainConfig(**{f: getattr(args, f) for f in asdict(TrainConfig())})
+    cfg = SARConfig(**{f: getattr(args, f"net_{f}") for f in asdict(SARConfig())})
+    run = RUNS / (args.name or tc.mode)
+    run.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(tc.threads)
+    torch.manual_seed(tc.seed)
+
+    motion = load_motion(args.data) if args.data else load_motion()
+    split = split_names(motion.names)
+    train, val = motion.subset(split["train"]), motion.subset(split["val"])
+    sk = motion.skeleton
+    lengths = np.diff(train.starts)
+
+    ckpt_path = run / "ckpt.pt"
+    state = torch.load(ckpt_path, weights_only=False) if ckpt_path.exists() else None
+    if state is not None:
+        cfg, tc = SARConfig(**state["config"]["net"]), TrainConfig(**state["config"]["train"])
+    model = make_model(cfg, sk)
+    opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=0.01)
+    step, elapsed = 0, 0.0
+    rng = np.random.default_rng(tc.seed)
+    if state is not None:
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optim"])
+        step, elapsed = state["step"], state["elapsed"]
+        rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        print(f"resumed {run.name} at step {step}", flush=True)
+    n_params = sum(p.numel() for p in model.parameters())
+    print(f"{run.name}: {n_params / 1e6:.2f}M parameters, {tc.steps} steps", flush=True)
+
+    vrng = np.random.default_rng(1234)
+    vwin = np.stack([vrng.integers(0, len(val.names), 256), np.zeros(256, np.int64)], 1)
+    vlen = np.diff(val.starts)[vwin[:, 0]]
+    vwin = vwin[vlen >= 31]
+    vwin[:, 1] = (vrng.random(len(vwin)) * (np.diff(val.starts)[vwin[:, 0]] - 30)).astype(np.int64)
+    vq, vr = (torch.from_numpy(a.astype(np.float32)) for a in gather_windows(val, vwin, 31))
+    vknown = torch.zeros(1, 31, dtype=torch.bool)
+    vknown[0, [0, 30]] = True
+    vkind = "pipeline" if tc.mode == "sar" else "parallel"
+
+    trainer = Trainer(model, tc)
+    log = open(run / "log.jsonl", "a")
+    t_last = time.time()
+    while step < tc.steps:
+        for g in opt.param_groups:
+            g["lr"] = lr_at(step, tc)
+        known_np = sample_task(rng, tc, cfg.max_frames)
+        n = len(known_np)
+        q, r = sample_batch(rng, train, lengths, n, tc.batch, sk)
+        known = torch.from_numpy(known_np).expand(tc.batch, n)
+        gt6d, gt_root, base6d, base_root = trainer.features(q, r, known)
+        rec = {"step": step, "n": n}
+        if tc.mode == "parallel":
+            loss = trainer.smoothing(gt6d, gt_root, base6d, base_root, known, None)
+            rec["smooth"] = loss.item()
+        else:
+            kind = rng.choice(["pipeline", "binary", "ar"], p=[0.7, 0.15, 0.15])
+            spacing = int(rng.integers(4, 13))
+            order, deps, _ = G.build_graph(known_np.tolist(), str(kind), spacing, None, 4)
+            mask, target = G.fdam(order, deps)
+            graph = (torch.tensor(order).expand(tc.batch, n), mask.expand(tc.batch, n, n),
+                     target.expand(tc.batch, n))
+            loss = trainer.teacher_forcing(gt6d, gt_root, base6d, base_root, known, graph[1],
+                                           graph[2], order[-1])
+            rec["tf"] = loss.item()
+            if step >= tc.tf_fraction * tc.steps and step % tc.smooth_every == 0:
+                ls = trainer.smoothing(gt6d, gt_root, base6d, base_root, known, graph)
+                rec["smooth"] = ls.item()
+                loss = loss + ls
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        step += 1
+        now = time.time()
+        elapsed += now - t_last
+        t_last = now
+        rec.update(lr=lr_at(step - 1, tc), elapsed=round(elapsed, 1))
+        if step % tc.val_every == 0 or step == tc.steps:
+            rec["val_mpjpe"], rec["val_slerp"] = validate(model, vq, vr, vknown, vkind)
+            torch.save({"model": model.state_dict(), "optim": opt.state_dict(), "step": step,
+                        "elapsed": elapsed, "rng": rng.bit_generator.state,
+                        "torch_rng": torch.get_rng_state(),
+                        "config": {"net": asdict(cfg), "train": asdict(tc)}}, ckpt_path)
+            print(f"step {step}/{tc.steps} loss {loss.item():.4f} val MPJPE "
+                  f"{rec['val_mpjpe']:.4f} m (SLERP {rec['val_slerp']:.4f}) "
+                  f"{elapsed / 60:.1f} min", flush=True)
+        log.write(json.dumps(rec) + "\n")
+        log.flush()
+    print(f"done: {step} steps in {elapsed / 60:.1f} min -> {ckpt_path}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
