@@ -1,0 +1,73 @@
+"""Export a trained run to one TorchScript file: the contract between model/ and sar_addon/.
+
+`python3 build.py export [--run sar] [--out sar_addon/sar_model.pt]` scripts `Inbetween` with the
+run's weights, checks scripted against eager outputs, and saves it. The BERT-like baseline is
+exported the same way (`--run bert --out model/checkpoints/bert.pt`) for `build.py eval`.
+"""
+import argparse
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from model.data import gather_windows, load_motion
+from model.network import SARConfig
+from model.rotations_torch import quat_to_aa
+from model.train import RUNS, make_model
+
+ROOT = Path(__file__).resolve().parents[1]
+VERSION = "0.1.0"
+
+
+def load_run(run: Path, skeleton):
+    state = torch.load(run / "ckpt.pt", weights_only=False, map_location="cpu")
+    model = make_model(SARConfig(**state["config"]["net"]), skeleton)
+    model.load_state_dict(state["model"])
+    model.version = f"{VERSION}+{run.name}.{state['step']}"
+    return model.eval(), state
+
+
+def script(model):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return torch.jit.script(model)
+
+
+def parity(model, scripted, motion, kinds):
+    """Largest difference between eager and scripted fills on a few real windows."""
+    windows = np.array([[0, 0], [1, 5], [2, 10]])
+    q, r = gather_windows(motion, windows, 40)
+    aa, root = quat_to_aa(torch.from_numpy(q)).float(), torch.from_numpy(r)
+    known = torch.zeros(3, 40, dtype=torch.bool)
+    known[:, [0, 17, 39]] = True
+    worst = 0.0
+    for kind in kinds:
+        a = model.fill(aa, root, known, kind)
+        b = scripted.fill(aa, root, known, kind)
+        worst = max(worst, (a[0] - b[0]).abs().max().item(), (a[1] - b[1]).abs().max().item())
+    return worst
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--run", default="sar", help="run folder under runs/")
+    p.add_argument("--out", default=str(ROOT / "sar_addon" / "sar_model.pt"))
+    args = p.parse_args(argv)
+    motion = load_motion()
+    model, state = load_run(RUNS / args.run, motion.skeleton)
+    scripted = script(model)
+    kinds = ["parallel"] if state["config"]["train"]["mode"] == "parallel" else \
+        ["pipeline", "pipeline_nosmooth", "binary", "ar"]
+    diff = parity(model, scripted, motion, kinds)
+    if diff > 1e-5:
+        raise SystemExit(f"export: scripted and eager outputs differ by {diff:.2e} (> 1e-5)")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    scripted.save(str(out))
+    print(f"export: {model.version} -> {out} ({out.stat().st_size / 2**20:.1f} MiB), "
+          f"scripted vs eager max diff {diff:.1e}")
+
+
+if __name__ == "__main__":
+    main()

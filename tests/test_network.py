@@ -1,0 +1,179 @@
+"""The SAR network and fill: FDAM causality through every layer, one-pass equals step-by-step,
+TorchScript parity, canonical-frame equivariance, and the interface's errors."""
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from model import graph as G
+from model.baselines import slerp
+from model.network import SARConfig
+from model.inbetween import _rotate
+from model.rotations_torch import aa_to_quat as t_aa_to_quat
+from model.rotations_torch import matrix_to_6d, quat_mul, quat_to_aa, quat_to_matrix
+from model.train import make_model
+from sar_addon.motion.rotations import aa_to_quat, quat_angle
+from sar_addon.motion.skeleton import Skeleton
+
+NAMES = ("Root", "Hips", "Spine", "UpperLeg_L", "LowerLeg_L", "UpperLeg_R", "LowerLeg_R")
+PARENTS = np.array([-1, 0, 1, 1, 3, 1, 5])
+OFFSETS = np.array([[0, 0, 0], [0, 0.9, 0], [0, 0.2, 0], [0.1, -0.05, 0], [0, -0.4, 0],
+                    [-0.1, -0.05, 0], [0, -0.4, 0]], dtype=float)
+CFG = SARConfig(n_joints=7, joint_dim=8, spatial_layers=1, spatial_heads=2, width=32, layers=3,
+                heads=4, max_frames=64)
+
+
+def random_model(seed=0):
+    torch.manual_seed(seed)
+    model = make_model(CFG, Skeleton(NAMES, PARENTS, OFFSETS, 1)).eval()
+    torch.nn.init.normal_(model.net.decoder[2].weight, std=0.3)  # trained models are not zero
+    return model
+
+
+def motion(batch, n, seed=0):
+    """Smooth random motion: axis-angle (B, N, J, 3), root (B, N, 3)."""
+    g = torch.Generator().manual_seed(seed)
+    t = torch.linspace(0, 1, n)[None, :, None, None]
+    a, b = torch.randn(2, batch, 1, 7, 3, generator=g) * 0.6
+    rot = a + (b - a) * t + 0.2 * torch.sin(6 * t + a)
+    rot[:, :, 0] = 0.0
+    root = torch.randn(batch, 1, 3, generator=g) + torch.randn(batch, 1, 3, generator=g) * t[..., 0]
+    return rot.float(), root.float()
+
+
+def _quats(rot):
+    return t_aa_to_quat(rot)
+
+
+@pytest.mark.parametrize("kind", ["pipeline", "binary", "ar"])
+def test_no_prediction_sees_its_own_frame_or_later_frames(kind):
+    """Gradients through every layer: the row predicting frame t ignores t and all frames after t."""
+    model = random_model()
+    n = 21
+    known = torch.zeros(1, n, dtype=torch.bool)
+    known[0, [0, n - 1]] = True
+    rot, root = motion(1, n)
+    q = _quats(rot)
+    qc, rc, _, _ = model.canonical(q, root, known)
+    x6d = matrix_to_6d(quat_to_matrix(qc)).requires_grad_(True)
+    xr = rc.clone().requires_grad_(True)
+    order, deps, _ = G.build_graph(known[0].tolist(), kind, 5, None, 4)
+    mask, target = G.fdam(order, deps)
+    d6, dr = model.net(x6d, xr, known, target[None], 0, mask[None])
+    place = {f: i for i, f in enumerate(order)}
+    for i in range(2, n):  # rows that predict generated frames
+        row, t = order[i - 1], order[i]
+        g6, gr = torch.autograd.grad(d6[0, row].sum() + dr[0, row].sum(), [x6d, xr],
+                                     retain_graph=True)
+        influence = g6[0].abs().sum((-1, -2)) + gr[0].abs().sum(-1)  # (N,)
+        later = [f for f in range(n) if place[f] >= i]
+        assert torch.all(influence[later] == 0), f"frame {t} sees frames at or after it"
+        assert influence[order[:i]].sum() > 0
+
+
+def test_perturbing_a_frame_changes_no_earlier_prediction():
+    model = random_model(1)
+    n = 25
+    known = torch.zeros(1, n, dtype=torch.bool)
+    known[0, [0, 12, n - 1]] = True
+    rot, root = motion(1, n, seed=3)
+    qc, rc, _, _ = model.canonical(_quats(rot), root, known)
+    x6d = matrix_to_6d(quat_to_matrix(qc))
+    order, deps, _ = G.build_graph(known[0].tolist(), "pipeline", 4, None, 4)
+    mask, target = G.fdam(order, deps)
+    base = model.net(x6d, rc, known, target[None], 0, mask[None])[0]
+    for i in range(3, n):
+        t = order[i]
+        bumped = x6d.clone()
+        bumped[0, t] += 0.5
+        out = model.net(bumped, rc, known, target[None], 0, mask[None])[0]
+        rows_before = [order[k - 1] for k in range(1, i + 1)]  # predictions of order[1..i]
+        assert torch.equal(out[0, rows_before], base[0, rows_before])
+        assert not torch.equal(out[0], base[0])
+
+
+@pytest.mark.parametrize("kind", ["pipeline", "binary", "ar"])
+def test_one_parallel_pass_equals_step_by_step_generation(kind):
+    """The cached one-frame-at-a-time generation equals one masked pass over its own result."""
+    model = random_model(2)
+    b, n = 3, 30
+    known = torch.zeros(b, n, dtype=torch.bool)
+    known[:, [0, n - 1]] = True
+    known[1, 10] = True
+    rot, root = motion(b, n, seed=5)
+    with torch.no_grad():
+        rot6d, rc, base6d, base_root, _, _ = model.prepare(_quats(rot), root, known)
+        order, mask, target = model.graphs(known, kind)
+        gen6d, gen_root = model.generate(rot6d, rc, base6d, base_root, known, order, mask, target)
+        d6, dr = model.net(gen6d, gen_root, known, target, 0, mask)
+    for k in range(b):
+        for i in range(1, n):
+            row, t = order[k, i - 1], order[k, i]
+            if known[k, t]:
+                continue
+            assert torch.allclose(base6d[k, t] + d6[k, row], gen6d[k, t], atol=1e-5)
+            assert torch.allclose(base_root[k, t] + dr[k, row], gen_root[k, t], atol=1e-5)
+    assert not torch.allclose(gen6d, rot6d, atol=1e-3)  # the random model really generated
+
+
+def test_scripted_matches_eager_for_every_graph():
+    model = random_model(3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        scripted = torch.jit.script(model)
+    rot, root = motion(2, 33, seed=7)
+    known = torch.zeros(2, 33, dtype=torch.bool)
+    known[:, [0, 32]] = True
+    known[0, :5] = True
+    for kind in ["pipeline", "pipeline_nosmooth", "binary", "ar", "parallel"]:
+        a, b = model.fill(rot, root, known, kind), scripted.fill(rot, root, known, kind)
+        assert (a[0] - b[0]).abs().max() < 1e-5 and (a[1] - b[1]).abs().max() < 1e-5
+    assert scripted.joint_names == list(NAMES) and scripted.fps == 30.0
+
+
+def test_known_frames_come_back_bit_for_bit_and_untrained_model_is_slerp():
+    model = make_model(CFG, Skeleton(NAMES, PARENTS, OFFSETS, 1)).eval()  # decoder starts at zero
+    rot, root = motion(2, 20, seed=9)
+    known = torch.zeros(2, 20, dtype=torch.bool)
+    known[:, [0, 7, 19]] = True
+    out_rot, out_root = model.fill(rot, root, known, "pipeline")
+    assert torch.equal(out_rot[known], rot[known]) and torch.equal(out_root[known], root[known])
+    ref_q, ref_root = slerp(aa_to_quat(rot.double().numpy()), root.double().numpy(), known.numpy())
+    assert quat_angle(aa_to_quat(out_rot.double().numpy()), ref_q).max() < 1e-4
+    assert np.abs(out_root.numpy() - ref_root).max() < 1e-5
+
+
+def test_fill_is_equivariant_to_where_the_character_stands_and_faces():
+    model = random_model(4)
+    rot, root = motion(1, 24, seed=11)
+    known = torch.zeros(1, 24, dtype=torch.bool)
+    known[0, [0, 23]] = True
+    yaw = 1.1
+    qy = torch.tensor([np.cos(yaw / 2), 0.0, np.sin(yaw / 2), 0.0], dtype=torch.float32)
+    moved_q = _quats(rot).clone()
+    moved_q[:, :, 1] = quat_mul(qy.expand(1, 24, 4), moved_q[:, :, 1])
+    moved_root = _rotate(qy.expand(1, 24, 4), root) + torch.tensor([3.0, 0.0, -2.0])
+    out_rot, out_root = model.fill(rot, root, known, "pipeline")
+    mv_rot, mv_root = model.fill(quat_to_aa(moved_q), moved_root, known, "pipeline")
+    expect_q = _quats(out_rot)
+    expect_q[:, :, 1] = quat_mul(qy.expand(1, 24, 4), expect_q[:, :, 1])
+    expect_root = _rotate(qy.expand(1, 24, 4), out_root) + torch.tensor([3.0, 0.0, -2.0])
+    assert quat_angle(_quats(mv_rot).double().numpy(), expect_q.double().numpy()).max() < 1e-3
+    assert (mv_root - expect_root).abs().max() < 1e-4
+
+
+@pytest.mark.parametrize("bad, message", [
+    (lambda r, t, k: (r[..., :2], t, k), "axis-angle"),
+    (lambda r, t, k: (r, t[:, :-1], k), "root must be"),
+    (lambda r, t, k: (r, t, k.logical_and(torch.arange(k.shape[1]) > 0)), "first and last"),
+])
+def test_fill_rejects_bad_input_with_a_clear_message(bad, message):
+    model = random_model()
+    rot, root = motion(1, 10)
+    known = torch.zeros(1, 10, dtype=torch.bool)
+    known[0, [0, 9]] = True
+    with pytest.raises(Exception, match=message):
+        model.fill(*bad(rot, root, known))
+    with pytest.raises(Exception, match="graph must be one of"):
+        model.fill(rot, root, known, "spiral")
