@@ -168,6 +168,41 @@ class Inbetween(nn.Module):
         q = matrix_to_quat(sixd_to_matrix(rot6d))
         return self.uncanonical(q, root_c, qy, shift)
 
+    def fill_long(self, quats: Tensor, root: Tensor, known: Tensor, kind: str) -> Tuple[Tensor, Tensor]:
+        """Sequences longer than max_frames, one at a time. A gap too long for one window first
+        gets coarse keyframes from a pass over a time-downsampled window (an extra keyframe level);
+        then the sequence is cut at known frames into windows of at most max_frames frames."""
+        w = self.max_frames
+        out_q: List[Tensor] = []
+        out_r: List[Tensor] = []
+        for b in range(quats.shape[0]):
+            q, r, k = quats[b:b + 1].clone(), root[b:b + 1].clone(), known[b:b + 1].clone()
+            keys: List[int] = torch.nonzero(k[0]).flatten().tolist()
+            for i in range(len(keys) - 1):
+                a, e = keys[i], keys[i + 1]
+                if e - a > w - 1:
+                    step = (e - a + w - 2) // (w - 1)
+                    m = (e - a + step - 1) // step
+                    idx = torch.tensor([a + (j * (e - a) + m // 2) // m for j in range(m + 1)])
+                    ck = torch.zeros(1, m + 1, dtype=torch.bool)
+                    ck[0, 0] = True
+                    ck[0, m] = True
+                    cq, cr = self.fill_quats(q[:, idx], r[:, idx], ck, kind)
+                    q[:, idx], r[:, idx] = cq, cr
+                    k[0, idx] = True
+            cuts: List[int] = torch.nonzero(k[0]).flatten().tolist()
+            s, i = 0, 0
+            while s < cuts[-1]:
+                while i + 1 < len(cuts) and cuts[i + 1] - s <= w - 1:
+                    i += 1
+                e = cuts[i]
+                wq, wr = self.fill_quats(q[:, s:e + 1], r[:, s:e + 1], k[:, s:e + 1], kind)
+                q[:, s:e + 1], r[:, s:e + 1] = wq, wr
+                s = e
+            out_q.append(q)
+            out_r.append(r)
+        return torch.cat(out_q), torch.cat(out_r)
+
     @torch.jit.export
     def fill(self, rotations: Tensor, root: Tensor, known: Tensor, graph: str = "pipeline") -> Tuple[Tensor, Tensor]:
         """rotations (B, N, J, 3) axis-angle, root (B, N, 3) metres, known (B, N) bool."""
@@ -180,7 +215,10 @@ class Inbetween(nn.Module):
         if not bool(known[:, 0].all()) or not bool(known[:, -1].all()):
             raise ValueError("the first and last frames of every window must be known")
         with torch.no_grad():
-            q, r = self.fill_quats(aa_to_quat(rotations), root, known, graph)
+            if rotations.shape[1] > self.max_frames:
+                q, r = self.fill_long(aa_to_quat(rotations), root, known, graph)
+            else:
+                q, r = self.fill_quats(aa_to_quat(rotations), root, known, graph)
             aa = quat_to_aa(q)
         k = known[:, :, None]
         return torch.where(k[..., None], rotations, aa), torch.where(k, root, r)

@@ -178,8 +178,10 @@ def main(argv=None):
     for f, v in asdict(SARConfig()).items():
         p.add_argument(f"--net-{f.replace('_', '-')}", type=type(v), default=v)
     p.add_argument("--data", default=None)
+    p.set_defaults(steps=None)  # given on a resume, it changes the run's budget
     args = p.parse_args(argv)
-    tc = TrainConfig(**{f: getattr(args, f) for f in asdict(TrainConfig())})
+    tc = TrainConfig(**{f: getattr(args, f) for f in asdict(TrainConfig()) if f != "steps"},
+                     steps=args.steps or TrainConfig.steps)
     cfg = SARConfig(**{f: getattr(args, f"net_{f}") for f in asdict(SARConfig())})
     run = RUNS / (args.name or tc.mode)
     run.mkdir(parents=True, exist_ok=True)
@@ -195,7 +197,11 @@ def main(argv=None):
     ckpt_path = run / "ckpt.pt"
     state = torch.load(ckpt_path, weights_only=False) if ckpt_path.exists() else None
     if state is not None:
-        cfg, tc = SARConfig(**state["config"]["net"]), TrainConfig(**state["config"]["train"])
+        cfg, saved = SARConfig(**state["config"]["net"]), state["config"]["train"]
+        if args.steps is not None and args.steps != saved["steps"]:
+            print(f"resuming with a new budget: {saved['steps']} -> {args.steps} steps", flush=True)
+            saved["steps"] = args.steps
+        tc = TrainConfig(**saved)
     model = make_model(cfg, sk)
     opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=0.01)
     step, elapsed = 0, 0.0

@@ -177,3 +177,35 @@ def test_fill_rejects_bad_input_with_a_clear_message(bad, message):
         model.fill(*bad(rot, root, known))
     with pytest.raises(Exception, match="graph must be one of"):
         model.fill(rot, root, known, "spiral")
+
+
+def test_long_sequence_is_cut_at_keys_into_windows():
+    model = random_model(5)
+    model.max_frames = 40
+    keys = [0, 30, 60, 90, 120, 149]  # 150 frames, every gap fits one window
+    rot, root = motion(1, 150, seed=13)
+    known = torch.zeros(1, 150, dtype=torch.bool)
+    known[0, keys] = True
+    out_rot, _ = model.fill(rot, root, known, "pipeline")
+    assert torch.equal(out_rot[known], rot[known])
+    alone, _ = model.fill(rot[:, 30:61], root[:, 30:61], known[:, 30:61], "pipeline")
+    assert torch.allclose(alone, out_rot[:, 30:61], atol=1e-5)
+
+
+def test_gaps_longer_than_the_window_get_a_coarse_keyframe_level():
+    """Up to 4 x max_frames: a 159-frame gap with max_frames 40, scripted and eager alike."""
+    model = random_model(6)
+    model.max_frames = 40
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        scripted = torch.jit.script(model)
+    rot, root = motion(2, 160, seed=17)
+    known = torch.zeros(2, 160, dtype=torch.bool)
+    known[:, [0, 159]] = True
+    known[1, 40] = True
+    out_rot, out_root = model.fill(rot, root, known, "pipeline")
+    assert torch.equal(out_rot[known], rot[known]) and torch.isfinite(out_rot).all()
+    s_rot, s_root = scripted.fill(rot, root, known, "pipeline")
+    assert (s_rot - out_rot).abs().max() < 1e-5 and (s_root - out_root).abs().max() < 1e-5
+    first = model.fill(rot[:1], root[:1], known[:1], "pipeline")[0]
+    assert torch.equal(first, out_rot[:1])  # sequences are filled independently

@@ -63,9 +63,13 @@ def quat_continuity(q, axis=0):
 
 
 def quat_angle(a, b):
-    """Geodesic angle in radians between rotations a and b, in [0, pi]; sign-invariant."""
-    d = np.abs(np.sum(normalize(a) * normalize(b), axis=-1))
-    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+    """Geodesic angle in radians between rotations a and b, in [0, pi]; sign-invariant.
+
+    atan2 of the relative rotation's parts stays accurate near 0, where arccos of a dot loses
+    half the digits (float32 input would floor at ~5e-4 rad)."""
+    d = quat_mul(quat_conj(normalize(np.asarray(a, dtype=np.float64))),
+                 normalize(np.asarray(b, dtype=np.float64)))
+    return 2.0 * np.arctan2(np.linalg.norm(d[..., 1:], axis=-1), np.abs(d[..., 0]))
 
 
 def quat_slerp(q0, q1, t):
