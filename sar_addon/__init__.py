@@ -2,3 +2,15 @@
 
 The motion code in `sar_addon.motion` is plain numpy so that `model/` can share it without bpy.
 """
+
+
+def register():
+    from . import operators, ui  # bpy only once Blender loads the add-on
+    operators.register()
+    ui.register()
+
+
+def unregister():
+    from . import operators, ui
+    ui.unregister()
+    operators.unregister()

@@ -1,0 +1,93 @@
+"""The "Fill with SAR" operator: reads its options, calls `fill.fill_action`, reports."""
+from pathlib import Path
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
+
+from . import fill
+
+DEFAULT_MODEL = Path(__file__).resolve().parent / "sar_model.pt"
+
+KEYFRAME_ITEMS = (
+    ("KEYED", "Keyed Frames", "Every frame with a key on a mapped bone"),
+    ("SELECTED", "Selected Keys", "Frames of the selected keys"),
+    ("MARKERS", "Markers", "Frames of the scene's timeline markers"),
+    ("EVERY", "Every Nth Frame", "The pose every Spacing frames, from the range start"),
+)
+RANGE_ITEMS = (
+    ("KEYS", "Keys", "From the first to the last key"),
+    ("SCENE", "Scene", "The scene's frame range"),
+    ("PREVIEW", "Preview", "The scene's preview range"),
+    ("CUSTOM", "Custom", "Frame Start to Frame End below"),
+)
+GRAPH_ITEMS = (
+    ("PIPELINE", "Pipeline", "Coarse-to-fine generation (the paper's default)"),
+    ("BINARY", "Binary", "Midpoints first, recursively"),
+    ("AR", "Autoregressive", "Left to right, frame by frame"),
+)
+
+
+def frame_range(scene, kind, start, end):
+    """(start, end) inclusive for a RANGE_ITEMS choice; None means the keys' own span."""
+    if kind == "SCENE":
+        return scene.frame_start, scene.frame_end
+    if kind == "PREVIEW":
+        return scene.frame_preview_start, scene.frame_preview_end
+    if kind == "CUSTOM":
+        return start, end
+    return None
+
+
+def graph_name(graph, smooth):
+    if graph == "PIPELINE":
+        return "pipeline" if smooth else "pipeline_nosmooth"
+    return graph.lower()
+
+
+class ANIM_OT_sar_fill(bpy.types.Operator):
+    """Generate the frames between the armature's keys with the SAR model"""
+    bl_idname = "anim.sar_fill"
+    bl_label = "Fill with SAR"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    keyframes: EnumProperty(name="Keyframes", items=KEYFRAME_ITEMS, default="KEYED")
+    range: EnumProperty(name="Range", items=RANGE_ITEMS, default="KEYS")
+    frame_start: IntProperty(name="Frame Start", default=1)
+    frame_end: IntProperty(name="Frame End", default=250)
+    spacing: IntProperty(name="Spacing", description="Frames between keys for Every Nth Frame",
+                         default=10, min=1)
+    smooth: BoolProperty(name="Smooth", description="Run the smoothing pass after generation",
+                         default=True)
+    graph: EnumProperty(name="Graph", items=GRAPH_ITEMS, default="PIPELINE")
+    step: IntProperty(name="Step", description="Key every Nth generated frame", default=1, min=1)
+    model_path: StringProperty(name="Model", description="TorchScript model; empty for the bundled one",
+                               subtype='FILE_PATH', default="")
+
+    @classmethod
+    def poll(cls, context):
+        ob = context.active_object
+        if ob is None or ob.type != 'ARMATURE':
+            cls.poll_message_set("Select an armature with an action")
+            return False
+        return True
+
+    def execute(self, context):
+        scene = context.scene
+        try:
+            model = fill.load_model(bpy.path.abspath(self.model_path) if self.model_path
+                                    else DEFAULT_MODEL)
+            result = fill.fill_action(
+                context.active_object, model=model, keyframes=self.keyframes,
+                frame_range=frame_range(scene, self.range, self.frame_start, self.frame_end),
+                spacing=self.spacing, step=self.step, graph=graph_name(self.graph, self.smooth),
+                markers=[m.frame for m in scene.timeline_markers])
+        except fill.FillError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        self.report({'INFO'}, f"Filled {result.written} frames between {len(result.keys)} keys "
+                              f"on {result.bones} bones")
+        return {'FINISHED'}
+
+
+classes = (ANIM_OT_sar_fill,)
+register, unregister = bpy.utils.register_classes_factory(classes)

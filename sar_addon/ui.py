@@ -1,0 +1,78 @@
+"""The SAR tab of the 3D Viewport's sidebar: fill options, the button, and what is found."""
+import importlib.util
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
+
+from . import fill, mapping, operators
+
+
+class SARSettings(bpy.types.PropertyGroup):
+    keyframes: EnumProperty(name="Keyframes", items=operators.KEYFRAME_ITEMS, default="KEYED")
+    range: EnumProperty(name="Range", items=operators.RANGE_ITEMS, default="KEYS")
+    frame_start: IntProperty(name="Start", default=1)
+    frame_end: IntProperty(name="End", default=250)
+    spacing: IntProperty(name="Spacing", default=10, min=1)
+    smooth: BoolProperty(name="Smooth", default=True)
+    graph: EnumProperty(name="Graph", items=operators.GRAPH_ITEMS, default="PIPELINE")
+    step: IntProperty(name="Step", default=1, min=1)
+    model_path: StringProperty(name="Model", subtype='FILE_PATH', default="")
+
+
+def status_lines(obj, model_path):
+    """Lines for the panel: torch, model and bone mapping, each found or not and why."""
+    lines = []
+    if importlib.util.find_spec("torch") is None:
+        lines.append(("ERROR", "PyTorch not found"))
+    else:
+        try:
+            model = fill.load_model(bpy.path.abspath(model_path) if model_path else operators.DEFAULT_MODEL)
+            lines.append(("CHECKMARK", f"Model {model.version}"))
+        except fill.FillError as e:
+            lines.append(("ERROR", str(e)))
+    if obj is not None and obj.type == 'ARMATURE':
+        found = mapping.map_bones([b.name for b in obj.data.bones])
+        have, total = mapping.coverage(found)
+        missing = mapping.missing_core(found)
+        lines.append(("ERROR" if missing else "ARMATURE_DATA",
+                      f"Bones mapped: {have}/{total}" + (f", missing {', '.join(missing)}" if missing else "")))
+    return lines
+
+
+class VIEW3D_PT_sar(bpy.types.Panel):
+    bl_label = "SAR Inbetween"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "SAR"
+
+    def draw(self, context):
+        s = context.scene.sar
+        layout = self.layout
+        layout.use_property_split = True
+        for name in ("keyframes", "spacing", "range"):
+            layout.prop(s, name)
+        if s.range == "CUSTOM":
+            layout.prop(s, "frame_start")
+            layout.prop(s, "frame_end")
+        for name in ("graph", "smooth", "step", "model_path"):
+            layout.prop(s, name)
+        op = layout.operator(operators.ANIM_OT_sar_fill.bl_idname, icon='IPO_EASE_IN_OUT')
+        for name in SARSettings.__annotations__:
+            setattr(op, name, getattr(s, name))
+        col = layout.column(align=True)
+        for icon, text in status_lines(context.active_object, s.model_path):
+            col.label(text=text, icon=icon)
+
+
+classes = (SARSettings, VIEW3D_PT_sar)
+_register, _unregister = bpy.utils.register_classes_factory(classes)
+
+
+def register():
+    _register()
+    bpy.types.Scene.sar = PointerProperty(type=SARSettings)
+
+
+def unregister():
+    del bpy.types.Scene.sar
+    _unregister()

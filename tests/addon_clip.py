@@ -1,0 +1,92 @@
+"""A small synthetic clip on the Bandai-Namco skeleton, and helpers for the add-on tests."""
+import contextlib
+import io
+import warnings
+
+import numpy as np
+
+from sar_addon.mapping import CANONICAL, CANONICAL_PARENTS
+from sar_addon.motion import rotations as rot
+from sar_addon.motion.bvh import BVH, write_bvh
+
+# OFFSETs (cm) of data/dataset-1_bow_active_001.bvh, the hierarchy all Bandai clips share
+OFFSETS = np.array([
+    [0, 0, 0], [0.847027, 93.984, -452.225], [15.7357, 0, 0], [8.98455, -0.406207, 0],
+    [16.3773, 0, 0], [6.45672, 0, 0],
+    [12.9942, -0.242716, 4.98039], [5.34809, 0, 0], [24.3286, 0, 0], [22.2916, 0, 0],
+    [12.9945, -0.242716, -4.98039], [-5.34813, 0, 0], [-24.3289, 0, 0], [-22.2915, 0, 0],
+    [-2.19248, -6.46944, 0], [39.0811, 0, 0], [40.9854, 0, 0], [11.7543, 0, 0],
+    [-2.19251, 6.46944, 0], [-39.0811, 0, 0], [-40.9854, 0, 0], [-11.7543, 0, 0]])
+CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
+
+
+def synthetic_bvh(path, n_frames=61, seed=0):
+    """Smooth random rotations of up to ~70 degrees per joint and a walking hip."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n_frames)[:, None, None] / 30.0
+    amp, freq, phase = rng.uniform(0.2, 0.6, (3, 22, 3))
+    aa = amp * np.sin(2 * np.pi * 0.4 * (1 + freq) * t + 6 * phase)  # (F, J, 3)
+    aa[:, 0] = 0.0
+    positions = np.broadcast_to(OFFSETS, (n_frames, 22, 3)).copy()
+    positions[:, 1] += np.stack([40 * t[:, 0, 0], 3 * np.sin(5 * t[:, 0, 0]), 10 * t[:, 0, 0]], -1)
+    bvh = BVH(names=list(CANONICAL), parents=np.array(CANONICAL_PARENTS), offsets=OFFSETS,
+              channels=[CHANNELS] * 22, end_sites={j: np.zeros(3) for j in (5, 9, 13, 17, 21)},
+              frame_time=1 / 30, rotations=rot.aa_to_quat(aa), positions=positions)
+    write_bvh(path, bvh)
+    return bvh
+
+
+def import_bvh(path, frame_start=1):
+    import addon_utils
+    import bpy
+    addon_utils.enable("io_anim_bvh", default_set=True)
+    with contextlib.redirect_stdout(io.StringIO()):
+        bpy.ops.import_anim.bvh(filepath=str(path), rotate_mode="NATIVE", frame_start=frame_start,
+                                use_fps_scale=False)
+    return bpy.context.object
+
+
+def model_file(path, bvh):
+    """An untrained TorchScript model: it returns SLERP between the keys exactly."""
+    import torch
+    from model.network import SARConfig
+    from model.train import make_model
+    from sar_addon.motion.skeleton import Skeleton
+    torch.manual_seed(0)
+    cfg = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        torch.jit.script(make_model(cfg, Skeleton.from_bvh(bvh)).eval()).save(str(path))
+    return path
+
+
+def curves_co(obj):
+    """{(data_path, index): (K, 2) float32 keys} of obj's action."""
+    from sar_addon.fill import channelbag
+    out = {}
+    for fc in channelbag(obj).fcurves:
+        co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        out[fc.data_path, fc.array_index] = co.reshape(-1, 2)
+    return out
+
+
+def thin(obj, keep):
+    """Keep only the keys at frames `keep`."""
+    from sar_addon.fill import channelbag
+    for fc in channelbag(obj).fcurves:
+        kp = fc.keyframe_points
+        for i in reversed(range(len(kp))):
+            if round(kp[i].co[0]) not in keep:
+                kp.remove(kp[i], fast=True)
+        fc.update()
+
+
+def slerp_reference(quats, root, keys):
+    """numpy SLERP/lerp of (F, J, 4), (F, 3) between the rows `keys` (0-based)."""
+    q, r = quats.copy(), root.copy()
+    for k0, k1 in zip(keys[:-1], keys[1:]):
+        u = (np.arange(k0, k1 + 1) - k0) / (k1 - k0)
+        q[k0:k1 + 1] = rot.quat_slerp(quats[k0], quats[k1], u[:, None])
+        r[k0:k1 + 1] = root[k0] + (root[k1] - root[k0]) * u[:, None]
+    return q, r

@@ -1,0 +1,212 @@
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from addon_clip import curves_co, import_bvh, model_file, slerp_reference, synthetic_bvh, thin  # noqa: E402
+from sar_addon import fill  # noqa: E402
+from sar_addon.motion import rotations as rot  # noqa: E402
+
+KEYS = [1, 31, 61]  # Blender frames; the clip's frame 0 is frame 1
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    d = tmp_path_factory.mktemp("clip")
+    bvh = synthetic_bvh(d / "clip.bvh")
+    return d / "clip.bvh", bvh, fill.load_model(model_file(d / "model.pt", bvh))
+
+
+@pytest.fixture
+def arm(clip):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return import_bvh(clip[0])
+
+
+def canonical(obj, model, frames):
+    rig = fill.Rig(obj, model)
+    return rig.to_canonical(rig.sample(np.asarray(frames, dtype=np.float64)))
+
+
+def test_import_maps_exactly_to_the_bvh(clip, arm):
+    _, bvh, model = clip
+    q, r = canonical(arm, model, np.arange(1, 62))
+    assert rot.quat_angle(q, bvh.rotations).max() < 1e-5
+    np.testing.assert_allclose(r, bvh.positions[:, 1] * 0.01, atol=1e-6)
+
+
+def set_rotation_mode(obj, mode, keys):
+    """Re-key every bone at `keys` in `mode`, with the same poses."""
+    rig = fill.Rig(obj, fill.SlerpModel())
+    vals = rig.sample(np.asarray(keys, dtype=np.float64))
+    quats, root = rig.to_canonical(vals)
+    cbag = fill.channelbag(obj)
+    for fc in [fc for fc in cbag.fcurves if "rotation" in fc.data_path]:
+        cbag.fcurves.remove(fc)
+    for pb in obj.pose.bones:
+        pb.rotation_mode = mode
+    rig = fill.Rig(obj, fill.SlerpModel())
+    new = rig.from_canonical(quats, root, [np.r_[1.0, 0, 0, 0, 0, 0, 0][:len(b.curves)] for b in rig.bones])
+    for b, v in zip(rig.bones, new):
+        for c, (path, i, _, _) in enumerate(b.curves):
+            if "rotation" in path:
+                fc = cbag.fcurves.new(path, index=i)
+                fc.keyframe_points.add(len(keys))
+                fc.keyframe_points.foreach_set("co", np.c_[keys, v[:, c]].ravel())
+                fc.update()
+
+
+@pytest.mark.parametrize("mode", ["QUATERNION", "AXIS_ANGLE", "XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"])
+def test_every_rotation_mode_fills_slerp(clip, arm, mode):
+    _, bvh, model = clip
+    thin(arm, KEYS)
+    set_rotation_mode(arm, mode, KEYS)
+    before = curves_co(arm)
+    result = fill.fill_action(arm, model=fill.SlerpModel())
+    assert result.keys == KEYS and result.written == 58
+    q, r = canonical(arm, model, np.arange(1, 62))
+    rq, rr = slerp_reference(bvh.rotations, bvh.positions[:, 1] * 0.01, [0, 30, 60])
+    assert rot.quat_angle(q, rq).max() < 1e-4
+    np.testing.assert_allclose(r, rr, atol=1e-5)
+    after = curves_co(arm)
+    for key, co in before.items():  # the user's keys are untouched, bit for bit
+        np.testing.assert_array_equal(after[key][np.isin(after[key][:, 0], co[:, 0])], co)
+        written = "rotation" in key[0] or key[0] == 'pose.bones["Hips"].location'
+        assert len(after[key]) == (61 if written else 3)  # other bones' locations are untouched
+    if mode in ("QUATERNION", "AXIS_ANGLE"):
+        return
+    for key, co in after.items():  # Euler continuity: no jump of more than a few degrees per frame
+        if "rotation_euler" in key[0]:
+            assert np.abs(np.diff(co[:, 1])).max() < 0.2
+
+
+def test_model_fills_windows_and_leaves_the_rest(clip, tmp_path):
+    path, bvh, model = clip
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    arm = import_bvh(path)
+    keys = [1, 11, 21, 26, 41, 61]
+    thin(arm, keys)
+    model.max_frames = 21  # two windows: 1..21, 21..41 (26 inside), 41..61
+    try:
+        assert [list(w) for w in fill.windows(np.array(keys), 21)] == [[1, 11, 21], [21, 26, 41], [41, 61]]
+        before = curves_co(arm)
+        result = fill.fill_action(arm, model=model, frame_range=(1, 41), step=2, graph="pipeline")
+    finally:
+        model.max_frames = 96
+    assert result.windows == 2 and result.keys == [1, 11, 21, 26, 41]
+    after = curves_co(arm)
+    for key, co in before.items():
+        frames = after[key][:, 0]
+        np.testing.assert_array_equal(after[key][np.isin(frames, co[:, 0])], co)
+        if "rotation" in key[0]:
+            assert set(frames) - set(co[:, 0]) == {f for f in range(3, 41, 2) if f not in keys}
+    q, r = canonical(arm, model, [3, 13, 29])
+    rq, rr = slerp_reference(bvh.rotations, bvh.positions[:, 1] * 0.01, [0, 10, 20, 25, 40])
+    assert rot.quat_angle(q, rq[[2, 12, 28]]).max() < 1e-4
+    np.testing.assert_allclose(r, rr[[2, 12, 28]], atol=1e-5)
+
+
+def test_keyframe_sets(clip, arm):
+    rig = fill.Rig(arm, clip[2])
+    assert fill.key_frames(rig, keyframes="EVERY", spacing=25).tolist() == [1, 26, 51]
+    assert fill.key_frames(rig, keyframes="MARKERS", markers=[5, 9, 90]).tolist() == [5, 9]
+    thin(arm, KEYS)
+    for fc in fill.channelbag(arm).fcurves:
+        for kp in fc.keyframe_points:
+            kp.select_control_point = kp.co[0] != 31
+    assert fill.key_frames(rig, keyframes="SELECTED").tolist() == [1, 61]
+    assert fill.key_frames(rig, frame_range=(20, 70)).tolist() == [31, 61]
+
+
+def test_undo_restores_the_action(clip, arm):
+    thin(arm, KEYS)
+    before = curves_co(arm)
+    bpy.ops.ed.undo_push(message="before fill")
+    fill.fill_action(arm, model=fill.SlerpModel())
+    bpy.ops.ed.undo_push(message="Fill with SAR")  # what the operator's UNDO flag does
+    assert len(curves_co(arm)['pose.bones["Head"].rotation_euler', 0]) == 61
+    name = arm.name
+    bpy.ops.ed.undo()
+    after = curves_co(bpy.data.objects[name])
+    assert after.keys() == before.keys()
+    for key in before:
+        np.testing.assert_array_equal(after[key], before[key])
+
+
+def set_key(obj, bone, frame, value, path="rotation_euler", index=0):
+    fc = fill.channelbag(obj).fcurves.find(f'pose.bones["{bone}"].{path}', index=index)
+    fc.keyframe_points.insert(frame, value)
+
+
+@pytest.mark.parametrize("prepare, kwargs, message", [
+    (lambda a: thin(a, [1]), {}, r"only one keyed frame \(frame 1\) inside frames 1..1"),
+    (lambda a: thin(a, KEYS), {"frame_range": (100, 200)}, "no keyed frame inside frames 100..200"),
+    (lambda a: thin(a, KEYS), {"frame_range": (0, 1_000_000)}, "more than the 100000 allowed"),
+    (lambda a: thin(a, [1, 2, 3]), {}, "consecutive frames; there is nothing between them"),
+    (lambda a: (thin(a, KEYS), set_key(a, "Spine", 12.5, 0.1)), {}, "key at frame 12.5, between whole"),
+    (lambda a: (thin(a, KEYS), set_key(a, "Head", 31, float("nan"))), {}, "bone 'Head' has a NaN .* frame 31"),
+    (lambda a: thin(a, KEYS), {"graph": "parallel"}, "graph must be one of pipeline"),
+    (lambda a: thin(a, KEYS), {"step": 0}, "step must be at least 1"),
+    (lambda a: thin(a, KEYS), {"keyframes": "EVERY", "spacing": 0}, "spacing must be at least 1"),
+    (lambda a: setattr(a.animation_data, "action", None), {}, "has no action; key at least two"),
+    (lambda a: setattr(a.data.bones["Spine"], "name", "Bone"), {}, r"core joint\(s\) Spine"),
+])
+def test_bad_input_changes_nothing(clip, arm, prepare, kwargs, message):
+    prepare(arm)
+    before = curves_co(arm) if arm.animation_data.action else None
+    with pytest.raises(fill.FillError, match=message):
+        fill.fill_action(arm, model=clip[2], **kwargs)
+    if before is not None:
+        after = curves_co(arm)
+        assert after.keys() == before.keys()
+        for key in before:
+            np.testing.assert_array_equal(after[key], before[key])
+
+
+def test_a_gap_longer_than_the_model_is_refused(arm):
+    thin(arm, KEYS)
+    with pytest.raises(fill.FillError, match="gap between keys at frames 1 and 31 is longer than "
+                                             "the model's 29 frames; add a key"):
+        fill.fill_action(arm, model=fill.SlerpModel(max_frames=30))
+
+
+def test_other_rest_pose_is_refused(clip, arm):
+    bpy.ops.object.mode_set(mode="EDIT")
+    arm.data.edit_bones["LowerLeg_L"].head.z -= 20.0
+    bpy.ops.object.mode_set(mode="OBJECT")
+    with pytest.raises(fill.FillError, match="rest pose .* differs .*bone 'LowerLeg_L' is"):
+        fill.Rig(arm, clip[2])
+
+
+def test_linked_action_is_refused(clip, arm, tmp_path):
+    lib = tmp_path / "lib.blend"
+    bpy.data.libraries.write(str(lib), {arm.animation_data.action})
+    with bpy.data.libraries.load(str(lib), link=True) as (src, dst):
+        dst.actions = list(src.actions)
+    linked = dst.actions[0]
+    slot = arm.animation_data.action_slot
+    arm.animation_data.action = linked
+    if hasattr(arm.animation_data, "action_slot") and linked.slots:
+        arm.animation_data.action_slot = linked.slots[0]
+    del slot
+    with pytest.raises(fill.FillError, match="is linked from .*lib.blend; make it local"):
+        fill.fill_action(arm, model=clip[2])
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "does not exist; set the model path"),
+    (b"not a zip", "is not a TorchScript model"),
+])
+def test_bad_model_file(tmp_path, content, message):
+    path = tmp_path / "m.pt"
+    if content is not None:
+        path.write_bytes(content)
+    with pytest.raises(fill.FillError, match=message):
+        fill.load_model(path)
+
+
+def test_missing_torch(monkeypatch, tmp_path):
+    import sys
+    monkeypatch.setitem(sys.modules, "torch", None)
+    with pytest.raises(fill.FillError, match="PyTorch is not installed"):
+        fill.load_model(tmp_path / "m.pt")
