@@ -40,12 +40,11 @@ class Inbetween(nn.Module):
     joint_names: List[str]
     parent_list: List[int]
     root_joint: int
-    spacing: int
     level_ratio: int
 
     def __init__(self, cfg: SARConfig, joint_names: List[str], parents: List[int],
                  offsets: Tensor, root_joint: int, hips: Tuple[int, int],
-                 version: str = "0.1.0", fps: float = 30.0, spacing: int = 8):
+                 version: str = "0.1.0", fps: float = 30.0):
         super().__init__()
         self.net = SARNet(cfg)
         self.version = version
@@ -54,7 +53,6 @@ class Inbetween(nn.Module):
         self.joint_names = list(joint_names)
         self.parent_list = list(parents)
         self.root_joint = root_joint
-        self.spacing = spacing
         self.level_ratio = 4
         self.register_buffer("parents", torch.tensor(parents, dtype=torch.long))
         self.register_buffer("offsets", offsets.to(torch.float32))
@@ -102,15 +100,20 @@ class Inbetween(nn.Module):
 
     # ---- SAR ------------------------------------------------------------------------------
 
-    def graphs(self, known: Tensor, kind: str) -> Tuple[Tensor, Tensor, Tensor]:
+    def graphs(self, known: Tensor, kind: str, spacing: int) -> Tuple[Tensor, Tensor, Tensor]:
         """Order (B, N), FDAM (B, N, N) and targets (B, N) for each window's known set."""
         orders: List[Tensor] = []
         masks: List[Tensor] = []
         targets: List[Tensor] = []
         gkind = "pipeline" if kind == "pipeline_nosmooth" else kind
         rows: List[List[bool]] = known.tolist()
-        for k in rows:
-            order, deps, _ = G.build_graph(k, gkind, self.spacing, None, self.level_ratio)
+        for i in range(len(rows)):
+            if i > 0 and rows[i] == rows[i - 1]:  # batches usually share one known set
+                orders.append(orders[-1])
+                masks.append(masks[-1])
+                targets.append(targets[-1])
+                continue
+            order, deps, _ = G.build_graph(rows[i], gkind, spacing, None, self.level_ratio)
             m, tgt = G.fdam(order, deps)
             orders.append(torch.tensor(order, dtype=torch.long))
             masks.append(m)
@@ -157,10 +160,11 @@ class Inbetween(nn.Module):
         root_in = torch.where(k[..., 0], root_c, br)
         return rot6d, root_in, base6d, br, qy, shift
 
-    def fill_quats(self, quats: Tensor, root: Tensor, known: Tensor, kind: str) -> Tuple[Tensor, Tensor]:
+    def fill_quats(self, quats: Tensor, root: Tensor, known: Tensor, kind: str,
+                   spacing: int = 8) -> Tuple[Tensor, Tensor]:
         rot6d, root_c, base6d, base_root, qy, shift = self.prepare(quats, root, known)
         if kind != "parallel":
-            order, mask, target = self.graphs(known, kind)
+            order, mask, target = self.graphs(known, kind, spacing)
             rot6d, root_c = self.generate(rot6d, root_c, base6d, base_root, known, order, mask,
                                           target)
         if kind == "pipeline" or kind == "parallel":
@@ -168,7 +172,8 @@ class Inbetween(nn.Module):
         q = matrix_to_quat(sixd_to_matrix(rot6d))
         return self.uncanonical(q, root_c, qy, shift)
 
-    def fill_long(self, quats: Tensor, root: Tensor, known: Tensor, kind: str) -> Tuple[Tensor, Tensor]:
+    def fill_long(self, quats: Tensor, root: Tensor, known: Tensor, kind: str,
+                  spacing: int) -> Tuple[Tensor, Tensor]:
         """Sequences longer than max_frames, one at a time. A gap too long for one window first
         gets coarse keyframes from a pass over a time-downsampled window (an extra keyframe level);
         then the sequence is cut at known frames into windows of at most max_frames frames."""
@@ -187,7 +192,7 @@ class Inbetween(nn.Module):
                     ck = torch.zeros(1, m + 1, dtype=torch.bool)
                     ck[0, 0] = True
                     ck[0, m] = True
-                    cq, cr = self.fill_quats(q[:, idx], r[:, idx], ck, kind)
+                    cq, cr = self.fill_quats(q[:, idx], r[:, idx], ck, kind, spacing)
                     q[:, idx], r[:, idx] = cq, cr
                     k[0, idx] = True
             cuts: List[int] = torch.nonzero(k[0]).flatten().tolist()
@@ -196,7 +201,8 @@ class Inbetween(nn.Module):
                 while i + 1 < len(cuts) and cuts[i + 1] - s <= w - 1:
                     i += 1
                 e = cuts[i]
-                wq, wr = self.fill_quats(q[:, s:e + 1], r[:, s:e + 1], k[:, s:e + 1], kind)
+                wq, wr = self.fill_quats(q[:, s:e + 1], r[:, s:e + 1], k[:, s:e + 1], kind,
+                                         spacing)
                 q[:, s:e + 1], r[:, s:e + 1] = wq, wr
                 s = e
             out_q.append(q)
@@ -204,8 +210,10 @@ class Inbetween(nn.Module):
         return torch.cat(out_q), torch.cat(out_r)
 
     @torch.jit.export
-    def fill(self, rotations: Tensor, root: Tensor, known: Tensor, graph: str = "pipeline") -> Tuple[Tensor, Tensor]:
-        """rotations (B, N, J, 3) axis-angle, root (B, N, 3) metres, known (B, N) bool."""
+    def fill(self, rotations: Tensor, root: Tensor, known: Tensor, graph: str = "pipeline",
+             spacing: int = 8) -> Tuple[Tensor, Tensor]:
+        """rotations (B, N, J, 3) axis-angle, root (B, N, 3) metres, known (B, N) bool;
+        `spacing` is the pipeline's stage-one keyframe spacing in frames."""
         if graph not in ["pipeline", "pipeline_nosmooth", "binary", "ar", "parallel"]:
             raise ValueError("graph must be one of pipeline, pipeline_nosmooth, binary, ar, parallel")
         if rotations.dim() != 4 or rotations.shape[2] != len(self.joint_names) or rotations.shape[3] != 3:
@@ -216,9 +224,9 @@ class Inbetween(nn.Module):
             raise ValueError("the first and last frames of every window must be known")
         with torch.no_grad():
             if rotations.shape[1] > self.max_frames:
-                q, r = self.fill_long(aa_to_quat(rotations), root, known, graph)
+                q, r = self.fill_long(aa_to_quat(rotations), root, known, graph, spacing)
             else:
-                q, r = self.fill_quats(aa_to_quat(rotations), root, known, graph)
+                q, r = self.fill_quats(aa_to_quat(rotations), root, known, graph, spacing)
             aa = quat_to_aa(q)
         k = known[:, :, None]
         return torch.where(k[..., None], rotations, aa), torch.where(k, root, r)

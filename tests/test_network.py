@@ -104,7 +104,7 @@ def test_one_parallel_pass_equals_step_by_step_generation(kind):
     rot, root = motion(b, n, seed=5)
     with torch.no_grad():
         rot6d, rc, base6d, base_root, _, _ = model.prepare(_quats(rot), root, known)
-        order, mask, target = model.graphs(known, kind)
+        order, mask, target = model.graphs(known, kind, 8)
         gen6d, gen_root = model.generate(rot6d, rc, base6d, base_root, known, order, mask, target)
         d6, dr = model.net(gen6d, gen_root, known, target, 0, mask)
     for k in range(b):

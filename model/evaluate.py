@@ -1,0 +1,415 @@
+"""Score every method on held-out windows: docs/results.json and docs/RESULTS.md.
+
+`python3 build.py eval` writes the whole report: the paper's Table 1 layout (two keyframes, gaps
+15/29/45) and the LaFAN1 setting (10 context frames, transitions 5/15/30/45). `--gap G ...` and/or
+`--context C` score only those settings, in the Table 1 layout. Metrics are docs/METRICS.md's, on
+generated frames only.
+"""
+import argparse
+import contextlib
+import hashlib
+import json
+import math
+import os
+import shlex
+import sys
+import time
+import warnings
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from model import metrics as M
+from model.baselines import BASELINES
+from model.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_motion, split_names, window_starts
+from model.train import hip_pair
+from sar_addon.motion.rotations import aa_to_quat, quat_to_aa
+from sar_addon.motion.skeleton import forward_kinematics
+
+TABLE1_GAPS = (15, 29, 45)
+LAFAN_CONTEXT = 10
+LAFAN_TRANSITIONS = (5, 15, 30, 45)
+DEFAULT_SAR = ROOT / "sar_addon" / "sar_model.pt"
+DEFAULT_BERT = ROOT / "model" / "checkpoints" / "bert.pt"
+CHUNK = 256            # windows per model call
+STATS_WINDOWS = 4096   # training windows behind L2P's (mean, std)
+STATS_SEED = 0
+FOOT_NAMES = ("foot", "toe")
+
+# Row label -> (source, argument): a BASELINES key, Blender's importer, or a TorchScript graph.
+METHODS = {
+    "Zero velocity": ("baseline", "zero_velocity"),
+    "Linear (axis-angle)": ("baseline", "linear"),
+    "SLERP": ("baseline", "slerp"),
+    "Blender default (auto-clamped Bezier)": ("blender", None),
+    "BERT-like (full attention)": ("bert", "parallel"),
+    "SAR (ours)": ("sar", "pipeline"),
+    "SAR: original AR": ("sar", "ar"),
+    "SAR: binary search": ("sar", "binary"),
+    "SAR: w/o smoothing": ("sar", "pipeline_nosmooth"),
+}
+LAFAN_ROWS = {"Zero velocity": "Zero-velocity", "SLERP": "Interp (SLERP)", "SAR (ours)": "SAR (ours)",
+              "BERT-like (full attention)": "BERT-like (full attention)"}
+
+
+@dataclass(frozen=True)
+class Setting:
+    context: int   # known frames at the start
+    gap: int       # generated frames; one more known frame closes the window
+    table: str     # "table1" or "lafan": which report layout and rows
+
+    @property
+    def n(self):
+        return self.context + self.gap + 1
+
+    @property
+    def known(self):
+        k = np.zeros(self.n, dtype=bool)
+        k[:self.context] = k[-1] = True
+        return k
+
+    @property
+    def key(self):
+        return f"context{self.context}_gap{self.gap}"
+
+
+def canonical_positions(pos, ref, root, hips):
+    """Positions (B, N, J, 3) in each window's frame at frame `ref`: root over the origin (height
+    kept), facing +Z, the facing being cross(across, up) with across = left hip - right hip (the hip
+    offsets turned by the root's rotation), as the model's own canonical frame."""
+    pos = np.asarray(pos, dtype=np.float64)
+    across = pos[:, ref, hips[0]] - pos[:, ref, hips[1]]  # (B, 3)
+    yaw = np.arctan2(-across[:, 2], across[:, 0])  # heading of (-a_z, 0, a_x) about +Y
+    c, s = np.cos(yaw)[:, None, None], np.sin(yaw)[:, None, None]
+    p = pos - pos[:, ref, root][:, None, None] * np.array([1.0, 0.0, 1.0])
+    return np.stack([c * p[..., 0] - s * p[..., 2], p[..., 1], s * p[..., 0] + c * p[..., 2]], axis=-1)
+
+
+def clip_sources(source):
+    """Clip name -> (file, zip member or None), with model.data.iter_bvh's names, unread."""
+    source = Path(source)
+    zips = [source] if source.suffix == ".zip" else sorted(source.rglob("*.zip"))
+    base = source.parent if source.suffix == ".zip" else source
+    out = {}
+    for z in zips:
+        prefix = z.parent.relative_to(base).as_posix()
+        with zipfile.ZipFile(z) as zf:
+            for member in zf.namelist():
+                if member.lower().endswith(".bvh"):
+                    out[f"{prefix}/{member}".lstrip("./")] = (z, member)
+    if source.is_dir():
+        for f in source.rglob("*.bvh"):
+            out[f.relative_to(source).as_posix()] = (f, None)
+    return out
+
+
+def blender_fill(motion, sources, jobs, root_joint):
+    """Blender's default fill for jobs {setting: windows (W, 2)}, importing each clip once.
+
+    Each clip takes one blender_default_fill call with a common window length, the longest setting
+    that has windows there: a shorter window becomes that long one moved back to fit the clip, with
+    the same keys. Bezier curves depend on the keys only, so the frames between them are unchanged.
+    """
+    from model.blender_baseline import blender_default_fill, extracted
+    out = {s: (np.empty(w.shape[:1] + (s.n, len(motion.skeleton.names), 4)), np.empty(w.shape[:1] + (s.n, 3)))
+           for s, w in jobs.items()}
+    for c, name in enumerate(motion.names):
+        rows = {s: np.flatnonzero(w[:, 0] == c) for s, w in jobs.items()}
+        rows = {s: r for s, r in rows.items() if len(r)}
+        if not rows:
+            continue
+        n_clip = motion.starts[c + 1] - motion.starts[c]
+        n_pad = max(s.n for s in rows)
+        calls, slices = [], []
+        for s, r in rows.items():
+            for w in r:
+                start = int(jobs[s][w, 1])
+                moved = min(start, n_clip - n_pad)
+                known = np.zeros(n_pad, dtype=bool)
+                known[start - moved:start - moved + s.n] = s.known
+                calls.append((moved, known))
+                slices.append((s, w, start - moved))
+        path, member = sources[name]
+        with extracted(path, member) if member else contextlib.nullcontext(str(path)) as bvh:
+            q, r = blender_default_fill(bvh, calls, root_joint)
+        for i, (s, w, off) in enumerate(slices):
+            out[s][0][w] = q[i, off:off + s.n]
+            out[s][1][w] = r[i, off:off + s.n]
+    return out
+
+
+def load_model(path):
+    import torch
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*torch\.jit.*deprecated", category=FutureWarning)
+        return torch.jit.load(str(path))
+
+
+def model_fill(model, quats, root, known, graph):
+    """The TorchScript `fill` over chunks of windows; quats in and out."""
+    import torch
+    aa = quat_to_aa(quats).astype(np.float32)
+    root = np.ascontiguousarray(root, dtype=np.float32)
+    out_aa, out_r = [], []
+    size = -(-len(aa) // -(-len(aa) // CHUNK))  # equal chunks: no near-empty tail call
+    with torch.no_grad():
+        for i in range(0, len(aa), size):
+            a, r = model.fill(torch.from_numpy(aa[i:i + size]), torch.from_numpy(root[i:i + size]),
+                              torch.from_numpy(np.ascontiguousarray(known[i:i + size])), graph)
+            out_aa.append(a.numpy())
+            out_r.append(r.numpy())
+    return aa_to_quat(np.concatenate(out_aa).astype(np.float64)), np.concatenate(out_r)
+
+
+@dataclass
+class Truth:
+    quats: np.ndarray   # (W, N, J, 4) local
+    gq: np.ndarray      # (W, N, J, 4) global
+    pos: np.ndarray     # (W, N, J, 3)
+    canon: np.ndarray   # (W, N, J, 3) pos in the window's canonical frame
+    known: np.ndarray   # (W, N)
+
+
+def _nan_to_none(x):
+    return None if isinstance(x, float) and math.isnan(x) else x
+
+
+def score(pred_q, pred_r, truth, skeleton, feet, stats, setting):
+    """Every metric of one method on one setting's windows (also those its table omits)."""
+    gq, pos = forward_kinematics(pred_q, pred_r, skeleton)
+    known = truth.known
+    body = skeleton.body
+    pa, ga = M.align_quats(gq, truth.gq)
+    b = len(known)
+    fs = M.foot_skating(pos, truth.pos, known, feet)
+    hips = hip_pair(skeleton)
+    canon = canonical_positions(pos, setting.context - 1, skeleton.root, hips)
+    return {k: _nan_to_none(v) for k, v in {
+        "mpjae": M.mpjae(pred_q, truth.quats, known, body),
+        "mpjpe": M.mpjpe(pos, truth.pos, known, body),
+        "neighbour_l2": M.neighbour_l2(pos, truth.pos, known),
+        "npss": M.npss(M.generated_frames(pa, known).reshape(b, setting.gap, -1),
+                       M.generated_frames(ga, known).reshape(b, setting.gap, -1)),
+        "foot_skating": fs.pred, "foot_skating_gt": fs.gt, "foot_contacts": fs.count,
+        "l2q": M.l2q(gq, truth.gq, known),
+        "l2p": M.l2p(canon, truth.canon, known, *stats[setting.context]),
+    }.items()}
+
+
+def position_stats(motion, train_clips, settings, rng_seed=STATS_SEED):
+    """L2P's (mean, std) per context length: STATS_WINDOWS training windows of the longest setting
+    with that context, in the canonical frame at the last context frame (as the test windows)."""
+    sk = motion.skeleton
+    out = {}
+    for context in sorted({s.context for s in settings}):
+        n = context + max(s.gap for s in settings if s.context == context) + 1
+        win = window_starts(motion, n, 5)
+        win = win[np.isin(win[:, 0], train_clips)]
+        if not len(win):
+            raise ValueError(f"no training clip has {n} frames for L2P's statistics; use shorter gaps")
+        pick = np.random.default_rng(rng_seed).choice(len(win), min(STATS_WINDOWS, len(win)), replace=False)
+        q, r = gather_windows(motion, win[np.sort(pick)], n)
+        _, pos = forward_kinematics(q, r, sk)
+        out[context] = M.position_stats(canonical_positions(pos, context - 1, sk.root, hip_pair(sk)))
+    return out
+
+
+def _show(path):
+    """A path as the report names it: relative to the repository when it is inside its parent."""
+    p = Path(path).resolve()
+    return os.path.relpath(p, ROOT) if p.is_relative_to(ROOT.parent) else str(p)
+
+
+def _model_info(path):
+    p = Path(path)
+    if not p.is_file():
+        return None
+    return {"path": _show(p), "bytes": p.stat().st_size,
+            "sha256": hashlib.sha256(p.read_bytes()).hexdigest()[:16]}
+
+
+def evaluate(args, argv):
+    t_start = time.perf_counter()
+    import torch
+    torch.set_num_threads(2)
+    data = Path(args.data) if args.data else DEFAULT_DATA
+    split = args.split or ("test" if data.resolve() == DEFAULT_DATA.resolve() else "all")
+    motion = load_motion(data)
+    sk = motion.skeleton
+    splits = split_names(motion.names)
+    names = motion.names if split == "all" else splits[split]
+    names = names[:args.limit] if args.limit else names
+    if not names:
+        raise SystemExit(f"evaluate: the {split!r} split of {data} has no clips; pass --split all")
+    test = motion.subset(names)
+    train = set(splits["train"])
+    train_clips = [i for i, n in enumerate(motion.names) if n in train] or list(range(len(motion.names)))
+
+    if args.gap is None and args.context is None:
+        settings = [Setting(1, g, "table1") for g in TABLE1_GAPS] + \
+                   [Setting(LAFAN_CONTEXT, t, "lafan") for t in LAFAN_TRANSITIONS]
+    else:
+        settings = [Setting(args.context or 1, g, "table1") for g in (args.gap or TABLE1_GAPS)]
+
+    models, skipped = {}, []
+    for kind, path in (("sar", args.sar), ("bert", args.bert)):
+        info = _model_info(path)
+        if info is None:
+            skipped.append(f"{kind}: no model file at {_show(path)}; its rows are omitted")
+            continue
+        m = load_model(path)
+        info["version"] = str(m.version)
+        models[kind] = (m, info)
+
+    feet = [j for j, n in enumerate(sk.names) if any(f in n.lower() for f in FOOT_NAMES)]
+    t0 = time.perf_counter()
+    stats = position_stats(motion, train_clips, settings)
+    stats_s = time.perf_counter() - t0
+
+    jobs = {}
+    for s in settings:
+        win = window_starts(test, s.n, args.stride)
+        if not len(win):
+            raise SystemExit(f"evaluate: no clip of the split has {s.n} frames for gap {s.gap}")
+        jobs[s] = win
+
+    rows = {s: [m for m, (src, _) in METHODS.items()
+                if (s.table == "table1" or m in LAFAN_ROWS) and (src not in ("sar", "bert") or src in models)]
+            for s in settings}
+    timing = {m: {"seconds": 0.0, "windows": 0} for m in METHODS}
+    blender_jobs = {s: w for s, w in jobs.items() if "Blender default (auto-clamped Bezier)" in rows[s]}
+    t0 = time.perf_counter()
+    blender = blender_fill(test, clip_sources(data), blender_jobs, sk.names[sk.root]) if blender_jobs else {}
+    timing["Blender default (auto-clamped Bezier)"] = {"seconds": time.perf_counter() - t0,
+                                                       "windows": int(sum(len(w) for w in blender_jobs.values()))}
+    results, score_s = {}, 0.0
+    for s in settings:
+        q, r = gather_windows(test, jobs[s], s.n)
+        known = np.ascontiguousarray(np.broadcast_to(s.known, q.shape[:2]))
+        gq, pos = forward_kinematics(q, r, sk)
+        truth = Truth(q, gq, pos, canonical_positions(pos, s.context - 1, sk.root, hip_pair(sk)), known)
+        results[s] = {}
+        print(f"evaluate: {s.key}: {len(q)} windows of {s.n} frames", flush=True)
+        for m in rows[s]:
+            src, arg = METHODS[m]
+            t0 = time.perf_counter()
+            if src == "baseline":
+                pq, pr = BASELINES[arg](q, r, known)
+            elif src == "blender":
+                pq, pr = blender[s]
+            else:
+                pq, pr = model_fill(models[src][0], q, r, known, arg)
+            if src != "blender":
+                timing[m]["seconds"] += time.perf_counter() - t0
+                timing[m]["windows"] += len(q)
+            t0 = time.perf_counter()
+            results[s][m] = score(pq, pr, truth, sk, feet, stats, s)
+            score_s += time.perf_counter() - t0
+    for t in timing.values():
+        t["ms_per_window"] = 1000 * t["seconds"] / t["windows"] if t["windows"] else None
+    timing = {m: t for m, t in timing.items() if t["windows"]}
+
+    report = {
+        "command": "python3 build.py eval" + "".join(" " + shlex.quote(a) for a in argv),
+        "data": _show(data), "split": split, "clips": len(test.names),
+        "frames": int(len(test.quats)), "stride": args.stride, "limit": args.limit,
+        "models": {k: info for k, (_, info) in models.items()}, "skipped": skipped,
+        "position_stats": {"windows": STATS_WINDOWS, "seed": STATS_SEED,
+                           "split": "train" if splits["train"] else "all"},
+        "settings": [{"key": s.key, "table": s.table, "context": s.context, "gap": s.gap, "frames": s.n,
+                      "windows": len(jobs[s]), "results": results[s]} for s in settings],
+        "timings": {"total_s": time.perf_counter() - t_start, "position_stats_s": stats_s,
+                    "scoring_s": score_s, "methods": timing},
+    }
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(report, indent=1) + "\n")
+    (out / "RESULTS.md").write_text(render(report))
+    print(f"evaluate: {len(test.names)} clips in {report['timings']['total_s']:.1f} s -> "
+          f"{out / 'results.json'}, {out / 'RESULTS.md'}")
+    return report
+
+
+def _f(x, fmt):
+    return "n/a" if x is None else format(x, fmt)
+
+
+def render(report):
+    """RESULTS.md from results.json's content."""
+    lines = ["# Results", "",
+             f"Every number here comes from `{report['command']}` (`model/evaluate.py`), which also",
+             "writes `results.json` beside this file; rerun that command to regenerate both. Metrics are defined in",
+             "`docs/METRICS.md` and are computed on generated frames only.", "",
+             f"Data: `{report['data']}`, split `{report['split']}`: {report['clips']} clips, "
+             f"{report['frames']} frames; windows every {report['stride']} frames inside each clip."
+             + (f" Limited to the first {report['limit']} clips." if report["limit"] else ""), ""]
+    for kind, info in report["models"].items():
+        lines.append(f"- Model `{info['path']}` ({kind}): version {info['version']}, "
+                     f"{info['bytes'] / 2**20:.2f} MiB, sha256 {info['sha256']}.")
+    lines += [f"- Skipped {s}." for s in report["skipped"]]
+    t1 = [s for s in report["settings"] if s["table"] == "table1"]
+    if t1:
+        lines += ["", "## Paper's Table 1 layout", "",
+                  "Known: the first " + ("frame" if t1[0]["context"] == 1 else f"{t1[0]['context']} frames")
+                  + " and the last; MPJAE and MPJPE over the body joints (Hips and below). Neighbour L2 is "
+                  "prediction minus ground truth (nearer 0 is better); foot skating is the prediction's "
+                  "foot speed on the ground truth's contact frames (the ground truth's own is in the caption)."]
+        for s in t1:
+            anyr = next(iter(s["results"].values()))
+            lines += ["", f"### Gap {s['gap']} (N = {s['frames']} frames, {s['windows']} windows)", "",
+                      "| Method | MPJAE (rad) | MPJPE (m) | Neighbour L2 (m) | NPSS | Foot skating (m/s) |",
+                      "|---|---|---|---|---|---|"]
+            for m, r in s["results"].items():
+                lines.append(f"| {m} | {_f(r['mpjae'], '.4f')} | {_f(r['mpjpe'], '.4f')} | "
+                             f"{_f(r['neighbour_l2'], '+.4f')} | {_f(r['npss'], '.4f')} | "
+                             f"{_f(r['foot_skating'], '.3f')} |")
+            lines += ["", f"Ground truth's foot skating: {_f(anyr['foot_skating_gt'], '.3f')} m/s on "
+                          f"{anyr['foot_contacts']} contacts."]
+    lf = [s for s in report["settings"] if s["table"] == "lafan"]
+    if lf:
+        head = [f"{name} {s['gap']}" for name in ("L2Q", "L2P", "NPSS") for s in lf]
+        lines += ["", "## LaFAN1 setting", "",
+                  f"Known: the first {lf[0]['context']} frames and the last; columns are metric and "
+                  "transition length. L2P is z-scored with statistics of training windows in each "
+                  "window's canonical frame (root at the origin at the last context frame, facing +Z); "
+                  "windows: " + ", ".join(f"{s['windows']} ({s['gap']})" for s in lf) + ".", "",
+                  "| Method | " + " | ".join(head) + " |", "|---|" + "---|" * len(head)]
+        for m in lf[0]["results"]:
+            vals = [_f(s["results"][m][k], ".4f" if k == "npss" else ".3f")
+                    for k in ("l2q", "l2p", "npss") for s in lf]
+            lines.append(f"| {LAFAN_ROWS.get(m, m)} | " + " | ".join(vals) + " |")
+    t = report["timings"]
+    lines += ["", "## Timings", "", f"Total {t['total_s']:.1f} s (L2P statistics {t['position_stats_s']:.1f} s, "
+              f"scoring {t['scoring_s']:.1f} s). Filling, per method over all settings "
+              "(Blender's includes importing each clip once):", "",
+              "| Method | Seconds | Windows | ms per window |", "|---|---|---|---|"]
+    for m, v in t["methods"].items():
+        lines.append(f"| {m} | {v['seconds']:.2f} | {v['windows']} | {v['ms_per_window']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    p = argparse.ArgumentParser(description="Evaluate every method; write results.json and RESULTS.md.")
+    p.add_argument("--data", help=f"folder or zip of BVH clips (default {os.path.relpath(DEFAULT_DATA, ROOT)})")
+    p.add_argument("--gap", type=int, nargs="+", help="generated frames per window (default: full report)")
+    p.add_argument("--context", type=int, help="known frames at the start of each window (default 1)")
+    p.add_argument("--split", choices=[*SPLITS, "all"],
+                   help="clips to score (default: test for the default data, all otherwise)")
+    p.add_argument("--limit", type=int, help="only the first N clips of the split")
+    p.add_argument("--stride", type=int, default=20, help="frames between window starts")
+    p.add_argument("--sar", default=str(DEFAULT_SAR), help="SAR TorchScript file")
+    p.add_argument("--bert", default=str(DEFAULT_BERT), help="BERT-like TorchScript file")
+    p.add_argument("--out", default=str(ROOT / "docs"), help="folder for results.json and RESULTS.md")
+    args = p.parse_args(argv)
+    for name in ("gap", "limit", "stride", "context"):
+        v = getattr(args, name)
+        if v is not None and min(np.atleast_1d(v)) < 1:
+            p.error(f"--{name} must be at least 1, got {v}")
+    return evaluate(args, argv)
+
+
+if __name__ == "__main__":
+    main()
