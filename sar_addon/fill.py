@@ -125,7 +125,7 @@ def channelbag(obj):
                         f"make it local (Object > Relations > Make Local) before filling")
     if getattr(action, "is_action_legacy", False):
         return action
-    cbag = anim_utils.animdata_get_channelbag_for_assigned_slot(adt)
+    cbag = anim_utils.action_get_channelbag_for_slot(action, adt.action_slot)  # in 4.5 too
     if cbag is None:
         raise FillError(f"action {action.name!r} has no channels for {obj.name!r}'s slot; "
                         f"key at least two poses first")

@@ -5,19 +5,9 @@ import warnings
 
 import numpy as np
 
-from sar_addon.mapping import CANONICAL, CANONICAL_PARENTS
+from model.canonical import OFFSETS, canonical_bvh
 from sar_addon.motion import rotations as rot
-from sar_addon.motion.bvh import BVH, write_bvh
-
-# OFFSETs (cm) of data/dataset-1_bow_active_001.bvh, the hierarchy all Bandai clips share
-OFFSETS = np.array([
-    [0, 0, 0], [0.847027, 93.984, -452.225], [15.7357, 0, 0], [8.98455, -0.406207, 0],
-    [16.3773, 0, 0], [6.45672, 0, 0],
-    [12.9942, -0.242716, 4.98039], [5.34809, 0, 0], [24.3286, 0, 0], [22.2916, 0, 0],
-    [12.9945, -0.242716, -4.98039], [-5.34813, 0, 0], [-24.3289, 0, 0], [-22.2915, 0, 0],
-    [-2.19248, -6.46944, 0], [39.0811, 0, 0], [40.9854, 0, 0], [11.7543, 0, 0],
-    [-2.19251, 6.46944, 0], [-39.0811, 0, 0], [-40.9854, 0, 0], [-11.7543, 0, 0]])
-CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
+from sar_addon.motion.bvh import write_bvh
 
 
 def synthetic_bvh(path, n_frames=61, seed=0):
@@ -27,11 +17,8 @@ def synthetic_bvh(path, n_frames=61, seed=0):
     amp, freq, phase = rng.uniform(0.2, 0.6, (3, 22, 3))
     aa = amp * np.sin(2 * np.pi * 0.4 * (1 + freq) * t + 6 * phase)  # (F, J, 3)
     aa[:, 0] = 0.0
-    positions = np.broadcast_to(OFFSETS, (n_frames, 22, 3)).copy()
-    positions[:, 1] += np.stack([40 * t[:, 0, 0], 3 * np.sin(5 * t[:, 0, 0]), 10 * t[:, 0, 0]], -1)
-    bvh = BVH(names=list(CANONICAL), parents=np.array(CANONICAL_PARENTS), offsets=OFFSETS,
-              channels=[CHANNELS] * 22, end_sites={j: np.zeros(3) for j in (5, 9, 13, 17, 21)},
-              frame_time=1 / 30, rotations=rot.aa_to_quat(aa), positions=positions)
+    hips = OFFSETS[1] + np.stack([40 * t[:, 0, 0], 3 * np.sin(5 * t[:, 0, 0]), 10 * t[:, 0, 0]], -1)
+    bvh = canonical_bvh(rot.aa_to_quat(aa), hips)
     write_bvh(path, bvh)
     return bvh
 

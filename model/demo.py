@@ -1,0 +1,283 @@
+"""First-run demo: four key poses written in code, filled by SAR and by Blender's default curves.
+
+    python -m model.demo [--out DIR] [--model PATH]
+
+Needs nothing but the clone and a model file: it builds a canonical-skeleton armature in an empty
+bpy scene, keys a stand, a step, a reach and a stand further on about a second apart, and writes
+DIR/demo.blend (armatures "SAR" and "Blender default" side by side), DIR/demo.png (stick figures,
+SAR above Blender's default) and DIR/demo_curves.png (hip height and left knee angle).
+"""
+import argparse
+import contextlib
+import io
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from model.canonical import canonical_bvh, skeleton
+from sar_addon.mapping import CANONICAL
+from sar_addon.motion import rotations as rot
+from sar_addon.motion.bvh import write_bvh
+from sar_addon.motion.skeleton import forward_kinematics
+
+FPS = 30
+KEY_FRAMES = (1, 31, 61, 91)
+STRIP_EVERY = 6
+SIDE_BY_SIDE = 1.2  # metres between the two armatures, along Blender's X
+LABELS = ("SAR", "Blender default")
+
+# A straight-legged stand, arms down, facing +Z with Y up: local (z, x, y) Euler degrees,
+# R = Rz Rx Ry as in the Bandai files. Taken from the first frames of the dataset's
+# raise-up-hand clips with each bone swung onto its ideal direction, so that the twist about
+# every bone is the data's own (a trained model has only seen those twists).
+STAND = {
+    "joint_Root": (0, 0, 0), "Hips": (90, 0, 0), "Spine": (71, 87, -71), "Chest": (-3, -2, 0),
+    "Neck": (0, -1, 0), "Head": (-3, 1, 0),
+    "Shoulder_L": (-91, 0, -87), "UpperArm_L": (-82, 29, 1), "LowerArm_L": (6, 23, -14),
+    "Hand_L": (14, 5, 0),
+    "Shoulder_R": (89, 0, -93), "UpperArm_R": (-82, 28, 1), "LowerArm_R": (0, -2, -13),
+    "Hand_R": (13, 5, -3),
+    "UpperLeg_L": (180, -10, 0), "LowerLeg_L": (0, 0, 0), "Foot_L": (2, 10, -64),
+    "Toes_L": (0, 0, -17),
+    "UpperLeg_R": (180, 12, -180), "LowerLeg_R": (0, 0, 0), "Foot_R": (6, 15, -65),
+    "Toes_R": (-1, -1, -16),
+}
+
+
+def pose(root, **bends):
+    """(quats (J, 4), root (3,) metres): STAND with `bends` applied, joint -> (x, y, z) degrees
+    about the joint's own local axes (R = STAND Rx Ry Rz).
+
+    Every Bandai bone lies along its local +X, so x twists a bone and y, z swing it. Checked with
+    forward_kinematics (tests/test_demo.py): on the legs +y swings the child backward (hip flexion,
+    thigh forward, is UpperLeg -y; knee flexion is LowerLeg +y) and +z outward; on the arms
+    UpperArm -y raises the arm forward (about -165 puts the hand overhead), LowerArm -y bends the
+    elbow forward; on Hips, which STAND turns 90 degrees about Z, +y leans the body back.
+    """
+    unknown = set(bends) - set(CANONICAL)
+    if unknown:
+        raise ValueError(f"unknown joint {sorted(unknown)[0]!r}; use one of {CANONICAL}")
+    euler = np.radians([STAND[j] for j in CANONICAL])  # (J, 3) z, x, y
+    quats = rot.matrix_to_quat(rot.euler_to_matrix(euler, "ZXY"))
+    for joint, degrees in bends.items():
+        j = CANONICAL.index(joint)
+        bend = rot.matrix_to_quat(rot.euler_to_matrix(np.radians(degrees), "XYZ"))
+        quats[j] = rot.quat_mul(quats[j], bend)
+    return quats, np.asarray(root, dtype=np.float64)
+
+
+def key_poses():
+    """The demo's keys at KEY_FRAMES: (quats (K, J, 4), root (K, 3) metres)."""
+    poses = [
+        pose((0, 0.93, 0)),                                               # stand
+        pose((0, 0.89, 0.35), UpperLeg_L=(0, -30, 0), LowerLeg_L=(0, 15, 0),  # step forward
+             Foot_L=(0, -10, 0), UpperLeg_R=(0, 15, 0), LowerLeg_R=(0, 20, 0),
+             UpperArm_L=(0, 20, 0), UpperArm_R=(0, -25, 0), LowerArm_R=(0, -20, 0)),
+        pose((0, 0.94, 0.6), UpperArm_R=(0, -165, 0), Spine=(0, 0, -5),      # reach up, right arm
+             Head=(0, 0, -15)),
+        pose((0, 0.93, 0.9)),                                             # stand, further on
+    ]
+    return np.stack([q for q, _ in poses]), np.stack([r for _, r in poses])
+
+
+# ---- Blender -------------------------------------------------------------------------------
+
+def build_armature(quats, root):
+    """An armature of the canonical skeleton (through Blender's BVH importer, so its rest pose is
+    the one a Bandai clip gets), with the poses keyed at KEY_FRAMES as auto-clamped Bezier keys."""
+    import addon_utils
+    import bpy
+    from sar_addon.fill import channelbag
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "keys.bvh"
+        write_bvh(path, canonical_bvh(quats, root * 100.0, 1 / FPS))
+        addon_utils.enable("io_anim_bvh", default_set=True)
+        with contextlib.redirect_stdout(io.StringIO()):
+            bpy.ops.import_anim.bvh(filepath=str(path), rotate_mode="NATIVE", global_scale=0.01,
+                                    frame_start=1, use_fps_scale=False)
+    obj = bpy.context.object
+    for fc in channelbag(obj).fcurves:  # the importer keys frames 1, 2, ...: spread them out
+        for point, frame in zip(fc.keyframe_points, KEY_FRAMES):
+            point.co.x = frame
+            point.interpolation = "BEZIER"
+            point.handle_left_type = point.handle_right_type = "AUTO_CLAMPED"
+        fc.update()
+    return obj
+
+
+def _name(obj, name, x):
+    obj.name = obj.data.name = obj.animation_data.action.name = name
+    obj.location.x = x
+
+
+def make_scene(quats, root, model):
+    """Returns (SAR armature, Blender-default armature); the first is filled by `model`."""
+    import bpy
+    from sar_addon.fill import fill_action
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    sar = build_armature(quats, root)
+    default = sar.copy()
+    default.data = sar.data.copy()
+    bpy.context.scene.collection.objects.link(default)
+    action = sar.animation_data.action.copy()
+    default.animation_data.action = action
+    default.animation_data.action_slot = action.slots[0]
+    _name(sar, LABELS[0], -SIDE_BY_SIDE / 2)
+    _name(default, LABELS[1], SIDE_BY_SIDE / 2)
+    fill_action(sar, model=model)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = KEY_FRAMES[0], KEY_FRAMES[-1]
+    scene.render.fps, scene.render.fps_base = FPS, 1.0
+    scene.frame_set(KEY_FRAMES[0])
+    return sar, default
+
+
+def sample_motion(obj, model):
+    """Canonical (quats (F, J, 4), root (F, 3) metres) of obj at every frame of the keys' range."""
+    from sar_addon.fill import Rig
+    rig = Rig(obj, model)
+    frames = np.arange(KEY_FRAMES[0], KEY_FRAMES[-1] + 1, dtype=np.float64)
+    return rig.to_canonical(rig.sample(frames))
+
+
+# ---- pictures ------------------------------------------------------------------------------
+
+_CHAINS = (("Hips", "Spine", "Chest", "Neck", "Head"),
+           ("Chest", "Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L"),
+           ("Chest", "Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R"),
+           ("Hips", "UpperLeg_L", "LowerLeg_L", "Foot_L", "Toes_L"),
+           ("Hips", "UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R"))
+_CHAIN_COLOURS = ("0.2", "tab:blue", "tab:red", "tab:blue", "tab:red")  # left blue, right red
+
+
+def knee_angle(positions, side="L"):
+    """(F,) flexion of a knee in degrees: 0 for a straight leg."""
+    hip, knee, foot = (positions[:, CANONICAL.index(f"{j}_{side}")]
+                       for j in ("UpperLeg", "LowerLeg", "Foot"))
+    a, b = knee - hip, foot - knee
+    cos = (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def save_strip(path, positions):
+    """Stick figures seen from the side (forward to the right, Y up), every STRIP_EVERY-th frame;
+    one row per label, key frames titled in red."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    frames = np.arange(KEY_FRAMES[0], KEY_FRAMES[-1] + 1)
+    shown = np.unique(np.concatenate([frames[::STRIP_EVERY], KEY_FRAMES]))
+    fig, axes = plt.subplots(len(positions), len(shown), figsize=(0.9 * len(shown), 2.4 * len(positions)),
+                             sharey=True, squeeze=False)
+    for r, (label, pos) in enumerate(positions.items()):
+        for c, frame in enumerate(shown):
+            ax, p = axes[r, c], pos[frame - KEY_FRAMES[0]]
+            centre = p[CANONICAL.index("Hips"), 2]
+            for chain, colour in zip(_CHAINS, _CHAIN_COLOURS):
+                idx = [CANONICAL.index(j) for j in chain]
+                ax.plot(p[idx, 2] - centre, p[idx, 1], color=colour, lw=1.5)
+            head = p[CANONICAL.index("Head")]
+            ax.plot(head[2] - centre, head[1] + 0.1, "o", ms=6, mfc="none", color="0.2")
+            ax.axhline(0.0, color="0.8", lw=0.8)
+            ax.set_xlim(-0.55, 0.55)
+            ax.set_ylim(-0.05, 1.9)
+            ax.set_aspect("equal")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            is_key = frame in KEY_FRAMES
+            ax.set_title(f"{'key ' if is_key else ''}{frame}", fontsize=7,
+                         color="red" if is_key else "black")
+            for spine in ax.spines.values():
+                spine.set_color("red" if is_key else "0.85")
+        axes[r, 0].set_ylabel(label, fontsize=9)
+    fig.suptitle("SAR Inbetween demo: side view, forward to the right (blue left, red right limbs)",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def save_curves(path, roots, positions):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    frames = np.arange(KEY_FRAMES[0], KEY_FRAMES[-1] + 1)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    for label, style in zip(roots, ("-", "--")):
+        top.plot(frames, roots[label][:, 1], style, label=label)
+        bottom.plot(frames, knee_angle(positions[label]), style, label=label)
+    keys = np.array(KEY_FRAMES) - KEY_FRAMES[0]
+    first = next(iter(roots))
+    top.plot(KEY_FRAMES, roots[first][keys, 1], "o", color="red", label="keys")
+    bottom.plot(KEY_FRAMES, knee_angle(positions[first])[keys], "o", color="red", label="keys")
+    for ax in (top, bottom):
+        for k in KEY_FRAMES:
+            ax.axvline(k, color="red", lw=0.5, alpha=0.4)
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    top.set_ylabel("hip height (m)")
+    bottom.set_ylabel("left knee flexion (deg)")
+    bottom.set_xlabel(f"frame ({FPS} fps)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ---- command line --------------------------------------------------------------------------
+
+def parse_args(argv):
+    from sar_addon.operators import DEFAULT_MODEL
+    p = argparse.ArgumentParser(prog="python -m model.demo", description=__doc__.split("\n")[0])
+    p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out/)")
+    p.add_argument("--model", type=Path, default=DEFAULT_MODEL,
+                   help=f"TorchScript model (default {DEFAULT_MODEL})")
+    return p.parse_args(argv)
+
+
+def main(argv=None):
+    import bpy
+    from sar_addon.fill import FillError, load_model
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    if not args.model.is_file():
+        print(f"model.demo: no model at {args.model}; make one with `python3 build.py export` "
+              f"(or pass --model PATH)", file=sys.stderr)
+        return 1
+    times = {}
+    t = time.perf_counter()
+    try:
+        model = load_model(args.model)
+    except FillError as e:
+        print(f"model.demo: {e}", file=sys.stderr)
+        return 1
+    times["load model"] = time.perf_counter() - t
+    t = time.perf_counter()
+    quats, root = key_poses()
+    sar, default = make_scene(quats, root, model)
+    times["key poses + SAR fill"] = time.perf_counter() - t
+    args.out.mkdir(parents=True, exist_ok=True)
+    blend = (args.out / "demo.blend").resolve()
+    t = time.perf_counter()
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend), check_existing=False)
+    times["save .blend"] = time.perf_counter() - t
+    t = time.perf_counter()
+    skel = skeleton()
+    motions = {label: sample_motion(obj, model) for label, obj in zip(LABELS, (sar, default))}
+    positions = {label: forward_kinematics(q, r, skel)[1] for label, (q, r) in motions.items()}
+    save_strip(args.out / "demo.png", positions)
+    save_curves(args.out / "demo_curves.png", {k: r for k, (_, r) in motions.items()}, positions)
+    times["pictures"] = time.perf_counter() - t
+    print(f"model.demo: keys at frames {', '.join(map(str, KEY_FRAMES))} ({FPS} fps), "
+          f"filled with {args.model} (version {model.version})")
+    for what, path in (("Blender file (armatures 'SAR' and 'Blender default')", blend),
+                       ("stick figures, SAR above Blender default", args.out / "demo.png"),
+                       ("hip height and knee curves", args.out / "demo_curves.png")):
+        print(f"  {path}  {what}")
+    print("  times: " + ", ".join(f"{k} {v:.2f} s" for k, v in times.items()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
