@@ -93,7 +93,7 @@ def kept_frames(rig, args):
             raise fill.FillError(f"--keys {args.keys!r} must be whole frames separated by commas") from None
         return fill.key_frames(rig, keyframes="MARKERS", markers=frames, frame_range=frame_range)
     if args.key_every:
-        return fill.key_frames(rig, keyframes="EVERY", spacing=args.key_every, frame_range=frame_range)
+        return fill.key_frames(rig, keyframes="EVERY", key_every=args.key_every, frame_range=frame_range)
     return fill.key_frames(rig, frame_range=frame_range)
 
 

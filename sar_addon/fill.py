@@ -52,11 +52,11 @@ class TorchModel:
             raise FillError(f"model file {self.path} lacks the SAR interface ({e}); "
                             f"export it with model/train.py") from None
 
-    def fill(self, rotations, root, known, graph):
+    def fill(self, rotations, root, known, graph, spacing=8):
         import torch
         with torch.jit.optimized_execution(False):  # the profiling passes cost seconds per call
             out = self.module.fill(torch.from_numpy(rotations), torch.from_numpy(root),
-                                   torch.from_numpy(known), graph)
+                                   torch.from_numpy(known), graph, spacing)
         return out[0].numpy(), out[1].numpy()
 
 
@@ -67,7 +67,7 @@ class SlerpModel:
     def __init__(self, max_frames=10_000):
         self.max_frames = max_frames
 
-    def fill(self, rotations, root, known, graph):
+    def fill(self, rotations, root, known, graph, spacing=8):
         quats = rot.aa_to_quat(rotations)  # (B, N, J, 4)
         out_q, out_r = quats.copy(), np.array(root, dtype=np.float64)
         for b in range(len(known)):
@@ -320,7 +320,7 @@ def _bone_curves(rig):
     return [fc for fc in rig.cbag.fcurves if fc.data_path.startswith(prefixes)]
 
 
-def key_frames(rig, *, keyframes="KEYED", frame_range=None, spacing=10, markers=()):
+def key_frames(rig, *, keyframes="KEYED", frame_range=None, key_every=10, markers=()):
     """Sorted integer frames of the chosen key set inside `frame_range` (inclusive)."""
     if keyframes not in KEYFRAME_SETS:
         raise FillError(f"keyframes must be one of {', '.join(KEYFRAME_SETS)}, not {keyframes!r}")
@@ -356,9 +356,9 @@ def key_frames(rig, *, keyframes="KEYED", frame_range=None, spacing=10, markers=
     elif keyframes == "MARKERS":
         frames = np.asarray(list(markers), dtype=np.float64)
     else:
-        if spacing < 1:
-            raise FillError(f"spacing must be at least 1 frame, not {spacing}")
-        frames = np.arange(lo, hi + 1, spacing)
+        if key_every < 1:
+            raise FillError(f"key_every must be at least 1 frame, not {key_every}")
+        frames = np.arange(lo, hi + 1, key_every)
     frames = np.unique(np.round(frames[(frames >= lo) & (frames <= hi)]).astype(int))
     if len(frames) < 2:
         what = {"KEYED": "keyed frame", "SELECTED": "selected key", "MARKERS": "marker",
@@ -420,8 +420,8 @@ class FillResult:
     bones: int
 
 
-def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, spacing=10, step=1,
-                graph="pipeline", markers=()):
+def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10, step=1,
+                graph="pipeline", spacing=8, markers=()):
     """Generate the frames between the chosen keys of obj's action and key them in place.
 
     Nothing changes unless everything checks out: inputs are validated, the model runs on every
@@ -431,8 +431,10 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, spacing=10, 
         raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
     if step < 1:
         raise FillError(f"step must be at least 1 frame, not {step}")
+    if spacing < 1:
+        raise FillError(f"keyframe spacing must be at least 1 frame, not {spacing}")
     rig = Rig(obj, model)
-    keys = key_frames(rig, keyframes=keyframes, frame_range=frame_range, spacing=spacing,
+    keys = key_frames(rig, keyframes=keyframes, frame_range=frame_range, key_every=key_every,
                       markers=markers)
     runs = windows(keys, model.max_frames)
     known_vals = rig.sample(keys.astype(np.float64))
@@ -450,7 +452,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, spacing=10, 
         r_in[0, run - run[0]] = aa[[row[f] for f in run]]
         t_in[0, run - run[0]] = root[[row[f] for f in run]]
         try:
-            r_out, t_out = model.fill(r_in, t_in, known, graph)
+            r_out, t_out = model.fill(r_in, t_in, known, graph, spacing)
         except Exception as e:
             raise FillError(f"the model failed on frames {run[0]}..{run[-1]}: {e}") from None
         r_out, t_out = np.asarray(r_out, dtype=np.float64)[0], np.asarray(t_out, dtype=np.float64)[0]

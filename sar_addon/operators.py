@@ -12,7 +12,7 @@ KEYFRAME_ITEMS = (
     ("KEYED", "Keyed Frames", "Every frame with a key on a mapped bone"),
     ("SELECTED", "Selected Keys", "Frames of the selected keys"),
     ("MARKERS", "Markers", "Frames of the scene's timeline markers"),
-    ("EVERY", "Every Nth Frame", "The pose every Spacing frames, from the range start"),
+    ("EVERY", "Every Nth Frame", "The pose every Key Every frames, from the range start"),
 )
 RANGE_ITEMS = (
     ("KEYS", "Keys", "From the first to the last key"),
@@ -54,8 +54,11 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
     range: EnumProperty(name="Range", items=RANGE_ITEMS, default="KEYS")
     frame_start: IntProperty(name="Frame Start", default=1)
     frame_end: IntProperty(name="Frame End", default=250)
-    spacing: IntProperty(name="Spacing", description="Frames between keys for Every Nth Frame",
-                         default=10, min=1)
+    key_every: IntProperty(name="Key Every", description="Frames between keys for Every Nth Frame",
+                           default=10, min=1)
+    spacing: IntProperty(name="Keyframe Spacing",
+                         description="Frames between the pipeline's first-stage keyframes",
+                         default=8, min=1, max=64)
     smooth: BoolProperty(name="Smooth", description="Run the smoothing pass after generation",
                          default=True)
     graph: EnumProperty(name="Graph", items=GRAPH_ITEMS, default="PIPELINE")
@@ -79,7 +82,8 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
             result = fill.fill_action(
                 context.active_object, model=model, keyframes=self.keyframes,
                 frame_range=frame_range(scene, self.range, self.frame_start, self.frame_end),
-                spacing=self.spacing, step=self.step, graph=graph_name(self.graph, self.smooth),
+                key_every=self.key_every, step=self.step, graph=graph_name(self.graph, self.smooth),
+                spacing=self.spacing,
                 markers=[m.frame for m in scene.timeline_markers])
         except fill.FillError as e:
             self.report({'ERROR'}, str(e))

@@ -12,7 +12,8 @@ class SARSettings(bpy.types.PropertyGroup):
     range: EnumProperty(name="Range", items=operators.RANGE_ITEMS, default="KEYS")
     frame_start: IntProperty(name="Start", default=1)
     frame_end: IntProperty(name="End", default=250)
-    spacing: IntProperty(name="Spacing", default=10, min=1)
+    key_every: IntProperty(name="Key Every", default=10, min=1)
+    spacing: IntProperty(name="Keyframe Spacing", default=8, min=1, max=64)
     smooth: BoolProperty(name="Smooth", default=True)
     graph: EnumProperty(name="Graph", items=operators.GRAPH_ITEMS, default="PIPELINE")
     step: IntProperty(name="Step", default=1, min=1)
@@ -49,12 +50,18 @@ class VIEW3D_PT_sar(bpy.types.Panel):
         s = context.scene.sar
         layout = self.layout
         layout.use_property_split = True
-        for name in ("keyframes", "spacing", "range"):
-            layout.prop(s, name)
+        layout.prop(s, "keyframes")
+        if s.keyframes == "EVERY":
+            layout.prop(s, "key_every")
+        layout.prop(s, "range")
         if s.range == "CUSTOM":
             layout.prop(s, "frame_start")
             layout.prop(s, "frame_end")
-        for name in ("graph", "smooth", "step", "model_path"):
+        layout.prop(s, "graph")
+        if s.graph == "PIPELINE":
+            layout.prop(s, "spacing")
+            layout.prop(s, "smooth")
+        for name in ("step", "model_path"):
             layout.prop(s, name)
         op = layout.operator(operators.ANIM_OT_sar_fill.bl_idname, icon='IPO_EASE_IN_OUT')
         for name in SARSettings.__annotations__:

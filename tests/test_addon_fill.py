@@ -108,7 +108,7 @@ def test_model_fills_windows_and_leaves_the_rest(clip, tmp_path):
 
 def test_keyframe_sets(clip, arm):
     rig = fill.Rig(arm, clip[2])
-    assert fill.key_frames(rig, keyframes="EVERY", spacing=25).tolist() == [1, 26, 51]
+    assert fill.key_frames(rig, keyframes="EVERY", key_every=25).tolist() == [1, 26, 51]
     assert fill.key_frames(rig, keyframes="MARKERS", markers=[5, 9, 90]).tolist() == [5, 9]
     thin(arm, KEYS)
     for fc in fill.channelbag(arm).fcurves:
@@ -147,7 +147,7 @@ def set_key(obj, bone, frame, value, path="rotation_euler", index=0):
     (lambda a: (thin(a, KEYS), set_key(a, "Head", 31, float("nan"))), {}, "bone 'Head' has a NaN .* frame 31"),
     (lambda a: thin(a, KEYS), {"graph": "parallel"}, "graph must be one of pipeline"),
     (lambda a: thin(a, KEYS), {"step": 0}, "step must be at least 1"),
-    (lambda a: thin(a, KEYS), {"keyframes": "EVERY", "spacing": 0}, "spacing must be at least 1"),
+    (lambda a: thin(a, KEYS), {"keyframes": "EVERY", "key_every": 0}, "key_every must be at least 1"),
     (lambda a: setattr(a.animation_data, "action", None), {}, "has no action; key at least two"),
     (lambda a: setattr(a.data.bones["Spine"], "name", "Bone"), {}, r"core joint\(s\) Spine"),
 ])
