@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from model.canonical import canonical_bvh, skeleton
+from model.figures import stick_strip
 from sar_addon.mapping import CANONICAL
 from sar_addon.motion import rotations as rot
 from sar_addon.motion.bvh import write_bvh
@@ -145,14 +146,6 @@ def sample_motion(obj, model):
 
 # ---- pictures ------------------------------------------------------------------------------
 
-_CHAINS = (("Hips", "Spine", "Chest", "Neck", "Head"),
-           ("Chest", "Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L"),
-           ("Chest", "Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R"),
-           ("Hips", "UpperLeg_L", "LowerLeg_L", "Foot_L", "Toes_L"),
-           ("Hips", "UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R"))
-_CHAIN_COLOURS = ("0.2", "tab:blue", "tab:red", "tab:blue", "tab:red")  # left blue, right red
-
-
 def knee_angle(positions, side="L"):
     """(F,) flexion of a knee in degrees: 0 for a straight leg."""
     hip, knee, foot = (positions[:, CANONICAL.index(f"{j}_{side}")]
@@ -163,41 +156,10 @@ def knee_angle(positions, side="L"):
 
 
 def save_strip(path, positions):
-    """Stick figures seen from the side (forward to the right, Y up), every STRIP_EVERY-th frame;
-    one row per label, key frames titled in red."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    frames = np.arange(KEY_FRAMES[0], KEY_FRAMES[-1] + 1)
-    shown = np.unique(np.concatenate([frames[::STRIP_EVERY], KEY_FRAMES]))
-    fig, axes = plt.subplots(len(positions), len(shown), figsize=(0.9 * len(shown), 2.4 * len(positions)),
-                             sharey=True, squeeze=False)
-    for r, (label, pos) in enumerate(positions.items()):
-        for c, frame in enumerate(shown):
-            ax, p = axes[r, c], pos[frame - KEY_FRAMES[0]]
-            centre = p[CANONICAL.index("Hips"), 2]
-            for chain, colour in zip(_CHAINS, _CHAIN_COLOURS):
-                idx = [CANONICAL.index(j) for j in chain]
-                ax.plot(p[idx, 2] - centre, p[idx, 1], color=colour, lw=1.5)
-            head = p[CANONICAL.index("Head")]
-            ax.plot(head[2] - centre, head[1] + 0.1, "o", ms=6, mfc="none", color="0.2")
-            ax.axhline(0.0, color="0.8", lw=0.8)
-            ax.set_xlim(-0.55, 0.55)
-            ax.set_ylim(-0.05, 1.9)
-            ax.set_aspect("equal")
-            ax.set_xticks([])
-            ax.set_yticks([])
-            is_key = frame in KEY_FRAMES
-            ax.set_title(f"{'key ' if is_key else ''}{frame}", fontsize=7,
-                         color="red" if is_key else "black")
-            for spine in ax.spines.values():
-                spine.set_color("red" if is_key else "0.85")
-        axes[r, 0].set_ylabel(label, fontsize=9)
-    fig.suptitle("SAR Inbetween demo: side view, forward to the right (blue left, red right limbs)",
-                 fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    """Stick figures seen from the side, SAR above Blender's default, keys titled in red."""
+    stick_strip(path, positions, np.arange(KEY_FRAMES[0], KEY_FRAMES[-1] + 1), KEY_FRAMES,
+                "SAR Inbetween demo: side view, forward to the right (blue left, red right limbs)",
+                every=STRIP_EVERY)
 
 
 def save_curves(path, roots, positions):

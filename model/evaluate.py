@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from model import figures
 from model import metrics as M
 from model.baselines import BASELINES
 from model.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_motion, split_names, window_starts
@@ -29,6 +30,8 @@ from sar_addon.motion.rotations import aa_to_quat, quat_to_aa
 from sar_addon.motion.skeleton import forward_kinematics
 
 TABLE1_GAPS = (15, 29, 45)
+FIGURE_GAP = 29  # the setting the pictures show
+STRIP_METHODS = ("SAR (ours)", "SLERP", "Blender default (auto-clamped Bezier)")
 LAFAN_CONTEXT = 10
 LAFAN_TRANSITIONS = (5, 15, 30, 45)
 DEFAULT_SAR = ROOT / "sar_addon" / "sar_model.pt"
@@ -195,6 +198,8 @@ def score(pred_q, pred_r, truth, skeleton, feet, stats, setting):
         "foot_skating": fs.pred, "foot_skating_gt": fs.gt, "foot_contacts": fs.count,
         "l2q": M.l2q(gq, truth.gq, known),
         "l2p": M.l2p(canon, truth.canon, known, *stats[setting.context]),
+        "mpjpe_by_frame": [float(x) for x in np.linalg.norm(pos - truth.pos, axis=-1)[
+            :, ~known[0]][:, :, body].mean(axis=(0, 2))],
     }.items()}
 
 
@@ -285,12 +290,18 @@ def evaluate(args, argv):
     timing["Blender default (auto-clamped Bezier)"] = {"seconds": time.perf_counter() - t0,
                                                        "windows": int(sum(len(w) for w in blender_jobs.values()))}
     results, score_s = {}, 0.0
+    figure_setting = next((s for s in settings if s.table == "table1" and s.gap == FIGURE_GAP),
+                          next((s for s in settings if s.table == "table1"), None))
     for s in settings:
         q, r = gather_windows(test, jobs[s], s.n)
         known = np.ascontiguousarray(np.broadcast_to(s.known, q.shape[:2]))
         gq, pos = forward_kinematics(q, r, sk)
         truth = Truth(q, gq, pos, canonical_positions(pos, s.context - 1, sk.root, hip_pair(sk)), known)
         results[s] = {}
+        if s == figure_setting:  # the window that travels furthest: its motion shows best
+            travel = np.linalg.norm((r[:, -1] - r[:, 0])[:, [0, 2]], axis=-1)
+            strip_window = int(np.argmax(travel))
+            strip = {"Ground truth": truth.canon[strip_window]}
         print(f"evaluate: {s.key}: {len(q)} windows of {s.n} frames", flush=True)
         for m in rows[s]:
             src, arg = METHODS[m]
@@ -307,6 +318,10 @@ def evaluate(args, argv):
             t0 = time.perf_counter()
             results[s][m] = score(pq, pr, truth, sk, feet, stats, s)
             score_s += time.perf_counter() - t0
+            if s == figure_setting and m in STRIP_METHODS:
+                w = slice(strip_window, strip_window + 1)
+                strip[m] = canonical_positions(forward_kinematics(pq[w], pr[w], sk)[1], 0, sk.root,
+                                               hip_pair(sk))[0]
     for t in timing.values():
         t["ms_per_window"] = 1000 * t["seconds"] / t["windows"] if t["windows"] else None
     timing = {m: t for m, t in timing.items() if t["windows"]}
@@ -325,6 +340,10 @@ def evaluate(args, argv):
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if figure_setting is not None:
+        report["figures"] = write_figures(out, results[figure_setting], figure_setting, strip,
+                                          names[int(jobs[figure_setting][strip_window][0])],
+                                          int(jobs[figure_setting][strip_window][1]))
     (out / "results.json").write_text(json.dumps(report, indent=1) + "\n")
     (out / "RESULTS.md").write_text(render(report))
     print(f"evaluate: {len(test.names)} clips in {report['timings']['total_s']:.1f} s -> "
@@ -334,6 +353,22 @@ def evaluate(args, argv):
 
 def _f(x, fmt):
     return "n/a" if x is None else format(x, fmt)
+
+
+def write_figures(out, rows, setting, strip, clip, start):
+    """The bar chart, the error-by-frame curves and one window's stick figures; their captions."""
+    title = f"gap {setting.gap}, known first and last frame"
+    figures.metric_bars(out / "eval_bars.png", rows, f"Test split, {title}")
+    figures.error_curves(out / "eval_error_by_frame.png",
+                         {m: r["mpjpe_by_frame"] for m, r in rows.items()},
+                         f"Error at each frame of the gap ({title})")
+    n = setting.n
+    figures.stick_strip(out / "eval_strip.png", strip, np.arange(n), [0, n - 1],
+                        f"{clip}, frames {start}-{start + n - 1}: side view in the first frame's "
+                        "facing (blue left, red right limbs)", every=3)
+    return {"bars": "eval_bars.png", "error_by_frame": "eval_error_by_frame.png",
+            "strip": "eval_strip.png", "strip_window": f"{clip} from frame {start}",
+            "setting": setting.key}
 
 
 def render(report):
@@ -380,6 +415,15 @@ def render(report):
             vals = [_f(s["results"][m][k], ".4f" if k == "npss" else ".3f")
                     for k in ("l2q", "l2p", "npss") for s in lf]
             lines.append(f"| {LAFAN_ROWS.get(m, m)} | " + " | ".join(vals) + " |")
+    fig = report.get("figures")
+    if fig:
+        lines += ["", "## Pictures", "", f"Setting `{fig['setting']}` of the test split.", "",
+                  f"![MPJPE and NPSS per method]({fig['bars']})", "",
+                  "Error grows away from the keyframes:", "",
+                  f"![MPJPE at each frame of the gap]({fig['error_by_frame']})", "",
+                  f"One test window ({fig['strip_window']}, the one whose root travels furthest): "
+                  "ground truth, SAR, SLERP and Blender's default, keys titled in red:", "",
+                  f"![Stick figures of one test window]({fig['strip']})"]
     t = report["timings"]
     lines += ["", "## Timings", "", f"Total {t['total_s']:.1f} s (L2P statistics {t['position_stats_s']:.1f} s, "
               f"scoring {t['scoring_s']:.1f} s). Filling, per method over all settings "
