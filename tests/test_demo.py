@@ -5,7 +5,7 @@ import pytest
 pytest.importorskip("bpy")
 
 import bpy  # noqa: E402
-from addon_clip import model_file, slerp_reference  # noqa: E402
+from addon_clip import curves_co, model_file, slerp_reference  # noqa: E402
 from model import demo  # noqa: E402
 from model.canonical import canonical_bvh, skeleton  # noqa: E402
 from sar_addon.fill import Rig, channelbag, load_model  # noqa: E402
@@ -33,16 +33,6 @@ def reopened(run):
     return bpy.data.objects["SAR"], bpy.data.objects["Blender default"], load_model(model)
 
 
-def _keys(obj):
-    """{(data_path, index): (K, 2) keys} of obj's action."""
-    out = {}
-    for fc in channelbag(obj).fcurves:
-        co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
-        fc.keyframe_points.foreach_get("co", co)
-        out[fc.data_path, fc.array_index] = co.reshape(-1, 2)
-    return out
-
-
 def test_blend_reopens_with_both_armatures_and_the_key_range(reopened):
     sar, default, _ = reopened
     assert sar.type == default.type == "ARMATURE"
@@ -55,7 +45,7 @@ def test_blend_reopens_with_both_armatures_and_the_key_range(reopened):
 
 def test_blender_default_keeps_only_the_keys_and_sar_fills_every_frame(reopened):
     sar, default, _ = reopened
-    filled, keys = _keys(sar), _keys(default)
+    filled, keys = curves_co(sar), curves_co(default)
     assert filled.keys() == keys.keys()
     written = [c for c in keys if c[0].endswith(".rotation_euler") or c[0] == 'pose.bones["Hips"].location']
     assert len(written) == 3 * len(CANONICAL) + 3  # every rotation and the hip trajectory
