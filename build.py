@@ -171,10 +171,12 @@ COMMANDS = {
     "eval": "evaluate every method and regenerate docs/RESULTS.md",
     "train": "train the SAR model (resumes from its checkpoint)",
     "export": "export the trained model to TorchScript in sar_addon/",
+    "bench": "measure latency, throughput, bpy fill and write speed, memory: docs/BENCH.md",
     "package": "build and validate the extension zip dist/sar_inbetween-VERSION.zip",
 }
 MODULES = {"cache": "model.data", "eval": "model.evaluate", "train": "model.train",
-           "export": "model.export", "demo": "model.demo"}
+           "export": "model.export", "demo": "model.demo",
+           "bench": "model.bench"}
 
 
 def main() -> int:

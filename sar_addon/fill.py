@@ -11,6 +11,7 @@ need a per-bone retargeting offset and are refused with a message for now. SLERP
 match: conjugating by rest commutes with it, so `SlerpModel` accepts any rig that maps.
 """
 import math
+import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -421,11 +422,13 @@ class FillResult:
 
 
 def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10, step=1,
-                graph="pipeline", spacing=8, markers=()):
+                graph="pipeline", spacing=8, markers=(), timings=None):
     """Generate the frames between the chosen keys of obj's action and key them in place.
 
     Nothing changes unless everything checks out: inputs are validated, the model runs on every
-    window, and only then are keys written.
+    window, and only then are keys written. A `timings` dict receives the seconds spent reading
+    keys into canonical poses ("read"), in the model ("model"), converting its output back to
+    channels ("convert") and writing keys ("write"), for model/bench.py.
     """
     if graph not in GRAPHS:
         raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
@@ -433,6 +436,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
         raise FillError(f"step must be at least 1 frame, not {step}")
     if spacing < 1:
         raise FillError(f"keyframe spacing must be at least 1 frame, not {spacing}")
+    start = time.perf_counter()
     rig = Rig(obj, model)
     keys = key_frames(rig, keyframes=keyframes, frame_range=frame_range, key_every=key_every,
                       markers=markers)
@@ -443,6 +447,8 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     aa = rot.quat_to_aa(quats).astype(np.float32)
     root = root.astype(np.float32)
     gen_frames, gen_vals = [], [[] for _ in rig.bones]
+    spent = {"read": time.perf_counter() - start, "model": 0.0}
+    start = time.perf_counter()
     for run in runs:
         n = run[-1] - run[0] + 1
         known = np.zeros((1, n), dtype=bool)
@@ -451,10 +457,12 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
         t_in = np.zeros((1, n, 3), dtype=np.float32)
         r_in[0, run - run[0]] = aa[[row[f] for f in run]]
         t_in[0, run - run[0]] = root[[row[f] for f in run]]
+        t = time.perf_counter()
         try:
             r_out, t_out = model.fill(r_in, t_in, known, graph, spacing)
         except Exception as e:
             raise FillError(f"the model failed on frames {run[0]}..{run[-1]}: {e}") from None
+        spent["model"] += time.perf_counter() - t
         r_out, t_out = np.asarray(r_out, dtype=np.float64)[0], np.asarray(t_out, dtype=np.float64)[0]
         if not (np.isfinite(r_out).all() and np.isfinite(t_out).all()):
             raise FillError(f"the model returned NaN on frames {run[0]}..{run[-1]}; check the model file")
@@ -468,6 +476,8 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
             gen_frames.append(seg + run[0])
             for b, v in enumerate(vals):
                 gen_vals[b].append(v)
+    spent["convert"] = time.perf_counter() - start - spent["model"]
+    start = time.perf_counter()
     frames = np.concatenate(gen_frames)
     keep = (frames - keys[0]) % step == 0
     drop = set(frames[~keep].tolist())
@@ -481,4 +491,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
             missing = np.setdiff1d(keys, np.round(have[0::2]).astype(int))  # keyframes without a key here
             _write_curve(fc, np.concatenate([frames[keep], missing]),
                          np.concatenate([vals[:, c], known_vals[b][[row[f] for f in missing], c]]), drop)
+    spent["write"] = time.perf_counter() - start
+    if timings is not None:
+        timings.update(spent)
     return FillResult(keys=keys.tolist(), written=int(keep.sum()), windows=len(runs), bones=len(rig.bones))

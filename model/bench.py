@@ -1,0 +1,608 @@
+"""Speed and memory of the fill, every figure from one run, written to docs/BENCH.md.
+
+    python -m model.bench [--model PATH] [--out docs/BENCH.md] [--threads N] [--quick]
+
+Figures: model latency of one 30-frame gap, batched throughput, the split between the fill's
+stages with the network steps per gap, the add-on's fill in bpy (read / model / convert / write),
+bulk F-curve writes against a keyframe_insert loop, memory, model file size and load time, and
+the forward pass's FLOPs against the CPU's peak. `--quick` runs tiny sizes, for tests only.
+"""
+import argparse
+import os
+import platform
+import resource
+import statistics
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_MODEL = ROOT / "sar_addon" / "sar_model.pt"
+GAP = 30                     # frames to fill between two keys: N = 32
+KINDS = ("pipeline", "pipeline_nosmooth", "binary", "ar", "parallel")
+SIZES = {  # full run / --quick
+    "full": dict(reps=100, warm=10, batches=(64, 256), batch_reps=5, stage_reps=20,
+                 fill_frames=(30, 300, 3000), write_frames=1000, loads=5),
+    "quick": dict(reps=4, warm=2, batches=(4, 8), batch_reps=1, stage_reps=1,
+                  fill_frames=(30, 60), write_frames=8, loads=1),
+}
+TARGETS = {"gap_ms": 100.0, "fill3000_s": 2.0, "write_ratio": 20.0, "mem_mib": 1024.0}
+
+
+def rss_mib():
+    """Current resident memory of this process."""
+    return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def peak_rss_mib():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux reports KiB
+
+
+# ---- machine and FLOPs -----------------------------------------------------------------------
+
+def machine():
+    """CPU model, cores, clock and vector flags from /proc/cpuinfo; library versions; threads."""
+    import bpy
+    import torch
+    info = {}
+    for line in Path("/proc/cpuinfo").read_text().splitlines():
+        key, _, val = line.partition(":")
+        info.setdefault(key.strip(), val.strip())
+    flags = set(info.get("flags", "").split())
+    return {"cpu": info.get("model name", platform.processor()), "cores": os.cpu_count(),
+            "ghz": float(info.get("cpu MHz", "0")) / 1000.0,
+            "avx512": "avx512f" in flags, "avx2": "avx2" in flags, "fma": "fma" in flags,
+            "torch": torch.__version__, "bpy": bpy.app.version_string, "python": platform.python_version(),
+            "threads": torch.get_num_threads(), "interop_threads": torch.get_num_interop_threads(),
+            "load": os.getloadavg()}
+
+
+def peak_gflops(m):
+    """cores x GHz x fp32 FLOPs per cycle, assuming two FMA units of the widest vector width
+    (AVX-512: 16 lanes, AVX2: 8) and an FMA counting as two FLOPs."""
+    lanes = 16 if m["avx512"] else 8 if m["avx2"] else 4
+    per_cycle = 2 * 2 * lanes if m["fma"] else 2 * lanes
+    return m["cores"] * m["ghz"] * per_cycle, per_cycle
+
+
+def flops_per_token(cfg, n, attention=True):
+    """Multiply-adds x 2 of one token through the network attending over n frames.
+
+    Transformer block of width w over t tokens attending to s columns: qkv 6tw^2, projection
+    2tw^2, MLP 16tw^2, scores and weighted values 4tsw. Spatial encoder per frame (J joints and
+    a root token, T = J + 1, width d): joint/root inputs 2(6J + 3)d, blocks at (t, s) = (T, T),
+    flatten 2Tdw. Temporal: target embedding 2w^2, blocks at (1, n) (a cached step attends to
+    all n columns, masked). Decoder: 2w^2 + 2w(6J + 3). LayerNorm, GELU, softmax are left out;
+    `attention=False` also leaves out the 4tsw terms (what FlopCounterMode sees on CPU)."""
+    j, d, w = cfg.n_joints, cfg.joint_dim, cfg.width
+    t = j + 1
+
+    def block(tokens, cols, width):
+        return 24 * tokens * width ** 2 + (4 * tokens * cols * width if attention else 0)
+
+    enc = 2 * (6 * j + 3) * d + cfg.spatial_layers * block(t, t, d) + 2 * t * d * w
+    return enc + 2 * w * w + cfg.layers * block(1, n, w) + 2 * w * w + 2 * w * (6 * j + 3)
+
+
+def gap_flops(cfg, n, steps, passes, attention=True):
+    """FLOPs of one window: `steps` one-token steps plus `passes` all-frame passes."""
+    return (steps + passes * n) * flops_per_token(cfg, n, attention)
+
+
+# ---- the model -----------------------------------------------------------------------------
+
+def config_of(scripted):
+    """The SARConfig of a scripted Inbetween, read back from its weights."""
+    from model.network import SARConfig
+    sd = scripted.state_dict()
+
+    def count(prefix):
+        return len({k[len(prefix):].split(".")[0] for k in sd if k.startswith(prefix)})
+
+    return SARConfig(n_joints=len(scripted.joint_names), joint_dim=sd["net.encoder.joint_in.weight"].shape[0],
+                     spatial_layers=count("net.encoder.blocks."),
+                     spatial_heads=int(getattr(scripted.net.encoder.blocks, "0").heads),
+                     width=sd["net.ln_f.weight"].shape[0], layers=count("net.blocks."),
+                     heads=int(getattr(scripted.net.blocks, "0").heads), max_frames=int(scripted.max_frames))
+
+
+def untrained_file(path, cfg=None):
+    """A scripted untrained model of `cfg` (default: the shipped size) saved at `path`."""
+    import torch
+    from model.canonical import skeleton
+    from model.network import SARConfig
+    from model.train import make_model
+    torch.manual_seed(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.jit.script(make_model(cfg or SARConfig(), skeleton()).eval()).save(str(path))
+    return Path(path)
+
+
+def load(path, loads):
+    """(scripted, eager twin with the same weights, figures): file size, torch.jit.load time
+    (first and median), and the add-on's load_model time."""
+    import torch
+    from model.canonical import skeleton
+    from model.train import make_model
+    from sar_addon import fill
+    times = []
+    for _ in range(max(loads, 1)):
+        t = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            scripted = torch.jit.load(str(path), map_location="cpu")
+        times.append(time.perf_counter() - t)
+    fill._MODELS.pop(Path(path), None)
+    t = time.perf_counter()
+    fill.load_model(path)
+    addon_s = time.perf_counter() - t
+    cfg = config_of(scripted)
+    eager = make_model(cfg, skeleton()).eval()
+    eager.load_state_dict(scripted.state_dict())
+    params = sum(p.numel() for p in eager.parameters())
+    return scripted, eager, cfg, {"size_mib": Path(path).stat().st_size / 2**20, "load_first_s": times[0],
+                                  "load_median_s": statistics.median(times), "addon_load_s": addon_s,
+                                  "params": params}
+
+
+def gap_inputs(batch, gap=GAP):
+    """Axis-angle (B, N, J, 3), root (B, N, 3), known (B, N): the demo's stand and step poses
+    as the two keys of a `gap`-frame gap."""
+    import torch
+    from model.demo import key_poses
+    from sar_addon.motion import rotations as rot
+    q, r = key_poses()
+    n = gap + 2
+    aa = np.zeros((batch, n, q.shape[1], 3), np.float32)
+    root = np.zeros((batch, n, 3), np.float32)
+    aa[:, 0], aa[:, -1] = rot.quat_to_aa(q[0]), rot.quat_to_aa(q[1])
+    root[:, 0], root[:, -1] = r[0], r[1]
+    known = torch.zeros(batch, n, dtype=torch.bool)
+    known[:, [0, -1]] = True
+    return torch.from_numpy(aa), torch.from_numpy(root), known
+
+
+def timed(fn, reps, warm):
+    """Seconds per call of fn() over `reps` calls after `warm` untimed ones."""
+    for _ in range(warm):
+        fn()
+    out = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t)
+    return out
+
+
+def latency(scripted, reps, warm, optimized):
+    """Median and p95 (ms) of scripted.fill on one gap at batch 1, pipeline graph."""
+    import torch
+    aa, root, known = gap_inputs(1)
+    with torch.jit.optimized_execution(optimized):
+        s = timed(lambda: scripted.fill(aa, root, known, "pipeline"), reps, warm)
+    return {"median_ms": 1e3 * statistics.median(s), "p95_ms": 1e3 * float(np.percentile(s, 95)),
+            "reps": reps}
+
+
+def throughput(scripted, batch, reps):
+    """Gaps per second at `batch` gaps per call, and the largest difference of a row of the
+    batch from the same gap filled alone (batching must not change results)."""
+    import torch
+    aa, root, known = gap_inputs(batch)
+    with torch.jit.optimized_execution(False):
+        one = scripted.fill(aa[:1], root[:1], known[:1], "pipeline")
+        s = timed(lambda: scripted.fill(aa, root, known, "pipeline"), reps, 1)
+        out = scripted.fill(aa, root, known, "pipeline")
+    diff = max((out[0] - one[0]).abs().max().item(), (out[1] - one[1]).abs().max().item())
+    return {"gaps_per_s": batch / statistics.median(s), "ms_per_call": 1e3 * statistics.median(s),
+            "batch_vs_alone": diff}
+
+
+def dag_depth(known, kind):
+    """Longest chain of generated frames in the graph: the fewest sequential steps a scheduler
+    could use if frames that do not depend on each other ran together."""
+    from model import graph as G
+    order, deps, _ = G.build_graph(known, kind)
+    depth = [0] * len(known)
+    for t in order:
+        if not known[t]:
+            depth[t] = 1 + max([depth[j] for j in deps[t]] + [0])
+    return max(depth)
+
+
+def stages(eager, reps):
+    """Per graph kind: ms in each stage of the eager module (prepare = canonical frame + SLERP
+    base, graphs, generate = stages one and two, smooth, output = back to axis-angle in the
+    caller's frame) and the network calls per gap (one-token steps, all-frame passes)."""
+    import torch
+    from model.rotations_torch import aa_to_quat, matrix_to_quat, quat_to_aa, sixd_to_matrix
+    aa, root, known = gap_inputs(1)
+    quats = aa_to_quat(aa)
+    net, calls = eager.net, {"step": 0, "pass": 0}
+    step = net.step
+
+    def counting_step(*a):
+        calls["step"] += 1
+        return step(*a)
+
+    hook = net.register_forward_hook(lambda *_: calls.__setitem__("pass", calls["pass"] + 1))
+    net.step = counting_step
+    out = {}
+    try:
+        with torch.no_grad():
+            for kind in KINDS:
+                ms = {k: [] for k in ("prepare", "graphs", "generate", "smooth", "output")}
+                for rep in range(reps + 1):  # the first is a warm-up
+                    calls.update({"step": 0, "pass": 0})
+                    t = [time.perf_counter()]
+                    rot6d, r, base6d, base_r, qy, shift = eager.prepare(quats, root, known)
+                    t.append(time.perf_counter())
+                    if kind != "parallel":
+                        order, mask, target = eager.graphs(known, kind, 8)
+                        t.append(time.perf_counter())
+                        rot6d, r = eager.generate(rot6d, r, base6d, base_r, known, order, mask, target)
+                    else:
+                        t.append(time.perf_counter())
+                    t.append(time.perf_counter())
+                    if kind in ("pipeline", "parallel"):
+                        rot6d, r = eager.smooth(rot6d, r, known)
+                    t.append(time.perf_counter())
+                    q, r = eager.uncanonical(matrix_to_quat(sixd_to_matrix(rot6d)), r, qy, shift)
+                    quat_to_aa(q)
+                    t.append(time.perf_counter())
+                    if rep:
+                        for k, a, b in zip(ms, t[:-1], t[1:]):
+                            ms[k].append(1e3 * (b - a))
+                row = {k: statistics.median(v) for k, v in ms.items()}
+                row.update(steps=calls["step"], passes=calls["pass"],
+                           depth=dag_depth(known[0].tolist(), kind) if kind != "parallel" else 0)
+                out[kind] = row
+    finally:
+        hook.remove()
+        del net.step
+    return out
+
+
+def counted_flops(eager):
+    """FLOPs of one pipeline fill as torch's FlopCounterMode counts them (matmuls, attention)."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+    aa, root, known = gap_inputs(1)
+    with torch.no_grad(), FlopCounterMode(display=False) as fc:
+        eager.fill(aa, root, known, "pipeline")
+    return fc.get_total_flops()
+
+
+# ---- Blender -------------------------------------------------------------------------------
+
+def demo_rig(n_keys, every):
+    """The demo's canonical-skeleton armature in a fresh scene, keyed at 1, 1 + every, ... with
+    the demo's key poses in turn, walking forward."""
+    import contextlib
+    import io
+    import addon_utils
+    import bpy
+    from model.canonical import canonical_bvh
+    from model.demo import key_poses
+    from sar_addon.fill import channelbag
+    from sar_addon.motion.bvh import write_bvh
+    q, r = key_poses()
+    idx = np.arange(n_keys) % len(q)
+    root = r[idx] + np.outer(np.arange(n_keys) // len(q), [0.0, 0.0, r[-1, 2] - r[0, 2] + 0.3])
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    addon_utils.enable("io_anim_bvh", default_set=True)
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "keys.bvh"
+        write_bvh(path, canonical_bvh(q[idx], root * 100.0))
+        with contextlib.redirect_stdout(io.StringIO()):
+            bpy.ops.import_anim.bvh(filepath=str(path), rotate_mode="NATIVE", global_scale=0.01,
+                                    frame_start=1, use_fps_scale=False)
+    obj = bpy.context.object
+    for fc in channelbag(obj).fcurves:
+        co = np.empty(2 * len(fc.keyframe_points), np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        co[0::2] = 1 + every * np.arange(len(co) // 2)
+        fc.keyframe_points.foreach_set("co", co)
+        fc.update()
+    return obj
+
+
+def fill_times(model, frames, every=GAP + 1):
+    """fill_action on the demo rig with `frames` frames to fill, a key every `every` frames
+    (gaps of every - 1 frames): total and the read / model / convert / write split, seconds."""
+    from sar_addon import fill
+    obj = demo_rig(frames // (every - 1) + 1, every)
+    spent = {}
+    t = time.perf_counter()
+    res = fill.fill_action(obj, model=model, timings=spent)
+    spent["total"] = time.perf_counter() - t
+    spent.update(written=res.written, windows=res.windows, keys=len(res.keys))
+    return spent
+
+
+def empty_copy(obj, name):
+    """A copy of `obj` (own armature data) with a new, empty action: a fresh target for keys."""
+    import bpy
+    new = obj.copy()
+    new.data = obj.data.copy()
+    new.name = name
+    bpy.context.scene.collection.objects.link(new)
+    action = bpy.data.actions.new(name)
+    new.animation_data.action = action
+    new.animation_data.action_slot = action.slots.new(id_type="OBJECT", name=name)
+    return new
+
+
+def curve_values(obj, n_frames, seed=0):
+    """Per mapped bone: (rotation property, has location, values (F, C)) of a smooth motion."""
+    from sar_addon import fill
+    rig = fill.Rig(obj, fill.SlerpModel())
+    t = np.arange(n_frames)[:, None] / 30.0
+    rng = np.random.default_rng(seed)
+    out = []
+    for b in rig.bones:
+        c = len(b.curves)
+        amp, freq, phase = rng.uniform(0.1, 1.0, (3, c))
+        vals = amp * np.sin(2 * np.pi * freq * t + 6 * phase)
+        if b.mode == "QUATERNION":
+            vals[:, :4] = vals[:, :4] / np.linalg.norm(vals[:, :4], axis=1, keepdims=True)
+        out.append((b.name, b.curves[0][0].rsplit(".", 1)[1], b.is_root, [(p, i) for p, i, _, _ in b.curves],
+                    vals))
+    return out
+
+
+def write_bulk(obj, frames, bones):
+    """The add-on's write: new F-curves, keyframe_points.add + foreach_set("co") + update()."""
+    from bpy_extras.anim_utils import action_ensure_channelbag_for_slot
+    from sar_addon import fill
+    cbag = action_ensure_channelbag_for_slot(obj.animation_data.action, obj.animation_data.action_slot)
+    for name, _, _, curves, vals in bones:
+        for c, (path, i) in enumerate(curves):
+            fill._write_curve(fill._new_curve(cbag, path, i, name), frames, vals[:, c], set())
+
+
+def write_naive(obj, frames, bones):
+    """The same keys the naive way: set each pose bone's channels, keyframe_insert, per frame."""
+    for f, frame in enumerate(frames):
+        for name, prop, is_root, curves, vals in bones:
+            pb = obj.pose.bones[name]
+            n_rot = len(curves) - 3 if is_root else len(curves)
+            setattr(pb, prop, vals[f, :n_rot])
+            pb.keyframe_insert(prop, frame=float(frame), group=name)
+            if is_root:
+                pb.location = vals[f, n_rot:]
+                pb.keyframe_insert("location", frame=float(frame), group=name)
+
+
+def curve_state(obj):
+    """{(data_path, index): (group, co, left handles, right handles, interpolations)}."""
+    from sar_addon.fill import channelbag
+    out = {}
+    for fc in channelbag(obj).fcurves:
+        kp, n = fc.keyframe_points, len(fc.keyframe_points)
+        arrs = []
+        for prop in ("co", "handle_left", "handle_right"):
+            a = np.empty(2 * n, np.float32)
+            kp.foreach_get(prop, a)
+            arrs.append(a.reshape(n, 2))
+        out[fc.data_path, fc.array_index] = (fc.group.name if fc.group else None, *arrs,
+                                             tuple(k.interpolation for k in kp))
+    return out
+
+
+def same_curves(a, b):
+    """True when two curve_state dicts hold the same curves, keys, values and handles exactly."""
+    return a.keys() == b.keys() and all(
+        a[k][0] == b[k][0] and a[k][4] == b[k][4] and all(np.array_equal(x, y) for x, y in zip(a[k][1:4], b[k][1:4]))
+        for k in a)
+
+
+def write_speed(n_frames):
+    """Keys per second of write_bulk and write_naive into equal empty actions of the demo rig,
+    and whether they produce identical F-curves."""
+    obj = demo_rig(2, GAP + 1)
+    bones = curve_values(obj, n_frames)
+    frames = np.arange(1, n_frames + 1, dtype=np.float64)
+    keys = n_frames * sum(len(b[3]) for b in bones)
+    bulk, naive = empty_copy(obj, "bulk"), empty_copy(obj, "naive")
+    t = time.perf_counter()
+    write_bulk(bulk, frames, bones)
+    bulk_s = time.perf_counter() - t
+    t = time.perf_counter()
+    write_naive(naive, frames, bones)
+    naive_s = time.perf_counter() - t
+    return {"keys": keys, "curves": sum(len(b[3]) for b in bones), "bulk_keys_per_s": keys / bulk_s,
+            "naive_keys_per_s": keys / naive_s, "ratio": naive_s / bulk_s,
+            "identical": same_curves(curve_state(bulk), curve_state(naive))}
+
+
+# ---- report --------------------------------------------------------------------------------
+
+def verdict(value, target, below=True):
+    """MET, or MISSED by how much, for `value` against an upper (below) or lower bound."""
+    if (value < target) if below else (value >= target):
+        return "MET"
+    return f"MISSED by {value / target:.2f}x" if below else f"MISSED by {target / max(value, 1e-12):.2f}x"
+
+
+def run_all(model_path, size, rss_bpy, model_source, name=None, addon_threads=None):
+    """Every figure, measured in one run; `name` is the model as the user gave it and
+    `addon_threads` torch's own thread count (the add-on's), also timed when it differs."""
+    import torch
+    from sar_addon import fill
+    sz = SIZES[size]
+    fig = {"size": size, "model": str(name or model_path), "model_source": model_source, "rss_bpy_mib": rss_bpy}
+    scripted, eager, cfg, fig["file"] = load(model_path, sz["loads"])
+    fig["config"] = cfg
+    aa, root, known = gap_inputs(1)
+    with torch.jit.optimized_execution(False):
+        a = scripted.fill(aa, root, known, "pipeline")
+    b = eager.fill(aa, root, known, "pipeline")
+    fig["eager_vs_scripted"] = max((a[0] - b[0]).abs().max().item(), (a[1] - b[1]).abs().max().item())
+    fig["latency"] = {"add-on executor": latency(scripted, sz["reps"], sz["warm"], False),
+                      "default executor": latency(scripted, sz["reps"], sz["warm"], True)}
+    threads = torch.get_num_threads()
+    for other in sorted({1, addon_threads or threads} - {threads}):
+        torch.set_num_threads(other)
+        fig["latency"][f"add-on executor, {other} thread{'s' if other > 1 else ''}"] = latency(
+            scripted, sz["reps"], sz["warm"], False)
+    torch.set_num_threads(threads)
+    fig["throughput"] = {bs: throughput(scripted, bs, sz["batch_reps"]) for bs in sz["batches"]}
+    fig["stages"] = stages(eager, sz["stage_reps"])
+    p = fig["stages"]["pipeline"]
+    fig["flops"] = {"per_token": flops_per_token(cfg, GAP + 2),
+                    "per_gap": gap_flops(cfg, GAP + 2, p["steps"], p["passes"]),
+                    "no_attention": gap_flops(cfg, GAP + 2, p["steps"], p["passes"], False),
+                    "counted": counted_flops(eager)}
+    model = fill.load_model(model_path)
+    fill_times(model, GAP)  # warm-up: the first fill pays for bpy's and TorchScript's first calls
+    fig["fill"] = {f: fill_times(model, f) for f in sz["fill_frames"]}
+    fig["write"] = write_speed(sz["write_frames"])
+    fig["machine"] = machine()
+    fig["memory"] = {"peak_mib": peak_rss_mib(), "now_mib": rss_mib()}
+    fig["memory"]["above_bpy_mib"] = fig["memory"]["peak_mib"] - rss_bpy
+    return fig
+
+
+def report(fig):
+    """docs/BENCH.md from run_all's figures."""
+    m, cfg, lat = fig["machine"], fig["config"], fig["latency"]
+    peak, per_cycle = peak_gflops(m)
+    gap = fig["fill"][GAP]
+    big = max(fig["fill"])
+    w, mem, f = fig["write"], fig["memory"], fig["flops"]
+    med = lat["add-on executor"]["median_ms"]
+    achieved = f["per_gap"] / (med / 1e3) / 1e9
+    src = ("the shipped model" if fig["model_source"] == "file" else
+           "an untrained model of the shipped size (no sar_addon/sar_model.pt); timings equal a "
+           "trained model's, the weights do not enter them")
+    out = [
+        "# SAR Inbetween: speed and memory", "",
+        f"Every figure below comes from one run of `python -m model.bench{' --quick' if fig['size'] == 'quick' else ''}`"
+        + (" (QUICK: tiny sizes, not a benchmark)" if fig["size"] == "quick" else "") + ".", "",
+        "## Machine", "",
+        f"- CPU: {m['cpu']}, {m['cores']} cores at {m['ghz']:.2f} GHz "
+        f"(AVX-512 {'yes' if m['avx512'] else 'no'}, AVX2 {'yes' if m['avx2'] else 'no'}, "
+        f"FMA {'yes' if m['fma'] else 'no'}); load average at the end {m['load'][0]:.2f}",
+        f"- torch {m['torch']} ({m['threads']} intra-op threads, {m['interop_threads']} inter-op), "
+        f"bpy {m['bpy']}, Python {m['python']}",
+        f"- Model: {fig['model']}: {src}. Config: joint_dim {cfg.joint_dim}, spatial "
+        f"{cfg.spatial_layers}x{cfg.spatial_heads} heads, width {cfg.width}, {cfg.layers} temporal "
+        f"blocks x {cfg.heads} heads, max_frames {cfg.max_frames}; {fig['file']['params']:,} parameters.",
+        "", "## Targets", "",
+        "| target | figure | verdict |", "|---|---|---|",
+        f"| one 30-frame gap end to end (fill_action) < {TARGETS['gap_ms']:.0f} ms | {1e3 * gap['total']:.1f} ms | "
+        f"{verdict(1e3 * gap['total'], TARGETS['gap_ms'])} |",
+        f"| {big} frames (fill_action) < {TARGETS['fill3000_s']:.0f} s | {fig['fill'][big]['total']:.2f} s | "
+        + (verdict(fig['fill'][big]['total'], TARGETS['fill3000_s']) if big == 3000 else "not measured (quick)") + " |",
+        f"| bulk write >= {TARGETS['write_ratio']:.0f}x keyframe_insert | {w['ratio']:.1f}x | "
+        f"{verdict(w['ratio'], TARGETS['write_ratio'], below=False)} |",
+        f"| memory above bpy's own < {TARGETS['mem_mib']:.0f} MiB | {mem['above_bpy_mib']:.0f} MiB | "
+        f"{verdict(mem['above_bpy_mib'], TARGETS['mem_mib'])} |",
+        "", "## Model latency: one 30-frame gap (N = 32, two keys), batch 1, pipeline graph", "",
+        f"TorchScript `fill`, after warm-up calls; the add-on runs it under "
+        f"`torch.jit.optimized_execution(False)`. Eager and scripted outputs differ by "
+        f"{fig['eager_vs_scripted']:.1e}.", "",
+        "| executor | median ms | p95 ms | runs |", "|---|---|---|---|",
+        *[f"| {k} | {v['median_ms']:.1f} | {v['p95_ms']:.1f} | {v['reps']} |" for k, v in lat.items()],
+        "", "## Throughput: many gaps in one call (add-on executor)", "",
+        "| batch | gaps / s | ms per call | largest difference of a row from the gap filled alone |",
+        "|---|---|---|---|",
+        *[f"| {b} | {v['gaps_per_s']:.0f} | {v['ms_per_call']:.0f} | {v['batch_vs_alone']:.1e} |"
+          for b, v in fig["throughput"].items()],
+        "", "## Where the time goes, per graph kind (one gap, batch 1)", "",
+        "Timed by calling the eager module's methods in turn (`prepare` = canonical frame + SLERP base, "
+        "`graphs`, `generate` = stages one and two, `smooth`, then back to axis-angle), median ms. "
+        "Steps: one-token network calls (`net.step`); passes: all-frame calls (`net.forward`, the "
+        "smoothing). DAG depth: the longest chain of generated frames, the fewest sequential steps "
+        "if every frame whose dependencies are ready ran in the same step.", "",
+        "| graph | prepare | graphs | generate | smooth | output | steps | passes | DAG depth |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *[f"| {k} | {v['prepare']:.2f} | {v['graphs']:.2f} | {v['generate']:.1f} | {v['smooth']:.2f} | "
+          f"{v['output']:.2f} | {v['steps']} | {v['passes']} | {v['depth'] or '-'} |"
+          for k, v in fig["stages"].items()],
+        "", "## The add-on's fill in bpy (fill_action on the demo rig)", "",
+        f"Keys every {GAP + 1} frames (gaps of {GAP} frames) with the demo's poses; read = Rig, key "
+        f"sampling and canonical conversion; model = `model.fill` calls (one per window of at most "
+        f"{cfg.max_frames} frames); convert = model output back to channel values; write = bulk keys. "
+        f"Seconds, one run each after a warm-up fill, {m['threads']} torch thread(s) as in every "
+        f"figure but the latency table's thread rows.", "",
+        "| frames filled | keys | windows | total | read | model | convert | write |",
+        "|---|---|---|---|---|---|---|---|",
+        *[f"| {v['written']} | {v['keys']} | {v['windows']} | {v['total']:.3f} | {v['read']:.3f} | "
+          f"{v['model']:.3f} | {v['convert']:.3f} | {v['write']:.3f} |" for v in fig["fill"].values()],
+        "", "## F-curve writes", "",
+        f"{w['keys']:,} keys on {w['curves']} F-curves of the demo rig, into two equal empty actions: "
+        f"the add-on's `_write_curve` (keyframe_points.add + foreach_set(\"co\") + update()) against "
+        f"setting each pose bone's channels and calling keyframe_insert per bone and frame.", "",
+        f"- bulk: {w['bulk_keys_per_s']:,.0f} keys/s; keyframe_insert: {w['naive_keys_per_s']:,.0f} keys/s; "
+        f"ratio {w['ratio']:.1f}x",
+        f"- identical F-curves (groups, keys, values, handles, interpolation): "
+        f"{'yes' if w['identical'] else 'NO'}",
+        "", "## Memory and model file", "",
+        f"- resident after `import bpy` alone: {fig['rss_bpy_mib']:.0f} MiB; peak (getrusage maxrss): "
+        f"{mem['peak_mib']:.0f} MiB; at the end: {mem['now_mib']:.0f} MiB; peak above bpy's own: "
+        f"{mem['above_bpy_mib']:.0f} MiB (torch, the model and every figure above)",
+        f"- file: {fig['file']['size_mib']:.2f} MiB; torch.jit.load first {1e3 * fig['file']['load_first_s']:.0f} ms, "
+        f"median {1e3 * fig['file']['load_median_s']:.0f} ms; the add-on's load_model (uncached) "
+        f"{1e3 * fig['file']['addon_load_s']:.0f} ms",
+        "", "## FLOPs", "",
+        "Per token through the network attending over n frames (LayerNorm, GELU, softmax left out), "
+        "with J joints, spatial width d, T = J + 1 tokens, temporal width w:", "",
+        "    block(t, s, width) = 24 t width^2 + 4 t s width      (qkv, projection, MLP; scores, values)",
+        "    encoder = 2 (6J + 3) d + spatial_layers block(T, T, d) + 2 T d w",
+        "    token(n) = encoder + 2 w^2 + layers block(1, n, w) + 2 w^2 + 2 w (6J + 3)",
+        "    gap = (steps + passes n) token(n)", "",
+        f"- one token at n = {GAP + 2}: {f['per_token'] / 1e6:.2f} MFLOP; one pipeline gap "
+        f"({fig['stages']['pipeline']['steps']} steps + {fig['stages']['pipeline']['passes']} pass of {GAP + 2} frames): "
+        f"{f['per_gap'] / 1e6:.1f} MFLOP; without the attention terms {f['no_attention'] / 1e6:.1f} "
+        f"MFLOP, against {f['counted'] / 1e6:.1f} MFLOP counted by torch's FlopCounterMode on the "
+        f"eager fill (it counts the matmuls but not CPU scaled_dot_product_attention)",
+        f"- peak: {m['cores']} cores x {m['ghz']:.2f} GHz x {per_cycle} FLOPs/cycle = {peak:.0f} GFLOP/s, "
+        f"assuming two FMA units of the widest vector width (AVX-512: 16 fp32 lanes) per core; a "
+        f"Zen 4 EPYC runs AVX-512 on 256-bit units, which halves the peak and doubles the share",
+        f"- at the batch-1 median: {achieved:.2f} GFLOP/s, {100 * achieved / peak:.2f}% of peak; "
+        f"at batch {max(fig['throughput'])}: "
+        f"{fig['throughput'][max(fig['throughput'])]['gaps_per_s'] * f['per_gap'] / 1e9:.1f} GFLOP/s, "
+        f"{100 * fig['throughput'][max(fig['throughput'])]['gaps_per_s'] * f['per_gap'] / 1e9 / peak:.1f}% of peak",
+    ]
+    return "\n".join(out) + "\n"
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="python -m model.bench", description=__doc__.split("\n")[0])
+    p.add_argument("--model", type=Path, default=DEFAULT_MODEL,
+                   help="TorchScript model (default sar_addon/sar_model.pt; absent: an untrained one of "
+                        "the same size)")
+    p.add_argument("--out", type=Path, default=ROOT / "docs" / "BENCH.md")
+    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default torch's)")
+    p.add_argument("--quick", action="store_true", help="tiny sizes, for tests; not a benchmark")
+    return p.parse_args(argv)
+
+
+def main(argv=None):
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    import bpy  # noqa: F401  (first, so that its own memory is the baseline)
+    rss_bpy = rss_mib()
+    import torch
+    addon_threads = torch.get_num_threads()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    with tempfile.TemporaryDirectory() as d:
+        path, source = args.model, "file"
+        if not path.is_file():
+            path, source = untrained_file(Path(d) / "untrained.pt"), "untrained"
+        fig = run_all(path, "quick" if args.quick else "full", rss_bpy, source, args.model, addon_threads)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(report(fig))
+    print(f"model.bench: wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,88 @@
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+torch = pytest.importorskip("torch")
+
+from model import bench  # noqa: E402
+from model.network import SARConfig  # noqa: E402
+
+TINY = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2)
+
+
+@pytest.fixture(scope="module")
+def figures(tmp_path_factory):
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the machine is shared; one thread keeps the quick run quick
+    try:
+        path = bench.untrained_file(tmp_path_factory.mktemp("bench") / "tiny.pt", TINY)
+        fig = bench.run_all(path, "quick", bench.rss_mib(), "untrained")
+    finally:
+        torch.set_num_threads(threads)
+    return fig
+
+
+def test_report_has_every_figure(figures):
+    text = bench.report(figures)
+    for needle in ("AMD" if "AMD" in figures["machine"]["cpu"] else figures["machine"]["cpu"],
+                   "torch " + torch.__version__, "bpy " + bpy.app.version_string, "intra-op threads",
+                   "untrained model", "| add-on executor |", "| default executor |", "p95",
+                   "gaps / s", "frames filled", "keys/s", "identical F-curves", "after `import bpy`",
+                   "maxrss", "torch.jit.load", "MiB", "MFLOP", "GFLOP/s", "% of peak", "FLOPs/cycle"):
+        assert needle in text, needle
+    for kind in bench.KINDS:
+        assert f"| {kind} |" in text
+    assert text.count("MET") + text.count("MISSED") + text.count("not measured") == 4
+
+
+def test_figures_are_consistent(figures):
+    st = figures["stages"]
+    for kind in ("pipeline", "pipeline_nosmooth", "binary", "ar"):
+        assert st[kind]["steps"] == bench.GAP + 1  # every frame but the last feeds one step
+    assert [st[k]["passes"] for k in bench.KINDS] == [1, 0, 0, 0, 1]
+    assert st["parallel"]["steps"] == 0
+    assert st["ar"]["depth"] == bench.GAP and st["binary"]["depth"] == 5  # ceil(log2(31))
+    assert figures["fill"][30]["written"] == 30 and figures["fill"][60]["written"] == 60
+    assert figures["fill"][60]["keys"] == 3 and figures["fill"][60]["windows"] == 1
+    f = figures["flops"]
+    assert f["counted"] == f["no_attention"]  # the formula's matmuls, as torch counts them
+    assert f["per_gap"] > f["no_attention"]
+    for v in figures["throughput"].values():
+        assert v["batch_vs_alone"] < 1e-5
+    assert figures["eager_vs_scripted"] < 1e-5
+    assert figures["write"]["identical"]
+
+
+def test_flops_by_hand():
+    cfg = SARConfig(n_joints=2, joint_dim=2, spatial_layers=1, spatial_heads=1, width=4, layers=1, heads=1)
+    # encoder: inputs 2*15*2 = 60, block(3, 3, 2) = 24*3*4 + 4*3*3*2 = 360, flatten 2*3*2*4 = 48
+    # target 32, block(1, 5, 4) = 384 + 80, decoder 32 + 2*4*15 = 152
+    assert bench.flops_per_token(cfg, 5) == 60 + 360 + 48 + 32 + 464 + 152
+    assert bench.gap_flops(cfg, 5, 4, 1) == 9 * bench.flops_per_token(cfg, 5)
+
+
+def test_bulk_write_and_keyframe_insert_give_identical_curves():
+    obj = bench.demo_rig(2, bench.GAP + 1)
+    bones = bench.curve_values(obj, 12)
+    frames = np.arange(1, 13, dtype=np.float64)
+    bulk, naive = bench.empty_copy(obj, "bulk"), bench.empty_copy(obj, "naive")
+    bench.write_bulk(bulk, frames, bones)
+    bench.write_naive(naive, frames, bones)
+    a, b = bench.curve_state(bulk), bench.curve_state(naive)
+    assert len(a) == sum(len(bone[3]) for bone in bones) == 69
+    assert bench.same_curves(a, b)
+    name, _, _, curves, vals = bones[3]
+    co = a[curves[1]][1]
+    np.testing.assert_array_equal(co[:, 0], frames.astype(np.float32))
+    np.testing.assert_array_equal(co[:, 1], vals[:, 1].astype(np.float32))
+    pb = naive.pose.bones[name]  # one changed key must break the equality
+    getattr(pb, bones[3][1])[1] += 0.5
+    pb.keyframe_insert(bones[3][1], index=1, frame=5.0)
+    assert not bench.same_curves(a, bench.curve_state(naive))
+
+
+def test_verdict():
+    assert bench.verdict(50.0, 100.0) == "MET"
+    assert bench.verdict(150.0, 100.0) == "MISSED by 1.50x"
+    assert bench.verdict(25.0, 20.0, below=False) == "MET"
+    assert bench.verdict(10.0, 20.0, below=False) == "MISSED by 2.00x"
