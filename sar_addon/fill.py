@@ -449,24 +449,35 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     gen_frames, gen_vals = [], [[] for _ in rig.bones]
     spent = {"read": time.perf_counter() - start, "model": 0.0}
     start = time.perf_counter()
-    for run in runs:
-        n = run[-1] - run[0] + 1
-        known = np.zeros((1, n), dtype=bool)
-        known[0, run - run[0]] = True
-        r_in = np.zeros((1, n) + aa.shape[1:], dtype=np.float32)
-        t_in = np.zeros((1, n, 3), dtype=np.float32)
-        r_in[0, run - run[0]] = aa[[row[f] for f in run]]
-        t_in[0, run - run[0]] = root[[row[f] for f in run]]
+    groups = {}  # windows of one length and key layout run as one batch
+    for i, run in enumerate(runs):
+        groups.setdefault((run[-1] - run[0] + 1, tuple(run - run[0])), []).append(i)
+    outputs = {}
+    for (n, rel), members in groups.items():
+        rel = list(rel)
+        known = np.zeros((len(members), n), dtype=bool)
+        known[:, rel] = True
+        r_in = np.zeros((len(members), n) + aa.shape[1:], dtype=np.float32)
+        t_in = np.zeros((len(members), n, 3), dtype=np.float32)
+        for j, i in enumerate(members):
+            r_in[j, rel] = aa[[row[f] for f in runs[i]]]
+            t_in[j, rel] = root[[row[f] for f in runs[i]]]
+        first = runs[members[0]]
         t = time.perf_counter()
         try:
             r_out, t_out = model.fill(r_in, t_in, known, graph, spacing)
         except Exception as e:
-            raise FillError(f"the model failed on frames {run[0]}..{run[-1]}: {e}") from None
+            raise FillError(f"the model failed on frames {first[0]}..{first[-1]}: {e}") from None
         spent["model"] += time.perf_counter() - t
-        r_out, t_out = np.asarray(r_out, dtype=np.float64)[0], np.asarray(t_out, dtype=np.float64)[0]
+        r_out, t_out = np.asarray(r_out, dtype=np.float64), np.asarray(t_out, dtype=np.float64)
         if not (np.isfinite(r_out).all() and np.isfinite(t_out).all()):
-            raise FillError(f"the model returned NaN on frames {run[0]}..{run[-1]}; check the model file")
-        inner = np.flatnonzero(~known[0])
+            raise FillError(f"the model returned NaN on frames {first[0]}..{first[-1]}; "
+                            f"check the model file")
+        for j, i in enumerate(members):
+            outputs[i] = (r_out[j], t_out[j], known[j])
+    for i, run in enumerate(runs):
+        r_out, t_out, known = outputs[i]
+        inner = np.flatnonzero(~known)
         for k0, k1 in zip(run[:-1], run[1:]):  # continuity restarts at each key
             seg = inner[(inner > k0 - run[0]) & (inner < k1 - run[0])]
             if not len(seg):
