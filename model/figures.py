@@ -84,8 +84,9 @@ def error_curves(path, curves, title):
     for name, curve in curves.items():
         x = np.arange(1, len(curve) + 1)
         ax.plot(x, curve, lw=2.2 if name.startswith("SAR (ours)") else 1.2, label=name)
+    ax.set_yscale("log")  # zero velocity's error is an order of magnitude above the rest
     ax.set_xlabel("frame inside the gap")
-    ax.set_ylabel("MPJPE (m)")
+    ax.set_ylabel("MPJPE (m, log scale)")
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
