@@ -271,14 +271,24 @@ class Rig:
     def from_canonical(self, quats, root, previous):
         """Canonical (F, J, 4), (F, 3) -> per-bone channel values (F, C), continuous with
         `previous` (per-bone (C,) values of the key before the first frame)."""
-        out = []
-        for b, prev in zip(self.bones, previous):
+        out, euler = [], []
+        for i, (b, prev) in enumerate(zip(self.bones, previous)):
             basis = rot.quat_mul(rot.quat_mul(rot.quat_conj(b.rest_q), quats[:, b.joint]), b.rest_q)
             vals = _quat_to_channels(basis, b.mode, prev)
+            if b.mode not in ("QUATERNION", "AXIS_ANGLE"):
+                euler.append(i)
             if b.is_root:
                 loc = rot.quat_rotate(rot.quat_conj(b.rest_q), root / self.scale - self._root_offset(b))
                 vals = np.concatenate([vals, loc], axis=1)
             out.append(vals)
+        if euler:  # continuity of every Euler bone at once, frame after frame, in each bone's
+            # own axis order (the flipped solution changes the middle angle)
+            idx = [["XYZ".index(a) for a in self.bones[i].mode[::-1]] for i in euler]
+            angles = np.stack([out[i][:, x] for i, x in zip(euler, idx)], axis=1)  # (F, E, 3)
+            refs = np.stack([previous[i][x] for i, x in zip(euler, idx)])
+            angles = rot.euler_continuity_sequence(angles, refs)
+            for k, (i, x) in enumerate(zip(euler, idx)):
+                out[i][:, x] = angles[:, k]
         return out
 
 
@@ -292,7 +302,8 @@ def _channels_to_quat(vals, mode):
 
 
 def _quat_to_channels(q, mode, prev):
-    """(F, 4) -> (F, C) in `mode`, each frame continuous with the one before (first: `prev`)."""
+    """(F, 4) -> (F, C) in `mode`; quaternion and axis-angle continuous with `prev` and frame
+    to frame (Euler angles are made continuous by the caller)."""
     if mode in ("QUATERNION", "AXIS_ANGLE"):
         ref = _channels_to_quat(prev[None, :4], mode)[0] if mode == "AXIS_ANGLE" else prev[:4]
         q = rot.quat_continuity(np.concatenate([ref[None], q]), axis=0)[1:]
@@ -305,12 +316,9 @@ def _quat_to_channels(q, mode, prev):
     order = mode[::-1]
     idx = ["XYZ".index(a) for a in order]
     e = rot.matrix_to_euler(rot.quat_to_matrix(q), order)  # (F, 3) in `order`'s order
-    last = prev[idx]
-    for f in range(len(e)):
-        e[f] = last = rot.euler_continuity(e[f], last)
     out = np.empty_like(e)
     out[:, idx] = e
-    return out
+    return out  # Euler continuity is applied by Rig.from_canonical, for all bones at once
 
 
 # ---- keys, ranges and windows --------------------------------------------------------------

@@ -147,3 +147,14 @@ def test_euler_continuity_same_rotation_nearest_triple(order, angles, reference)
 def test_euler_continuity_unwraps_a_full_turn():
     out = rot.euler_continuity(np.array([-3.1, 0.1, 0.2]), np.array([3.1, 0.1, 0.2]))
     np.testing.assert_allclose(out, [-3.1 + 2 * np.pi, 0.1, 0.2])
+
+
+def test_euler_continuity_sequence_equals_frame_by_frame():
+    rng = np.random.default_rng(4)
+    angles = np.cumsum(rng.normal(scale=0.7, size=(40, 5, 3)), axis=0)
+    angles = np.mod(angles + np.pi, 2 * np.pi) - np.pi  # wrapped, as matrix_to_euler returns
+    ref = rng.normal(size=(5, 3))
+    expect, last = np.empty_like(angles), ref
+    for f in range(len(angles)):
+        expect[f] = last = rot.euler_continuity(angles[f], last)
+    assert np.array_equal(rot.euler_continuity_sequence(angles, ref), expect)

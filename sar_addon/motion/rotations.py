@@ -224,3 +224,14 @@ def euler_continuity(angles, reference):
             best = np.where(d < best_d, cand, best)
             best_d = np.minimum(d, best_d)
     return best
+
+
+def euler_continuity_sequence(angles, reference):
+    """euler_continuity frame after frame along axis 0: frame 0 against `reference`, each later
+    frame against the one chosen before it. Vectorised over the other axes (many bones at once)."""
+    out = np.array(angles, dtype=np.float64, copy=True)  # (F, ..., 3)
+    last = np.asarray(reference, dtype=np.float64)
+    for f in range(len(out)):
+        out[f] = last = euler_continuity(out[f], last)
+    return out
+
