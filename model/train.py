@@ -173,20 +173,16 @@ def validate(model, val_q, val_r, known, kind):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--name", default=None, help="run folder under runs/ (default: the mode)")
-    for f, v in asdict(TrainConfig()).items():
-        p.add_argument(f"--{f.replace('_', '-')}", type=type(v), default=v)
+    for f, v in asdict(TrainConfig()).items():  # given ones override a checkpoint's on resume
+        p.add_argument(f"--{f.replace('_', '-')}", type=type(v), default=None, help=f"default {v}")
     for f, v in asdict(SARConfig()).items():
         p.add_argument(f"--net-{f.replace('_', '-')}", type=type(v), default=v)
     p.add_argument("--data", default=None)
-    p.set_defaults(steps=None)  # given on a resume, it changes the run's budget
     args = p.parse_args(argv)
-    tc = TrainConfig(**{f: getattr(args, f) for f in asdict(TrainConfig()) if f != "steps"},
-                     steps=args.steps or TrainConfig.steps)
+    given = {f: getattr(args, f) for f in asdict(TrainConfig()) if getattr(args, f) is not None}
     cfg = SARConfig(**{f: getattr(args, f"net_{f}") for f in asdict(SARConfig())})
-    run = RUNS / (args.name or tc.mode)
+    run = RUNS / (args.name or given.get("mode", TrainConfig.mode))
     run.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(tc.threads)
-    torch.manual_seed(tc.seed)
 
     motion = load_motion(args.data) if args.data else load_motion()
     split = split_names(motion.names)
@@ -196,12 +192,16 @@ def main(argv=None):
 
     ckpt_path = run / "ckpt.pt"
     state = torch.load(ckpt_path, weights_only=False) if ckpt_path.exists() else None
+    base = asdict(TrainConfig())
     if state is not None:
-        cfg, saved = SARConfig(**state["config"]["net"]), state["config"]["train"]
-        if args.steps is not None and args.steps != saved["steps"]:
-            print(f"resuming with a new budget: {saved['steps']} -> {args.steps} steps", flush=True)
-            saved["steps"] = args.steps
-        tc = TrainConfig(**saved)
+        cfg, base = SARConfig(**state["config"]["net"]), state["config"]["train"]
+        changed = {k: (base[k], v) for k, v in given.items() if base[k] != v}
+        if changed:
+            print("resuming with " + ", ".join(f"{k} {a} -> {b}" for k, (a, b) in changed.items()),
+                  flush=True)
+    tc = TrainConfig(**{**base, **given})
+    torch.set_num_threads(tc.threads)
+    torch.manual_seed(tc.seed)
     model = make_model(cfg, sk)
     opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=0.01)
     step, elapsed = 0, 0.0

@@ -1,0 +1,73 @@
+"""Training end to end on a tiny synthetic dataset: checkpoints, logs, and an exact resume."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from model import data
+from model import train as T
+from model.canonical import canonical_bvh
+from sar_addon.motion.bvh import format_bvh
+from sar_addon.motion.rotations import aa_to_quat
+
+TINY = ["--net-joint-dim", "4", "--net-spatial-layers", "1", "--net-spatial-heads", "1",
+        "--net-width", "16", "--net-layers", "1", "--net-heads", "2", "--batch", "4",
+        "--warmup", "2", "--val-every", "2", "--threads", "1", "--max-gap", "20"]
+
+
+@pytest.fixture
+def clips(tmp_path, monkeypatch):
+    """Twelve smooth 100-frame clips on the canonical skeleton, and an isolated cache and runs."""
+    monkeypatch.setattr(data, "CACHE_DIR", tmp_path / "cache")
+    monkeypatch.setattr(T, "RUNS", tmp_path / "runs")
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 1, 100)[:, None, None]
+    folder = tmp_path / "bvh"
+    folder.mkdir()
+    for i in range(12):
+        a, b = rng.normal(scale=0.4, size=(2, 1, 22, 3))
+        q = aa_to_quat(a + (b - a) * t + 0.1 * np.sin(7 * t + a))
+        q[:, 0] = [1, 0, 0, 0]
+        hips = np.array([0.0, 93.0, 0.0]) + 100 * t[:, 0] * rng.normal(size=3) * [1, 0, 1]
+        (folder / f"clip_{i:02d}.bvh").write_text(format_bvh(canonical_bvh(q, hips)))
+    return folder
+
+
+def run(folder, *extra):
+    T.main(["--data", str(folder), "--name", "tiny", *TINY, *extra])
+    log = [json.loads(line) for line in (T.RUNS / "tiny" / "log.jsonl").read_text().splitlines()]
+    return torch.load(T.RUNS / "tiny" / "ckpt.pt", weights_only=False), log
+
+
+def test_resumed_training_equals_an_uninterrupted_run(clips):
+    whole, whole_log = run(clips, "--steps", "6", "--tf-fraction", "0.5")
+    assert whole["step"] == 6 and whole["config"]["net"]["width"] == 16
+    assert [r["step"] for r in whole_log] == list(range(6))
+    assert "smooth" in whole_log[-2] and "val_mpjpe" in whole_log[-1]  # step two ran, and validation
+    (T.RUNS / "tiny").rename(T.RUNS / "whole")
+
+    real_lr = T.lr_at
+
+    def interrupted(step, tc):
+        if step == 4:  # killed just after the step-4 checkpoint
+            raise KeyboardInterrupt
+        return real_lr(step, tc)
+
+    T.lr_at = interrupted
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run(clips, "--steps", "6", "--tf-fraction", "0.5")
+    finally:
+        T.lr_at = real_lr
+    resumed, log = run(clips)
+    assert resumed["step"] == 6 and [r["step"] for r in log] == list(range(6))
+    for k, v in whole["model"].items():
+        assert torch.equal(v, resumed["model"][k]), k
+
+
+def test_a_resume_can_change_the_budget(clips, capsys):
+    run(clips, "--steps", "2")
+    state, log = run(clips, "--steps", "4", "--smooth-every", "1")
+    assert state["step"] == 4 and state["config"]["train"]["smooth_every"] == 1
+    assert "resuming with steps 2 -> 4, smooth_every 2 -> 1" in capsys.readouterr().out
