@@ -430,13 +430,14 @@ class FillResult:
 
 
 def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10, step=1,
-                graph="pipeline", spacing=8, markers=(), timings=None):
+                graph="pipeline", spacing=8, markers=(), timings=None, progress=None):
     """Generate the frames between the chosen keys of obj's action and key them in place.
 
     Nothing changes unless everything checks out: inputs are validated, the model runs on every
     window, and only then are keys written. A `timings` dict receives the seconds spent reading
     keys into canonical poses ("read"), in the model ("model"), converting its output back to
-    channels ("convert") and writing keys ("write"), for model/bench.py.
+    channels ("convert") and writing keys ("write"), for model/bench.py. `progress` is called
+    with the share of windows done, from 0 to 1 (the operator drives the cursor's progress).
     """
     if graph not in GRAPHS:
         raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
@@ -461,6 +462,8 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     for i, run in enumerate(runs):
         groups.setdefault((run[-1] - run[0] + 1, tuple(run - run[0])), []).append(i)
     outputs = {}
+    if progress is not None:
+        progress(0.0)
     for (n, rel), members in groups.items():
         rel = list(rel)
         known = np.zeros((len(members), n), dtype=bool)
@@ -483,6 +486,8 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
                             f"check the model file")
         for j, i in enumerate(members):
             outputs[i] = (r_out[j], t_out[j], known[j])
+        if progress is not None:
+            progress(len(outputs) / len(runs))
     for i, run in enumerate(runs):
         r_out, t_out, known = outputs[i]
         inner = np.flatnonzero(~known)

@@ -76,6 +76,8 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
 
     def execute(self, context):
         scene = context.scene
+        wm = context.window_manager
+        wm.progress_begin(0.0, 1.0)
         try:
             model = fill.load_model(bpy.path.abspath(self.model_path) if self.model_path
                                     else DEFAULT_MODEL)
@@ -83,11 +85,13 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
                 context.active_object, model=model, keyframes=self.keyframes,
                 frame_range=frame_range(scene, self.range, self.frame_start, self.frame_end),
                 key_every=self.key_every, step=self.step, graph=graph_name(self.graph, self.smooth),
-                spacing=self.spacing,
+                spacing=self.spacing, progress=wm.progress_update,
                 markers=[m.frame for m in scene.timeline_markers])
         except fill.FillError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
+        finally:
+            wm.progress_end()
         self.report({'INFO'}, f"Filled {result.written} frames between {len(result.keys)} keys "
                               f"on {result.bones} bones")
         return {'FINISHED'}

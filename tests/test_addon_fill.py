@@ -90,10 +90,13 @@ def test_model_fills_windows_and_leaves_the_rest(clip, tmp_path):
     try:
         assert [list(w) for w in fill.windows(np.array(keys), 21)] == [[1, 11, 21], [21, 26, 41], [41, 61]]
         before = curves_co(arm)
-        result = fill.fill_action(arm, model=model, frame_range=(1, 41), step=2, graph="pipeline")
+        shares = []
+        result = fill.fill_action(arm, model=model, frame_range=(1, 41), step=2, graph="pipeline",
+                                  progress=shares.append)
     finally:
         model.max_frames = 96
     assert result.windows == 2 and result.keys == [1, 11, 21, 26, 41]
+    assert shares == [0.0, 0.5, 1.0]  # one report per window (two layouts, so two model calls)
     after = curves_co(arm)
     for key, co in before.items():
         frames = after[key][:, 0]
