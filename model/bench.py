@@ -301,7 +301,7 @@ def demo_rig(n_keys, every):
         write_bvh(path, canonical_bvh(q[idx], root * 100.0))
         with contextlib.redirect_stdout(io.StringIO()):
             bpy.ops.import_anim.bvh(filepath=str(path), rotate_mode="NATIVE", global_scale=0.01,
-                                    frame_start=1, use_fps_scale=False)
+                                    frame_start=1, use_fps_scale=False, update_scene_fps=True)
     obj = bpy.context.object
     for fc in channelbag(obj).fcurves:
         co = np.empty(2 * len(fc.keyframe_points), np.float32)

@@ -98,7 +98,7 @@ def build_armature(quats, root):
         addon_utils.enable("io_anim_bvh", default_set=True)
         with contextlib.redirect_stdout(io.StringIO()):
             bpy.ops.import_anim.bvh(filepath=str(path), rotate_mode="NATIVE", global_scale=0.01,
-                                    frame_start=1, use_fps_scale=False)
+                                    frame_start=1, use_fps_scale=False, update_scene_fps=True)
     obj = bpy.context.object
     for fc in channelbag(obj).fcurves:  # the importer keys frames 1, 2, ...: spread them out
         for point, frame in zip(fc.keyframe_points, KEY_FRAMES):
@@ -128,10 +128,10 @@ def make_scene(quats, root, model):
     default.animation_data.action_slot = action.slots[0]
     _name(sar, LABELS[0], -SIDE_BY_SIDE / 2)
     _name(default, LABELS[1], SIDE_BY_SIDE / 2)
-    fill_action(sar, model=model)
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = KEY_FRAMES[0], KEY_FRAMES[-1]
     scene.render.fps, scene.render.fps_base = FPS, 1.0
+    fill_action(sar, model=model)
     scene.frame_set(KEY_FRAMES[0])
     return sar, default
 

@@ -58,7 +58,7 @@ def load_input(path):
         addon_utils.enable("io_anim_bvh", default_set=True)
         with contextlib.redirect_stdout(io.StringIO()):
             bpy.ops.import_anim.bvh(filepath=str(path), rotate_mode="NATIVE", frame_start=1,
-                                    use_fps_scale=False)
+                                    use_fps_scale=False, update_scene_fps=True)
     else:
         raise fill.FillError(f"input {path} is neither a .blend nor a .bvh file")
 

@@ -64,6 +64,7 @@ class TorchModel:
 class SlerpModel:
     """SLERP of local rotations and linear root between keys; needs no model file."""
     joint_names, parents, offsets, version = mapping.CANONICAL, mapping.CANONICAL_PARENTS, None, "slerp"
+    fps = None  # SLERP has no frame rate of its own: it runs on the scene's frames
 
     def __init__(self, max_frames=10_000):
         self.max_frames = max_frames
@@ -380,13 +381,22 @@ def key_frames(rig, *, keyframes="KEYED", frame_range=None, key_every=10, marker
     return frames
 
 
+def _resample(rot_aa, root, run, ratio):
+    """The model's output on its own grid (M, J, 3), (M, 3) at the run's scene frames, as
+    quaternions (n, J, 4) and roots (n, 3): SLERP and lerp between the nearest model frames."""
+    u = np.arange(run[-1] - run[0] + 1) * ratio  # model time of each scene frame
+    i0 = np.minimum(np.floor(u).astype(int), len(root) - 2)
+    w = u - i0
+    q = rot.aa_to_quat(rot_aa)
+    quats = rot.quat_slerp(q[i0], q[i0 + 1], w[:, None])
+    return quats, root[i0] + (root[i0 + 1] - root[i0]) * w[:, None]
+
+
 def windows(keys, max_frames):
-    """Split sorted keys into runs that start and end on a key and span at most max_frames."""
+    """Split sorted keys into runs that start and end on a key and span at most max_frames; a
+    single gap longer than that is a run of its own (the model adds coarse keyframes to it)."""
     out, i = [], 0
     while i < len(keys) - 1:
-        if keys[i + 1] - keys[i] > max_frames - 1:
-            raise FillError(f"the gap between keys at frames {keys[i]} and {keys[i + 1]} is longer "
-                            f"than the model's {max_frames - 1} frames; add a key in between")
         j = i + 1
         while j + 1 < len(keys) and keys[j + 1] - keys[i] <= max_frames - 1:
             j += 1
@@ -430,7 +440,7 @@ class FillResult:
 
 
 def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10, step=1,
-                graph="pipeline", spacing=8, markers=(), timings=None, progress=None):
+                graph="pipeline", spacing=8, markers=(), fps=None, timings=None, progress=None):
     """Generate the frames between the chosen keys of obj's action and key them in place.
 
     Nothing changes unless everything checks out: inputs are validated, the model runs on every
@@ -438,6 +448,11 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     keys into canonical poses ("read"), in the model ("model"), converting its output back to
     channels ("convert") and writing keys ("write"), for model/bench.py. `progress` is called
     with the share of windows done, from 0 to 1 (the operator drives the cursor's progress).
+
+    Other frame rates than the model's (`fps`, default the scene's) are resampled: each window
+    runs on the model's time grid with every key on the nearest model frame (at most half a model
+    frame, 1/60 s, off), and the scene's frames are read from the model's output by SLERP between
+    its two nearest frames. The keys themselves are never rewritten.
     """
     if graph not in GRAPHS:
         raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
@@ -449,7 +464,10 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     rig = Rig(obj, model)
     keys = key_frames(rig, keyframes=keyframes, frame_range=frame_range, key_every=key_every,
                       markers=markers)
-    runs = windows(keys, model.max_frames)
+    if fps is None:
+        fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
+    ratio = 1.0 if model.fps is None else model.fps / fps  # model frames per scene frame
+    runs = windows(keys, int((model.max_frames - 1) / ratio) + 1)
     known_vals = rig.sample(keys.astype(np.float64))
     quats, root = rig.to_canonical(known_vals)
     row = {int(f): i for i, f in enumerate(keys)}
@@ -458,9 +476,15 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     gen_frames, gen_vals = [], [[] for _ in rig.bones]
     spent = {"read": time.perf_counter() - start, "model": 0.0}
     start = time.perf_counter()
-    groups = {}  # windows of one length and key layout run as one batch
+    groups = {}  # windows of one length and key layout on the model's grid run as one batch
     for i, run in enumerate(runs):
-        groups.setdefault((run[-1] - run[0] + 1, tuple(run - run[0])), []).append(i)
+        at = np.round((run - run[0]) * ratio).astype(int)
+        close = np.flatnonzero(np.diff(at) < 1)
+        if len(close):
+            a, b = run[close[0]], run[close[0] + 1]
+            raise FillError(f"keys at frames {a} and {b} are closer than one model frame "
+                            f"(1/{model.fps:g} s) at {fps:g} fps; remove one of them")
+        groups.setdefault((at[-1] + 1, tuple(at)), []).append(i)
     outputs = {}
     if progress is not None:
         progress(0.0)
@@ -485,17 +509,17 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
             raise FillError(f"the model returned NaN on frames {first[0]}..{first[-1]}; "
                             f"check the model file")
         for j, i in enumerate(members):
-            outputs[i] = (r_out[j], t_out[j], known[j])
+            outputs[i] = _resample(r_out[j], t_out[j], runs[i], ratio)
         if progress is not None:
             progress(len(outputs) / len(runs))
     for i, run in enumerate(runs):
-        r_out, t_out, known = outputs[i]
-        inner = np.flatnonzero(~known)
+        q_out, t_out = outputs[i]
+        inner = np.setdiff1d(np.arange(run[-1] - run[0] + 1), run - run[0])
         for k0, k1 in zip(run[:-1], run[1:]):  # continuity restarts at each key
             seg = inner[(inner > k0 - run[0]) & (inner < k1 - run[0])]
             if not len(seg):
                 continue
-            vals = rig.from_canonical(rot.aa_to_quat(r_out[seg]), t_out[seg],
+            vals = rig.from_canonical(q_out[seg], t_out[seg],
                                       [v[row[k0]] for v in known_vals])
             gen_frames.append(seg + run[0])
             for b, v in enumerate(vals):

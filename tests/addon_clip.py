@@ -29,7 +29,7 @@ def import_bvh(path, frame_start=1):
     addon_utils.enable("io_anim_bvh", default_set=True)
     with contextlib.redirect_stdout(io.StringIO()):
         bpy.ops.import_anim.bvh(filepath=str(path), rotate_mode="NATIVE", frame_start=frame_start,
-                                use_fps_scale=False)
+                                use_fps_scale=False, update_scene_fps=True)
     return bpy.context.object
 
 

@@ -166,11 +166,19 @@ def test_bad_input_changes_nothing(clip, arm, prepare, kwargs, message):
             np.testing.assert_array_equal(after[key], before[key])
 
 
-def test_a_gap_longer_than_the_model_is_refused(arm):
+def test_a_gap_longer_than_the_window_is_a_window_of_its_own(clip, arm):
+    _, bvh, model = clip
     thin(arm, KEYS)
-    with pytest.raises(fill.FillError, match="gap between keys at frames 1 and 31 is longer than "
-                                             "the model's 29 frames; add a key"):
-        fill.fill_action(arm, model=fill.SlerpModel(max_frames=30))
+    assert [list(w) for w in fill.windows(np.array(KEYS), 21)] == [[1, 31], [31, 61]]
+    model.max_frames = 21
+    try:
+        result = fill.fill_action(arm, model=model)
+    finally:
+        model.max_frames = 96
+    assert result.windows == 2 and result.written == 58
+    q, _ = canonical(arm, model, [15, 45])
+    rq, _ = slerp_reference(bvh.rotations, bvh.positions[:, 1] * 0.01, [0, 30, 60])
+    assert rot.quat_angle(q, rq[[14, 44]]).max() < 1e-4
 
 
 def test_other_rest_pose_is_refused(clip, arm):
@@ -213,3 +221,32 @@ def test_missing_torch(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "torch", None)
     with pytest.raises(fill.FillError, match="PyTorch is not installed"):
         fill.load_model(tmp_path / "m.pt")
+
+
+@pytest.mark.parametrize("fps, keys", [(24, [1, 25, 49]), (60, [1, 31, 61])])
+def test_other_frame_rates_run_on_the_model_grid_and_come_back_on_scene_frames(clip, arm, fps, keys):
+    """Keys 24 (or 30) scene frames apart are 30 (or 15) model frames apart at 30 fps. The
+    untrained model is SLERP on its grid; read back at the scene's frames it is SLERP there too."""
+    _, bvh, model = clip
+    thin(arm, keys)
+    bpy.context.scene.render.fps, bpy.context.scene.render.fps_base = fps, 1.0
+    before = curves_co(arm)
+    result = fill.fill_action(arm, model=model)
+    assert result.keys == keys and result.written == keys[-1] - keys[0] - len(keys) + 1
+    frames = [f for f in range(keys[0], keys[-1] + 1) if f not in keys]
+    q, r = canonical(arm, model, frames)
+    rq, rr = slerp_reference(bvh.rotations, bvh.positions[:, 1] * 0.01, [k - 1 for k in keys])
+    assert rot.quat_angle(q, rq[[f - 1 for f in frames]]).max() < 1e-4
+    np.testing.assert_allclose(r, rr[[f - 1 for f in frames]], atol=1e-5)
+    after = curves_co(arm)
+    for key, co in before.items():  # the keys themselves are never rewritten
+        np.testing.assert_array_equal(after[key][np.isin(after[key][:, 0], co[:, 0])], co)
+
+
+def test_keys_closer_than_one_model_frame_are_refused(clip, arm):
+    thin(arm, [1, 2, 31])
+    bpy.context.scene.render.fps = 60  # frames 1 and 2 are half a model frame apart
+    before = curves_co(arm)
+    with pytest.raises(fill.FillError, match="closer than one model frame"):
+        fill.fill_action(arm, model=clip[2])
+    assert all(np.array_equal(before[k], v) for k, v in curves_co(arm).items())

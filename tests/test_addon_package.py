@@ -28,7 +28,7 @@ modules = [m.name for m in pkgutil.walk_packages(pkg.__path__, name + ".")]
 for m in modules:
     importlib.import_module(m)
 addon_utils.enable("io_anim_bvh", default_set=True)
-bpy.ops.import_anim.bvh(filepath=bvh_path, rotate_mode="NATIVE", frame_start=1, use_fps_scale=False)
+bpy.ops.import_anim.bvh(filepath=bvh_path, rotate_mode="NATIVE", frame_start=1, use_fps_scale=False, update_scene_fps=True)
 arm = bpy.context.object
 curves = list(pkg.fill.channelbag(arm).fcurves)
 for fc in curves:
