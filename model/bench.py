@@ -528,8 +528,8 @@ def report(fig):
           for k, v in fig["stages"].items()],
         "", "## The add-on's fill in bpy (fill_action on the demo rig)", "",
         f"Keys every {GAP + 1} frames (gaps of {GAP} frames) with the demo's poses; read = Rig, key "
-        f"sampling and canonical conversion; model = `model.fill` calls (one per window of at most "
-        f"{cfg.max_frames} frames); convert = model output back to channel values; write = bulk keys. "
+        f"sampling and canonical conversion; model = `model.fill` calls (one window per gap, "
+        f"gaps of one length batched into one call); convert = model output back to channel values; write = bulk keys. "
         f"Seconds, one run each after a warm-up fill, {m['threads']} torch thread(s) as in every "
         f"figure but the latency table's thread rows.", "",
         "| frames filled | keys | windows | total | read | model | convert | write |",

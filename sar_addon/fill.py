@@ -392,17 +392,11 @@ def _resample(rot_aa, root, run, ratio):
     return quats, root[i0] + (root[i0 + 1] - root[i0]) * w[:, None]
 
 
-def windows(keys, max_frames):
-    """Split sorted keys into runs that start and end on a key and span at most max_frames; a
-    single gap longer than that is a run of its own (the model adds coarse keyframes to it)."""
-    out, i = [], 0
-    while i < len(keys) - 1:
-        j = i + 1
-        while j + 1 < len(keys) and keys[j + 1] - keys[i] <= max_frames - 1:
-            j += 1
-        out.append(keys[i:j + 1])
-        i = j
-    return out
+def windows(keys):
+    """One run per gap between consecutive keys. The shipped model is most accurate on one gap at
+    a time (MPJPE 0.61 x SLERP's on 2-key windows against 0.82 x on 91-frame windows with 4 keys;
+    docs/MODEL.md); gaps longer than its window get coarse keyframes inside the model."""
+    return [keys[i:i + 2] for i in range(len(keys) - 1)]
 
 
 def _write_curve(fc, frames, values, drop):
@@ -467,7 +461,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     if fps is None:
         fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
     ratio = 1.0 if model.fps is None else model.fps / fps  # model frames per scene frame
-    runs = windows(keys, int((model.max_frames - 1) / ratio) + 1)
+    runs = windows(keys)
     known_vals = rig.sample(keys.astype(np.float64))
     quats, root = rig.to_canonical(known_vals)
     row = {int(f): i for i, f in enumerate(keys)}

@@ -86,17 +86,14 @@ def test_model_fills_windows_and_leaves_the_rest(clip, tmp_path):
     arm = import_bvh(path)
     keys = [1, 11, 21, 26, 41, 61]
     thin(arm, keys)
-    model.max_frames = 21  # two windows: 1..21, 21..41 (26 inside), 41..61
-    try:
-        assert [list(w) for w in fill.windows(np.array(keys), 21)] == [[1, 11, 21], [21, 26, 41], [41, 61]]
-        before = curves_co(arm)
-        shares = []
-        result = fill.fill_action(arm, model=model, frame_range=(1, 41), step=2, graph="pipeline",
-                                  progress=shares.append)
-    finally:
-        model.max_frames = 96
-    assert result.windows == 2 and result.keys == [1, 11, 21, 26, 41]
-    assert shares == [0.0, 0.5, 1.0]  # one report per window (two layouts, so two model calls)
+    assert [list(w) for w in fill.windows(np.array(keys))] == [[1, 11], [11, 21], [21, 26], [26, 41],
+                                                               [41, 61]]
+    before = curves_co(arm)
+    shares = []
+    result = fill.fill_action(arm, model=model, frame_range=(1, 41), step=2, graph="pipeline",
+                              progress=shares.append)
+    assert result.windows == 4 and result.keys == [1, 11, 21, 26, 41]
+    assert shares == [0.0, 0.5, 0.75, 1.0]  # one model call per gap length: 10 (twice), 5, 15
     after = curves_co(arm)
     for key, co in before.items():
         frames = after[key][:, 0]
@@ -164,21 +161,6 @@ def test_bad_input_changes_nothing(clip, arm, prepare, kwargs, message):
         assert after.keys() == before.keys()
         for key in before:
             np.testing.assert_array_equal(after[key], before[key])
-
-
-def test_a_gap_longer_than_the_window_is_a_window_of_its_own(clip, arm):
-    _, bvh, model = clip
-    thin(arm, KEYS)
-    assert [list(w) for w in fill.windows(np.array(KEYS), 21)] == [[1, 31], [31, 61]]
-    model.max_frames = 21
-    try:
-        result = fill.fill_action(arm, model=model)
-    finally:
-        model.max_frames = 96
-    assert result.windows == 2 and result.written == 58
-    q, _ = canonical(arm, model, [15, 45])
-    rq, _ = slerp_reference(bvh.rotations, bvh.positions[:, 1] * 0.01, [0, 30, 60])
-    assert rot.quat_angle(q, rq[[14, 44]]).max() < 1e-4
 
 
 def test_other_rest_pose_is_refused(clip, arm):

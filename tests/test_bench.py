@@ -43,7 +43,7 @@ def test_figures_are_consistent(figures):
     assert st["parallel"]["steps"] == 0
     assert st["ar"]["depth"] == bench.GAP and st["binary"]["depth"] == 5  # ceil(log2(31))
     assert figures["fill"][30]["written"] == 30 and figures["fill"][60]["written"] == 60
-    assert figures["fill"][60]["keys"] == 3 and figures["fill"][60]["windows"] == 1
+    assert figures["fill"][60]["keys"] == 3 and figures["fill"][60]["windows"] == 2  # one per gap
     f = figures["flops"]
     assert f["counted"] == f["no_attention"]  # the formula's matmuls, as torch counts them
     assert f["per_gap"] > f["no_attention"]
