@@ -14,9 +14,9 @@ import zipfile
 import bpy
 import addon_utils  # importable only once bpy has put Blender's scripts on the path
 import numpy as np
-from bpy_extras import anim_utils
 from bpy_extras.io_utils import axis_conversion
 
+from sar_addon.fill import channelbag
 from sar_addon.motion.rotations import euler_to_matrix, matrix_to_quat
 
 # The importer's defaults, spelled out: they fix the inverse mapping below.
@@ -64,7 +64,7 @@ class _Clip:
     """
 
     def __init__(self, arm, root_joint):
-        cbag = anim_utils.animdata_get_channelbag_for_assigned_slot(arm.animation_data)
+        cbag = channelbag(arm)
         g = np.array(axis_conversion(from_forward=_AXIS_FORWARD, from_up=_AXIS_UP), dtype=np.float64)
         bones = list(arm.data.bones)  # depth-first, i.e. the file's joint order
         self.names = [b.name for b in bones]
@@ -113,7 +113,8 @@ def _scratch_curves(count):
     """F-curves in an unassigned action, refilled per window, so nothing in the scene changes."""
     action = bpy.data.actions.new("sar_baseline_scratch")
     slot = action.slots.new("OBJECT", "Scratch")
-    cbag = anim_utils.action_ensure_channelbag_for_slot(action, slot)
+    strip = action.layers.new("Layer").strips.new(type='KEYFRAME')
+    cbag = strip.channelbag(slot, ensure=True)  # the layered-action API of 4.4 and later
     return [cbag.fcurves.new(f"scratch{c}", index=0) for c in range(count)]
 
 

@@ -394,8 +394,8 @@ def _resample(rot_aa, root, run, ratio):
 
 def windows(keys):
     """One run per gap between consecutive keys. The shipped model is most accurate on one gap at
-    a time (MPJPE 0.61 x SLERP's on 2-key windows against 0.82 x on 91-frame windows with 4 keys;
-    docs/MODEL.md); gaps longer than its window get coarse keyframes inside the model."""
+    a time (MPJPE 0.61 x SLERP's on 2-key windows against 0.84 x on 91-frame windows with 4 keys:
+    `python -m model.window_study`); gaps longer than its window get coarse keyframes inside it."""
     return [keys[i:i + 2] for i in range(len(keys) - 1)]
 
 
