@@ -184,9 +184,8 @@ def main(argv=None):
         path.unlink()
     motion = load_motion(args.data, verbose=True)
     split = write_split(motion.names)
-    counts = {k: (len(v), int(sum(motion.starts[motion.names.index(n) + 1]
-                                  - motion.starts[motion.names.index(n)] for n in v)))
-              for k, v in split.items()}
+    frames = dict(zip(motion.names, np.diff(motion.starts)))
+    counts = {k: (len(v), int(sum(frames[n] for n in v))) for k, v in split.items()}
     print("split (clips, frames):", counts, f"-> {SPLIT_FILE.relative_to(ROOT)}")
 
 

@@ -167,7 +167,7 @@ class Inbetween(nn.Module):
             order, mask, target = self.graphs(known, kind, spacing)
             rot6d, root_c = self.generate(rot6d, root_c, base6d, base_root, known, order, mask,
                                           target)
-        if kind == "pipeline" or kind == "parallel":
+        if G.smooths(kind) or kind == "parallel":
             rot6d, root_c = self.smooth(rot6d, root_c, known)
         q = matrix_to_quat(sixd_to_matrix(rot6d))
         return self.uncanonical(q, root_c, qy, shift)
