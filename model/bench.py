@@ -363,7 +363,7 @@ def write_bulk(obj, frames, bones):
     cbag = action_ensure_channelbag_for_slot(obj.animation_data.action, obj.animation_data.action_slot)
     for name, _, _, curves, vals in bones:
         for c, (path, i) in enumerate(curves):
-            fill._write_curve(fill._new_curve(cbag, path, i, name), frames, vals[:, c], set())
+            fill._write_curve(fill.new_curve(cbag, path, i, name), frames, vals[:, c], set())
 
 
 def write_naive(obj, frames, bones):

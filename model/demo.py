@@ -141,7 +141,7 @@ def sample_motion(obj, model):
     from sar_addon.fill import Rig
     rig = Rig(obj, model)
     frames = np.arange(KEY_FRAMES[0], KEY_FRAMES[-1] + 1, dtype=np.float64)
-    return rig.to_canonical(rig.sample(frames))
+    return rig.pose(frames)
 
 
 # ---- pictures ------------------------------------------------------------------------------

@@ -1,14 +1,7 @@
 """Fill an armature's action between its keys: the add-on's logic, callable without the operator.
 
-Bone space and canonical space. A pose bone's channels give its basis rotation B (bone space);
-its rotation relative to its parent, in armature axes, is L B L^-1 (L: the bone's rest matrix).
-In the canonical skeleton's axes (Y up) that is R = rest B rest^-1 with rest = G^T L, G being
-the BVH importer's default axis conversion. When the armature's rest pose is the canonical
-skeleton's rest pose (as after importing a canonical BVH file), R is exactly the canonical local
-rotation, and the hip location is root = s (G^T (head - parent head) + rest loc); this is the
-inverse of Blender's BVH importer (model/blender_baseline.py). Rigs in another rest pose would
-need a per-bone retargeting offset and are refused with a message for now. SLERP needs no rest
-match: conjugating by rest commutes with it, so `SlerpModel` accepts any rig that maps.
+`rig.Rig` carries poses between the armature's channels and the canonical skeleton; this module
+chooses the keys, cuts the range into windows, runs the model and writes the keys back.
 """
 import math
 import time
@@ -18,22 +11,14 @@ from pathlib import Path
 
 import bpy
 import numpy as np
-from bpy_extras import anim_utils
-from bpy_extras.io_utils import axis_conversion
 
 from . import mapping
 from .motion import rotations as rot
+from .rig import FillError, Rig, channelbag, new_curve  # noqa: F401 (FillError, channelbag: API)
 
 MAX_RANGE = 100_000          # frames; beyond this a fill is surely a typo
-REST_TOLERANCE = 0.05        # share of a bone's length its rest position may be off
 GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")
 KEYFRAME_SETS = ("KEYED", "SELECTED", "MARKERS", "EVERY")
-_G = np.array(axis_conversion(from_forward="-Z", from_up="Y"), dtype=np.float64)  # canonical -> Blender
-
-
-class FillError(ValueError):
-    """Bad input for a fill; the message says what is wrong and how to fix it."""
-
 
 # ---- models --------------------------------------------------------------------------------
 
@@ -112,214 +97,6 @@ def load_model(path):
                         f"canonical skeleton; use a SAR Inbetween model")
     _MODELS[path] = (mtime, model)
     return model
-
-
-# ---- the action ----------------------------------------------------------------------------
-
-def channelbag(obj):
-    """The F-curve container of obj's action: a 5.0 channelbag, or a 4.5 legacy action."""
-    adt = obj.animation_data
-    action = adt.action if adt else None
-    if action is None:
-        raise FillError(f"armature {obj.name!r} has no action; key at least two poses first")
-    if action.library is not None:
-        raise FillError(f"action {action.name!r} is linked from {action.library.filepath}; "
-                        f"make it local (Object > Relations > Make Local) before filling")
-    if getattr(action, "is_action_legacy", False):
-        return action
-    cbag = anim_utils.action_get_channelbag_for_slot(action, adt.action_slot)  # in 4.5 too
-    if cbag is None:
-        raise FillError(f"action {action.name!r} has no channels for {obj.name!r}'s slot; "
-                        f"key at least two poses first")
-    return cbag
-
-
-def _new_curve(cbag, path, index, group):
-    try:
-        return cbag.fcurves.new(path, index=index, group_name=group)
-    except TypeError:  # Blender 4.5 channelbags and legacy actions: no group_name
-        fc = cbag.fcurves.new(path, index=index)
-        grp = cbag.groups.get(group) or cbag.groups.new(group)
-        fc.group = grp
-        return fc
-
-
-def _rotation_channels(mode):
-    if mode == "QUATERNION":
-        return "rotation_quaternion", 4
-    if mode == "AXIS_ANGLE":
-        return "rotation_axis_angle", 4
-    return "rotation_euler", 3
-
-
-@dataclass
-class _Bone:
-    joint: int            # canonical joint index
-    name: str
-    mode: str
-    rest_q: np.ndarray    # (4,) quaternion of rest = G^T L
-    curves: list          # (data_path, index, fcurve or None, default value)
-    is_root: bool
-
-
-class Rig:
-    """An armature's mapped bones and the exact map between their channels and canonical poses."""
-
-    def __init__(self, obj, model):
-        if obj is None or obj.type != "ARMATURE":
-            raise FillError("the active object is not an armature; select the armature to fill")
-        self.obj, self.model = obj, model
-        bones = obj.data.bones
-        self.map = mapping.map_bones([b.name for b in bones])
-        try:
-            mapping.check_core(self.map)
-        except ValueError as e:
-            raise FillError(str(e)) from None
-        self.cbag = channelbag(obj)
-        names, parents = model.joint_names, model.parents
-        root_joint = names.index("Hips")
-        self.bones, self.parent_bone = [], {}
-        for j, joint in enumerate(names):
-            if joint not in self.map:
-                continue
-            anc = parents[j]
-            while anc >= 0 and names[anc] not in self.map:
-                anc = parents[anc]
-            want = self.map[names[anc]] if anc >= 0 else None
-            bone = bones[self.map[joint]]
-            have = bone.parent.name if bone.parent else None
-            if anc >= 0 and have != want or anc < 0 and have in self.map.values():
-                raise FillError(f"bone {bone.name!r} (joint {joint}) has parent {have!r} but the "
-                                f"canonical skeleton needs {want!r}; such rigs are not supported yet")
-            self.parent_bone[j] = bones[want] if want else None
-            pb = obj.pose.bones[bone.name]
-            path, n = _rotation_channels(pb.rotation_mode)
-            chans = [(path, i) for i in range(n)] + ([("location", i) for i in range(3)]
-                                                     if j == root_joint else [])
-            curves = []
-            for p, i in chans:
-                full = f'pose.bones["{bpy.utils.escape_identifier(bone.name)}"].{p}'
-                curves.append((full, i, self.cbag.fcurves.find(full, index=i), getattr(pb, p)[i]))
-            rest = _G.T @ np.array(bone.matrix_local.to_3x3(), dtype=np.float64)
-            self.bones.append(_Bone(j, bone.name, pb.rotation_mode, rot.matrix_to_quat(rest), curves,
-                                    j == root_joint))
-        self.root_joint = root_joint
-        self.scale = self._check_rest()
-
-    def _check_rest(self):
-        """Metres per armature unit, after checking that the rest pose is the canonical one."""
-        if self.model.offsets is None:
-            return 1.0
-        names, parents, off = self.model.joint_names, self.model.parents, self.model.offsets
-        pairs = []  # (bone name, canonical offset from the mapped ancestor, rig offset)
-        for b in self.bones:
-            parent = self.parent_bone[b.joint]
-            if b.is_root or parent is None:
-                continue
-            canon, k = np.zeros(3), b.joint
-            while True:  # rest offsets add up along unmapped canonical joints
-                canon += off[k]
-                k = parents[k]
-                if names[k] in self.map:
-                    break
-            head = self.obj.data.bones[b.name].head_local - parent.head_local
-            pairs.append((b.name, canon, _G.T @ np.array(head)))
-        canon_len = sum(np.linalg.norm(c) for _, c, _ in pairs)
-        rig_len = sum(np.linalg.norm(r) for _, _, r in pairs)
-        scale = canon_len / max(rig_len, 1e-12)
-        for name, canon, rig in pairs:
-            miss = np.linalg.norm(rig * scale - canon)
-            if miss > REST_TOLERANCE * max(np.linalg.norm(canon), 0.01):
-                raise FillError(f"the rest pose of {self.obj.name!r} differs from the canonical "
-                                f"skeleton's (bone {name!r} is {100 * miss:.1f} cm off); only rigs in "
-                                f"the canonical rest pose (e.g. imported from a Bandai-Namco BVH) "
-                                f"are supported so far")
-        return scale
-
-    # ---- channels <-> canonical -------------------------------------------------------
-
-    def sample(self, frames):
-        """Channel values (F, C) per bone at `frames`, as the F-curves evaluate there."""
-        out = []
-        for b in self.bones:
-            vals = np.empty((len(frames), len(b.curves)))
-            for c, (path, i, fc, default) in enumerate(b.curves):
-                vals[:, c] = [fc.evaluate(f) for f in frames] if fc else default
-            bad = ~np.isfinite(vals).all(axis=1)
-            if bad.any():
-                raise FillError(f"bone {b.name!r} has a NaN or infinite value at frame "
-                                f"{int(frames[np.argmax(bad)])}; fix that key first")
-            out.append(vals)
-        return out
-
-    def to_canonical(self, values):
-        """Per-bone channel values -> (quats (F, J, 4), root (F, 3) metres)."""
-        F = len(values[0])
-        quats = rot.quat_identity((F, len(self.model.joint_names)))
-        root = np.zeros((F, 3))
-        for b, vals in zip(self.bones, values):
-            basis = _channels_to_quat(vals, b.mode)  # (F, 4)
-            quats[:, b.joint] = rot.quat_mul(rot.quat_mul(b.rest_q, basis), rot.quat_conj(b.rest_q))
-            if b.is_root:
-                root = self.scale * (self._root_offset(b) + rot.quat_rotate(b.rest_q, vals[:, -3:]))
-        return quats, root
-
-    def _root_offset(self, b):
-        parent = self.parent_bone[b.joint]
-        head = np.array(self.obj.data.bones[b.name].head_local)
-        return _G.T @ (head - (np.array(parent.head_local) if parent else 0.0))
-
-    def from_canonical(self, quats, root, previous):
-        """Canonical (F, J, 4), (F, 3) -> per-bone channel values (F, C), continuous with
-        `previous` (per-bone (C,) values of the key before the first frame)."""
-        out, euler = [], []
-        for i, (b, prev) in enumerate(zip(self.bones, previous)):
-            basis = rot.quat_mul(rot.quat_mul(rot.quat_conj(b.rest_q), quats[:, b.joint]), b.rest_q)
-            vals = _quat_to_channels(basis, b.mode, prev)
-            if b.mode not in ("QUATERNION", "AXIS_ANGLE"):
-                euler.append(i)
-            if b.is_root:
-                loc = rot.quat_rotate(rot.quat_conj(b.rest_q), root / self.scale - self._root_offset(b))
-                vals = np.concatenate([vals, loc], axis=1)
-            out.append(vals)
-        if euler:  # continuity of every Euler bone at once, frame after frame, in each bone's
-            # own axis order (the flipped solution changes the middle angle)
-            idx = [["XYZ".index(a) for a in self.bones[i].mode[::-1]] for i in euler]
-            angles = np.stack([out[i][:, x] for i, x in zip(euler, idx)], axis=1)  # (F, E, 3)
-            refs = np.stack([previous[i][x] for i, x in zip(euler, idx)])
-            angles = rot.euler_continuity_sequence(angles, refs)
-            for k, (i, x) in enumerate(zip(euler, idx)):
-                out[i][:, x] = angles[:, k]
-        return out
-
-
-def _channels_to_quat(vals, mode):
-    if mode == "QUATERNION":
-        return rot.normalize(vals[:, :4])
-    if mode == "AXIS_ANGLE":
-        return rot.aa_to_quat(rot.normalize(vals[:, 1:4]) * vals[:, :1])
-    order = mode[::-1]  # Blender 'XYZ' applies X first: R = Rz Ry Rx, our "ZYX"
-    return rot.matrix_to_quat(rot.euler_to_matrix(vals[:, ["XYZ".index(a) for a in order]], order))
-
-
-def _quat_to_channels(q, mode, prev):
-    """(F, 4) -> (F, C) in `mode`; quaternion and axis-angle continuous with `prev` and frame
-    to frame (Euler angles are made continuous by the caller)."""
-    if mode in ("QUATERNION", "AXIS_ANGLE"):
-        ref = _channels_to_quat(prev[None, :4], mode)[0] if mode == "AXIS_ANGLE" else prev[:4]
-        q = rot.quat_continuity(np.concatenate([ref[None], q]), axis=0)[1:]
-        if mode == "QUATERNION":
-            return q
-        s = np.linalg.norm(q[:, 1:], axis=1, keepdims=True)
-        angle = 2.0 * np.arctan2(s, q[:, :1])
-        axis = np.where(s > 1e-9, q[:, 1:] / np.maximum(s, 1e-12), rot.normalize(prev[None, 1:4]))
-        return np.concatenate([angle, axis], axis=1)
-    order = mode[::-1]
-    idx = ["XYZ".index(a) for a in order]
-    e = rot.matrix_to_euler(rot.quat_to_matrix(q), order)  # (F, 3) in `order`'s order
-    out = np.empty_like(e)
-    out[:, idx] = e
-    return out  # Euler continuity is applied by Rig.from_canonical, for all bones at once
 
 
 # ---- keys, ranges and windows --------------------------------------------------------------
@@ -434,7 +211,8 @@ class FillResult:
 
 
 def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10, step=1,
-                graph="pipeline", spacing=8, markers=(), fps=None, timings=None, progress=None):
+                graph="pipeline", spacing=8, markers=(), fps=None, bones_map=None, timings=None,
+                progress=None):
     """Generate the frames between the chosen keys of obj's action and key them in place.
 
     Nothing changes unless everything checks out: inputs are validated, the model runs on every
@@ -455,7 +233,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     if spacing < 1:
         raise FillError(f"keyframe spacing must be at least 1 frame, not {spacing}")
     start = time.perf_counter()
-    rig = Rig(obj, model)
+    rig = Rig(obj, model, bones_map)
     keys = key_frames(rig, keyframes=keyframes, frame_range=frame_range, key_every=key_every,
                       markers=markers)
     if fps is None:
@@ -463,7 +241,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     ratio = 1.0 if model.fps is None else model.fps / fps  # model frames per scene frame
     runs = windows(keys)
     known_vals = rig.sample(keys.astype(np.float64))
-    quats, root = rig.to_canonical(known_vals)
+    quats, root = rig.to_canonical(known_vals, keys)
     row = {int(f): i for i, f in enumerate(keys)}
     aa = rot.quat_to_aa(quats).astype(np.float32)
     root = root.astype(np.float32)
@@ -513,8 +291,8 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
             seg = inner[(inner > k0 - run[0]) & (inner < k1 - run[0])]
             if not len(seg):
                 continue
-            vals = rig.from_canonical(q_out[seg], t_out[seg],
-                                      [v[row[k0]] for v in known_vals])
+            vals = rig.from_canonical(q_out[seg], t_out[seg], [v[row[k0]] for v in known_vals],
+                                      seg + run[0])
             gen_frames.append(seg + run[0])
             for b, v in enumerate(vals):
                 gen_vals[b].append(v)
@@ -527,7 +305,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
         vals = np.concatenate(gen_vals[b])[keep]
         for c, (path, i, fc, _) in enumerate(bone.curves):
             if fc is None:
-                fc = _new_curve(rig.cbag, path, i, bone.name)
+                fc = new_curve(rig.cbag, path, i, bone.name)
             have = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
             fc.keyframe_points.foreach_get("co", have)
             missing = np.setdiff1d(keys, np.round(have[0::2]).astype(int))  # keyframes without a key here

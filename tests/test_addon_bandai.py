@@ -62,7 +62,7 @@ def score(bvh, quats, root):
 
 def read_back(obj):
     rig = fill.Rig(obj, fill.load_model(MODEL))
-    return rig.to_canonical(rig.sample(np.arange(1, FRAMES + 1, dtype=np.float64)))
+    return rig.pose(np.arange(1, FRAMES + 1, dtype=np.float64))
 
 
 def eval_path(path, bvh):

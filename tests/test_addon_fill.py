@@ -25,7 +25,7 @@ def arm(clip):
 
 def canonical(obj, model, frames):
     rig = fill.Rig(obj, model)
-    return rig.to_canonical(rig.sample(np.asarray(frames, dtype=np.float64)))
+    return rig.pose(np.asarray(frames, dtype=np.float64))
 
 
 def test_import_maps_exactly_to_the_bvh(clip, arm):
@@ -38,15 +38,15 @@ def test_import_maps_exactly_to_the_bvh(clip, arm):
 def set_rotation_mode(obj, mode, keys):
     """Re-key every bone at `keys` in `mode`, with the same poses."""
     rig = fill.Rig(obj, fill.SlerpModel())
-    vals = rig.sample(np.asarray(keys, dtype=np.float64))
-    quats, root = rig.to_canonical(vals)
+    quats, root = rig.pose(np.asarray(keys, dtype=np.float64))
     cbag = fill.channelbag(obj)
     for fc in [fc for fc in cbag.fcurves if "rotation" in fc.data_path]:
         cbag.fcurves.remove(fc)
     for pb in obj.pose.bones:
         pb.rotation_mode = mode
     rig = fill.Rig(obj, fill.SlerpModel())
-    new = rig.from_canonical(quats, root, [np.r_[1.0, 0, 0, 0, 0, 0, 0][:len(b.curves)] for b in rig.bones])
+    new = rig.from_canonical(quats, root, [np.r_[1.0, 0, 0, 0, 0, 0, 0][:len(b.curves)] for b in rig.bones],
+                             keys)
     for b, v in zip(rig.bones, new):
         for c, (path, i, _, _) in enumerate(b.curves):
             if "rotation" in path:
@@ -161,14 +161,6 @@ def test_bad_input_changes_nothing(clip, arm, prepare, kwargs, message):
         assert after.keys() == before.keys()
         for key in before:
             np.testing.assert_array_equal(after[key], before[key])
-
-
-def test_other_rest_pose_is_refused(clip, arm):
-    bpy.ops.object.mode_set(mode="EDIT")
-    arm.data.edit_bones["LowerLeg_L"].head.z -= 20.0
-    bpy.ops.object.mode_set(mode="OBJECT")
-    with pytest.raises(fill.FillError, match="rest pose .* differs .*bone 'LowerLeg_L' is"):
-        fill.Rig(arm, clip[2])
 
 
 def test_linked_action_is_refused(clip, arm, tmp_path):

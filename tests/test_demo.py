@@ -61,7 +61,7 @@ def test_blender_default_keeps_only_the_keys_and_sar_fills_every_frame(reopened)
 def test_keys_are_the_written_poses(reopened):
     sar, _, model = reopened
     rig = Rig(sar, model)
-    quats, root = rig.to_canonical(rig.sample(np.array(demo.KEY_FRAMES, dtype=np.float64)))
+    quats, root = rig.pose(np.array(demo.KEY_FRAMES, dtype=np.float64))
     want_q, want_r = demo.key_poses()
     assert np.degrees(rot.quat_angle(quats, want_q)).max() < 1e-3
     np.testing.assert_allclose(root, want_r, atol=1e-5)

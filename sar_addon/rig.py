@@ -1,0 +1,323 @@
+"""An armature's mapped bones and the exact map between their F-curve channels and canonical poses.
+
+Spaces. A pose bone's channels give its basis B; Blender poses a bone as M = M_parent Rest_parent^-1
+Rest B (4x4, armature space). Canonical axes are C = G^T O, where O is the armature object's
+rotation and G Blender's BVH axis conversion (canonical Y up to Blender Z up). Each mapped bone's
+posed rotation is carried to its canonical joint through the rest alignment of `retarget`, so rigs
+in any rest pose, roll, scale or object rotation work, and bones between mapped ones (Mixamo's
+Spine1, Rigify's spine.002) keep their own animation and are posed through. The hip position in
+canonical axes, scaled so that the rig's legs have the canonical length, is the root.
+"""
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+from bpy_extras import anim_utils
+from bpy_extras.io_utils import axis_conversion
+
+from . import mapping, retarget
+from .motion import rotations as rot
+
+_G = np.array(axis_conversion(from_forward="-Z", from_up="Y"), dtype=np.float64)  # canonical -> Blender
+LEGS = (("UpperLeg_L", "LowerLeg_L", "Foot_L"), ("UpperLeg_R", "LowerLeg_R", "Foot_R"))
+
+
+class FillError(ValueError):
+    """Bad input for a fill; the message says what is wrong and how to fix it."""
+
+
+def channelbag(obj):
+    """The F-curve container of obj's action: a 5.0 channelbag, or a 4.5 legacy action."""
+    adt = obj.animation_data
+    action = adt.action if adt else None
+    if action is None:
+        raise FillError(f"armature {obj.name!r} has no action; key at least two poses first")
+    if action.library is not None:
+        raise FillError(f"action {action.name!r} is linked from {action.library.filepath}; "
+                        f"make it local (Object > Relations > Make Local) before filling")
+    if getattr(action, "is_action_legacy", False):
+        return action
+    cbag = anim_utils.action_get_channelbag_for_slot(action, adt.action_slot)  # in 4.5 too
+    if cbag is None:
+        raise FillError(f"action {action.name!r} has no channels for {obj.name!r}'s slot; "
+                        f"key at least two poses first")
+    return cbag
+
+
+def new_curve(cbag, path, index, group):
+    try:
+        return cbag.fcurves.new(path, index=index, group_name=group)
+    except TypeError:  # Blender 4.5 channelbags and legacy actions: no group_name
+        fc = cbag.fcurves.new(path, index=index)
+        grp = cbag.groups.get(group) or cbag.groups.new(group)
+        fc.group = grp
+        return fc
+
+
+def bone_map(obj):
+    """{canonical joint: bone name}: the mapping saved on the armature (the panel's Bone Mapping),
+    or the automatic one by name when none is saved."""
+    saved = getattr(obj.data, "sar_bone_map", None)
+    if not saved:
+        return mapping.map_bones([b.name for b in obj.data.bones])
+    out = {}
+    for item in saved:
+        if not item.bone:
+            continue
+        if item.joint not in mapping.CANONICAL:
+            raise FillError(f"the saved bone mapping names an unknown joint {item.joint!r}; "
+                            f"press Auto-Map Bones in the SAR panel")
+        if item.bone not in obj.data.bones:
+            raise FillError(f"joint {item.joint} is mapped to bone {item.bone!r}, which "
+                            f"{obj.data.name!r} lacks; fix it in the SAR panel's Bone Mapping")
+        out[item.joint] = item.bone
+    return {j: out[j] for j in mapping.CANONICAL if j in out}
+
+
+def _rotation_channels(mode):
+    if mode == "QUATERNION":
+        return "rotation_quaternion", 4
+    if mode == "AXIS_ANGLE":
+        return "rotation_axis_angle", 4
+    return "rotation_euler", 3
+
+
+@dataclass
+class _Bone:
+    joint: int            # canonical joint index, -1 for a bone only posed through
+    name: str
+    mode: str
+    parent: int           # index in Rig.chain, -1 at the top
+    rel: np.ndarray       # (4, 4) Rest_parent^-1 Rest
+    rest: np.ndarray      # (3, 3) rest rotation in canonical axes
+    curves: list          # (data_path, index, fcurve or None, value): rotation, then the hip location
+    context: list         # location channels read but never written (the hip's ancestors)
+    is_root: bool
+
+    @property
+    def n_rot(self):
+        return len(self.curves) - 3 if self.is_root else len(self.curves)
+
+
+class Rig:
+    """The bones that carry the canonical joints, and every bone they hang from."""
+
+    def __init__(self, obj, model, bones_map=None):
+        if obj is None or obj.type != "ARMATURE":
+            raise FillError("the active object is not an armature; select the armature to fill")
+        self.obj, self.model = obj, model
+        self.map = bone_map(obj) if bones_map is None else dict(bones_map)
+        try:
+            mapping.check_core(self.map)
+        except ValueError as e:
+            raise FillError(str(e)) from None
+        self.cbag = channelbag(obj)
+        names = model.joint_names
+        joint_of = {bone: names.index(j) for j, bone in self.map.items()}
+        if len(joint_of) < len(self.map):
+            raise FillError("one bone is mapped to two joints; give each joint its own bone "
+                            "in the SAR panel's Bone Mapping")
+        bones = obj.data.bones
+        hips = bones[self.map["Hips"]]
+        above_hips = {b.name for b in hips.parent_recursive}
+        needed = {b.name for name in self.map.values() for b in [bones[name], *bones[name].parent_recursive]}
+        order = sorted(needed, key=lambda n: len(bones[n].parent_recursive))
+        index = {n: i for i, n in enumerate(order)}
+        self.axes = _G.T @ rot.quat_to_matrix(np.array(obj.matrix_world.to_quaternion()))  # armature -> canonical
+        rests = {n: _rigid(bones[n].matrix_local) for n in order}
+        self.chain = []
+        for name in order:
+            bone, pb = bones[name], obj.pose.bones[name]
+            if not bone.use_inherit_rotation:
+                raise FillError(f"bone {name!r} does not inherit its parent's rotation; turn on "
+                                f"Inherit Rotation (Bone > Relations) to fill this rig")
+            rest, parent = rests[name], bone.parent
+            rel = np.linalg.inv(rests[parent.name]) @ rest if parent else rest
+            path, n = _rotation_channels(pb.rotation_mode)
+            chans = [(path, i) for i in range(n)]
+            loc = [("location", i) for i in range(3)]
+            if name in above_hips or name == hips.name:
+                if not bone.use_local_location:
+                    raise FillError(f"bone {name!r} has Local Location off; turn it on "
+                                    f"(Bone > Relations) to fill this rig")
+            self.chain.append(_Bone(
+                joint=joint_of.get(name, -1), name=name, mode=pb.rotation_mode,
+                parent=index[parent.name] if parent else -1, rel=rel, rest=self.axes @ rest[:3, :3],
+                curves=self._curves(name, chans + (loc if name == hips.name else [])),
+                context=self._curves(name, loc if name in above_hips else []),
+                is_root=name == hips.name))
+        self.bones = [b for b in self.chain if b.joint >= 0]
+        self.hips = index[hips.name]
+        mapped = np.zeros(len(names), dtype=bool)
+        heads = np.zeros((len(names), 3))
+        for b in self.bones:
+            mapped[b.joint] = True
+            heads[b.joint] = self.axes @ np.array(bones[b.name].head_local, dtype=np.float64)
+        if model.offsets is None:  # SLERP: no canonical skeleton to align with
+            self.align, self.scale = np.repeat(np.eye(3)[None], len(names), axis=0), 1.0
+        else:
+            self.align = retarget.alignments(names, model.parents, model.offsets, mapped, heads)
+            self.scale = self._leg_scale(heads)
+
+    def _curves(self, name, chans):
+        pb = self.obj.pose.bones[name]
+        out = []
+        for p, i in chans:
+            full = f'pose.bones["{bpy.utils.escape_identifier(name)}"].{p}'
+            out.append((full, i, self.cbag.fcurves.find(full, index=i), getattr(pb, p)[i]))
+        return out
+
+    def _leg_scale(self, heads):
+        """Metres per armature unit: the canonical legs' length over the rig's."""
+        names, off = self.model.joint_names, self.model.offsets
+        canon = rig = 0.0
+        for leg in LEGS:
+            for a, b in zip(leg[:-1], leg[1:]):
+                i, k = names.index(a), names.index(b)
+                canon += np.linalg.norm(off[k])
+                rig += np.linalg.norm(heads[k] - heads[i])
+        if rig < 1e-9:
+            raise FillError("the rig's legs have no length (the leg bones' heads coincide); "
+                            "check the bone mapping")
+        return canon / rig
+
+    # ---- channels ------------------------------------------------------------------------
+
+    def sample(self, frames):
+        """Channel values (F, C) per mapped bone at `frames`, as the F-curves evaluate there."""
+        return [self._evaluate(b, b.curves, frames) for b in self.bones]
+
+    def _evaluate(self, b, curves, frames):
+        vals = np.empty((len(frames), len(curves)))
+        for c, (path, i, fc, default) in enumerate(curves):
+            vals[:, c] = [fc.evaluate(f) for f in frames] if fc else default
+        bad = ~np.isfinite(vals).all(axis=1)
+        if bad.any():
+            raise FillError(f"bone {b.name!r} has a NaN or infinite value at frame "
+                            f"{int(frames[np.argmax(bad)])}; fix that key first")
+        return vals
+
+    def _basis(self, b, vals, loc):
+        """(F, 4, 4) basis matrices from rotation channels and a location (F, 3) or None."""
+        out = np.zeros((len(vals), 4, 4))
+        out[:, :3, :3] = rot.quat_to_matrix(_channels_to_quat(vals, b.mode))
+        out[:, 3, 3] = 1.0
+        if loc is not None:
+            out[:, :3, 3] = loc
+        return out
+
+    def _context(self, b, frames):
+        return self._evaluate(b, b.context, frames) if b.context else None
+
+    def _posed_through(self, b, frames, M):
+        """Pose matrix (F, 4, 4) of a bone that is read, not written, from its own channels."""
+        vals = self._evaluate(b, b.curves, frames)
+        return self._parent(b, M, len(frames)) @ self._basis(b, vals, self._context(b, frames))
+
+    def _parent(self, b, M, F):
+        return np.broadcast_to(b.rel, (F, 4, 4)) if b.parent < 0 else M[b.parent] @ b.rel
+
+    def to_canonical(self, values, frames):
+        """Mapped bones' channel values at `frames` -> (quats (F, J, 4), root (F, 3) metres)."""
+        frames = np.asarray(frames, dtype=np.float64)
+        F, J = len(frames), len(self.model.joint_names)
+        M, G = {}, np.repeat(np.eye(3)[None, None], F, axis=0).repeat(J, axis=1)  # (F, J, 3, 3)
+        given = {id(b): v for b, v in zip(self.bones, values)}
+        for i, b in enumerate(self.chain):
+            if b.joint < 0:
+                M[i] = self._posed_through(b, frames, M)
+                continue
+            vals = given[id(b)]
+            loc = vals[:, b.n_rot:] if b.is_root else self._context(b, frames)
+            M[i] = self._parent(b, M, F) @ self._basis(b, vals[:, :b.n_rot], loc)
+            D = self.axes @ M[i][:, :3, :3] @ b.rest.T  # posed rotation away from rest, canonical axes
+            G[:, b.joint] = D @ self.align[b.joint]
+        parents, mapped = self.model.parents, {b.joint for b in self.bones}
+        for j, p in enumerate(parents):  # unmapped joints turn with their parent
+            if j not in mapped:
+                G[:, j] = G[:, p] if p >= 0 else np.eye(3)
+        local = G.copy()
+        for j, p in enumerate(parents):
+            if p >= 0:
+                local[:, j] = np.swapaxes(G[:, p], -1, -2) @ G[:, j]
+        hips = self.scale * (M[self.hips][:, :3, 3] @ self.axes.T)  # (F, 3) metres, canonical axes
+        root = np.einsum("fji,fj->fi", G[:, 0], hips)  # the root is in the top joint's frame
+        return rot.matrix_to_quat(local), root
+
+    def pose(self, frames):
+        """Canonical (quats, root) of the rig as animated at `frames`."""
+        return self.to_canonical(self.sample(frames), frames)
+
+    def from_canonical(self, quats, root, previous, frames):
+        """Canonical (F, J, 4), (F, 3) at `frames` -> per mapped bone channel values (F, C),
+        continuous with `previous` (per-bone (C,) values of the key before the first frame)."""
+        frames = np.asarray(frames, dtype=np.float64)
+        F = len(frames)
+        G = retarget.global_rotations(rot.quat_to_matrix(quats), self.model.parents)  # (F, J, 3, 3)
+        head = (np.einsum("fij,fj->fi", G[:, 0], root) / self.scale) @ self.axes  # (F, 3) armature
+        M, out, euler = {}, [], []
+        prev = {id(b): p for b, p in zip(self.bones, previous)}
+        for i, b in enumerate(self.chain):
+            if b.joint < 0:
+                M[i] = self._posed_through(b, frames, M)
+                continue
+            T = self._parent(b, M, F)
+            W = self.axes.T @ G[:, b.joint] @ self.align[b.joint].T @ b.rest  # armature space
+            T_inv = np.swapaxes(T[:, :3, :3], -1, -2)
+            basis = T_inv @ W
+            vals = _quat_to_channels(rot.matrix_to_quat(basis), b.mode, prev[id(b)])
+            if b.is_root:
+                loc = np.einsum("fij,fj->fi", T_inv, head - T[:, :3, 3])
+                M[i] = T @ self._basis(b, vals, loc)
+                vals = np.concatenate([vals, loc], axis=1)
+            else:
+                M[i] = T @ self._basis(b, vals, self._context(b, frames))
+            if b.mode not in ("QUATERNION", "AXIS_ANGLE"):
+                euler.append(len(out))
+            out.append(vals)
+        if euler:  # continuity of every Euler bone at once, frame after frame, in each bone's
+            # own axis order (the flipped solution changes the middle angle)
+            idx = [["XYZ".index(a) for a in self.bones[i].mode[::-1]] for i in euler]
+            angles = np.stack([out[i][:, x] for i, x in zip(euler, idx)], axis=1)  # (F, E, 3)
+            refs = np.stack([previous[i][x] for i, x in zip(euler, idx)])
+            angles = rot.euler_continuity_sequence(angles, refs)
+            for k, (i, x) in enumerate(zip(euler, idx)):
+                out[i][:, x] = angles[:, k]
+        return out
+
+
+def _rigid(matrix):
+    """A bone's rest matrix (4, 4) with its rotation made exactly orthonormal: Blender's float32
+    rests are off by up to 1e-5, which would spoil exact round trips."""
+    m = np.array(matrix, dtype=np.float64)
+    m[:3, :3] = rot.quat_to_matrix(rot.matrix_to_quat(m[:3, :3]))
+    return m
+
+
+def _channels_to_quat(vals, mode):
+    if mode == "QUATERNION":
+        return rot.normalize(vals[:, :4])
+    if mode == "AXIS_ANGLE":
+        return rot.aa_to_quat(rot.normalize(vals[:, 1:4]) * vals[:, :1])
+    order = mode[::-1]  # Blender 'XYZ' applies X first: R = Rz Ry Rx, our "ZYX"
+    return rot.matrix_to_quat(rot.euler_to_matrix(vals[:, ["XYZ".index(a) for a in order]], order))
+
+
+def _quat_to_channels(q, mode, prev):
+    """(F, 4) -> (F, C) in `mode`; quaternion and axis-angle continuous with `prev` and frame
+    to frame (Euler angles are made continuous by the caller)."""
+    if mode in ("QUATERNION", "AXIS_ANGLE"):
+        ref = _channels_to_quat(prev[None, :4], mode)[0] if mode == "AXIS_ANGLE" else prev[:4]
+        q = rot.quat_continuity(np.concatenate([ref[None], q]), axis=0)[1:]
+        if mode == "QUATERNION":
+            return q
+        s = np.linalg.norm(q[:, 1:], axis=1, keepdims=True)
+        angle = 2.0 * np.arctan2(s, q[:, :1])
+        axis = np.where(s > 1e-9, q[:, 1:] / np.maximum(s, 1e-12), rot.normalize(prev[None, 1:4]))
+        return np.concatenate([angle, axis], axis=1)
+    order = mode[::-1]
+    idx = ["XYZ".index(a) for a in order]
+    e = rot.matrix_to_euler(rot.quat_to_matrix(q), order)  # (F, 3) in `order`'s order
+    out = np.empty_like(e)
+    out[:, idx] = e
+    return out  # Euler continuity is applied by Rig.from_canonical, for all bones at once

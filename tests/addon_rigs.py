@@ -1,0 +1,98 @@
+"""Rigs that do not rest in the canonical pose, built in bpy for the retargeting tests."""
+import math
+
+import numpy as np
+
+# a T-pose in metres, Blender axes (Z up, facing -Y): (name, parent, head)
+_MIXAMO = [
+    ("Hips", None, (0, 0, 1.0)), ("Spine", "Hips", (0, 0.01, 1.1)),
+    ("Spine1", "Spine", (0, 0.01, 1.22)), ("Spine2", "Spine1", (0, 0.0, 1.34)),
+    ("Neck", "Spine2", (0, 0.0, 1.5)), ("Head", "Neck", (0, -0.01, 1.6)),
+    ("HeadTop_End", "Head", (0, -0.01, 1.78)),
+]
+for side, x in (("Left", 1.0), ("Right", -1.0)):
+    _MIXAMO += [
+        (f"{side}Shoulder", "Spine2", (0.06 * x, 0.0, 1.45)), (f"{side}Arm", f"{side}Shoulder", (0.17 * x, 0.0, 1.45)),
+        (f"{side}ForeArm", f"{side}Arm", (0.45 * x, 0.0, 1.45)), (f"{side}Hand", f"{side}ForeArm", (0.70 * x, 0.0, 1.45)),
+        (f"{side}HandIndex1", f"{side}Hand", (0.78 * x, -0.02, 1.45)),
+        (f"{side}UpLeg", "Hips", (0.09 * x, 0.0, 0.95)), (f"{side}Leg", f"{side}UpLeg", (0.09 * x, 0.0, 0.52)),
+        (f"{side}Foot", f"{side}Leg", (0.09 * x, 0.03, 0.09)), (f"{side}ToeBase", f"{side}Foot", (0.09 * x, -0.1, 0.02)),
+        (f"{side}Toe_End", f"{side}ToeBase", (0.09 * x, -0.18, 0.02)),
+    ]
+
+
+def mixamo_armature(seed=0):
+    """A Mixamo-named armature as Blender's FBX importer makes one: Y-up bones in centimetres under
+    an object turned 90 degrees about X and scaled 0.01, with random bone rolls."""
+    import bpy
+    rng = np.random.default_rng(seed)
+    data = bpy.data.armatures.new("mixamo")
+    obj = bpy.data.objects.new("mixamo", data)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    obj.rotation_euler = (math.pi / 2, 0, 0)
+    obj.scale = (0.01, 0.01, 0.01)
+    bpy.ops.object.mode_set(mode="EDIT")
+    heads = {n: np.array(h) for n, _, h in _MIXAMO}
+    children = {}
+    for n, p, _ in _MIXAMO:
+        children.setdefault(p, []).append(n)
+    def to_data(v):  # world (Z up, metres) -> the FBX importer's data (Y up, centimetres)
+        return 100.0 * np.array([v[0], v[2], -v[1]])
+
+    for name, parent, head in _MIXAMO:
+        kids = children.get(name, [])
+        if len(kids) == 1:
+            tail = heads[kids[0]]
+        elif kids:
+            tail = heads[name] + (0, 0, 0.08)
+        else:  # an end bone continues its parent's direction
+            tail = heads[name] + 0.5 * (heads[name] - heads[parent])
+        eb = data.edit_bones.new(f"mixamorig:{name}")
+        eb.head, eb.tail = to_data(head), to_data(tail)
+        eb.roll = rng.uniform(-math.pi, math.pi)
+        if parent:
+            eb.parent = data.edit_bones[f"mixamorig:{parent}"]
+    bpy.ops.object.mode_set(mode="OBJECT")
+    for pb in obj.pose.bones:
+        pb.rotation_mode = "QUATERNION"
+    return obj
+
+
+def rigify_metarig():
+    """Rigify's human metarig, as its Add > Armature menu makes it (arms in an A-pose)."""
+    import addon_utils
+    import bpy
+    addon_utils.enable("rigify", default_set=True)
+    bpy.ops.object.armature_human_metarig_add()
+    return bpy.context.object
+
+
+def key_random_poses(obj, frames, seed=0, amount=0.5, travel=0.4):
+    """Key every bone at `frames` with random rotations of up to `amount` radians, in each bone's
+    own rotation mode, and move the root bone by up to `travel` metres."""
+    import bpy
+    from sar_addon.motion import rotations as rot
+    rng = np.random.default_rng(seed)
+    obj.animation_data_create()
+    scale = obj.matrix_world.to_scale()[0]
+    for f in frames:
+        for pb in obj.pose.bones:
+            q = rot.aa_to_quat(rng.normal(size=3) * amount / 2)
+            if pb.rotation_mode == "QUATERNION":
+                pb.rotation_quaternion = q
+                path = "rotation_quaternion"
+            elif pb.rotation_mode == "AXIS_ANGLE":
+                aa = rot.quat_to_aa(q)
+                angle = np.linalg.norm(aa)
+                pb.rotation_axis_angle = (angle, *(aa / max(angle, 1e-9)))
+                path = "rotation_axis_angle"
+            else:
+                from mathutils import Quaternion
+                pb.rotation_euler = Quaternion(q).to_euler(pb.rotation_mode)
+                path = "rotation_euler"
+            pb.keyframe_insert(path, frame=f)
+            if pb.parent is None:
+                pb.location = rng.uniform(-travel, travel, 3) / scale
+                pb.keyframe_insert("location", frame=f)
+    bpy.context.scene.frame_set(frames[0])

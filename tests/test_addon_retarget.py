@@ -1,0 +1,161 @@
+"""Rigs in other rest poses: Mixamo (FBX-style axes, scale and rolls), Rigify's metarig (A-pose),
+and a Bandai import whose rest was edited. Blender's own pose evaluation is the reference."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from addon_clip import curves_co, import_bvh, synthetic_bvh  # noqa: E402
+from addon_rigs import key_random_poses, mixamo_armature, rigify_metarig  # noqa: E402
+from sar_addon import fill, retarget, rig as rigging  # noqa: E402
+from sar_addon.motion import rotations as rot  # noqa: E402
+
+MODEL = Path(__file__).resolve().parents[1] / "sar_addon" / "sar_model.pt"
+KEYS = [1, 31]
+
+
+def moved_bandai(tmp_path):
+    synthetic_bvh(tmp_path / "clip.bvh")
+    arm = import_bvh(tmp_path / "clip.bvh")
+    bpy.ops.object.mode_set(mode="EDIT")
+    bones = arm.data.edit_bones
+    bones["LowerArm_L"].head.z -= 8.0  # the left arm lowered, 20 cm at the hand, and a knee bent
+    bones["Hand_L"].head.z -= 20.0
+    bones["LowerLeg_L"].head.y -= 5.0
+    bpy.ops.object.mode_set(mode="OBJECT")
+    for fc in list(fill.channelbag(arm).fcurves):
+        fill.channelbag(arm).fcurves.remove(fc)
+    return arm
+
+
+RIGS = {"mixamo": lambda tmp: mixamo_armature(), "rigify": lambda tmp: rigify_metarig(),
+        "bandai-edited-rest": moved_bandai}
+
+
+@pytest.fixture(params=sorted(RIGS))
+def rig_obj(request, tmp_path):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    obj = RIGS[request.param](tmp_path)
+    bpy.context.scene.render.fps = 30  # the model's rate: no resampling
+    key_random_poses(obj, KEYS, seed=1)
+    return obj
+
+
+@pytest.fixture(scope="module")
+def model():
+    return fill.load_model(MODEL)
+
+
+def blender_pose(obj, frame):
+    """Armature-space (heads (B, 3), rotations (B, 3, 3)) by bone name, as Blender evaluates them."""
+    bpy.context.scene.frame_set(frame)
+    return {pb.name: (np.array(pb.head), np.array(pb.matrix.to_3x3())) for pb in obj.pose.bones}
+
+
+def canonical_positions(quats, root, model):
+    G = retarget.global_rotations(rot.quat_to_matrix(quats), model.parents)
+    p = np.zeros(quats.shape[:-1] + (3,))
+    for j, par in enumerate(model.parents):
+        if par >= 0:
+            p[..., j, :] = p[..., par, :] + np.einsum("...ij,j->...i", G[..., par, :, :], model.offsets[j])
+    hips = model.joint_names.index("Hips")
+    return p - p[..., hips:hips + 1, :] + root[..., None, :], G
+
+
+def test_bones_point_where_blender_puts_them(rig_obj, model):
+    """Every mapped bone that has one mapped child points the same way in the canonical skeleton
+    as in Blender's evaluated pose, and the hips sit where Blender puts them. (Where unmapped bones
+    lie between two mapped ones, as Mixamo's Spine1, their own turn bends the segment.)"""
+    rig = fill.Rig(rig_obj, model)
+    names = model.joint_names
+    quats, root = rig.pose(np.array(KEYS + [16], dtype=np.float64))
+    pos, G = canonical_positions(quats, root, model)
+    kids = retarget.mapped_children(model.parents, [n in rig.map for n in names])
+    checked = 0
+    for f, frame in enumerate(KEYS + [16]):
+        pose = blender_pose(rig_obj, frame)
+        hips = rig.axes @ pose[rig.map["Hips"]][0] * rig.scale
+        np.testing.assert_allclose(G[f, 0] @ root[f], hips, atol=1e-5)  # root: in the top joint's frame
+        for j, ch in kids.items():
+            if len(ch) != 1 and names[j] not in ("Hips", "Chest"):
+                continue
+            for k, _ in ch[:1]:  # the first child: for hips and chest the central one
+                if rig_obj.data.bones[rig.map[names[k]]].parent.name != rig.map[names[j]]:
+                    continue
+                want = rig.axes @ (pose[rig.map[names[k]]][0] - pose[rig.map[names[j]]][0])
+                got = pos[f, k] - pos[f, j]
+                cos = want @ got / np.linalg.norm(want) / np.linalg.norm(got)
+                assert cos > 1 - 1e-8, (names[j], names[k], frame)
+                checked += 1
+    assert checked >= 3 * 12
+
+
+def test_round_trip_reproduces_the_channels(rig_obj, model):
+    rig = fill.Rig(rig_obj, model)
+    frames = np.array([1.0, 9.0, 23.0, 31.0])
+    vals = rig.sample(frames)
+    quats, root = rig.to_canonical(vals, frames)
+    back = rig.from_canonical(quats, root, [v[0] for v in vals], frames)
+    for b, v, w in zip(rig.bones, vals, back):
+        n = b.n_rot
+        q0 = rigging._channels_to_quat(v[:, :n], b.mode)
+        q1 = rigging._channels_to_quat(w[:, :n], b.mode)
+        assert rot.quat_angle(q0, q1).max() < 1e-6, b.name
+        np.testing.assert_allclose(w[:, n:], v[:, n:], atol=1e-5)  # armature units (cm, m)
+
+
+def test_rest_pose_is_carried_over(rig_obj, model):
+    """At the rig's rest pose, each canonical bone takes the rig's rest direction: an A-pose
+    rig gives the model an A-pose, a T-pose rig a T-pose."""
+    for fc in list(fill.channelbag(rig_obj).fcurves):
+        fill.channelbag(rig_obj).fcurves.remove(fc)
+    for pb in rig_obj.pose.bones:
+        pb.rotation_quaternion, pb.rotation_euler, pb.location = (1, 0, 0, 0), (0, 0, 0), (0, 0, 0)
+        pb.rotation_axis_angle = (0, 0, 1, 0)
+        pb.keyframe_insert("location", frame=1)
+        pb.keyframe_insert("location", frame=2)
+    rig = fill.Rig(rig_obj, model)
+    quats, root = rig.pose(np.array([1.0]))
+    pos, _ = canonical_positions(quats, root, model)
+    bones = rig_obj.data.bones
+    for arm in ("UpperArm_L", "LowerArm_R", "UpperLeg_L"):
+        child = {"UpperArm_L": "LowerArm_L", "LowerArm_R": "Hand_R", "UpperLeg_L": "LowerLeg_L"}[arm]
+        j, k = model.joint_names.index(arm), model.joint_names.index(child)
+        want = rig.axes @ (np.array(bones[rig.map[child]].head_local) - np.array(bones[rig.map[arm]].head_local))
+        got = pos[0, k] - pos[0, j]
+        assert want @ got / np.linalg.norm(want) / np.linalg.norm(got) > 1 - 1e-8
+
+
+def test_fill_writes_the_models_poses_and_keeps_the_users_keys(rig_obj, model):
+    rig = fill.Rig(rig_obj, model)
+    quats, root = rig.pose(np.array(KEYS, dtype=np.float64))
+    before = curves_co(rig_obj)
+    result = fill.fill_action(rig_obj, model=model)
+    assert result.keys == KEYS and result.written == 29
+    n = KEYS[1] - KEYS[0] + 1
+    r_in = np.zeros((1, n) + quats.shape[1:-1] + (3,), dtype=np.float32)
+    t_in = np.zeros((1, n, 3), dtype=np.float32)
+    r_in[0, [0, -1]], t_in[0, [0, -1]] = rot.quat_to_aa(quats), root
+    known = np.zeros((1, n), dtype=bool)
+    known[0, [0, -1]] = True
+    r_out, t_out = model.fill(r_in, t_in, known, "pipeline", 8)
+    frames = np.arange(KEYS[0] + 1, KEYS[1], dtype=np.float64)
+    got_q, got_r = fill.Rig(rig_obj, model).pose(frames)  # anew: the fill may add curves
+    _, G_want = canonical_positions(rot.aa_to_quat(r_out[0, 1:-1].astype(np.float64)), t_out[0, 1:-1], model)
+    _, G_got = canonical_positions(got_q, got_r, model)
+    mapped = [model.joint_names.index(j) for j in rig.map]
+    err = rot.quat_angle(rot.matrix_to_quat(G_got[:, mapped]), rot.matrix_to_quat(G_want[:, mapped]))
+    assert err.max() < 1e-4  # every mapped bone turned as the model says, in world axes
+    world_root = np.einsum("fij,fj->fi", G_want[:, 0], t_out[0, 1:-1])  # in the top joint's frame
+    np.testing.assert_allclose(np.einsum("fij,fj->fi", G_got[:, 0], got_r), world_root, atol=1e-4)
+    after = curves_co(rig_obj)
+    mapped_bones = set(rig.map.values())
+    for key, co in before.items():
+        bone = key[0].split('"')[1]
+        if bone in mapped_bones and ("rotation" in key[0] or bone == rig.map["Hips"]):
+            assert len(after[key]) == n
+            np.testing.assert_array_equal(after[key][np.isin(after[key][:, 0], KEYS)], co)
+        else:  # bones the model does not drive, and other channels, keep their curves exactly
+            np.testing.assert_array_equal(after[key], co)

@@ -1,0 +1,100 @@
+import numpy as np
+import pytest
+
+from model.canonical import OFFSETS
+from sar_addon import mapping, retarget
+from sar_addon.motion import rotations as rot
+
+NAMES, PARENTS = mapping.CANONICAL, mapping.CANONICAL_PARENTS
+
+
+def rest_heads(offsets):
+    p = np.zeros((len(PARENTS), 3))
+    for j, par in enumerate(PARENTS):
+        if par >= 0:
+            p[j] = p[par] + offsets[j]
+    return p
+
+
+def random_rotation(rng):
+    return rot.quat_to_matrix(rot.normalize(rng.normal(size=4)))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_swing_is_the_smallest_turn(seed):
+    rng = np.random.default_rng(seed)
+    a, b = rng.normal(size=(2, 3))
+    R = retarget.swing(a, b)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(R @ (a / np.linalg.norm(a)), b / np.linalg.norm(b), atol=1e-12)
+    angle = np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))
+    assert abs(rot.quat_angle(rot.matrix_to_quat(R), rot.quat_identity()) - angle) < 1e-9
+    np.testing.assert_allclose(R @ np.cross(a, b), np.cross(a, b), atol=1e-12)  # about a x b
+
+
+def test_swing_of_opposite_directions_is_a_half_turn():
+    R = retarget.swing(np.array([0, 0, 1.0]), np.array([0, 0, -2.0]))
+    np.testing.assert_allclose(R @ [0, 0, 1], [0, 0, -1], atol=1e-12)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+
+
+def test_mapped_children_step_over_unmapped_joints():
+    mapped = np.ones(len(NAMES), dtype=bool)
+    mapped[[NAMES.index("Chest"), NAMES.index("Shoulder_L")]] = False
+    kids = retarget.mapped_children(PARENTS, mapped)
+    spine = NAMES.index("Spine")
+    got = {NAMES[k]: [NAMES[i] for i in path] for k, path in kids[spine]}
+    assert got == {"Neck": ["Chest", "Neck"], "UpperArm_L": ["Chest", "Shoulder_L", "UpperArm_L"],
+                   "Shoulder_R": ["Chest", "Shoulder_R"]}
+    assert retarget.mapped_parent(PARENTS, mapped, NAMES.index("UpperArm_L")) == spine
+
+
+def test_canonical_rest_aligns_to_identity():
+    A = retarget.alignments(NAMES, PARENTS, OFFSETS, np.ones(len(NAMES), bool), rest_heads(OFFSETS) * 3.0)
+    np.testing.assert_allclose(A, np.broadcast_to(np.eye(3), A.shape), atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_turned_rig_aligns_to_the_turn(seed):
+    """A rig that is the canonical skeleton turned by R (and scaled) is aligned by R at every joint,
+    even with joints left unmapped."""
+    rng = np.random.default_rng(seed)
+    R = random_rotation(rng)
+    mapped = np.ones(len(NAMES), bool)
+    mapped[[NAMES.index("joint_Root"), NAMES.index("Shoulder_R"), NAMES.index("Toes_L")]] = False
+    A = retarget.alignments(NAMES, PARENTS, OFFSETS, mapped, 0.5 * rest_heads(OFFSETS) @ R.T)
+    for j in np.flatnonzero(mapped):
+        np.testing.assert_allclose(A[j], R, atol=1e-9, err_msg=NAMES[j])
+
+
+def test_a_lowered_arm_is_swung_down_and_its_hand_follows():
+    """Lower the left forearm's end (an A-pose): the upper arm's alignment turns the canonical arm
+    onto the rig's, the forearm and hand inherit that turn, and nothing else changes."""
+    heads = rest_heads(OFFSETS)
+    ua, la, hand = (NAMES.index(n) for n in ("UpperArm_L", "LowerArm_L", "Hand_L"))
+    arm = heads[la] - heads[ua]
+    turn = retarget.swing(arm, arm + np.array([0, -0.5 * np.linalg.norm(arm), 0]))
+    moved = heads.copy()
+    moved[la] = heads[ua] + turn @ arm
+    moved[hand] = moved[la] + turn @ (heads[hand] - heads[la])
+    A = retarget.alignments(NAMES, PARENTS, OFFSETS, np.ones(len(NAMES), bool), moved)
+    np.testing.assert_allclose(A[ua], turn, atol=1e-12)
+    np.testing.assert_allclose(A[la], turn, atol=1e-12)
+    np.testing.assert_allclose(A[hand], turn, atol=1e-12)
+    others = [j for j in range(len(NAMES)) if j not in (ua, la, hand)]
+    np.testing.assert_allclose(A[others], np.broadcast_to(np.eye(3), (len(others), 3, 3)), atol=1e-12)
+
+
+def test_global_rotations_compose_along_the_tree():
+    rng = np.random.default_rng(0)
+    local = np.stack([random_rotation(rng) for _ in NAMES])
+    G = retarget.global_rotations(local, PARENTS)
+    hand = NAMES.index("Hand_R")
+    chain, j = [], hand
+    while j >= 0:
+        chain.append(j)
+        j = PARENTS[j]
+    want = np.eye(3)
+    for j in reversed(chain):
+        want = want @ local[j]
+    np.testing.assert_allclose(G[hand], want, atol=1e-12)
