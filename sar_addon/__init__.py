@@ -5,12 +5,14 @@ The motion code in `sar_addon.motion` is plain numpy so that `model/` can share 
 
 
 def register():
-    from . import operators, ui  # bpy only once Blender loads the add-on
+    from . import operators, preferences, ui  # bpy only once Blender loads the add-on
+    preferences.register()
     operators.register()
     ui.register()
 
 
 def unregister():
-    from . import operators, ui
+    from . import operators, preferences, ui
     ui.unregister()
     operators.unregister()
+    preferences.unregister()

@@ -149,11 +149,18 @@ def main(argv=None):
     if argv is None:
         argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
     args = parse_args(argv)
+    from . import register, unregister
+    registered = hasattr(bpy.types.Armature, "sar_bone_map")
+    if not registered:  # so that a .blend's saved bone mapping is read
+        register()
     try:
         run(args)
     except fill.FillError as e:
         print(f"sar_addon.batch: error: {e}", file=sys.stderr)
         return 1
+    finally:
+        if not registered:
+            unregister()
     return 0
 
 

@@ -1,10 +1,11 @@
-"""The "Fill with SAR" operator: reads its options, calls `fill.fill_action`, reports."""
+"""The "Fill with SAR" operator, which reads its options, calls `fill.fill_action` and reports;
+and "Auto-Map Bones", which saves an editable bone mapping on the armature."""
 from pathlib import Path
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
-from . import fill
+from . import fill, mapping, rig
 
 DEFAULT_MODEL = Path(__file__).resolve().parent / "sar_model.pt"
 
@@ -97,5 +98,28 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (ANIM_OT_sar_fill,)
+class ANIM_OT_sar_map_bones(bpy.types.Operator):
+    """Map the armature's bones to the model's joints by name, as a list saved with the armature that the Bone Mapping panel edits"""
+    bl_idname = "anim.sar_map_bones"
+    bl_label = "Auto-Map Bones"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        ob = context.active_object
+        if ob is None or ob.type != 'ARMATURE':
+            cls.poll_message_set("Select an armature")
+            return False
+        return True
+
+    def execute(self, context):
+        arm = context.active_object.data
+        found = mapping.map_bones([b.name for b in arm.bones])
+        rig.store_bone_map(arm, found)
+        have, total = mapping.coverage(found)
+        self.report({'INFO'}, f"Mapped {have}/{total} joints by name; edit them in Bone Mapping")
+        return {'FINISHED'}
+
+
+classes = (ANIM_OT_sar_fill, ANIM_OT_sar_map_bones)
 register, unregister = bpy.utils.register_classes_factory(classes)

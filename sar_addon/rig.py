@@ -74,6 +74,16 @@ def bone_map(obj):
     return {j: out[j] for j in mapping.CANONICAL if j in out}
 
 
+def store_bone_map(armature, found):
+    """Save {joint: bone} on the armature data as the editable list the panel shows, one row per
+    canonical joint (an empty bone leaves the joint unmapped)."""
+    rows = armature.sar_bone_map
+    rows.clear()
+    for joint in mapping.CANONICAL:
+        row = rows.add()
+        row.joint, row.bone = joint, found.get(joint, "")
+
+
 def _rotation_channels(mode):
     if mode == "QUATERNION":
         return "rotation_quaternion", 4

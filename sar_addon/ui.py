@@ -1,10 +1,12 @@
-"""The SAR tab of the 3D Viewport's sidebar: fill options, the button, and what is found."""
+"""The SAR tab of the 3D Viewport's sidebar: fill options, the button, what is found, and the
+bone mapping, which is saved with the armature once edited."""
 import importlib.util
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, IntProperty, PointerProperty,
+                       StringProperty)
 
-from . import fill, mapping, operators
+from . import fill, mapping, operators, rig
 
 
 class SARSettings(bpy.types.PropertyGroup):
@@ -32,7 +34,10 @@ def status_lines(obj, model_path):
         except fill.FillError as e:
             lines.append(("ERROR", str(e)))
     if obj is not None and obj.type == 'ARMATURE':
-        found = mapping.map_bones([b.name for b in obj.data.bones])
+        try:
+            found = rig.bone_map(obj)
+        except fill.FillError as e:
+            return lines + [("ERROR", str(e))]
         have, total = mapping.coverage(found)
         missing = mapping.missing_core(found)
         lines.append(("ERROR" if missing else "ARMATURE_DATA",
@@ -71,15 +76,51 @@ class VIEW3D_PT_sar(bpy.types.Panel):
             col.label(text=text, icon=icon)
 
 
-classes = (SARSettings, VIEW3D_PT_sar)
+class SARBoneLink(bpy.types.PropertyGroup):
+    joint: StringProperty(name="Joint", description="The model's joint")
+    bone: StringProperty(name="Bone", description="The armature's bone that carries this joint")
+
+
+class VIEW3D_PT_sar_bones(bpy.types.Panel):
+    bl_label = "Bone Mapping"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "SAR"
+    bl_parent_id = "VIEW3D_PT_sar"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    @classmethod
+    def poll(cls, context):
+        ob = context.active_object
+        return ob is not None and ob.type == 'ARMATURE'
+
+    def draw(self, context):
+        layout = self.layout
+        arm = context.active_object.data
+        col = layout.column(align=True)
+        if not arm.sar_bone_map:
+            col.label(text="Automatic, by bone names:")
+            found = mapping.map_bones([b.name for b in arm.bones])
+            for joint in mapping.CANONICAL:
+                col.label(text=f"{joint}: {found.get(joint, '-')}")
+            layout.operator(operators.ANIM_OT_sar_map_bones.bl_idname, text="Edit Mapping", icon='GREASEPENCIL')
+            return
+        for row in arm.sar_bone_map:
+            col.prop_search(row, "bone", arm, "bones", text=row.joint)
+        layout.operator(operators.ANIM_OT_sar_map_bones.bl_idname, icon='FILE_REFRESH')
+
+
+classes = (SARSettings, SARBoneLink, VIEW3D_PT_sar, VIEW3D_PT_sar_bones)
 _register, _unregister = bpy.utils.register_classes_factory(classes)
 
 
 def register():
     _register()
     bpy.types.Scene.sar = PointerProperty(type=SARSettings)
+    bpy.types.Armature.sar_bone_map = CollectionProperty(type=SARBoneLink)
 
 
 def unregister():
+    del bpy.types.Armature.sar_bone_map
     del bpy.types.Scene.sar
     _unregister()

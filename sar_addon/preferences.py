@@ -1,0 +1,106 @@
+"""Add-on preferences: where PyTorch comes from when Blender's Python lacks it.
+
+Blender ships no torch, and the CPU build is about 200 MB, too large to bundle. The "Install
+PyTorch (CPU)" button runs pip inside Blender's own Python into the extension's user directory,
+which Blender keeps across updates of the extension, and only when the user allows online access.
+"""
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import bpy
+
+TORCH = "torch==2.13.0"
+TORCH_INDEX = "https://download.pytorch.org/whl/cpu"
+
+
+class InstallError(RuntimeError):
+    """The install cannot run or failed; the message says why and what to do."""
+
+
+def torch_dir():
+    """site-packages in the extension's user directory (kept across updates of the extension)."""
+    try:
+        return Path(bpy.utils.extension_path_user(__package__, path="site-packages", create=True))
+    except ValueError:  # loaded as a plain module, not an installed extension
+        return Path(bpy.utils.user_resource("EXTENSIONS", path=".user/sar_inbetween/site-packages"))
+
+
+def add_torch_path():
+    """Make a torch installed by the button importable."""
+    path = str(torch_dir())
+    if Path(path).is_dir() and path not in sys.path:
+        sys.path.append(path)
+
+
+def pip_command(target):
+    return [sys.executable, "-m", "pip", "install", "--disable-pip-version-check",
+            "--target", str(target), "--index-url", TORCH_INDEX,
+            "--extra-index-url", "https://pypi.org/simple", TORCH]
+
+
+def install_torch(target, *, online, run=subprocess.run):
+    """pip-install the CPU build of torch into `target`; raise InstallError with the reason."""
+    if not online:
+        raise InstallError("online access is off; allow it (Preferences > System > Network) or "
+                           "install torch by hand as the README says")
+    Path(target).mkdir(parents=True, exist_ok=True)
+    if importlib.util.find_spec("pip") is None:
+        run([sys.executable, "-m", "ensurepip", "--upgrade"], capture_output=True, text=True)
+    proc = run(pip_command(target), capture_output=True, text=True)
+    if proc.returncode != 0:
+        lines = [ln for ln in (proc.stderr or proc.stdout or "").splitlines() if ln.strip()]
+        raise InstallError(f"pip failed ({lines[-1].strip() if lines else f'exit {proc.returncode}'}); "
+                           f"check the network, or install torch by hand as the README says")
+
+
+class PREFERENCES_OT_sar_install_torch(bpy.types.Operator):
+    """Download the CPU build of PyTorch into the extension's user directory"""
+    bl_idname = "preferences.sar_install_torch"
+    bl_label = "Install PyTorch (CPU)"
+
+    @classmethod
+    def poll(cls, context):
+        if not bpy.app.online_access:
+            cls.poll_message_set("Allow online access in Preferences > System > Network")
+            return False
+        return True
+
+    def execute(self, context):
+        target = torch_dir()
+        try:
+            install_torch(target, online=bpy.app.online_access)
+        except InstallError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        add_torch_path()
+        self.report({'INFO'}, f"Installed {TORCH} into {target}")
+        return {'FINISHED'}
+
+
+class SARPreferences(bpy.types.AddonPreferences):
+    bl_idname = __package__
+
+    def draw(self, context):
+        layout = self.layout
+        if importlib.util.find_spec("torch") is not None:
+            layout.label(text="PyTorch found", icon='CHECKMARK')
+            return
+        layout.label(text="PyTorch is not installed in Blender's Python", icon='ERROR')
+        if not bpy.app.online_access:
+            layout.label(text="Allow online access (Preferences > System > Network) to install it")
+        layout.operator(PREFERENCES_OT_sar_install_torch.bl_idname, icon='IMPORT')
+
+
+classes = (PREFERENCES_OT_sar_install_torch, SARPreferences)
+_register, _unregister = bpy.utils.register_classes_factory(classes)
+
+
+def register():
+    add_torch_path()
+    _register()
+
+
+def unregister():
+    _unregister()
