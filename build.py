@@ -76,16 +76,20 @@ def run_module(module: str, args: list) -> int:
 
 # ---- test ----------------------------------------------------------------------------------
 
+BPY45_TESTS = ("test_addon_", "test_blender_")  # the suites that need only bpy, torch and numpy
+
+
 def addon_test_args(args: list) -> list:
-    """pytest arguments for the bpy 4.5 run: the add-on tests, or those of `args`' test paths
-    that are add-on tests (the other suites need the main venv's packages)."""
+    """pytest arguments for the bpy 4.5 run: the add-on and Blender tests, or those of `args`'
+    test paths (the other suites need the main venv's packages)."""
     def is_path(a):
         return not a.startswith("-") and (ROOT / a.split("::")[0]).exists()
     paths = [a for a in args if is_path(a)]
     options = [a for a in args if not is_path(a)]
     if not paths:
-        return sorted(str(p.relative_to(ROOT)) for p in (ROOT / "tests").glob("test_addon_*.py")) + options
-    addon = [a for a in paths if Path(a.split("::")[0]).name.startswith("test_addon_")]
+        return sorted(str(p.relative_to(ROOT)) for p in (ROOT / "tests").glob("test_*.py")
+                      if p.name.startswith(BPY45_TESTS)) + options
+    addon = [a for a in paths if Path(a.split("::")[0]).name.startswith(BPY45_TESTS)]
     return addon + options if addon else []
 
 

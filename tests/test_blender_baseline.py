@@ -4,6 +4,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from model.blender_baseline import blender_default_fill, extracted  # noqa: E402
+from sar_addon.fill import channelbag  # noqa: E402
 from sar_addon.motion.bvh import read_bvh  # noqa: E402
 from sar_addon.motion.rotations import quat_angle  # noqa: E402
 
@@ -43,13 +44,12 @@ def test_all_known_reproduces_the_file(clip):
 def test_two_blender_keys_ease_in_and_out():
     """What pressing I twice gives: auto-clamped Bezier keys with flat handles a third of the
     interval long, so the curve between two keys is smoothstep."""
-    from bpy_extras import anim_utils
     bpy.ops.wm.read_factory_settings(use_empty=True)
     ob = bpy.data.objects.new("o", None)
     for frame, value in ((1, 2.0), (31, 5.0)):
         ob.location.x = value
         ob.keyframe_insert("location", index=0, frame=frame)
-    fc = anim_utils.animdata_get_channelbag_for_assigned_slot(ob.animation_data).fcurves[0]
+    fc = channelbag(ob).fcurves[0]
     a, b = fc.keyframe_points
     assert (a.interpolation, a.handle_right_type, b.handle_left_type) == ("BEZIER", "AUTO_CLAMPED",
                                                                          "AUTO_CLAMPED")
@@ -62,7 +62,6 @@ def test_two_blender_keys_ease_in_and_out():
 
 def test_bulk_keys_equal_keyframe_insert():
     """The fast path (bulk keys, then explicit Bezier and auto-clamped) gives what the UI gives."""
-    from bpy_extras import anim_utils
     from model.blender_baseline import _fill, _scratch_curves
     bpy.ops.wm.read_factory_settings(use_empty=True)
     keys, values, frames = np.array([1.0, 5, 9, 20]), np.array([0.0, 1, 0.5, 2]), np.arange(0, 23.0)
@@ -70,7 +69,7 @@ def test_bulk_keys_equal_keyframe_insert():
     for frame, value in zip(keys, values):
         ob.location.x = value
         ob.keyframe_insert("location", index=0, frame=frame)
-    fc = anim_utils.animdata_get_channelbag_for_assigned_slot(ob.animation_data).fcurves[0]
+    fc = channelbag(ob).fcurves[0]
     got = _fill(_scratch_curves(1), keys, values[:, None], frames)[:, 0]
     np.testing.assert_allclose(got, [fc.evaluate(f) for f in frames], atol=1e-7)
 
