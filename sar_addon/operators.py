@@ -39,6 +39,14 @@ def frame_range(scene, kind, start, end):
     return None
 
 
+def armature_poll(cls, context, message):
+    ob = context.active_object
+    if ob is None or ob.type != 'ARMATURE':
+        cls.poll_message_set(message)
+        return False
+    return True
+
+
 def graph_name(graph, smooth):
     if graph == "PIPELINE":
         return "pipeline" if smooth else "pipeline_nosmooth"
@@ -69,11 +77,7 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        ob = context.active_object
-        if ob is None or ob.type != 'ARMATURE':
-            cls.poll_message_set("Select an armature with an action")
-            return False
-        return True
+        return armature_poll(cls, context, "Select an armature with an action")
 
     def execute(self, context):
         scene = context.scene
@@ -106,11 +110,7 @@ class ANIM_OT_sar_map_bones(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        ob = context.active_object
-        if ob is None or ob.type != 'ARMATURE':
-            cls.poll_message_set("Select an armature")
-            return False
-        return True
+        return armature_poll(cls, context, "Select an armature")
 
     def execute(self, context):
         arm = context.active_object.data
