@@ -5,7 +5,7 @@
     blender --background --python sar_addon/batch.py -- INPUT ... --output OUT
 
 INPUT is a .blend or a .bvh (Blender's BVH importer puts the file's frame 0 on frame 1); frames
-are Blender frames.
+are Blender frames. A bone mapping saved on the armature (the panel's Bone Mapping) is used.
 Keys of mapped bones strictly between the kept keys are removed, then the gaps are filled: by the
 model (sar), by SLERP (slerp) or by Blender's default Bezier interpolation (bezier).
 """

@@ -131,7 +131,7 @@ class Rig:
         hips = bones[self.map["Hips"]]
         above_hips = {b.name for b in hips.parent_recursive}
         needed = {b.name for name in self.map.values() for b in [bones[name], *bones[name].parent_recursive]}
-        order = sorted(needed, key=lambda n: len(bones[n].parent_recursive))
+        order = sorted(needed, key=lambda n: (len(bones[n].parent_recursive), bones.find(n)))  # parents first
         index = {n: i for i, n in enumerate(order)}
         self.axes = _G.T @ rot.quat_to_matrix(np.array(obj.matrix_world.to_quaternion()))  # armature -> canonical
         rests = {n: _rigid(bones[n].matrix_local) for n in order}
