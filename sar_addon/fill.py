@@ -220,6 +220,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     keys into canonical poses ("read"), in the model ("model"), converting its output back to
     channels ("convert") and writing keys ("write"), for model/bench.py. `progress` is called
     with the share of windows done, from 0 to 1 (the operator drives the cursor's progress).
+    `bones_map` ({joint: bone}) overrides the mapping saved on the armature or found by name.
 
     Other frame rates than the model's (`fps`, default the scene's) are resampled: each window
     runs on the model's time grid with every key on the nearest model frame (at most half a model
