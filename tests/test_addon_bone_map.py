@@ -85,3 +85,12 @@ def test_bad_saved_mapping_is_refused(renamed, edit, message):
     with pytest.raises(fill.FillError, match=message):
         fill.fill_action(arm, model=fill.SlerpModel())
     assert all(np.array_equal(before[k], v) for k, v in curves_co(arm).items())
+
+
+def test_bones_map_argument_overrides_the_saved_mapping(renamed):
+    arm, names = renamed
+    rig.store_bone_map(arm.data, {})  # saved, but empty: nothing mapped
+    with pytest.raises(fill.FillError, match=r"core joint\(s\) Hips"):
+        fill.fill_action(arm, model=fill.SlerpModel())
+    result = fill.fill_action(arm, model=fill.SlerpModel(), bones_map={j: names[j] for j in mapping.CORE})
+    assert result.bones == len(mapping.CORE)
