@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from model.canonical import canonical_bvh, skeleton
-from model.figures import stick_strip
+from model.figures import pyplot, save, stick_strip
 from sar_addon.mapping import CANONICAL
 from sar_addon.motion import rotations as rot
 from sar_addon.motion.bvh import write_bvh
@@ -163,9 +163,7 @@ def save_strip(path, positions):
 
 
 def save_curves(path, roots, positions):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     frames = np.arange(KEY_FRAMES[0], KEY_FRAMES[-1] + 1)
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
     for label, style in zip(roots, ("-", "--")):
@@ -183,9 +181,7 @@ def save_curves(path, roots, positions):
     top.set_ylabel("hip height (m)")
     bottom.set_ylabel("left knee flexion (deg)")
     bottom.set_xlabel(f"frame ({FPS} fps)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)
 
 
 # ---- command line --------------------------------------------------------------------------

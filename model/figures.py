@@ -15,17 +15,24 @@ CHAINS = (("Hips", "Spine", "Chest", "Neck", "Head"),
 CHAIN_COLOURS = ("0.2", "tab:blue", "tab:red", "tab:blue", "tab:red")  # left blue, right red
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib's pyplot on the file-only Agg backend (no display here or in CI)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
 
 
+def save(fig, path):
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    pyplot().close(fig)
+
+
 def stick_strip(path, positions, frames, keys, title, every=6):
     """Side-view stick figures, one row per label of `positions`, every `every`-th frame and every
     key (titled in red). frames (T,) labels the rows' frames; keys is a collection of frames."""
-    plt = _pyplot()
+    plt = pyplot()
     frames = np.asarray(frames)
     keys = set(int(k) for k in keys)
     shown = np.unique(np.concatenate([frames[::every], [k for k in keys if k in frames]]))
@@ -53,14 +60,12 @@ def stick_strip(path, positions, frames, keys, title, every=6):
                 spine.set_color("red" if is_key else "0.85")
         axes[r, 0].set_ylabel(label, fontsize=9)
     fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)
 
 
 def metric_bars(path, rows, title):
     """Two bar panels, MPJPE and NPSS, one bar per method; rows: {method: {"mpjpe", "npss"}}."""
-    plt = _pyplot()
+    plt = pyplot()
     names = list(rows)
     fig, axes = plt.subplots(1, 2, figsize=(11, 0.45 * len(names) + 1.5), sharey=True)
     for ax, key, unit in ((axes[0], "mpjpe", "MPJPE (m)"), (axes[1], "npss", "NPSS")):
@@ -72,14 +77,12 @@ def metric_bars(path, rows, title):
         ax.grid(axis="x", alpha=0.3)
     axes[0].invert_yaxis()
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)
 
 
 def error_curves(path, curves, title):
     """Mean joint position error at each frame of the gap, one line per method."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for name, curve in curves.items():
         x = np.arange(1, len(curve) + 1)
@@ -90,6 +93,4 @@ def error_curves(path, curves, title):
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)
