@@ -114,12 +114,11 @@ def untrained_file(path, cfg=None):
     """A scripted untrained model of `cfg` (default: the shipped size) saved at `path`."""
     import torch
     from model.canonical import skeleton
+    from model.export import script
     from model.network import SARConfig
     from model.train import make_model
     torch.manual_seed(0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.jit.script(make_model(cfg or SARConfig(), skeleton()).eval()).save(str(path))
+    script(make_model(cfg or SARConfig(), skeleton()).eval()).save(str(path))
     return Path(path)
 
 

@@ -29,8 +29,10 @@ def load_run(run: Path, skeleton):
 
 
 def script(model):
+    """torch.jit.script without its deprecation notice (a DeprecationWarning or a FutureWarning,
+    by torch version); TorchScript is still the add-on's format."""
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.filterwarnings("ignore", message=r"`torch\.jit\.script` is deprecated")
         return torch.jit.script(model)
 
 

@@ -1,7 +1,6 @@
 """A small synthetic clip on the Bandai-Namco skeleton, and helpers for the add-on tests."""
 import contextlib
 import io
-import warnings
 
 import numpy as np
 
@@ -36,14 +35,13 @@ def import_bvh(path, frame_start=1):
 def model_file(path, bvh):
     """An untrained TorchScript model: it returns SLERP between the keys exactly."""
     import torch
+    from model.export import script
     from model.network import SARConfig
     from model.train import make_model
     from sar_addon.motion.skeleton import Skeleton
     torch.manual_seed(0)
     cfg = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FutureWarning)
-        torch.jit.script(make_model(cfg, Skeleton.from_bvh(bvh)).eval()).save(str(path))
+    script(make_model(cfg, Skeleton.from_bvh(bvh)).eval()).save(str(path))
     return path
 
 

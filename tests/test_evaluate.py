@@ -47,11 +47,12 @@ def test_clip_sources_name_every_clip_as_the_loader_does(bandai_dir, motion):
 
 @pytest.fixture(scope="module")
 def tiny_model(motion, tmp_path_factory):
+    from model.export import script
     from model.network import SARConfig
     from model.train import make_model
     cfg = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2)
     path = tmp_path_factory.mktemp("model") / "tiny.pt"
-    torch.jit.script(make_model(cfg, motion.skeleton).eval()).save(str(path))
+    script(make_model(cfg, motion.skeleton).eval()).save(str(path))
     return path
 
 

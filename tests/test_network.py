@@ -1,6 +1,5 @@
 """The SAR network and fill: FDAM causality through every layer, one-pass equals step-by-step,
 TorchScript parity, canonical-frame equivariance, and the interface's errors."""
-import warnings
 
 import numpy as np
 import pytest
@@ -8,6 +7,7 @@ import torch
 
 from model import graph as G
 from model.baselines import slerp
+from model.export import script
 from model.network import SARConfig
 from model.inbetween import _rotate
 from model.rotations_torch import aa_to_quat as t_aa_to_quat
@@ -119,9 +119,7 @@ def test_one_parallel_pass_equals_step_by_step_generation(kind):
 
 def test_scripted_matches_eager_for_every_graph():
     model = random_model(3)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FutureWarning)
-        scripted = torch.jit.script(model)
+    scripted = script(model)
     rot, root = motion(2, 33, seed=7)
     known = torch.zeros(2, 33, dtype=torch.bool)
     known[:, [0, 32]] = True
@@ -196,9 +194,7 @@ def test_gaps_longer_than_the_window_get_a_coarse_keyframe_level():
     """Up to 4 x max_frames: a 159-frame gap with max_frames 40, scripted and eager alike."""
     model = random_model(6)
     model.max_frames = 40
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        scripted = torch.jit.script(model)
+    scripted = script(model)
     rot, root = motion(2, 160, seed=17)
     known = torch.zeros(2, 160, dtype=torch.bool)
     known[:, [0, 159]] = True
