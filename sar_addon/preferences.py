@@ -20,9 +20,10 @@ class InstallError(RuntimeError):
 
 
 def torch_dir():
-    """site-packages in the extension's user directory (kept across updates of the extension)."""
+    """site-packages in the extension's user directory (kept across updates of the extension);
+    not created here, since register() asks for it at every start (install_torch creates it)."""
     try:
-        return Path(bpy.utils.extension_path_user(__package__, path="site-packages", create=True))
+        return Path(bpy.utils.extension_path_user(__package__, path="site-packages"))
     except ValueError:  # loaded as a plain module, not an installed extension
         return Path(bpy.utils.user_resource("EXTENSIONS", path=".user/sar_inbetween/site-packages"))
 

@@ -146,10 +146,9 @@ class Rig:
             path, n = _rotation_channels(pb.rotation_mode)
             chans = [(path, i) for i in range(n)]
             loc = [("location", i) for i in range(3)]
-            if name in above_hips or name == hips.name:
-                if not bone.use_local_location:
-                    raise FillError(f"bone {name!r} has Local Location off; turn it on "
-                                    f"(Bone > Relations) to fill this rig")
+            if (name in above_hips or name == hips.name) and not bone.use_local_location:
+                raise FillError(f"bone {name!r} has Local Location off; turn it on "
+                                f"(Bone > Relations) to fill this rig")
             self.chain.append(_Bone(
                 joint=joint_of.get(name, -1), name=name, mode=pb.rotation_mode,
                 parent=index[parent.name] if parent else -1, rel=rel, rest=self.axes @ rest[:3, :3],
