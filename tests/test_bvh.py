@@ -137,3 +137,43 @@ def test_bandai_file(bandai_dir):
     c = parse_bvh(format_bvh(b))
     assert rot.quat_angle(b.rotations, c.rotations).max() < 1e-6
     np.testing.assert_allclose(c.positions, b.positions, atol=1e-4)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("", "t.bvh:1: missing HIERARCHY"),
+    (_break("10 20 30", "nan 20 30"), "t.bvh:28: frame 0 (counting from 0), channel Hips Xposition, is nan"),
+    (_break("0 0 0 7 8 9", "0 0 0 7 inf 9"), "t.bvh:28: frame 0 (counting from 0), channel Tail Yposition, is inf"),
+    (_break("0 0 0 0 -1 0", "0 0 0 0 -1e39 0"), "t.bvh:29: frame 1 (counting from 0), channel Tail Yposition, is -1e+39"),
+    (_break("OFFSET 0 10 0", "OFFSET 0 NaN 0"), "t.bvh:8: OFFSET value 'NaN' is not a finite number"),
+    (_break("Frame Time: 0.04", "Frame Time: 0"), "t.bvh:27: Frame Time must be a positive number of seconds"),
+    (_break("Frame Time: 0.04", "Frame Time: -0.01"), "t.bvh:27: Frame Time must be a positive number"),
+    (_break("Frames: 2", "Frames: -2"), "t.bvh:26: Frames must not be negative, found -2"),
+    (_break("JOINT Tail", "JOINT Arm"), "t.bvh:20: joint name 'Arm' is used twice"),
+    (_break("CHANNELS 3 Xrotation", "CHANNELS \u00b3 Xrotation"), "t.bvh:9: CHANNELS count must be an integer"),
+])
+def test_more_errors_name_file_and_line(text, message):
+    with pytest.raises(BVHError) as err:
+        parse_bvh(text, source="t.bvh")
+    assert str(err.value).startswith(message), str(err.value)
+
+
+def test_line_numbers_count_every_newline_style():
+    for nl in ("\n", "\r\n", "\r"):
+        with pytest.raises(BVHError, match=r"^t\.bvh:12: OFFSET needs 3 numbers"):
+            parse_bvh(_break("OFFSET 5 0 0", "OFFSET 5 zero 0").replace("\n", nl), source="t.bvh")
+    assert parse_bvh(SMALL.replace("\n", "\r\n")).values.tolist() == parse_bvh(SMALL).values.tolist()
+
+
+def test_values_keep_the_motion_block_as_read():
+    b = parse_bvh(SMALL)
+    assert b.values.shape == (2, 18)
+    assert b.values[0, :6].tolist() == [10, 20, 30, 90, 0, 0]
+
+
+def test_binary_and_deeply_nested_files_get_one_line(tmp_path):
+    (tmp_path / "bin.bvh").write_bytes(SMALL[:40].encode() + b"\n\xff\xfe\x00garbage")
+    with pytest.raises(BVHError, match=r"^bin\.bvh:6: byte 0xff is not text \(UTF-8\)"):
+        read_bvh(tmp_path / "bin.bvh")
+    deep = "".join(f"JOINT j{i}\n{{\nOFFSET 0 0 0\n" for i in range(2000))
+    with pytest.raises(BVHError, match=r"^t\.bvh:\d+: joints nested more than 256 deep"):
+        parse_bvh("HIERARCHY\nROOT r\n{\nOFFSET 0 0 0\n" + deep + "MOTION\n", source="t.bvh")

@@ -3,7 +3,11 @@
 Rotations are kept as local quaternions so that every consumer shares one convention; the
 Euler channels of the file (degrees, R = R_c0 @ R_c1 @ R_c2) only exist at the boundary.
 The MOTION block is parsed in one numpy call because the Bandai corpus has ~370k frames.
+Every malformed file, whatever is wrong with it, raises BVHError with a one-line message naming
+the line; values that are not finite 32-bit floats (NaN, inf, 1e39: Blender's F-curves and the
+model hold float32) are refused here, so that no consumer ever sees them.
 """
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,6 +17,8 @@ from . import rotations as rot
 
 _POS = ("Xposition", "Yposition", "Zposition")
 _ROT = ("Xrotation", "Yrotation", "Zrotation")
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+_MAX_DEPTH = 256  # joints nested deeper than this are a broken file, not a skeleton
 
 
 class BVHError(ValueError):
@@ -29,11 +35,21 @@ class BVH:
     frame_time: float
     rotations: np.ndarray  # (F, J, 4) local quaternions (w, x, y, z)
     positions: np.ndarray  # (F, J, 3) local translations
+    values: np.ndarray = None  # (F, C) the MOTION block as read (None when built in code)
 
     def euler_order(self, j):
         """Axis order of joint j's rotation channels, e.g. "ZXY"; "ZXY" if it has none."""
         axes = "".join(c[0] for c in self.channels[j] if c in _ROT)
         return axes or "ZXY"
+
+
+def _split_lines(text):
+    """Lines as an editor numbers them (\\n, \\r\\n or \\r), with their endings kept."""
+    return re.findall(r"[^\r\n]*(?:\r\n|\r|\n)|[^\r\n]+$", text)
+
+
+def _finite(v):
+    return np.isfinite(v) & (np.abs(v) <= _FLOAT32_MAX)
 
 
 def _tokens(lines, first):
@@ -75,12 +91,18 @@ class _Hierarchy:
                 vals.append(float(tok))
             except ValueError:
                 raise self.error(f"{what} needs {n} numbers, found {tok!r}", line) from None
+            if not _finite(vals[-1]):
+                raise self.error(f"{what} value {tok!r} is not a finite number", line)
         return vals
 
-    def joint(self, parent):
+    def joint(self, parent, depth=0):
         name, line = self.next("a joint name")
         if name in ("{", "}"):
             raise self.error(f"expected a joint name, found {name!r}", line)
+        if name in self.names:
+            raise self.error(f"joint name {name!r} is used twice; joint names must be unique", line)
+        if depth > _MAX_DEPTH:
+            raise self.error(f"joints nested more than {_MAX_DEPTH} deep (unbalanced braces?)", line)
         j = len(self.names)
         self.names.append(name)
         self.parents.append(parent)
@@ -93,7 +115,7 @@ class _Hierarchy:
             if tok == "}":
                 return
             if tok == "JOINT":
-                self.joint(j)
+                self.joint(j, depth + 1)
             elif tok == "End":
                 self.expect("Site")
                 self.expect("{")
@@ -108,7 +130,7 @@ class _Hierarchy:
             return ()
         self.expect("CHANNELS")
         tok, line = self.next("a channel count")
-        if not tok.isdigit():
+        if not (tok.isascii() and tok.isdigit()):
             raise self.error(f"CHANNELS count must be an integer, found {tok!r}", line)
         names = []
         for _ in range(int(tok)):
@@ -134,6 +156,14 @@ def _header_value(line, key, n, source, cast):
         raise BVHError(f"{source}:{n}: {key} needs a number, found {line.strip()!r}") from None
 
 
+def _channel_label(names, channels, col):
+    for name, chans in zip(names, channels):
+        if col < len(chans):
+            return f"{name} {chans[col]}"
+        col -= len(chans)
+    return f"column {col}"
+
+
 def _non_numeric(lines, first, source):
     """The slow path, only on error: find the first value that is not a number."""
     for n, line in enumerate(lines, start=first):
@@ -146,7 +176,8 @@ def _non_numeric(lines, first, source):
 
 
 def parse_bvh(text, source="<string>"):
-    lines = text.splitlines()
+    """The BVH of `text`; BVHError ("SOURCE:LINE: what is wrong") for any malformed file."""
+    lines = [l.rstrip("\r\n") for l in _split_lines(text)]
     starts = [i for i, l in enumerate(lines) if l.strip() in ("HIERARCHY", "MOTION")]
     kinds = [lines[i].strip() for i in starts]
     if "HIERARCHY" not in kinds:
@@ -169,6 +200,11 @@ def parse_bvh(text, source="<string>"):
         raise BVHError(f"{source}:{m + 1}: MOTION needs 'Frames:' and 'Frame Time:' lines")
     n_frames = _header_value(lines[m + 1], "Frames:", m + 2, source, int)
     frame_time = _header_value(lines[m + 2], "Frame Time:", m + 3, source, float)
+    if n_frames < 0:
+        raise BVHError(f"{source}:{m + 2}: Frames must not be negative, found {n_frames}")
+    if not (_finite(frame_time) and frame_time > 0):
+        raise BVHError(f"{source}:{m + 3}: Frame Time must be a positive number of seconds "
+                       f"(1/30 s is 0.0333333), found {frame_time:g}")
     frame_lines = lines[m + 3:]
     width = sum(len(c) for c in hier.channels)
     rows = [l.split() for l in frame_lines]
@@ -183,6 +219,13 @@ def parse_bvh(text, source="<string>"):
         values = np.array(rows, dtype=np.float64).reshape(n_frames, width)
     except ValueError:
         raise _non_numeric(frame_lines, m + 4, source) from None
+    bad = ~_finite(values)
+    if bad.any():
+        f, c = np.argwhere(bad)[0]
+        n = m + 4 + [i for i, r in enumerate(frame_lines) if r.split()][f]
+        raise BVHError(f"{source}:{n}: frame {f} (counting from 0), channel "
+                       f"{_channel_label(hier.names, hier.channels, c)}, is {values[f, c]:g}, "
+                       f"not a finite number; fix or remove that frame")
 
     J = len(hier.names)
     offsets = np.array(hier.offsets, dtype=np.float64)
@@ -205,12 +248,24 @@ def parse_bvh(text, source="<string>"):
         rotations[:, joints] = rot.matrix_to_quat(mats)
     return BVH(names=hier.names, parents=np.array(hier.parents, dtype=int), offsets=offsets,
                channels=hier.channels, end_sites=hier.end_sites, frame_time=frame_time,
-               rotations=rotations, positions=positions)
+               rotations=rotations, positions=positions, values=values)
+
+
+def read_text(path):
+    """A BVH file's text, newlines untouched; BVHError naming the line of a byte that is not text."""
+    path = Path(path)
+    data = path.read_bytes()
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        raise BVHError(f"{path.name}:{line}: byte 0x{data[e.start]:02x} is not text (UTF-8); "
+                       f"is this a BVH file?") from None
 
 
 def read_bvh(path):
     path = Path(path)
-    return parse_bvh(path.read_text(), source=path.name)
+    return parse_bvh(read_text(path), source=path.name)
 
 
 def _euler_degrees(quats, order):
