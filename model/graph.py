@@ -89,14 +89,19 @@ def _pipeline(known: List[bool], spacing: int, keyframes: Optional[List[int]],
             anchor[k] = True
         coarser = coarser + level
         level.clear()
-    run: List[int] = []  # stage 2: frame by frame inside each sub-interval between anchors
+    # stage 2: frame by frame, left to right. Each frame also sees the frames generated before it
+    # in earlier sub-intervals (the paper's runs see only their own): a run that starts at a
+    # keyframe without the frames that led into it cannot know the speed there, and pops.
+    earlier: List[int] = []
+    run_len = 0
     for t in range(n):
         if anchor[t]:
-            run.clear()
+            run_len = 0
         else:
-            deps[t] = _joined(_joined(ks, coarser), run)
-            run.append(t)
-            stage[t] = depth + len(run)
+            deps[t] = _joined(_joined(ks, coarser), earlier)
+            earlier.append(t)
+            run_len += 1
+            stage[t] = depth + run_len
             order.append(t)
     return order, deps, stage
 

@@ -180,3 +180,74 @@ def l2p(pred_pos, gt_pos, known, mean, std):
     z_pred = (pred_pos.reshape(shape) - mean) / std
     z_gt = (gt_pos.reshape(shape) - mean) / std
     return float(np.linalg.norm(z_pred - z_gt, axis=-1)[~known].mean())
+
+
+# ---- smoothness ----------------------------------------------------------------------------
+# MPJPE and NPSS do not see a one-frame pop: a frame 3 cm off among good ones moves the mean
+# little. These compare the prediction's time differences with the motion capture's instead.
+
+def _with_known(pred_pos, gt_pos, known):
+    return np.where(known[..., None, None], gt_pos, pred_pos)
+
+
+def _touching(known, order):
+    """(B, N - order) True where a difference of `order` over frames n..n+order reaches a
+    generated frame."""
+    gen = ~known
+    out = np.zeros((known.shape[0], known.shape[1] - order), dtype=bool)
+    for i in range(order + 1):
+        out |= gen[:, i:known.shape[1] - order + i]
+    return out
+
+
+def jerk_ratio(pred_pos, gt_pos, known):
+    """Mean jerk (norm of the third difference of each joint's position, per frame) of the
+    prediction over the differences that reach a generated frame, divided by the ground truth's
+    on the same ones: 1 moves as the capture does, above 1 is jitter, near 0 is too smooth."""
+    pred_pos, gt_pos, known = _check(pred_pos, gt_pos, known, 3)
+    if known.shape[1] < 4:
+        raise ValueError("jerk needs windows of at least 4 frames")
+    pred_pos = _with_known(pred_pos, gt_pos, known)
+    touch = _touching(known, 3)
+    jerk = lambda p: np.linalg.norm(np.diff(p, 3, axis=1), axis=-1).mean(-1)[touch]  # (M,)
+    return float(jerk(pred_pos).mean() / jerk(gt_pos).mean())
+
+
+def frame_jerk(pos):
+    """(B, N) largest joint jerk at each frame: the third difference p[n+1] - 3p[n] + 3p[n-1] -
+    p[n-2] (the one centred nearest frame n), NaN on the two first frames and the last."""
+    pos = np.asarray(pos, dtype=np.float64)
+    out = np.full(pos.shape[:2], np.nan)
+    out[:, 2:-1] = np.linalg.norm(np.diff(pos, 3, axis=1), axis=-1).max(-1)
+    return out
+
+
+def pop_threshold(gt_pos, known, q=99.0):
+    """The ground truth's `q`th percentile of frame_jerk over the generated frames of a whole
+    evaluated set: a pop is a frame that jerks more than the capture does on all but 1 %."""
+    gt_pos, _, known = _check(gt_pos, gt_pos, known, 3)
+    j = frame_jerk(gt_pos)[~known]
+    return float(np.percentile(j[np.isfinite(j)], q))
+
+
+def pop_rate(pred_pos, gt_pos, known, threshold):
+    """Share of generated frames whose frame_jerk exceeds `threshold` (pop_threshold's); the
+    capture's own rate is 1 - q/100 on the set the threshold came from."""
+    pred_pos, gt_pos, known = _check(pred_pos, gt_pos, known, 3)
+    j = frame_jerk(_with_known(pred_pos, gt_pos, known))
+    ok = ~known & np.isfinite(j)
+    return float((j[ok] > threshold).mean())
+
+
+def key_hitch(pred_pos, gt_pos, known):
+    """Mean joint acceleration (norm of p[k+1] - 2p[k] + p[k-1]) on the interior keys (known
+    frames with a generated neighbour) of the prediction, divided by the ground truth's there:
+    a break in speed at a key, where two fills meet, shows as a ratio above 1. NaN without
+    interior keys."""
+    pred_pos, gt_pos, known = _check(pred_pos, gt_pos, known, 3)
+    pred_pos = _with_known(pred_pos, gt_pos, known)
+    inner = known[:, 1:-1] & ~(known[:, :-2] & known[:, 2:])  # (B, N-2), frame k = index + 1
+    if not inner.any():
+        return float("nan")
+    acc = lambda p: np.linalg.norm(np.diff(p, 2, axis=1), axis=-1).mean(-1)[inner]
+    return float(acc(pred_pos).mean() / acc(gt_pos).mean())

@@ -39,6 +39,9 @@ class TrainConfig:
     max_gap: int = 60
     max_context: int = 10
     pos_weight: float = 4.0      # weight of the FK position loss (metres) beside the 6D loss
+    vel_weight: float = 1.0      # weight of the joints' per-frame velocity error, times pos_weight
+    acc_weight: float = 4.0      # and of their acceleration error: what one-frame pops are made of
+    context_tasks: float = 0.4   # share of tasks with 2-10 context frames (the add-on's chained fill)
     seed: int = 0
     threads: int = 2
     val_every: int = 250
@@ -75,10 +78,10 @@ def fk(mats, root, parents, offsets, root_joint):
 def sample_task(rng, tc: TrainConfig, max_frames: int):
     """A known-frame set shared by the batch: two keys, several keys, or context + end key."""
     u = rng.random()
-    if u < 0.5:
+    if u >= tc.context_tasks and u < tc.context_tasks + 2 / 3 * (1 - tc.context_tasks):
         n = int(rng.integers(tc.min_gap, tc.max_gap + 1)) + 2
         known = np.zeros(n, bool)
-    elif u < 0.75:
+    elif u >= tc.context_tasks:
         n = int(rng.integers(16, min(max_frames, 2 * tc.max_gap) + 1))
         known = np.zeros(n, bool)
         known[rng.choice(np.arange(2, n - 2), size=int(rng.integers(1, 4)), replace=False)] = True
@@ -111,15 +114,24 @@ class Trainer:
         self.offsets = model.offsets
 
     def loss(self, pred6d, pred_root, gt6d, gt_root, valid):
-        """MSE on 6D rotations and root, plus FK joint positions; over `valid` (B, N) frames."""
-        w = valid.float()
-        denom = w.sum().clamp_min(1.0)
-        rot = (((pred6d - gt6d) ** 2).mean((-1, -2)) * w).sum() / denom
-        root = (((pred_root - gt_root) ** 2).mean(-1) * w).sum() / denom
+        """MSE on 6D rotations and root, plus FK joint positions and their first and second
+        differences in time, on the `valid` (B, N) frames of whole sequences (the others are taken
+        from the ground truth). Per-frame errors alone let every frame miss independently, which
+        is jitter; the difference terms see it, and the speed across the keys."""
+        tc = self.tc
+        k = ~valid
+        pred6d = torch.where(k[:, :, None, None], gt6d, pred6d)
+        pred_root = torch.where(k[:, :, None], gt_root, pred_root)
+        rot = _masked_mean(((pred6d - gt6d) ** 2).mean((-1, -2)), valid)
+        root = _masked_mean(((pred_root - gt_root) ** 2).mean(-1), valid)
         p = fk(sixd_to_matrix(pred6d), pred_root, self.parents, self.offsets, self.model.root_joint)
         g = fk(sixd_to_matrix(gt6d), gt_root, self.parents, self.offsets, self.model.root_joint)
-        pos = ((((p - g) ** 2).sum(-1).mean(-1)) * w).sum() / denom
-        return rot + root + self.tc.pos_weight * pos
+        e = p - g  # (B, N, J, 3)
+        pos = _masked_mean((e ** 2).sum(-1).mean(-1), valid)
+        de, dde = e[:, 1:] - e[:, :-1], e[:, 2:] - 2 * e[:, 1:-1] + e[:, :-2]
+        vel = _masked_mean((de ** 2).sum(-1).mean(-1), valid[:, 1:] | valid[:, :-1])
+        acc = _masked_mean((dde ** 2).sum(-1).mean(-1), valid[:, 2:] | valid[:, 1:-1] | valid[:, :-2])
+        return rot + root + tc.pos_weight * (pos + tc.vel_weight * vel + tc.acc_weight * acc)
 
     def features(self, q, r, known):
         m = self.model
@@ -128,15 +140,11 @@ class Trainer:
         bq, br = m.base(qc, rc, known)
         return gt6d, rc, matrix_to_6d(quat_to_matrix(bq)), br
 
-    def teacher_forcing(self, gt6d, gt_root, base6d, base_root, known, mask, target, last):
+    def teacher_forcing(self, gt6d, gt_root, base6d, base_root, known, mask, target, source):
+        """One masked pass on the ground truth; `source[f]` is the row that predicts frame f, so
+        the predictions line up as a sequence in time for the loss's difference terms."""
         d6, dr = self.model.net(gt6d, gt_root, known, target, 0, mask)
-        idx = target[:, :, None, None].expand(gt6d.shape)
-        pred6d = torch.gather(base6d, 1, idx) + d6
-        pred_root = torch.gather(base_root, 1, target[:, :, None].expand(gt_root.shape)) + dr
-        valid = ~torch.gather(known, 1, target)
-        valid[:, last] = False
-        return self.loss(pred6d, pred_root, torch.gather(gt6d, 1, idx),
-                         torch.gather(gt_root, 1, target[:, :, None].expand(gt_root.shape)), valid)
+        return self.loss(base6d + d6[:, source], base_root + dr[:, source], gt6d, gt_root, ~known)
 
     def smoothing(self, gt6d, gt_root, base6d, base_root, known, graph):
         k = known[:, :, None, None]
@@ -149,6 +157,20 @@ class Trainer:
         return self.loss(s6d, sr, gt6d, gt_root, ~known)
 
 
+def _masked_mean(x, m):
+    """Mean of x (B, T) over the True entries of m (B, T)."""
+    w = m.float()
+    return (x * w).sum() / w.sum().clamp_min(1.0)
+
+
+def predicted_by(order):
+    """source (N,) long: the row whose output predicts each frame (FDAM: order[i-1] predicts
+    order[i]); the first frame in the order is known and maps to itself."""
+    source = torch.arange(len(order))
+    source[torch.tensor(order[1:], dtype=torch.long)] = torch.tensor(order[:-1], dtype=torch.long)
+    return source
+
+
 def lr_at(step, tc):
     if step < tc.warmup:
         return tc.lr * (step + 1) / tc.warmup
@@ -157,15 +179,18 @@ def lr_at(step, tc):
 
 @torch.no_grad()
 def validate(model, val_q, val_r, known, kind):
-    """Mean joint position error (m) of the full fill on fixed validation windows, and SLERP's."""
+    """Mean joint position error (m) of the full fill on fixed validation windows, SLERP's, and
+    the fill's jerk (third difference of joint positions) as a multiple of the motion capture's."""
     model.eval()
     kn = known.expand(val_q.shape[0], -1)
     q, r = model.fill_quats(val_q, val_r, kn, kind)
     bq, br = model.base(val_q, val_r, kn)
     args = (model.parent_list, model.offsets, model.root_joint)
     g = fk(quat_to_matrix(val_q), val_r, *args)
+    p = fk(quat_to_matrix(q), r, *args)
     err = lambda a, b: ((a - b).norm(p=2, dim=-1).mean(-1)[~kn]).mean().item()
-    out = (err(fk(quat_to_matrix(q), r, *args), g), err(fk(quat_to_matrix(bq), br, *args), g))
+    jerk = lambda x: torch.diff(x, n=3, dim=1).norm(p=2, dim=-1).mean().item()
+    out = (err(p, g), err(fk(quat_to_matrix(bq), br, *args), g), jerk(p) / jerk(g))
     model.train()
     return out
 
@@ -178,6 +203,9 @@ def main(argv=None):
     for f, v in asdict(SARConfig()).items():
         p.add_argument(f"--net-{f.replace('_', '-')}", type=type(v), default=v)
     p.add_argument("--data", default=None)
+    p.add_argument("--init", metavar="RUN", default=None,
+                   help="start a new run from RUN's weights and network config (a fine-tune: "
+                        "fresh optimiser and schedule); ignored when resuming")
     args = p.parse_args(argv)
     given = {f: getattr(args, f) for f in asdict(TrainConfig()) if getattr(args, f) is not None}
     cfg = SARConfig(**{f: getattr(args, f"net_{f}") for f in asdict(SARConfig())})
@@ -199,10 +227,19 @@ def main(argv=None):
         if changed:
             print("resuming with " + ", ".join(f"{k} {a} -> {b}" for k, (a, b) in changed.items()),
                   flush=True)
+    init = None
+    if state is None and args.init:
+        init = torch.load(RUNS / args.init / "ckpt.pt", weights_only=False)
+        cfg = SARConfig(**init["config"]["net"])
     tc = TrainConfig(**{**base, **given})
     torch.set_num_threads(tc.threads)
     torch.manual_seed(tc.seed)
     model = make_model(cfg, sk)
+    origin = state["config"].get("init") if state is not None else None
+    if init is not None:
+        model.load_state_dict(init["model"])
+        origin = {"run": args.init, "step": init["step"], "elapsed": init["elapsed"]}
+        print(f"{run.name}: starting from {args.init} at step {init['step']}", flush=True)
     opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=0.01)
     step, elapsed = 0, 0.0
     rng = np.random.default_rng(tc.seed)
@@ -249,7 +286,7 @@ def main(argv=None):
             graph = (torch.tensor(order).expand(tc.batch, n), mask.expand(tc.batch, n, n),
                      target.expand(tc.batch, n))
             loss = trainer.teacher_forcing(gt6d, gt_root, base6d, base_root, known, graph[1],
-                                           graph[2], order[-1])
+                                           graph[2], predicted_by(order))
             rec["tf"] = loss.item()
             if step >= tc.tf_fraction * tc.steps and step % tc.smooth_every == 0:
                 ls = trainer.smoothing(gt6d, gt_root, base6d, base_root, known, graph)
@@ -265,13 +302,16 @@ def main(argv=None):
         t_last = now
         rec.update(lr=lr_at(step - 1, tc), elapsed=round(elapsed, 1))
         if step % tc.val_every == 0 or step == tc.steps:
-            rec["val_mpjpe"], rec["val_slerp"] = validate(model, vq, vr, vknown, vkind)
+            rec["val_mpjpe"], rec["val_slerp"], rec["val_jerk"] = validate(model, vq, vr, vknown,
+                                                                           vkind)
             torch.save({"model": model.state_dict(), "optim": opt.state_dict(), "step": step,
                         "elapsed": elapsed, "rng": rng.bit_generator.state,
                         "torch_rng": torch.get_rng_state(),
-                        "config": {"net": asdict(cfg), "train": asdict(tc)}}, ckpt_path)
+                        "config": {"net": asdict(cfg), "train": asdict(tc), "init": origin}},
+                       ckpt_path)
             print(f"step {step}/{tc.steps} loss {loss.item():.4f} val MPJPE "
-                  f"{rec['val_mpjpe']:.4f} m (SLERP {rec['val_slerp']:.4f}) "
+                  f"{rec['val_mpjpe']:.4f} m (SLERP {rec['val_slerp']:.4f}) jerk "
+                  f"{rec['val_jerk']:.2f} x mocap "
                   f"{elapsed / 60:.1f} min", flush=True)
         log.write(json.dumps(rec) + "\n")
         log.flush()

@@ -44,8 +44,10 @@ def test_pipeline_paper_keyframes_by_hand():
     assert deps[0] == [] and deps[30] == [0]
     assert deps[1] == deps[9] == deps[29] == [0, 30]
     assert deps[2] == [0, 1, 9, 19, 29, 30]
-    assert deps[14] == [0, 1, 9, 10, 11, 12, 13, 19, 29, 30]
-    assert deps[28] == [0, 1, 9, 19] + list(range(20, 28)) + [29, 30]
+    assert deps[10] == [0, 1] + list(range(2, 9)) + [9, 19, 29, 30]  # sees the run into frame 9
+    assert deps[14] == [0, 1] + list(range(2, 9)) + [9, 10, 11, 12, 13, 19, 29, 30]
+    assert deps[28] == sorted({0, 1, 9, 19, 29, 30} | set(range(2, 9)) | set(range(10, 19))
+                              | set(range(20, 28)))
     assert [stage[t] for t in (0, 1, 9, 2, 8, 10, 18, 28)] == [0, 1, 1, 2, 8, 2, 10, 10]
     assert smooths("pipeline") and not smooths("pipeline_nosmooth")
     assert build_graph(mask_of(31, {0, 30}), "pipeline_nosmooth", 10, [1, 9, 19, 29]) == paper31()
@@ -65,7 +67,7 @@ def test_automatic_keyframes_hand_computed():
     order, deps, stage = build_graph(mask_of(51, {0, 20, 50}), "pipeline")
     assert order[:8] == [0, 20, 50, 7, 13, 28, 35, 43]
     assert [stage[t] for t in order[3:8]] == [1] * 5 and stage[8] == 2 and stage[12] == 6  # 1 + run index
-    assert deps[28] == [0, 20, 50] and deps[9] == [0, 7, 8, 13, 20, 28, 35, 43, 50]
+    assert deps[28] == [0, 20, 50] and deps[9] == [0, 1, 2, 3, 4, 5, 6, 7, 8, 13, 20, 28, 35, 43, 50]
     # 31 frames, spacing 8: n = 3 at 7.75 -> 8, 15.5 -> 16 (halves round up), 23.25 -> 23
     assert build_graph(mask_of(32, {0, 31}), "pipeline")[0][2:5] == [8, 16, 23]
 

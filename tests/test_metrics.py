@@ -240,3 +240,65 @@ def test_vectorised_over_many_windows():
     known[:, [0, -1]] = True
     pred = gt + 0.01
     assert M.mpjpe(pred, gt, known) == pytest.approx(0.01 * math.sqrt(3))
+
+
+# ---- smoothness ----------------------------------------------------------------------------
+
+def _line(n, speed=0.01, j=2):
+    """(1, n, j, 3) joints moving along X at `speed` m per frame: zero acceleration and jerk."""
+    out = np.zeros((1, n, j, 3))
+    out[..., 0] = np.arange(n)[:, None] * speed
+    return out
+
+
+def test_jerk_ratio_hand_case_and_known_frames():
+    n = 12
+    known = np.zeros((1, n), bool)
+    known[0, [0, n - 1]] = True
+    t = np.arange(n, dtype=np.float64)
+    gt = np.zeros((1, n, 1, 3))
+    gt[0, :, 0, 0] = t ** 3 / 6  # third difference is exactly 1 everywhere
+    assert M.jerk_ratio(gt, gt, known) == pytest.approx(1.0)
+    pred = gt.copy()
+    pred[0, 5, 0, 1] += 0.5  # one pop: third differences at 2..5 see +-0.5, +-1.5 in Y
+    j = np.linalg.norm(np.diff(pred, 3, axis=1), axis=-1)[0, :, 0]
+    assert M.jerk_ratio(pred, gt, known) == pytest.approx(j.mean() / 1.0)
+    moved = pred.copy()
+    moved[0, [0, n - 1]] += 10.0  # known frames are taken from the ground truth
+    assert M.jerk_ratio(moved, gt, known) == M.jerk_ratio(pred, gt, known)
+
+
+def test_pop_rate_counts_frames_over_the_capture_threshold():
+    n = 40
+    known = np.zeros((2, n), bool)
+    known[:, [0, n - 1]] = True
+    rng = np.random.default_rng(0)
+    gt = np.cumsum(np.cumsum(rng.normal(0, 1e-3, (2, n, 3, 3)), axis=1), axis=1)
+    thr = M.pop_threshold(gt, known)
+    j = M.frame_jerk(gt)
+    assert np.isnan(j[:, :2]).all() and np.isnan(j[:, -1]).all()
+    assert np.isclose(thr, np.percentile(j[~known & np.isfinite(j)], 99))
+    assert M.pop_rate(gt, gt, known, thr) <= 0.02
+    pred = gt.copy()
+    pred[0, 20, 1] += 0.05  # a 5 cm one-frame jump: 20 and its neighbours jerk
+    rate = M.pop_rate(pred, gt, known, thr)
+    ok = ~known & np.isfinite(j)
+    expected = (M.frame_jerk(pred)[ok] > thr).mean()
+    assert rate == pytest.approx(expected) and rate >= 3 / ok.sum()
+
+
+def test_key_hitch_sees_a_break_in_speed_at_a_key():
+    n = 21
+    known = np.zeros((1, n), bool)
+    known[0, [0, 10, 20]] = True
+    gt = _line(n)
+    gt[0, :, :, 1] = 0.001 * np.arange(n)[:, None] ** 2  # constant acceleration 0.002 in Y
+    assert M.key_hitch(gt, gt, known) == pytest.approx(1.0)
+    pred = gt.copy()
+    pred[0, 11:20, :, 0] -= 0.005 * np.arange(1, 10)[:, None]  # slower after the key at 10
+    acc_pred = np.linalg.norm(pred[0, 11] - 2 * pred[0, 10] + pred[0, 9], axis=-1).mean()
+    assert M.key_hitch(pred, gt, known) == pytest.approx(acc_pred / 0.002)
+    assert M.key_hitch(pred, gt, known) > 2
+    two = np.zeros((1, n), bool)
+    two[0, [0, n - 1]] = True
+    assert math.isnan(M.key_hitch(pred, gt, two))  # no interior key
