@@ -17,6 +17,7 @@ the identity and the map is the plain change of axes.
 import numpy as np
 
 _EPS = 1e-9
+_MIN_SINE = 0.1  # about 6 degrees: closer to parallel, a frame's side axis is mostly noise
 
 
 def mapped_children(parents, mapped):
@@ -70,17 +71,49 @@ def frame(up, side):
     return np.stack([x, y, np.cross(x, y)], axis=1)
 
 
+def _apart(a, b):
+    """Whether directions a and b are far enough from parallel to span a frame."""
+    return np.linalg.norm(np.cross(a, b)) > _MIN_SINE * np.linalg.norm(a) * np.linalg.norm(b)
+
+
+def _directions(j, children, names, canon, heads, tol):
+    """(canonical, rig) rest vectors from joint j that may orient it, the preferred first: the
+    central child, each left-right pair's difference, then each child. A child that sits on j's
+    head (a zero-length bone) lends its own central child's direction, and so on down."""
+    def reach(k):
+        while np.linalg.norm(heads[k] - heads[j]) <= tol and children[k]:
+            k = sorted(children[k], key=lambda c: names[c[0]].endswith(("_L", "_R")))[0][0]
+        return canon[k] - canon[j], heads[k] - heads[j]
+
+    vec = {names[k]: reach(k) for k, _ in children[j]}
+    central = [v for n, v in vec.items() if not n.endswith(("_L", "_R"))]
+    pairs = [(vec[n][0] - vec[n[:-2] + "_R"][0], vec[n][1] - vec[n[:-2] + "_R"][1])
+             for n in vec if n.endswith("_L") and n[:-2] + "_R" in vec]
+    sided = [v for n, v in vec.items() if n.endswith(("_L", "_R"))]
+    return [(c, r) for c, r in central + pairs + sided
+            if np.linalg.norm(c) > _EPS and np.linalg.norm(r) > tol]
+
+
 def alignments(names, parents, offsets, mapped, heads):
     """A (J, 3, 3), in canonical axes, for a rig whose mapped joints rest at `heads` (J, 3) (canonical
     axes, any units; rows of unmapped joints are ignored).
 
-    A joint with a central child and a left/right pair of children (hips, chest) is aligned by the
-    frame these span; a joint with one child by the smallest turn from the canonical direction,
-    as carried by the parent's alignment, onto the rig's; a joint with none (hands, head, toes),
-    or whose rig bone has no length, keeps its parent's alignment. The top joint (joint_Root,
-    which never turns in the data) is not aligned.
+    A joint is aligned by the frame its two most telling child directions span (the central child
+    and the left/right pair for the hips and chest); where its children give only one direction
+    (a limb, or children in a line), by the smallest turn from the canonical direction, as carried
+    by the parent's alignment, onto the rig's; where they give none (hands, head, toes, children
+    all on the joint's head), it keeps its parent's alignment, itself perhaps the grandparent's.
+    The top joint (joint_Root, which never turns in the data) is not aligned. Raises ValueError
+    naming the joint when the hips, which nothing above can stand in for, give no direction.
     """
     J = len(parents)
+    mapped = np.asarray(mapped, dtype=bool)
+    heads = np.asarray(heads, dtype=np.float64)
+    canon = np.zeros((J, 3))
+    for j, p in enumerate(parents):  # the canonical rest positions (rest rotations are zero)
+        canon[j] = canon[p] + offsets[j] if p >= 0 else 0.0
+    size = np.ptp(heads[mapped], axis=0).max() if mapped.any() else 0.0
+    tol = max(size * 1e-6, _EPS)
     children = mapped_children(parents, mapped)
     A = np.repeat(np.eye(3)[None], J, axis=0)
     for j in range(J):  # parents come first in the canonical order
@@ -88,21 +121,22 @@ def alignments(names, parents, offsets, mapped, heads):
         A[j] = A[p] if p >= 0 else np.eye(3)
         if not mapped[j] or not children[j] or parents[j] < 0:
             continue  # the top joint's child offset is where the hips start, not a bone
-        canon = {names[k]: offsets[path].sum(axis=0) for k, path in children[j]}
-        rig = {names[k]: heads[k] - heads[j] for k, _ in children[j]}
-        if any(np.linalg.norm(v) < _EPS for v in list(canon.values()) + list(rig.values())):
+        found = _directions(j, children, names, canon, heads, tol)
+        if not found:
+            if p < 0 or parents[p] < 0:
+                raise ValueError(f"joint {names[j]}: every mapped child "
+                                 f"({', '.join(names[k] for k, _ in children[j])}) sits on its head, "
+                                 f"so its rest orientation is unknown")
             continue
-        central = [n for n in canon if not n.endswith(("_L", "_R"))]
-        pairs = [n[:-2] for n in canon if n.endswith("_L") and n[:-2] + "_R" in canon]
-        if len(canon) > 1 and central and pairs:
-            left, right = pairs[0] + "_L", pairs[0] + "_R"
-            A[j] = frame(rig[central[0]], rig[left] - rig[right]) @ \
-                frame(canon[central[0]], canon[left] - canon[right]).T
+        (c1, r1), second = found[0], None
+        for c, r in found[1:]:
+            if _apart(c1, c) and _apart(r1, r):
+                second = c, r
+                break
+        if second is not None:
+            A[j] = frame(r1, second[1]) @ frame(c1, second[0]).T
         else:
-            c = np.mean([canon[n] for n in canon], axis=0)
-            r = np.mean([rig[n] for n in rig], axis=0)
-            if np.linalg.norm(c) > _EPS and np.linalg.norm(r) > _EPS:
-                A[j] = swing(A[j] @ c, r) @ A[j]
+            A[j] = swing(A[j] @ c1, r1) @ A[j]
     return A
 
 
