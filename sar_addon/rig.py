@@ -17,13 +17,11 @@ from bpy_extras.io_utils import axis_conversion
 
 from . import mapping, retarget
 from .motion import rotations as rot
+from .sequence import FillError
 
 _G = np.array(axis_conversion(from_forward="-Z", from_up="Y"), dtype=np.float64)  # canonical -> Blender
 LEGS = (("UpperLeg_L", "LowerLeg_L", "Foot_L"), ("UpperLeg_R", "LowerLeg_R", "Foot_R"))
 
-
-class FillError(ValueError):
-    """Bad input for a fill; the message says what is wrong and how to fix it."""
 
 
 def channelbag(obj):
@@ -165,7 +163,13 @@ class Rig:
         if model.offsets is None:  # SLERP: no canonical skeleton to align with
             self.align, self.scale = np.repeat(np.eye(3)[None], len(names), axis=0), 1.0
         else:
-            self.align = retarget.alignments(names, model.parents, model.offsets, mapped, heads)
+            try:
+                self.align = retarget.alignments(names, model.parents, model.offsets, mapped, heads)
+            except ValueError as e:
+                joint = str(e).split(":")[0].split()[-1]
+                raise FillError(f"bone {self.map[joint]!r} cannot be aligned with the model's "
+                                f"skeleton ({e}); give its child bones length or map other "
+                                f"bones in the SAR panel's Bone Mapping") from None
             self.scale = self._leg_scale(heads)
 
     def _curves(self, name, chans):
@@ -251,7 +255,20 @@ class Rig:
                 local[:, j] = np.swapaxes(G[:, p], -1, -2) @ G[:, j]
         hips = self.scale * (M[self.hips][:, :3, 3] @ self.axes.T)  # (F, 3) metres, canonical axes
         root = np.einsum("fji,fj->fi", G[:, 0], hips)  # the root is in the top joint's frame
+        self._check_finite(local, root, frames)
         return rot.matrix_to_quat(local), root
+
+    def _check_finite(self, local, root, frames):
+        """Refuse a pose the model cannot take (a NaN never reaches it), naming the bone."""
+        bad = ~np.isfinite(local).all(axis=(-1, -2))  # (F, J)
+        bad[:, 0] |= ~np.isfinite(root).all(axis=-1)
+        if bad.any():
+            f, j = np.argwhere(bad)[0]
+            joint = self.model.joint_names[j]
+            bone = self.map.get(joint, self.map["Hips"])
+            raise FillError(f"bone {bone!r} (joint {joint}) has no valid pose at frame "
+                            f"{frames[f]:g}: its rest or keys give a NaN; check the bone's length "
+                            f"and keys")
 
     def pose(self, frames):
         """Canonical (quats, root) of the rig as animated at `frames`."""

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from model.canonical import OFFSETS
 from sar_addon import mapping, retarget
@@ -98,3 +99,98 @@ def test_global_rotations_compose_along_the_tree():
     for j in reversed(chain):
         want = want @ local[j]
     np.testing.assert_allclose(G[hand], want, atol=1e-12)
+
+
+def assert_rotations(A):
+    assert np.isfinite(A).all()
+    np.testing.assert_allclose(A @ np.swapaxes(A, -1, -2), np.broadcast_to(np.eye(3), A.shape), atol=1e-9)
+    np.testing.assert_allclose(np.linalg.det(A), 1.0, atol=1e-9)
+
+
+def unit(v):
+    return v / np.linalg.norm(v)
+
+
+def collapse(heads, joint):
+    """Move `joint` onto its parent's head and its subtree with it: a zero-length parent bone."""
+    out = heads.copy()
+    j = NAMES.index(joint)
+    shift = heads[PARENTS[j]] - heads[j]
+    below = [k for k in range(len(NAMES)) if k == j or j in ancestors(k)]
+    out[below] += shift
+    return out
+
+
+def ancestors(k):
+    out = []
+    while PARENTS[k] >= 0:
+        k = PARENTS[k]
+        out.append(k)
+    return out
+
+
+def test_zero_length_spine_lends_the_chests_direction():
+    """The CMU hips: the spine starts on the hips' head, so the hips' central direction is taken
+    from the chest; a turned rig is still aligned by its turn."""
+    R = random_rotation(np.random.default_rng(3))
+    heads = collapse(rest_heads(OFFSETS), "Spine") @ R.T
+    A = retarget.alignments(NAMES, PARENTS, OFFSETS, np.ones(len(NAMES), bool), heads)
+    assert_rotations(A)
+    hips, chest = NAMES.index("Hips"), NAMES.index("Chest")
+    c = rest_heads(OFFSETS)
+    np.testing.assert_allclose(unit(A[hips] @ (c[chest] - c[hips])), unit(heads[chest] - heads[hips]),
+                               atol=1e-9)
+    np.testing.assert_allclose(A[chest], R, atol=1e-9)  # above the hips nothing changed
+
+
+def test_collars_on_one_spot_and_hips_children_in_a_line():
+    """CMU's collars start at one point, so left minus right is zero; a rig whose legs and spine
+    start on one line through the hips gives one direction only. Neither gives NaN, and the one
+    direction there is, is matched."""
+    heads = collapse(collapse(rest_heads(OFFSETS), "Shoulder_L"), "Shoulder_R")
+    hips, spine, legs = NAMES.index("Hips"), NAMES.index("Spine"), [NAMES.index("UpperLeg_L"), NAMES.index("UpperLeg_R")]
+    lateral = heads[legs[0]] - heads[legs[1]]
+    heads[spine] = heads[hips] + 0.1 * lateral  # spine, hips and both hip joints on one line
+    heads[legs] = heads[hips] + np.array([0.5, -0.5])[:, None] * lateral
+    A = retarget.alignments(NAMES, PARENTS, OFFSETS, np.ones(len(NAMES), bool), heads)
+    assert_rotations(A)
+    c = rest_heads(OFFSETS)
+    got = A[hips] @ (c[spine] - c[hips])
+    want = heads[spine] - heads[hips]
+    assert got @ want / np.linalg.norm(got) / np.linalg.norm(want) > 1 - 1e-9
+    chest, neck = NAMES.index("Chest"), NAMES.index("Neck")
+    got = A[chest] @ (c[neck] - c[chest])
+    want = heads[neck] - heads[chest]
+    assert got @ want / np.linalg.norm(got) / np.linalg.norm(want) > 1 - 1e-9
+
+
+def test_hips_with_every_child_on_their_head_are_refused():
+    heads = np.zeros((len(NAMES), 3))
+    with pytest.raises(ValueError, match=r"joint Hips: every mapped child \(Spine, UpperLeg_L, "
+                                         r"UpperLeg_R\) sits on its head"):
+        retarget.alignments(NAMES, PARENTS, OFFSETS, np.ones(len(NAMES), bool), heads)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sets(st.sampled_from(NAMES[2:]), max_size=8),
+       st.floats(1e-3, 1e3), st.sets(st.sampled_from(NAMES[2:]), max_size=5))
+def test_degenerate_rigs_never_give_nan(seed, collapsed, scale, unmapped):
+    """Any turned, scaled rig with bones collapsed to zero length and joints left unmapped gets
+    proper rotations, and every joint with one child direction turns it onto the rig's."""
+    R = random_rotation(np.random.default_rng(seed))
+    heads = rest_heads(OFFSETS)
+    for name in sorted(collapsed, key=NAMES.index):
+        heads = collapse(heads, name)
+    heads = scale * heads @ R.T
+    mapped = np.ones(len(NAMES), bool)
+    mapped[[NAMES.index(n) for n in unmapped]] = False
+    A = retarget.alignments(NAMES, PARENTS, OFFSETS, mapped, heads)
+    assert_rotations(A)
+    c = rest_heads(OFFSETS)
+    for j, kids in retarget.mapped_children(PARENTS, mapped).items():
+        if len(kids) == 1 and PARENTS[j] >= 0:
+            k = kids[0][0]
+            want = heads[k] - heads[j]
+            if np.linalg.norm(want) > 1e-6 * scale:
+                got = A[j] @ (c[k] - c[j])
+                assert got @ want / np.linalg.norm(got) / np.linalg.norm(want) > 1 - 1e-9, NAMES[j]
