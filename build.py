@@ -7,6 +7,7 @@ tests in `.venv-blender45` (bpy 4.5 LTS), the oldest Blender the manifest allows
 """
 import hashlib
 import importlib.util
+import json
 import os
 import shutil
 import subprocess
@@ -18,6 +19,10 @@ ROOT = Path(__file__).resolve().parent
 VENV = ROOT / ".venv"
 VENVS = {VENV: ROOT / "requirements.txt",
          ROOT / ".venv-blender45": ROOT / "requirements-blender45.txt"}
+# Pythons like Blender's own before anything is added to it: only the bpy and numpy pins of the
+# venv they are named after, no torch. test_addon_bundle installs the torch-bundled zip into them.
+BARE_VENVS = {VENV: ROOT / ".venv-bare", ROOT / ".venv-blender45": ROOT / ".venv-blender45-bare"}
+BARE_PACKAGES = ("bpy", "numpy")
 ADDON = ROOT / "sar_addon"
 MANIFEST = ROOT / "blender_manifest.toml"
 MODEL = ADDON / "sar_model.pt"
@@ -37,27 +42,40 @@ def find_python311() -> str:
              "install python3.11 and run `python3.11 build.py setup`.")
 
 
+def requirements(venv: Path) -> list:
+    """The pinned requirement lines `venv` is made of (a bare venv: its parent's bpy and numpy)."""
+    parent = next((full for full, bare in BARE_VENVS.items() if bare == venv), venv)
+    lines = [ln.strip() for ln in VENVS[parent].read_text().splitlines()
+             if ln.strip() and not ln.lstrip().startswith("#")]
+    return lines if parent == venv else [ln for ln in lines if ln.split("==")[0] in BARE_PACKAGES]
+
+
+def pinned(name: str) -> str:
+    """The version requirements.txt pins `name` to."""
+    return next(ln.split("==")[1] for ln in requirements(VENV) if ln.split("==")[0] == name)
+
+
 def setup_venv(venv: Path) -> None:
     """Create `venv` with its pinned requirements, unless its stamp says they are installed."""
-    requirements = VENVS[venv]
+    wanted_lines = requirements(venv)
     stamp = venv / ".requirements.sha256"
-    wanted = hashlib.sha256(requirements.read_bytes()).hexdigest()
+    wanted = hashlib.sha256("\n".join(wanted_lines).encode()).hexdigest()
     if venv_python(venv).exists() and stamp.exists() and stamp.read_text() == wanted:
         print(f"setup: {venv.name} is up to date")
         return
     if not venv_python(venv).exists():
         print(f"setup: creating {venv.name}", flush=True)
         subprocess.run([find_python311(), "-m", "venv", str(venv)], check=True)
-    print(f"setup: installing {requirements.name} into {venv.name} (bpy is ~370 MB; the first run "
-          f"takes minutes)", flush=True)
+    print(f"setup: installing {' '.join(wanted_lines)} into {venv.name} (bpy is ~370 MB; the first "
+          f"run takes minutes)", flush=True)
     subprocess.run([str(venv_python(venv)), "-m", "pip", "install", "--disable-pip-version-check",
-                    "-q", "-r", str(requirements)], check=True)
+                    "-q", *wanted_lines], check=True)
     stamp.write_text(wanted)
     print(f"setup: {venv.name} done")
 
 
 def setup() -> None:
-    for venv in VENVS:
+    for venv in (*VENVS, *BARE_VENVS.values()):
         setup_venv(venv)
 
 
@@ -130,45 +148,137 @@ def blender_ext() -> Path:
     sys.exit(f"build.py: no bl_pkg/cli/blender_ext.py in {spec.origin}'s bpy; reinstall bpy")
 
 
-def build_extension(out_dir: Path, model: Path = MODEL) -> Path:
-    """Build and validate the extension zip in `out_dir`, with `model` bundled as sar_model.pt.
+def run_blender_ext(*args) -> None:
+    cmd = [sys.executable, str(blender_ext()), *map(str, args)]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode:
+        raise RuntimeError(f"blender_ext {args[0]} failed: {(done.stdout + done.stderr).strip()}")
 
-    The zip's root must be the add-on package (manifest beside __init__.py), so the package is
-    staged with the manifest in a temporary folder; Blender's own tool builds and checks it.
-    """
+
+def stage_addon(stage: Path, model: Path, manifest: str) -> None:
+    """The zip's root must be the add-on package (manifest beside __init__.py): stage it so."""
     model = Path(model)
     if not model.is_file():
         raise FileNotFoundError(f"{model} is missing; create it with `python3 build.py export`")
+    shutil.copytree(ADDON, stage, dirs_exist_ok=True,
+                    ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "sar_model.pt"))
+    (stage / MANIFEST.name).write_text(manifest)
+    shutil.copy2(model, stage / "sar_model.pt")
+
+
+def build_extension(out_dir: Path, model: Path = MODEL) -> Path:
+    """Build and validate the small extension zip in `out_dir`, with `model` bundled as
+    sar_model.pt and torch left to the add-on's Install PyTorch button."""
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     zip_path = out_dir / f"sar_inbetween-{manifest_version()}.zip"
-    python, tool = sys.executable, str(blender_ext())
     with tempfile.TemporaryDirectory() as tmp:
         stage = Path(tmp) / "sar_inbetween"
-        shutil.copytree(ADDON, stage, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "sar_model.pt"))
-        shutil.copy2(MANIFEST, stage / MANIFEST.name)
-        shutil.copy2(model, stage / "sar_model.pt")
+        stage_addon(stage, model, MANIFEST.read_text())
+        out_dir.mkdir(parents=True, exist_ok=True)
         zip_path.unlink(missing_ok=True)
-        for cmd in ([python, tool, "build", "--source-dir", str(stage), "--output-filepath", str(zip_path)],
-                    [python, tool, "validate", str(zip_path)]):
-            done = subprocess.run(cmd, capture_output=True, text=True)
-            if done.returncode:
-                raise RuntimeError(f"blender_ext {cmd[2]} failed: {(done.stdout + done.stderr).strip()}")
+        run_blender_ext("build", "--source-dir", stage, "--output-filepath", zip_path)
+        run_blender_ext("validate", zip_path)
     return zip_path
 
 
+# Blender's platform names and pip's wheel platform for each. torch 2.13's macOS wheel is built for
+# macOS 14; its Linux wheel on PyPI is the CUDA build, so Linux asks for the "+cpu" one.
+PLATFORMS = {"linux-x64": "manylinux_2_28_x86_64", "windows-x64": "win_amd64",
+             "macos-arm64": "macosx_14_0_arm64"}
+BLENDER_PYTHON = "3.11"  # Blender 4.5 and 5.0
+TORCH_CPU_INDEX = "https://download.pytorch.org/whl/cpu"
+# Of torch's requirements, `import torch` and running a TorchScript model need typing-extensions
+# only. sympy, mpmath, networkx, jinja2, markupsafe, fsspec, filelock and setuptools serve
+# torch.compile, torch.fx, torch.export, the hub and C++ extensions, which the add-on never uses;
+# test_addon_bundle fills a clip in a Python that has none of them.
+TORCH_RUNTIME = ("typing-extensions>=4.10.0",)
+
+
+def this_platform() -> str:
+    """This machine in Blender's platform names, as blender_ext names it."""
+    import platform
+    system, machine = platform.system().lower(), platform.machine().lower()
+    system = {"darwin": "macos"}.get(system, system)
+    machine = {"x86_64": "x64", "amd64": "x64", "aarch64": "arm64"}.get(machine, machine)
+    return f"{system}-{machine}"
+
+
+def download_wheels(platform: str, dest: Path) -> None:
+    """pip-download torch's CPU wheel for Blender's Python on `platform`, and the wheels it runs
+    with, into `dest`: from pip's configured indexes, then (Linux) PyTorch's CPU index."""
+    linux = platform.startswith("linux")
+    torch = f"torch=={pinned('torch')}" + ("+cpu" if linux else "")
+    cmd = [sys.executable, "-m", "pip", "download", "--disable-pip-version-check", "-q", "--no-deps",
+           "--only-binary", ":all:", "--platform", PLATFORMS[platform], "--python-version",
+           BLENDER_PYTHON, "--implementation", "cp", "--dest", str(dest), torch, *TORCH_RUNTIME]
+    for attempt in ([cmd, cmd + ["--extra-index-url", TORCH_CPU_INDEX]] if linux else [cmd]):
+        done = subprocess.run(attempt, capture_output=True, text=True)
+        if done.returncode == 0:
+            return
+    errors = [ln for ln in done.stderr.splitlines() if ln.startswith("ERROR:")]
+    raise RuntimeError(f"pip found no {torch} wheel for {platform} ({PLATFORMS[platform]}, Python "
+                       f"{BLENDER_PYTHON}) ({errors[0] if errors else f'exit {done.returncode}'}); "
+                       f"check the network and pip's index, or leave {platform} out of --platforms")
+
+
+def bundled_manifest(text: str, platforms: list, wheels: list) -> str:
+    """The manifest `text` with `platforms` and `wheels` declared and no network permission:
+    the bundled zips never run pip."""
+    lines = [ln for ln in text.splitlines() if not ln.startswith("network =")]
+    first_table = next(i for i, ln in enumerate(lines) if ln.startswith("["))
+    keys = [f"platforms = {json.dumps(platforms)}", "wheels = [",
+            *(f'  "./wheels/{w}",' for w in wheels), "]", ""]
+    return "\n".join(lines[:first_table] + keys + lines[first_table:]) + "\n"
+
+
+def build_bundled(out_dir: Path, model: Path = MODEL, platforms=None) -> list:
+    """Build and validate one zip per platform, each with torch's CPU wheel and its run-time wheels,
+    which Blender installs with the extension. Every wheel is fetched before a zip is written."""
+    platforms = list(platforms or [this_platform()])
+    unknown = [p for p in platforms if p not in PLATFORMS]
+    if unknown:
+        raise ValueError(f"no torch wheel is known for platform {unknown[0]}; "
+                         f"use --platforms with some of {','.join(PLATFORMS)}")
+    out_dir = Path(out_dir)
+    zips = [out_dir / f"sar_inbetween-{manifest_version()}-{p.replace('-', '_')}.zip" for p in platforms]
+    with tempfile.TemporaryDirectory() as tmp:
+        stage = Path(tmp) / "sar_inbetween"
+        for p in platforms:
+            download_wheels(p, stage / "wheels")
+        wheels = sorted(w.name for w in (stage / "wheels").glob("*.whl"))
+        stage_addon(stage, model, bundled_manifest(MANIFEST.read_text(), platforms, wheels))
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for z in zips:
+            z.unlink(missing_ok=True)
+        run_blender_ext("build", "--source-dir", stage, "--output-dir", out_dir, "--split-platforms")
+        for z in zips:
+            run_blender_ext("validate", z)
+    return zips
+
+
 def package(args: list) -> int:
-    if args:
-        print(f"build.py: package takes no arguments, not {' '.join(args)}", file=sys.stderr)
-        return 2
-    zip_path = build_extension(ROOT / "dist", MODEL)
-    print(f"package: built and validated {zip_path.relative_to(ROOT)} "
-          f"({zip_path.stat().st_size / 1e6:.1f} MB)")
+    import argparse
+    p = argparse.ArgumentParser(prog="build.py package", description=COMMANDS["package"])
+    p.add_argument("--bundle-torch", action="store_true",
+                   help="one zip per platform with PyTorch (CPU) inside: no pip, no network")
+    p.add_argument("--platforms", type=lambda s: s.split(","),
+                   help=f"with --bundle-torch: some of {','.join(PLATFORMS)} (default: {this_platform()})")
+    a = p.parse_args(args)
+    if a.platforms and not a.bundle_torch:
+        p.error("--platforms needs --bundle-torch")
+    try:
+        zips = build_bundled(ROOT / "dist", MODEL, a.platforms) if a.bundle_torch else [
+            build_extension(ROOT / "dist", MODEL)]
+    except (RuntimeError, ValueError) as e:
+        print(f"package: {e}", file=sys.stderr)
+        return 1
+    for z in zips:
+        print(f"package: built and validated {z.relative_to(ROOT)} ({z.stat().st_size / 1e6:.1f} MB)")
     return 0
 
 
 COMMANDS = {
-    "setup": "create .venv and .venv-blender45 with the pinned requirements",
+    "setup": "create .venv and .venv-blender45 with the pinned requirements, and bpy-only twins",
     "demo": "key a few poses, fill them with SAR and Blender's default: out/demo.blend and PNGs",
     "test": "run the test suite, then the add-on tests on bpy 4.5 (extra arguments go to pytest)",
     "cache": "parse the BVH data into the compressed array cache and write the split",
@@ -176,7 +286,7 @@ COMMANDS = {
     "train": "train the SAR model (resumes from its checkpoint)",
     "export": "export the trained model to TorchScript in sar_addon/",
     "bench": "measure latency, throughput, bpy fill and write speed, memory: docs/BENCH.md",
-    "package": "build and validate the extension zip dist/sar_inbetween-VERSION.zip",
+    "package": "build and validate dist/sar_inbetween-VERSION.zip (--bundle-torch: per-platform zips with PyTorch)",
 }
 MODULES = {"cache": "model.data", "eval": "model.evaluate", "train": "model.train",
            "export": "model.export", "demo": "model.demo",
