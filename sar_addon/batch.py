@@ -1,18 +1,24 @@
 """Fill a clip from the command line, for scripts and evaluation.
 
-    python -m sar_addon.batch INPUT [--armature NAME] [--keys 0,30,60 | --key-every K]
-        [--frames START:END] [--method sar|slerp|bezier] [--graph KIND] [--model PATH] --output OUT
+    python -m sar_addon.batch INPUT [--armature NAME] [--keys 1,31,61 | --key-every K]
+        [--frames START:END] [--method sar|slerp|bezier] [--graph KIND] [--model PATH]
+        --output OUT [--overwrite]
     blender --background --python sar_addon/batch.py -- INPUT ... --output OUT
 
-INPUT is a .blend or a .bvh (Blender's BVH importer puts the file's frame 0 on frame 1); frames
-are Blender frames. A bone mapping saved on the armature (the panel's Bone Mapping) is used.
-Keys of mapped bones strictly between the kept keys are removed, then the gaps are filled: by the
-model (sar), by SLERP (slerp) or by Blender's default Bezier interpolation (bezier).
+INPUT is a .blend or a .bvh. Frames are Blender frames: a BVH's first frame (frame 0 in the
+file) is frame 1. A bone mapping saved on the armature (the panel's Bone Mapping) is used.
+Keys of mapped bones strictly between the first and last kept key that are not kept are
+removed, then the gaps are filled: by the model (sar), by SLERP (slerp) or by Blender's default
+Bezier interpolation (bezier). Everything is checked before anything is written, and nothing
+outside the kept keys' span changes.
 """
 import argparse
 import contextlib
 import io
+import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 if __name__ == "__main__" and not __package__:  # run as a file by `blender --python` (PEP 366)
@@ -23,44 +29,124 @@ if __name__ == "__main__" and not __package__:  # run as a file by `blender --py
 import bpy
 import numpy as np
 
-from . import fill
+from . import bvh_out, fill
+from .motion.bvh import BVHError, parse_bvh, read_text
 from .operators import DEFAULT_MODEL
 
 _KEY = bpy.types.Keyframe.bl_rna.properties
 _BEZIER = _KEY["interpolation"].enum_items["BEZIER"].value
 _AUTO_CLAMPED = _KEY["handle_left_type"].enum_items["AUTO_CLAMPED"].value
+SUFFIXES = (".blend", ".bvh")
+EPILOG = """\
+The clip is the span of the mapped bones' keys (a BVH has a key on every frame, 1 to its frame
+count). Kept frames must lie inside it and hold a key on every mapped bone's channel (a .blend's
+hand keys: keep keyed frames, or key the whole pose there first); --frames is clipped to it.
+--key-every 1 keeps every frame and writes the motion unchanged. BVH in and BVH out: the output
+is the input file with only the filled frames' lines rewritten (same hierarchy, offsets, channel
+order, units and frame time). The output is never the input unless --overwrite is given; then the
+input is first copied to INPUT.bak.
+"""
 
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(prog="python -m sar_addon.batch", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m sar_addon.batch", description=__doc__.split("\n")[0],
+                                epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("input")
     p.add_argument("--armature")
     keys = p.add_mutually_exclusive_group()
-    keys.add_argument("--keys", help="comma-separated frames to keep, e.g. 0,30,60")
-    keys.add_argument("--key-every", type=int, metavar="K", help="keep every Kth frame from START")
-    p.add_argument("--frames", metavar="START:END", help="inclusive frame range")
+    keys.add_argument("--keys", help="comma-separated Blender frames to keep, e.g. 1,31,61 (a BVH's "
+                                     "first frame is 1); default: every keyed frame")
+    keys.add_argument("--key-every", type=int, metavar="K",
+                      help="keep every Kth frame from the start of the clip or of --frames")
+    p.add_argument("--frames", metavar="START:END", help="inclusive frame range, clipped to the clip")
     p.add_argument("--method", choices=("sar", "slerp", "bezier"), default="sar")
     p.add_argument("--graph", choices=fill.GRAPHS, default="pipeline")
     p.add_argument("--model", default=str(DEFAULT_MODEL))
     p.add_argument("--output", required=True)
+    p.add_argument("--overwrite", action="store_true",
+                   help="allow --output to be the input; the input is kept as INPUT.bak")
     return p.parse_args(argv)
 
 
-def load_input(path):
-    path = Path(path)
-    if not path.is_file():
-        raise fill.FillError(f"input {path} does not exist")
+def check_paths(args):
+    """(input, output) paths, or the error that stops the run before anything is read or written."""
+    src, out = Path(args.input), Path(args.output)
+    if src.is_dir():
+        raise fill.FillError(f"input {src} is a folder; give a .bvh or .blend file")
+    if not src.exists():
+        raise fill.FillError(f"input {src} does not exist")
+    if not src.is_file():
+        raise fill.FillError(f"input {src} is not a regular file; give a .bvh or .blend file")
+    if src.suffix.lower() not in SUFFIXES:
+        raise fill.FillError(f"input {src} is neither a .blend nor a .bvh file")
+    if out.is_dir():
+        raise fill.FillError(f"output {out} is a folder; give a file name ending in .blend or .bvh")
+    if out.suffix.lower() not in SUFFIXES:
+        raise fill.FillError(f"output {out} must end in .blend or .bvh")
+    folder = out.resolve().parent
+    if not folder.is_dir():
+        what = "is not a folder" if folder.exists() else "does not exist"
+        raise fill.FillError(f"output folder {folder} {what}; create it or choose another --output")
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as e:
+        raise fill.FillError(f"output folder {folder} is not writable ({e.strerror}); "
+                             f"choose another --output") from None
+    if out.exists() and os.path.samefile(src, out):
+        backup = backup_path(src)
+        if not args.overwrite:
+            raise fill.FillError(f"output {out} is the input; give another --output, or "
+                                 f"--overwrite to replace it (the input is kept as {backup.name})")
+        if backup.exists():
+            raise fill.FillError(f"backup {backup} already exists and --overwrite never replaces a "
+                                 f"backup; move it away first")
+    return src, out
+
+
+def backup_path(path):
+    return path.with_name(path.name + ".bak")
+
+
+def read_bvh_input(src):
+    """(text, BVH) of a BVH input, read by the project's own parser before Blender sees it."""
+    try:
+        text = read_text(src, source=str(src))
+        bvh = parse_bvh(text, source=str(src))
+    except BVHError as e:
+        raise fill.FillError(str(e)) from None
+    if len(bvh.values) < 3:
+        raise fill.FillError(f"{src}: the clip has {len(bvh.values)} frame(s); a fill needs at least "
+                             f"two keys with a frame between them")
+    return text, bvh
+
+
+def load_input(path, bvh=None):
     if path.suffix.lower() == ".blend":
-        bpy.ops.wm.open_mainfile(filepath=str(path))
-    elif path.suffix.lower() == ".bvh":
-        import addon_utils
-        bpy.ops.wm.read_factory_settings(use_empty=True)
-        addon_utils.enable("io_anim_bvh", default_set=True)
+        try:
+            bpy.ops.wm.open_mainfile(filepath=str(path))
+        except RuntimeError as e:
+            raise fill.FillError(f"{path}: Blender cannot open it: {_last_line(e)}") from None
+        return
+    import addon_utils
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    addon_utils.enable("io_anim_bvh", default_set=True)
+    try:
         with contextlib.redirect_stdout(io.StringIO()):
             bpy.ops.import_anim.bvh(filepath=str(path), rotate_mode="NATIVE", frame_start=1,
                                     use_fps_scale=False, update_scene_fps=True)
-    else:
-        raise fill.FillError(f"input {path} is neither a .blend nor a .bvh file")
+    except RuntimeError as e:  # a file our parser reads but Blender's importer does not
+        raise fill.FillError(f"{path}: Blender's BVH importer cannot read it: {_last_line(e)}") from None
+    obj = bpy.context.object
+    missing = [n for n in bvh.names if n not in obj.data.bones]
+    if missing:
+        raise fill.FillError(f"{path}: Blender's BVH importer renamed joint {missing[0]!r} "
+                             f"(names longer than 63 bytes or with spaces); rename it in the file")
+
+
+def _last_line(error):
+    lines = [l.strip() for l in str(error).splitlines() if l.strip()]
+    return next((l for l in reversed(lines) if not l.startswith("Location:")), "unknown error")
 
 
 def find_armature(name):
@@ -75,26 +161,98 @@ def find_armature(name):
     return arms[0]
 
 
-def _range(text):
-    try:
-        start, end = (int(v) for v in text.split(":"))
-    except ValueError:
-        raise fill.FillError(f"--frames {text!r} must be START:END with whole frames, e.g. 0:120") from None
-    return start, end
-
-
-def kept_frames(rig, args):
-    """The frames to keep as keys, before anything is removed."""
-    frame_range = _range(args.frames) if args.frames else None
-    if args.keys:
+def check_key_options(args):
+    """Syntax of --keys, --key-every and --frames: (keys or None, every or None, range or None)."""
+    keys = every = frame_range = None
+    if args.keys is not None:
+        if not args.keys.strip(" ,"):
+            raise fill.FillError("--keys is empty; give the frames to keep separated by commas, "
+                                 "e.g. --keys 1,31,61")
         try:
-            frames = [int(v) for v in args.keys.split(",")]
+            keys = sorted({int(v) for v in args.keys.split(",") if v.strip()})
         except ValueError:
-            raise fill.FillError(f"--keys {args.keys!r} must be whole frames separated by commas") from None
-        return fill.key_frames(rig, keyframes="MARKERS", markers=frames, frame_range=frame_range)
-    if args.key_every:
-        return fill.key_frames(rig, keyframes="EVERY", key_every=args.key_every, frame_range=frame_range)
-    return fill.key_frames(rig, frame_range=frame_range)
+            raise fill.FillError(f"--keys {args.keys!r} must be whole frames separated by commas, "
+                                 f"e.g. 1,31,61") from None
+        if len(keys) < 2:
+            raise fill.FillError(f"--keys {args.keys!r} names one frame; a fill needs at least two")
+    if args.key_every is not None:
+        if args.key_every < 1:
+            raise fill.FillError(f"--key-every must be at least 1 frame, not {args.key_every}")
+        every = args.key_every
+    if args.frames is not None:
+        try:
+            frame_range = tuple(int(v) for v in args.frames.split(":"))
+            if len(frame_range) != 2:
+                raise ValueError
+        except ValueError:
+            raise fill.FillError(f"--frames {args.frames!r} must be START:END with whole frames, "
+                                 f"e.g. 1:120") from None
+        if frame_range[1] < frame_range[0]:
+            raise fill.FillError(f"--frames {args.frames} is empty: the end comes before the start")
+    return keys, every, frame_range
+
+
+def key_table(rig):
+    """(clip (first, last) keyed frame of the mapped bones, frames holding a key on every channel
+    the fill reads): the frames a run may keep."""
+    curves = [fc for fc in fill._bone_curves(rig)]
+    read = [fc for b in rig.bones for _, _, fc, _ in b.curves if fc is not None]
+    frames = {}
+    for fc in curves:
+        co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        frames[fc.data_path, fc.array_index] = np.unique(np.round(co[0::2]).astype(int))
+    every = np.concatenate(list(frames.values())) if frames else np.zeros(0, int)
+    if not len(every):
+        raise fill.FillError(f"no keys on the mapped bones of {rig.obj.name!r}; key at least two poses")
+    full = None
+    for fc in read:
+        f = frames[fc.data_path, fc.array_index]
+        full = f if full is None else np.intersect1d(full, f, assume_unique=True)
+    return (int(every.min()), int(every.max())), (np.unique(every) if full is None else full)
+
+
+def _frames(frames, limit=8):
+    frames = [int(f) for f in frames]
+    return ", ".join(map(str, frames[:limit])) + (f" and {len(frames) - limit} more" if len(frames) > limit else "")
+
+
+def kept_frames(rig, options):
+    """The frames to keep as keys and a note on what was clipped, before anything is removed."""
+    keys, every, frame_range = options
+    (first, last), keyed = key_table(rig)
+    clip = f"the clip's frames {first}..{last}"
+    lo, hi, note = first, last, ""
+    if frame_range is not None:
+        lo, hi = max(frame_range[0], first), min(frame_range[1], last)
+        if hi < lo:
+            raise fill.FillError(f"--frames {frame_range[0]}:{frame_range[1]} lies outside {clip}; "
+                                 f"choose a range inside it")
+        if (lo, hi) != frame_range:
+            note = f"--frames {frame_range[0]}:{frame_range[1]} clipped to {lo}:{hi}, {clip}"
+    if keys is not None:
+        outside = [k for k in keys if not lo <= k <= hi]
+        if outside:
+            hint = " (a BVH's first frame is frame 1)" if 0 in outside and first == 1 else ""
+            where = clip if frame_range is None else f"frames {lo}..{hi} (--frames within {clip})"
+            raise fill.FillError(f"--keys {_frames(outside)} lie(s) outside {where}{hint}; "
+                                 f"keep frames inside it")
+        keep = np.array(keys)
+    elif every is not None:
+        keep = np.arange(lo, hi + 1, every)
+    else:
+        keep = keyed[(keyed >= lo) & (keyed <= hi)]
+    unkeyed = np.setdiff1d(keep, keyed)
+    if len(unkeyed):
+        raise fill.FillError(f"frame(s) {_frames(unkeyed)} hold no key on every mapped bone's "
+                             f"channel (whole-pose keys are on {_frames(keyed)}); keep keyed frames "
+                             f"(--keys), or key the whole pose there first")
+    if len(keep) < 2:
+        raise fill.FillError(f"only {len(keep)} key(s) in frames {lo}..{hi}; a fill needs at least two")
+    if every is None and keep[-1] - keep[0] + 1 == len(keep):
+        raise fill.FillError(f"every frame of {lo}..{hi} holds a key, so there is nothing to fill; "
+                             f"choose the frames to keep with --keys or --key-every")
+    return keep, note
 
 
 def thin(rig, keep):
@@ -115,33 +273,56 @@ def thin(rig, keep):
         fc.update()
 
 
-def save_output(path, obj, frame_range):
-    path = Path(path)
-    if path.suffix.lower() == ".blend":
-        bpy.ops.wm.save_as_mainfile(filepath=str(path.resolve()))
-    elif path.suffix.lower() == ".bvh":
-        import addon_utils
-        addon_utils.enable("io_anim_bvh", default_set=True)
-        bpy.context.view_layer.objects.active = obj
-        obj.select_set(True)
-        with contextlib.redirect_stdout(io.StringIO()):
-            bpy.ops.export_anim.bvh(filepath=str(path), frame_start=frame_range[0],
-                                    frame_end=frame_range[1], rotate_mode="NATIVE")
-    else:
-        raise fill.FillError(f"output {path} must end in .blend or .bvh")
+def save_output(path, obj, filled, bvh_input=None):
+    """Write the result to a temporary file beside `path`, then rename it over `path`."""
+    if bvh_input is not None and path.suffix.lower() == ".bvh":
+        text, bvh = bvh_input
+        bvh_out.write_filled(path, text, bvh, obj, filled)
+        return
+    fd, tmp = tempfile.mkstemp(dir=path.resolve().parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        if path.suffix.lower() == ".blend":
+            bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True)
+        else:
+            import addon_utils
+            addon_utils.enable("io_anim_bvh", default_set=True)
+            bpy.context.view_layer.objects.active = obj
+            obj.select_set(True)
+            start, end = obj.animation_data.action.frame_range
+            with contextlib.redirect_stdout(io.StringIO()):
+                bpy.ops.export_anim.bvh(filepath=tmp, frame_start=int(start), frame_end=int(end),
+                                        rotate_mode="NATIVE")
+        os.replace(tmp, path)
+    except RuntimeError as e:
+        raise fill.FillError(f"could not write {path}: {_last_line(e)}") from None
+    finally:
+        Path(tmp).unlink(missing_ok=True)
 
 
 def run(args):
-    load_input(args.input)
-    obj = find_armature(args.armature)
+    """Check everything, fill in memory, then write the output (and the backup of an input it
+    replaces); returns the kept frames. Nothing is written before the fill has succeeded."""
+    src, out = check_paths(args)
+    options = check_key_options(args)
+    bvh_input = read_bvh_input(src) if src.suffix.lower() == ".bvh" else None
     model = fill.SlerpModel() if args.method != "sar" else fill.load_model(args.model)
+    load_input(src, bvh_input[1] if bvh_input else None)
+    obj = find_armature(args.armature)
     rig = fill.Rig(obj, model)
-    keep = kept_frames(rig, args)
-    thin(rig, keep)
-    if args.method != "bezier":
-        fill.fill_action(obj, model=model, frame_range=(keep[0], keep[-1]), graph=args.graph)
-    start, end = obj.animation_data.action.frame_range
-    save_output(args.output, obj, (int(start), int(end)))
+    keep, note = kept_frames(rig, options)
+    rig.sample(keep.astype(np.float64))  # every kept key finite, whatever the method
+    filled = np.setdiff1d(np.arange(keep[0], keep[-1] + 1), keep)
+    if len(filled):
+        thin(rig, keep)
+        if args.method != "bezier":
+            fill.fill_action(obj, model=model, keyframes="MARKERS", markers=keep.tolist(),
+                             frame_range=(int(keep[0]), int(keep[-1])), graph=args.graph)
+    if out.exists() and os.path.samefile(src, out):
+        shutil.copy2(src, backup_path(src))
+    save_output(out, obj, filled, bvh_input)
+    print(f"sar_addon.batch: kept {len(keep)} keys ({_frames(keep)}), filled {len(filled)} frames "
+          f"with {args.method}" + (f"; {note}" if note else "") + f"; wrote {out}")
     return keep
 
 

@@ -3,6 +3,7 @@ and "Auto-Map Bones", which saves an editable bone mapping on the armature."""
 from pathlib import Path
 
 import bpy
+import numpy as np
 from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
 
 from . import fill, mapping, rig
@@ -37,6 +38,49 @@ def frame_range(scene, kind, start, end):
     if kind == "CUSTOM":
         return start, end
     return None
+
+
+# Every stored property of a key, (name, values per key, dtype): what a failed fill puts back.
+_KEY_STATE = (("co", 2, np.float32), ("handle_left", 2, np.float32), ("handle_right", 2, np.float32),
+              ("interpolation", 1, np.int32), ("handle_left_type", 1, np.int32),
+              ("handle_right_type", 1, np.int32), ("easing", 1, np.int32), ("type", 1, np.int32),
+              ("back", 1, np.float32), ("amplitude", 1, np.float32), ("period", 1, np.float32),
+              ("select_control_point", 1, bool), ("select_left_handle", 1, bool),
+              ("select_right_handle", 1, bool))
+
+
+def snapshot(cbag):
+    """The action's curves and groups, key by key, as `restore` needs them."""
+    curves = {}
+    for fc in cbag.fcurves:
+        n = len(fc.keyframe_points)
+        state = []
+        for name, width, dtype in _KEY_STATE:
+            values = np.empty(n * width, dtype=dtype)
+            fc.keyframe_points.foreach_get(name, values)
+            state.append((name, values))
+        curves[fc.data_path, fc.array_index] = (n, state)
+    return curves, {g.name for g in cbag.groups}
+
+
+def restore(cbag, saved):
+    """Put the action back exactly as `snapshot` saw it: a fill that fails, at any point, leaves
+    no trace (curves it created are removed, keys it added, moved or changed are reset)."""
+    curves, groups = saved
+    for fc in list(cbag.fcurves):
+        if (fc.data_path, fc.array_index) not in curves:
+            cbag.fcurves.remove(fc)
+            continue
+        n, state = curves[fc.data_path, fc.array_index]
+        kp = fc.keyframe_points
+        for i in reversed(range(n, len(kp))):
+            kp.remove(kp[i], fast=True)
+        kp.add(n - len(kp))
+        for name, values in state:
+            kp.foreach_set(name, values)
+        fc.update()
+    for g in [g for g in cbag.groups if g.name not in groups]:
+        cbag.groups.remove(g)
 
 
 def armature_poll(cls, context, message):
@@ -82,6 +126,12 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
     def execute(self, context):
         scene = context.scene
         wm = context.window_manager
+        try:
+            cbag = rig.channelbag(context.active_object)
+        except fill.FillError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        saved = snapshot(cbag)
         wm.progress_begin(0.0, 1.0)
         try:
             model = fill.load_model(bpy.path.abspath(self.model_path) if self.model_path
@@ -92,8 +142,11 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
                 key_every=self.key_every, step=self.step, graph=graph_name(self.graph, self.smooth),
                 spacing=self.spacing, progress=wm.progress_update,
                 markers=[m.frame for m in scene.timeline_markers])
-        except fill.FillError as e:
-            self.report({'ERROR'}, str(e))
+        except Exception as e:  # a FillError is expected; anything else is a bug, still undone
+            restore(cbag, saved)
+            self.report({'ERROR'}, str(e) if isinstance(e, fill.FillError) else
+                        f"the fill failed ({type(e).__name__}: {e}); the action is unchanged. "
+                        f"Please report this")
             return {'CANCELLED'}
         finally:
             wm.progress_end()

@@ -8,7 +8,7 @@ bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, model_file, slerp_reference, synthetic_bvh, thin  # noqa: E402
 import sar_addon  # noqa: E402
-from sar_addon import batch, fill, rig  # noqa: E402
+from sar_addon import batch, fill  # noqa: E402
 from sar_addon.motion import rotations as rot  # noqa: E402
 from sar_addon.motion.bvh import read_bvh  # noqa: E402
 
@@ -92,8 +92,7 @@ def test_batch_bvh_to_bvh(clip, tmp_path, method):
     got = read_bvh(out)
     assert got.names == bvh.names and len(got.rotations) == 61
     keys = [0, 30, 60]
-    g = rot.matrix_to_quat(rig._G)  # the exporter writes Blender's Z-up axes
-    src = rot.quat_mul(rot.quat_mul(g, bvh.rotations), rot.quat_conj(g))
+    src = bvh.rotations  # BVH out keeps the input's own axes (sar_addon.bvh_out)
     assert rot.quat_angle(got.rotations[keys], src[keys]).max() < 1e-4  # kept keys
     rq, _ = slerp_reference(src, bvh.positions[:, 1], keys)
     err = rot.quat_angle(got.rotations, rq).max()

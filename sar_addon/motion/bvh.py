@@ -43,7 +43,7 @@ class BVH:
         return axes or "ZXY"
 
 
-def _split_lines(text):
+def split_lines(text):
     """Lines as an editor numbers them (\\n, \\r\\n or \\r), with their endings kept."""
     return re.findall(r"[^\r\n]*(?:\r\n|\r|\n)|[^\r\n]+$", text)
 
@@ -177,7 +177,7 @@ def _non_numeric(lines, first, source):
 
 def parse_bvh(text, source="<string>"):
     """The BVH of `text`; BVHError ("SOURCE:LINE: what is wrong") for any malformed file."""
-    lines = [l.rstrip("\r\n") for l in _split_lines(text)]
+    lines = [l.rstrip("\r\n") for l in split_lines(text)]
     starts = [i for i, l in enumerate(lines) if l.strip() in ("HIERARCHY", "MOTION")]
     kinds = [lines[i].strip() for i in starts]
     if "HIERARCHY" not in kinds:
@@ -251,15 +251,16 @@ def parse_bvh(text, source="<string>"):
                rotations=rotations, positions=positions, values=values)
 
 
-def read_text(path):
-    """A BVH file's text, newlines untouched; BVHError naming the line of a byte that is not text."""
+def read_text(path, source=None):
+    """A BVH file's text, newlines untouched; BVHError naming the line of a byte that is not text
+    (`source`, default the file's name, starts the message)."""
     path = Path(path)
     data = path.read_bytes()
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as e:
         line = data[:e.start].count(b"\n") + 1
-        raise BVHError(f"{path.name}:{line}: byte 0x{data[e.start]:02x} is not text (UTF-8); "
+        raise BVHError(f"{source or path.name}:{line}: byte 0x{data[e.start]:02x} is not text (UTF-8); "
                        f"is this a BVH file?") from None
 
 

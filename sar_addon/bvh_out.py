@@ -1,0 +1,103 @@
+"""BVH out as it came in: the input file with only the filled frames' lines rewritten.
+
+Blender's exporter writes its own Z-up axes and bone layout, so a pipeline reading the result
+back would get another skeleton. Here the input's text is kept byte for byte (hierarchy,
+offsets, channel order, units, frame time, number format, line endings) and each filled frame's
+line is recomputed from the armature Blender's importer built from that file, undoing its
+conversion exactly: importer bone b with rest rotation R_b (file axes) has basis
+B = R_b^T E R_b for the file's local rotation E, and location R_b^T (p - offset).
+"""
+import os
+import tempfile
+from pathlib import Path
+
+import bpy
+import numpy as np
+from bpy_extras.io_utils import axis_conversion
+
+from .motion import rotations as rot
+from .motion.bvh import split_lines
+from .rig import FillError
+
+_G = np.array(axis_conversion(from_forward="-Z", from_up="Y"), dtype=np.float64)  # file -> Blender
+_POS = ("Xposition", "Yposition", "Zposition")
+
+
+def _curve_values(fc, frames, default):
+    """fc's values at integer `frames`: the key there where there is one (exact), else evaluated."""
+    if fc is None:
+        return np.full(len(frames), default, dtype=np.float64)
+    co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+    fc.keyframe_points.foreach_get("co", co)
+    keyed = dict(zip(np.round(co[0::2]).astype(int).tolist(), co[1::2].tolist()))
+    return np.array([keyed[f] if f in keyed else fc.evaluate(f) for f in frames.tolist()])
+
+
+def channel_values(obj, bvh, frames, reference):
+    """(len(frames), C) the file's channel values of obj's animation at Blender `frames` (the file's
+    frame f is Blender frame f + 1), with Euler triples chosen nearest `reference` (F, C): the
+    file's own values there, so unchanged poses give back the file's numbers."""
+    from .rig import channelbag
+    cbag = channelbag(obj)
+    frames = np.asarray(frames, dtype=int)
+    out = np.array(reference, dtype=np.float64, copy=True)
+    col = 0
+    for j, (name, chans) in enumerate(zip(bvh.names, bvh.channels)):
+        bone, pb = obj.data.bones.get(name), obj.pose.bones.get(name)
+        if bone is None:
+            raise FillError(f"the armature has no bone {name!r} for the BVH joint of that name; "
+                            f"was it renamed after the import?")
+        rest = rot.quat_to_matrix(rot.matrix_to_quat(_G.T @ np.array(bone.matrix_local)[:3, :3]))
+
+        def curves(prop, n):
+            path = f'pose.bones["{bpy.utils.escape_identifier(name)}"].{prop}'
+            return np.stack([_curve_values(cbag.fcurves.find(path, index=i), frames,
+                                           getattr(pb, prop)[i]) for i in range(n)], axis=1)
+
+        pos = [i for i, c in enumerate(chans) if c in _POS]
+        rots = [i for i, c in enumerate(chans) if c not in _POS]
+        if pos:
+            p = curves("location", 3) @ rest.T + bvh.offsets[j]
+            for i in pos:
+                out[:, col + i] = p[:, _POS.index(chans[i])]
+        if rots:
+            if pb.rotation_mode in ("QUATERNION", "AXIS_ANGLE"):
+                raise FillError(f"bone {name!r} is in {pb.rotation_mode} mode; BVH out needs the "
+                                f"Euler modes Blender's BVH importer sets")
+            order = pb.rotation_mode[::-1]  # Blender 'YXZ' is R = Rz Rx Ry: our "ZXY"
+            e = curves("rotation_euler", 3)[:, ["XYZ".index(a) for a in order]]
+            basis = rot.euler_to_matrix(e, order)
+            file_order = "".join(chans[i][0] for i in rots)
+            E = rest @ basis @ rest.T
+            ref = np.radians(reference[:, [col + i for i in rots]])
+            angles = rot.euler_continuity(rot.matrix_to_euler(E, file_order), ref)
+            for k, i in enumerate(rots):
+                out[:, col + i] = np.degrees(angles[:, k])
+        col += len(chans)
+    return out
+
+
+def write_filled(path, text, bvh, obj, frames):
+    """Write `text` (the input BVH) to `path` with the lines of Blender `frames` recomputed from
+    obj's action; every other byte is the input's. Written to a temporary file, then renamed."""
+    lines = split_lines(text)
+    m = next(i for i, l in enumerate(lines) if l.strip() == "MOTION")
+    rows = [i for i in range(m + 3, len(lines)) if lines[i].split()]
+    frames = np.asarray(sorted(frames), dtype=int)
+    if len(frames):
+        values = channel_values(obj, bvh, frames, bvh.values[frames - 1])
+        if not (np.isfinite(values).all() and np.abs(values).max() < 1e30):
+            raise FillError("the filled motion has non-finite values; nothing was written")
+        for f, row in zip(frames.tolist(), values):
+            line = lines[rows[f - 1]]
+            ending = line[len(line.rstrip("\r\n")):]
+            lines[rows[f - 1]] = " ".join(f"{v:.6f}" for v in row) + ending
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write("".join(lines))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
