@@ -1,13 +1,18 @@
-"""Add-on preferences: where PyTorch comes from when Blender's Python lacks it.
+"""Add-on preferences: which PyTorch the add-on uses, where it comes from, and how to get one.
 
-Blender ships no torch, and the CPU build is about 200 MB, too large to bundle. The "Install
-PyTorch (CPU)" button runs pip inside Blender's own Python into the extension's user directory,
-which Blender keeps across updates of the extension, and only when the user allows online access.
+The per-platform zips (`build.py package --bundle-torch`) carry torch's CPU wheel, which Blender
+installs with the extension into its extensions' site-packages: nothing to do, no network. The
+small zip carries none: its "Install PyTorch (CPU)" button runs pip inside Blender's own Python
+into the extension's user directory, which Blender keeps across updates of the extension, and
+only when the user allows online access.
 """
+import functools
+import importlib.metadata
 import importlib.util
 import subprocess
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 import bpy
 
@@ -26,6 +31,47 @@ def torch_dir():
         return Path(bpy.utils.extension_path_user(__package__, path="site-packages"))
     except ValueError:  # loaded as a plain module, not an installed extension
         return Path(bpy.utils.user_resource("EXTENSIONS", path=".user/sar_inbetween/site-packages"))
+
+
+def bundled():
+    """True in the zips that carry torch's wheel (in wheels/, beside this file)."""
+    return any((Path(__file__).parent / "wheels").glob("torch-*.whl"))
+
+
+class TorchFound(NamedTuple):
+    version: str
+    source: str
+    folder: str
+
+    @property
+    def label(self):
+        return f"PyTorch {self.version}, {self.source}"
+
+
+@functools.cache
+def torch_found():
+    """The torch that `import torch` loads, or None; looked up once, not at every draw of the
+    panel (register and the install clear it). Found without importing torch, which takes seconds."""
+    spec = importlib.util.find_spec("torch")
+    if spec is None or not spec.origin:
+        return None
+    site = Path(spec.origin).resolve().parent.parent
+    version = next((d.version for d in importlib.metadata.distributions(name="torch", path=[str(site)])),
+                   "(version unknown)")
+    if site == torch_dir().resolve():
+        source = "installed by Install PyTorch"
+    elif site.is_relative_to(Path(bpy.utils.user_resource("EXTENSIONS", path=".local")).resolve()):
+        source = "bundled with the extension" if bundled() else "from another extension's wheels"
+    else:
+        source = "from Blender's Python"
+    return TorchFound(version, source, str(site))
+
+
+def missing_text():
+    """Why there is no torch, and what to do."""
+    if bundled():
+        return "PyTorch's bundled wheel is not installed: reinstall the zip made for this platform"
+    return "PyTorch is not installed in Blender's Python: press Install PyTorch in the preferences"
 
 
 def add_torch_path():
@@ -63,6 +109,9 @@ class PREFERENCES_OT_sar_install_torch(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
+        if bundled():
+            cls.poll_message_set("This build of the extension bundles PyTorch")
+            return False
         if not bpy.app.online_access:
             cls.poll_message_set("Allow online access in Preferences > System > Network")
             return False
@@ -76,6 +125,7 @@ class PREFERENCES_OT_sar_install_torch(bpy.types.Operator):
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
         add_torch_path()
+        torch_found.cache_clear()
         self.report({'INFO'}, f"Installed {TORCH} into {target}")
         return {'FINISHED'}
 
@@ -85,10 +135,14 @@ class SARPreferences(bpy.types.AddonPreferences):
 
     def draw(self, context):
         layout = self.layout
-        if importlib.util.find_spec("torch") is not None:
-            layout.label(text="PyTorch found", icon='CHECKMARK')
+        found = torch_found()
+        if found:
+            layout.label(text=found.label, icon='CHECKMARK')
+            layout.label(text=found.folder, icon='FILE_FOLDER')
             return
-        layout.label(text="PyTorch is not installed in Blender's Python", icon='ERROR')
+        layout.label(text=missing_text(), icon='ERROR')
+        if bundled():
+            return  # no button: these zips never run pip
         if not bpy.app.online_access:
             layout.label(text="Allow online access (Preferences > System > Network) to install it")
         layout.operator(PREFERENCES_OT_sar_install_torch.bl_idname, icon='IMPORT')
@@ -100,6 +154,7 @@ _register, _unregister = bpy.utils.register_classes_factory(classes)
 
 def register():
     add_torch_path()
+    torch_found.cache_clear()
     _register()
 
 
