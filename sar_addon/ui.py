@@ -1,12 +1,10 @@
 """The SAR tab of the 3D Viewport's sidebar: fill options, the button, what is found, and the
 bone mapping, which is saved with the armature once edited."""
-import importlib.util
-
 import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, IntProperty, PointerProperty,
                        StringProperty)
 
-from . import fill, mapping, operators, rig
+from . import fill, mapping, operators, preferences, rig
 
 
 class SARSettings(bpy.types.PropertyGroup):
@@ -25,9 +23,11 @@ class SARSettings(bpy.types.PropertyGroup):
 def status_lines(obj, model_path):
     """Lines for the panel: torch, model and bone mapping, each found or not and why."""
     lines = []
-    if importlib.util.find_spec("torch") is None:
-        lines.append(("ERROR", "PyTorch not found"))
+    torch = preferences.torch_found()
+    if torch is None:
+        lines.append(("ERROR", preferences.missing_text()))
     else:
+        lines.append(("CHECKMARK", torch.label))
         try:
             model = fill.load_model(bpy.path.abspath(model_path) if model_path else operators.DEFAULT_MODEL)
             lines.append(("CHECKMARK", f"Model {model.version}"))
