@@ -52,12 +52,25 @@ def new_curve(cbag, path, index, group):
         return fc
 
 
+def armature_bones(obj):
+    """(name, parent name, head, tail) of every bone at rest, in canonical axes, for
+    `mapping.auto_map`."""
+    axes = _G.T @ rot.quat_to_matrix(np.array(obj.matrix_world.to_quaternion()))
+    return [(b.name, b.parent.name if b.parent else None, axes @ np.array(b.head_local),
+             axes @ np.array(b.tail_local)) for b in obj.data.bones]
+
+
+def auto_map(obj):
+    """({joint: bone}, {joint: "name" or "structure"}) found from obj's bone names and structure."""
+    return mapping.auto_map(armature_bones(obj))
+
+
 def bone_map(obj):
     """{canonical joint: bone name}: the mapping saved on the armature (the panel's Bone Mapping),
-    or the automatic one by name when none is saved."""
+    or the automatic one by name and structure when none is saved."""
     saved = getattr(obj.data, "sar_bone_map", None)
     if not saved:
-        return mapping.map_bones([b.name for b in obj.data.bones])
+        return auto_map(obj)[0]
     out = {}
     for item in saved:
         if not item.bone:

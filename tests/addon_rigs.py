@@ -21,41 +21,55 @@ for side, x in (("Left", 1.0), ("Right", -1.0)):
     ]
 
 
-def mixamo_armature(seed=0):
+def mixamo_armature(seed=0, prefix="mixamorig:", rename=None):
     """A Mixamo-named armature as Blender's FBX importer makes one: Y-up bones in centimetres under
-    an object turned 90 degrees about X and scaled 0.01, with random bone rolls."""
+    an object turned 90 degrees about X and scaled 0.01, with random bone rolls. `rename`
+    {Mixamo name: bone name} renames bones (the prefix is then not added)."""
     import bpy
-    rng = np.random.default_rng(seed)
-    data = bpy.data.armatures.new("mixamo")
-    obj = bpy.data.objects.new("mixamo", data)
-    bpy.context.scene.collection.objects.link(obj)
-    bpy.context.view_layer.objects.active = obj
-    obj.rotation_euler = (math.pi / 2, 0, 0)
-    obj.scale = (0.01, 0.01, 0.01)
-    bpy.ops.object.mode_set(mode="EDIT")
-    heads = {n: np.array(h) for n, _, h in _MIXAMO}
-    children = {}
-    for n, p, _ in _MIXAMO:
-        children.setdefault(p, []).append(n)
     def to_data(v):  # world (Z up, metres) -> the FBX importer's data (Y up, centimetres)
         return 100.0 * np.array([v[0], v[2], -v[1]])
 
-    for name, parent, head in _MIXAMO:
-        kids = children.get(name, [])
-        if len(kids) == 1:
-            tail = heads[kids[0]]
-        elif kids:
-            tail = heads[name] + (0, 0, 0.08)
-        else:  # an end bone continues its parent's direction
-            tail = heads[name] + 0.5 * (heads[name] - heads[parent])
-        eb = data.edit_bones.new(f"mixamorig:{name}")
-        eb.head, eb.tail = to_data(head), to_data(tail)
-        eb.roll = rng.uniform(-math.pi, math.pi)
-        if parent:
-            eb.parent = data.edit_bones[f"mixamorig:{parent}"]
-    bpy.ops.object.mode_set(mode="OBJECT")
+    spec = [((rename or {}).get(n, prefix + n), p and (rename or {}).get(p, prefix + p), to_data(h))
+            for n, p, h in _MIXAMO]
+    obj = armature("mixamo", spec, seed, up=(0, 1, 0))
+    obj.rotation_euler = (math.pi / 2, 0, 0)
+    obj.scale = (0.01, 0.01, 0.01)
+    bpy.context.view_layer.update()  # matrix_world
     for pb in obj.pose.bones:
         pb.rotation_mode = "QUATERNION"
+    return obj
+
+
+def armature(name, spec, seed=0, up=(0, 0, 1)):
+    """An armature object from (bone, parent or None, head) rows: a bone with one child ends on
+    its head, with several (or none, at the top) it points `up`, and an end bone continues its
+    parent's direction; bone rolls are random."""
+    import bpy
+    rng = np.random.default_rng(seed)
+    data = bpy.data.armatures.new(name)
+    obj = bpy.data.objects.new(name, data)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    heads = {n: np.array(h, dtype=np.float64) for n, _, h in spec}
+    children = {}
+    for n, p, _ in spec:
+        children.setdefault(p, []).append(n)
+    size = np.ptp(np.array(list(heads.values())), axis=0).max()
+    for bone, parent, head in spec:
+        kids = [k for k in children.get(bone, []) if np.linalg.norm(heads[k] - heads[bone]) > 1e-9]
+        if len(kids) == 1:
+            tail = heads[kids[0]]
+        elif kids or parent is None or np.linalg.norm(heads[bone] - heads[parent]) < 1e-9:
+            tail = heads[bone] + 0.05 * size * np.asarray(up, dtype=np.float64)
+        else:
+            tail = heads[bone] + 0.5 * (heads[bone] - heads[parent])
+        eb = data.edit_bones.new(bone)
+        eb.head, eb.tail = heads[bone], tail
+        eb.roll = rng.uniform(-math.pi, math.pi)
+        if parent:
+            eb.parent = data.edit_bones[parent]
+    bpy.ops.object.mode_set(mode="OBJECT")
     return obj
 
 
