@@ -33,6 +33,7 @@ def torch_dir():
         return Path(bpy.utils.user_resource("EXTENSIONS", path=".user/sar_inbetween/site-packages"))
 
 
+@functools.cache
 def bundled():
     """True in the zips that carry torch's wheel (in wheels/, beside this file)."""
     return any((Path(__file__).parent / "wheels").glob("torch-*.whl"))
