@@ -2,11 +2,13 @@
 
     python -m sar_addon.batch INPUT [--armature NAME] [--keys 1,31,61 | --key-every K]
         [--frames START:END] [--method sar|slerp|bezier] [--graph KIND] [--model PATH]
-        --output OUT [--overwrite]
+        [--map FILE.json] --output OUT [--overwrite]
+    python -m sar_addon.batch INPUT [--armature NAME] [--map FILE.json] --show-map
     blender --background --python sar_addon/batch.py -- INPUT ... --output OUT
 
 INPUT is a .blend or a .bvh. Frames are Blender frames: a BVH's first frame (frame 0 in the
-file) is frame 1. A bone mapping saved on the armature (the panel's Bone Mapping) is used.
+file) is frame 1. The bone mapping is --map's, else the one saved on the armature (the panel's
+Bone Mapping), else found by bone names and structure; --show-map prints it and exits.
 Keys of mapped bones strictly between the first and last kept key that are not kept are
 removed, then the gaps are filled: by the model (sar), by SLERP (slerp) or by Blender's default
 Bezier interpolation (bezier). Everything is checked before anything is written, and nothing
@@ -29,9 +31,9 @@ if __name__ == "__main__" and not __package__:  # run as a file by `blender --py
 import bpy
 import numpy as np
 
-from . import bvh_out, fill
+from . import bvh_out, fill, mapping, rig as rigging
 from .motion.bvh import BVHError, parse_bvh, read_text
-from .operators import DEFAULT_MODEL
+from .operators import _KEY_STATE, DEFAULT_MODEL
 
 _KEY = bpy.types.Keyframe.bl_rna.properties
 _BEZIER = _KEY["interpolation"].enum_items["BEZIER"].value
@@ -62,7 +64,12 @@ def parse_args(argv):
     p.add_argument("--method", choices=("sar", "slerp", "bezier"), default="sar")
     p.add_argument("--graph", choices=fill.GRAPHS, default="pipeline")
     p.add_argument("--model", default=str(DEFAULT_MODEL))
-    p.add_argument("--output", required=True)
+    p.add_argument("--map", metavar="FILE.json",
+                   help='bone mapping {"joint": "bone", ...}, the form the panel saves')
+    p.add_argument("--show-map", action="store_true",
+                   help="print the bone mapping, its coverage and why each bone was chosen, then "
+                        "exit without writing anything")
+    p.add_argument("--output", help="required unless --show-map")
     p.add_argument("--overwrite", action="store_true",
                    help="allow --output to be the input; the input is kept as INPUT.bak")
     return p.parse_args(argv)
@@ -257,19 +264,26 @@ def kept_frames(rig, options):
 
 def thin(rig, keep):
     """Remove the mapped bones' keys strictly between the first and last kept frame that are not kept;
-    the kept keys become Bezier with auto-clamped handles, Blender's default for new keys."""
+    the kept keys become Bezier with auto-clamped handles, Blender's default for new keys. Each curve
+    is rebuilt in bulk (removing keys one by one costs minutes on a long clip)."""
     lo, hi = keep[0], keep[-1]
     for fc in fill._bone_curves(rig):
         kp = fc.keyframe_points
-        co = np.empty(2 * len(kp), dtype=np.float32)
-        kp.foreach_get("co", co)
-        frames = np.round(co[0::2]).astype(int)
-        for i in reversed(np.flatnonzero((frames > lo) & (frames < hi) & ~np.isin(frames, keep))):
-            kp.remove(kp[int(i)], fast=True)
-        for point in kp:
-            if lo <= point.co[0] <= hi:
-                point.interpolation = 'BEZIER'
-                point.handle_left_type = point.handle_right_type = 'AUTO_CLAMPED'
+        state = {}
+        for name, width, dtype in _KEY_STATE:
+            values = np.empty(len(kp) * width, dtype=dtype)
+            kp.foreach_get(name, values)
+            state[name] = values.reshape(len(kp), width)
+        at = state["co"][:, 0]
+        frames = np.round(at).astype(int)
+        stay = ~((frames > lo) & (frames < hi) & ~np.isin(frames, keep))
+        span = (at >= lo) & (at <= hi)
+        state["interpolation"][span] = _BEZIER
+        state["handle_left_type"][span] = state["handle_right_type"][span] = _AUTO_CLAMPED
+        kp.clear()
+        kp.add(int(stay.sum()))
+        for name, values in state.items():
+            kp.foreach_set(name, values[stay].ravel())
         fc.update()
 
 
@@ -303,13 +317,18 @@ def save_output(path, obj, filled, bvh_input=None):
 def run(args):
     """Check everything, fill in memory, then write the output (and the backup of an input it
     replaces); returns the kept frames. Nothing is written before the fill has succeeded."""
+    if args.show_map:
+        return show_map(args)
+    if args.output is None:
+        raise fill.FillError("--output is required (or --show-map to print the bone mapping)")
     src, out = check_paths(args)
     options = check_key_options(args)
     bvh_input = read_bvh_input(src) if src.suffix.lower() == ".bvh" else None
     model = fill.SlerpModel() if args.method != "sar" else fill.load_model(args.model)
     load_input(src, bvh_input[1] if bvh_input else None)
     obj = find_armature(args.armature)
-    rig = fill.Rig(obj, model)
+    bones_map = rigging.read_map_file(args.map, obj) if args.map else None
+    rig = fill.Rig(obj, model, bones_map)
     keep, note = kept_frames(rig, options)
     rig.sample(keep.astype(np.float64))  # every kept key finite, whatever the method
     filled = np.setdiff1d(np.arange(keep[0], keep[-1] + 1), keep)
@@ -317,13 +336,36 @@ def run(args):
         thin(rig, keep)
         if args.method != "bezier":
             fill.fill_action(obj, model=model, keyframes="MARKERS", markers=keep.tolist(),
-                             frame_range=(int(keep[0]), int(keep[-1])), graph=args.graph)
+                             frame_range=(int(keep[0]), int(keep[-1])), graph=args.graph,
+                             bones_map=bones_map)
     if out.exists() and os.path.samefile(src, out):
         shutil.copy2(src, backup_path(src))
     save_output(out, obj, filled, bvh_input)
     print(f"sar_addon.batch: kept {len(keep)} keys ({_frames(keep)}), filled {len(filled)} frames "
           f"with {args.method}" + (f"; {note}" if note else "") + f"; wrote {out}")
     return keep
+
+
+def show_map(args):
+    """Print the bone mapping a run would use, with its coverage and reasons; writes nothing."""
+    src = Path(args.input)
+    if not src.is_file() or src.suffix.lower() not in SUFFIXES:
+        raise fill.FillError(f"input {src} must be an existing .blend or .bvh file")
+    bvh_input = read_bvh_input(src) if src.suffix.lower() == ".bvh" else None
+    load_input(src, bvh_input[1] if bvh_input else None)
+    obj = find_armature(args.armature)
+    if args.map:
+        found = rigging.read_map_file(args.map, obj)
+        rows = rigging.mapping_rows(obj, found, dict.fromkeys(found, f"--map {args.map}"))
+    else:
+        rows = rigging.mapping_rows(obj)
+    have, total = mapping.coverage({j: b for j, b, _ in rows if b})
+    missing = mapping.missing_core({j: b for j, b, _ in rows if b})
+    print(f"bone mapping of {obj.name!r}: {have}/{total} joints mapped"
+          + (f"; missing core joint(s) {', '.join(missing)}" if missing else ""))
+    width = max(len(b) for _, b, _ in rows)
+    for joint, bone, reason in rows:
+        print(f"  {joint:<11} {bone or '-':<{width}}  {reason}")
 
 
 def main(argv=None):

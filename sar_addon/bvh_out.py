@@ -29,8 +29,13 @@ def _curve_values(fc, frames, default):
         return np.full(len(frames), default, dtype=np.float64)
     co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
     fc.keyframe_points.foreach_get("co", co)
-    keyed = dict(zip(np.round(co[0::2]).astype(int).tolist(), co[1::2].tolist()))
-    return np.array([keyed[f] if f in keyed else fc.evaluate(f) for f in frames.tolist()])
+    keyed = np.round(co[0::2]).astype(int)  # sorted: fc.update() keeps keys in frame order
+    at = np.minimum(np.searchsorted(keyed, frames), max(len(keyed) - 1, 0))
+    hit = keyed[at] == frames if len(keyed) else np.zeros(len(frames), bool)
+    out = np.where(hit, co[1::2][at] if len(keyed) else 0.0, 0.0).astype(np.float64)
+    for i in np.flatnonzero(~hit):
+        out[i] = fc.evaluate(float(frames[i]))
+    return out
 
 
 def channel_values(obj, bvh, frames, reference):
@@ -88,10 +93,10 @@ def write_filled(path, text, bvh, obj, frames):
         values = channel_values(obj, bvh, frames, bvh.values[frames - 1])
         if not (np.isfinite(values).all() and np.abs(values).max() < 1e30):
             raise FillError("the filled motion has non-finite values; nothing was written")
-        for f, row in zip(frames.tolist(), values):
+        fmt = " ".join(["%.6f"] * values.shape[1])
+        for f, row in zip(frames.tolist(), values.tolist()):
             line = lines[rows[f - 1]]
-            ending = line[len(line.rstrip("\r\n")):]
-            lines[rows[f - 1]] = " ".join(f"{v:.6f}" for v in row) + ending
+            lines[rows[f - 1]] = fmt % tuple(row) + line[len(line.rstrip("\r\n")):]
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:

@@ -221,7 +221,7 @@ def test_5_keys_outside_the_clip_are_refused(files, tmp_path, capsys, args, mess
 
 # ---- 6. a broken model file is named, and nothing is written --------------------------------
 
-@pytest.mark.parametrize("which, message", [("short", "returned shapes"), ("huge", "returned rotations of 1e+30")])
+@pytest.mark.parametrize("which, message", [("short", "returned shapes"), ("huge", "far outside any pose")])
 def test_6_broken_model_output_is_refused(files, tmp_path, capsys, which, message):
     line = refused(capsys, tmp_path, [files["bvh"], files[which]], files["bvh"], "--key-every", "30",
                    "--model", files[which], message=message)
@@ -355,7 +355,7 @@ def key_state(obj):
 
 def test_operator_failure_leaves_the_action_exactly_as_before(files, keyed, monkeypatch):
     before = key_state(keyed)
-    with pytest.raises(RuntimeError, match=f"model file {files['huge']} returned rotations"):
+    with pytest.raises(RuntimeError, match=f"model file {files['huge']} returned .* far outside any pose"):
         bpy.ops.anim.sar_fill(model_path=str(files["huge"]))
     assert key_state(keyed) == before
     co = curves_co(keyed)

@@ -107,7 +107,7 @@ def test_batch_blend_output_and_errors(clip, tmp_path, capsys):
     co = curves_co(arm)['pose.bones["Head"].rotation_euler', 0]
     assert co[:, 0].tolist() == list(range(1, 62))
     assert batch.main([str(clip[0]), "--keys", "1", "--method", "slerp", "--output", str(out)]) == 1
-    assert "error: only one marker (frame 1)" in capsys.readouterr().err
+    assert "error: --keys '1' names one frame" in capsys.readouterr().err
     assert batch.main(["/nonexistent.bvh", "--output", str(out)]) == 1
 
 
