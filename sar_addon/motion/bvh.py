@@ -8,6 +8,7 @@ the line; values that are not finite 32-bit floats (NaN, inf, 1e39: Blender's F-
 model hold float32) are refused here, so that no consumer ever sees them.
 """
 import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -164,6 +165,24 @@ def _channel_label(names, channels, col):
     return f"column {col}"
 
 
+def _numbers(text, count):
+    """The `count` numbers of whitespace-separated `text` in one numpy call (a Python list of
+    strings for a 30,000-frame clip costs seconds and half a gigabyte), or None if any is not a
+    number as Python's float reads it."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)  # numpy's "unmatched data"
+        try:
+            values = np.fromstring(text, dtype=np.float64, sep=" ")
+        except (DeprecationWarning, ValueError):
+            values = None
+    if values is not None and values.size == count:
+        return values
+    try:  # the forms numpy's reader declines but float accepts (1_000, unicode digits)
+        return np.array([float(v) for v in text.split()], dtype=np.float64)
+    except ValueError:
+        return None
+
+
 def _non_numeric(lines, first, source):
     """The slow path, only on error: find the first value that is not a number."""
     for n, line in enumerate(lines, start=first):
@@ -207,18 +226,18 @@ def parse_bvh(text, source="<string>"):
                        f"(1/30 s is 0.0333333), found {frame_time:g}")
     frame_lines = lines[m + 3:]
     width = sum(len(c) for c in hier.channels)
-    rows = [l.split() for l in frame_lines]
-    for n, row in enumerate(rows, start=m + 4):
-        if row and len(row) != width:
-            raise BVHError(f"{source}:{n}: frame has {len(row)} values, the hierarchy "
+    counts = [len(l.split()) for l in frame_lines]
+    for n, count in enumerate(counts, start=m + 4):
+        if count and count != width:
+            raise BVHError(f"{source}:{n}: frame has {count} values, the hierarchy "
                            f"declares {width} channels")
-    rows = [r for r in rows if r]
-    if len(rows) != n_frames:
-        raise BVHError(f"{source}:{m + 2}: Frames says {n_frames} but {len(rows)} frame lines follow")
-    try:
-        values = np.array(rows, dtype=np.float64).reshape(n_frames, width)
-    except ValueError:
-        raise _non_numeric(frame_lines, m + 4, source) from None
+    rows = sum(c > 0 for c in counts)
+    if rows != n_frames:
+        raise BVHError(f"{source}:{m + 2}: Frames says {n_frames} but {rows} frame lines follow")
+    values = _numbers("\n".join(frame_lines), n_frames * width)
+    if values is None:
+        raise _non_numeric(frame_lines, m + 4, source)
+    values = values.reshape(n_frames, width)
     bad = ~_finite(values)
     if bad.any():
         f, c = np.argwhere(bad)[0]
