@@ -249,7 +249,7 @@ def stages(eager, reps):
                         t.append(time.perf_counter())
                     t.append(time.perf_counter())
                     if kind in ("pipeline", "parallel"):
-                        rot6d, r = eager.smooth(rot6d, r, known)
+                        rot6d, r = eager.smooth(rot6d, r, base6d, base_r, known)
                     t.append(time.perf_counter())
                     q, r = eager.uncanonical(matrix_to_quat(sixd_to_matrix(rot6d)), r, qy, shift)
                     quat_to_aa(q)

@@ -23,6 +23,7 @@ import numpy as np
 
 from model import figures
 from model import metrics as M
+from model.long_sequences import FIGURE_JOINTS, evaluate_long
 from model.baselines import BASELINES
 from model.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_motion, split_names, window_starts
 from model.train import hip_pair
@@ -179,7 +180,7 @@ def _nan_to_none(x):
     return None if isinstance(x, float) and math.isnan(x) else x
 
 
-def score(pred_q, pred_r, truth, skeleton, feet, stats, setting):
+def score(pred_q, pred_r, truth, skeleton, feet, stats, setting, pop_threshold):
     """Every metric of one method on one setting's windows (also those its table omits)."""
     gq, pos = forward_kinematics(pred_q, pred_r, skeleton)
     known = truth.known
@@ -196,6 +197,9 @@ def score(pred_q, pred_r, truth, skeleton, feet, stats, setting):
         "npss": M.npss(M.generated_frames(pa, known).reshape(b, setting.gap, -1),
                        M.generated_frames(ga, known).reshape(b, setting.gap, -1)),
         "foot_skating": fs.pred, "foot_skating_gt": fs.gt, "foot_contacts": fs.count,
+        "jerk_ratio": M.jerk_ratio(pos, truth.pos, known),
+        "pop_rate": M.pop_rate(pos, truth.pos, known, pop_threshold),
+        "key_hitch": M.key_hitch(pos, truth.pos, known),
         "l2q": M.l2q(gq, truth.gq, known),
         "l2p": M.l2p(canon, truth.canon, known, *stats[setting.context]),
         "mpjpe_by_frame": [float(x) for x in np.linalg.norm(pos - truth.pos, axis=-1)[
@@ -252,7 +256,10 @@ def evaluate(args, argv):
     train = set(splits["train"])
     train_clips = [i for i, n in enumerate(motion.names) if n in train] or list(range(len(motion.names)))
 
-    if args.gap is None and args.context is None:
+    full = args.gap is None and args.context is None and not args.long
+    if args.long:
+        settings = []
+    elif full:
         settings = [Setting(1, g, "table1") for g in TABLE1_GAPS] + \
                    [Setting(LAFAN_CONTEXT, t, "lafan") for t in LAFAN_TRANSITIONS]
     else:
@@ -297,6 +304,7 @@ def evaluate(args, argv):
         known = np.ascontiguousarray(np.broadcast_to(s.known, q.shape[:2]))
         gq, pos = forward_kinematics(q, r, sk)
         truth = Truth(q, gq, pos, canonical_positions(pos, s.context - 1, sk.root, hip_pair(sk)), known)
+        pop = M.pop_threshold(pos, known)
         results[s] = {}
         if s == figure_setting:  # the window that travels furthest: its motion shows best
             travel = np.linalg.norm((r[:, -1] - r[:, 0])[:, [0, 2]], axis=-1)
@@ -316,12 +324,19 @@ def evaluate(args, argv):
                 timing[m]["seconds"] += time.perf_counter() - t0
                 timing[m]["windows"] += len(q)
             t0 = time.perf_counter()
-            results[s][m] = score(pq, pr, truth, sk, feet, stats, s)
+            results[s][m] = score(pq, pr, truth, sk, feet, stats, s, pop)
             score_s += time.perf_counter() - t0
             if s == figure_setting and m in STRIP_METHODS:
                 w = slice(strip_window, strip_window + 1)
                 strip[m] = canonical_positions(forward_kinematics(pq[w], pr[w], sk)[1], 0, sk.root,
                                                hip_pair(sk))[0]
+    long_report, long_figure, long_s = None, None, 0.0
+    if full or args.long:
+        t0 = time.perf_counter()
+        long_report, long_figure = evaluate_long(test, clip_sources(data),
+                                                 {k: m for k, (m, _) in models.items()}, sk, feet,
+                                                 sk.names[sk.root])
+        long_s = time.perf_counter() - t0
     for t in timing.values():
         t["ms_per_window"] = 1000 * t["seconds"] / t["windows"] if t["windows"] else None
     timing = {m: t for m, t in timing.items() if t["windows"]}
@@ -335,8 +350,9 @@ def evaluate(args, argv):
                            "split": "train" if splits["train"] else "all"},
         "settings": [{"key": s.key, "table": s.table, "context": s.context, "gap": s.gap, "frames": s.n,
                       "windows": len(jobs[s]), "results": results[s]} for s in settings],
+        "long": long_report and {str(k): v for k, v in long_report.items()},
         "timings": {"total_s": time.perf_counter() - t_start, "position_stats_s": stats_s,
-                    "scoring_s": score_s, "methods": timing},
+                    "scoring_s": score_s, "long_s": long_s, "methods": timing},
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -344,6 +360,8 @@ def evaluate(args, argv):
         report["figures"] = write_figures(out, results[figure_setting], figure_setting, strip,
                                           names[int(jobs[figure_setting][strip_window][0])],
                                           int(jobs[figure_setting][strip_window][1]))
+    if long_figure is not None:
+        report.setdefault("figures", {})["long"] = write_long_figure(out, long_figure)
     (out / "results.json").write_text(json.dumps(report, indent=1) + "\n")
     (out / "RESULTS.md").write_text(render(report))
     print(f"evaluate: {len(test.names)} clips in {report['timings']['total_s']:.1f} s -> "
@@ -371,6 +389,37 @@ def write_figures(out, rows, setting, strip, clip, start):
             "setting": setting.key}
 
 
+def write_long_figure(out, fig):
+    """Joint heights over one long test clip: capture, SAR and Blender's default."""
+    shown = {m: fig["methods"][m] for m in ("SAR (ours)", "Blender default (auto-clamped Bezier)")
+             if m in fig["methods"]}
+    figures.height_curves(out / "long_heights.png", fig["truth"], shown, fig["keys"], FIGURE_JOINTS,
+                          f"{fig['clip']}, {fig['frames']} frames, a key every "
+                          f"{fig['keys'][1] - fig['keys'][0]} frames")
+    return {"file": "long_heights.png", "clip": fig["clip"], "frames": fig["frames"]}
+
+
+def render_long(long):
+    """The long-sequence section of RESULTS.md."""
+    lines = ["", "## Long sequences: the animator's case", "",
+             "Whole test clips with a key every K frames, filled the way the add-on fills a sequence "
+             "(`sar_addon/sequence.py`: one gap per window, the frames before it as context). "
+             "Jerk ratio and key hitch are the fill's over the capture's (1 is the capture's own); "
+             "the pop rate is the share of generated frames jerking more than the capture does on 99 % "
+             "of them (the capture's own: 1 %). Foot skating on the ground truth's contacts."]
+    for k, v in long.items():
+        gt = next(iter(v["results"].values()))["foot_skating_gt"]
+        lines += ["", f"### A key every {k} frames ({v['clips']} clips, {v['frames']} frames)", "",
+                  "| Method | MPJPE (m) | NPSS | Jerk ratio | Pop rate | Key hitch | Foot skating (m/s) |",
+                  "|---|---|---|---|---|---|---|"]
+        for m, r in v["results"].items():
+            lines.append(f"| {m} | {_f(r['mpjpe'], '.4f')} | {_f(r['npss'], '.4f')} | "
+                         f"{_f(r['jerk_ratio'], '.2f')} | {_f(r['pop_rate'] and 100 * r['pop_rate'], '.1f')} % | "
+                         f"{_f(r['key_hitch'], '.2f')} | {_f(r['foot_skating'], '.3f')} |")
+        lines += ["", f"Motion capture's foot skating there: {_f(gt, '.3f')} m/s."]
+    return lines
+
+
 def render(report):
     """RESULTS.md from results.json's content."""
     lines = ["# Results", "",
@@ -384,6 +433,13 @@ def render(report):
         lines.append(f"- Model `{info['path']}` ({kind}): version {info['version']}, "
                      f"{info['bytes'] / 2**20:.2f} MiB, sha256 {info['sha256']}.")
     lines += [f"- Skipped {s}." for s in report["skipped"]]
+    if report.get("long"):
+        lines += render_long(report["long"])
+        fig = report.get("figures", {}).get("long")
+        if fig:
+            lines += ["", f"Heights of the hips, the left hand and the right toes over "
+                          f"{fig['clip']} ({fig['frames']} frames): motion capture, SAR and "
+                          "Blender's default.", "", f"![Joint heights over a long clip]({fig['file']})"]
     t1 = [s for s in report["settings"] if s["table"] == "table1"]
     if t1:
         lines += ["", "## Paper's Table 1 layout", "",
@@ -394,12 +450,14 @@ def render(report):
         for s in t1:
             anyr = next(iter(s["results"].values()))
             lines += ["", f"### Gap {s['gap']} (N = {s['frames']} frames, {s['windows']} windows)", "",
-                      "| Method | MPJAE (rad) | MPJPE (m) | Neighbour L2 (m) | NPSS | Foot skating (m/s) |",
-                      "|---|---|---|---|---|---|"]
+                      "| Method | MPJAE (rad) | MPJPE (m) | Neighbour L2 (m) | NPSS | Foot skating (m/s) "
+                      "| Jerk ratio | Pop rate |",
+                      "|---|---|---|---|---|---|---|---|"]
             for m, r in s["results"].items():
                 lines.append(f"| {m} | {_f(r['mpjae'], '.4f')} | {_f(r['mpjpe'], '.4f')} | "
                              f"{_f(r['neighbour_l2'], '+.4f')} | {_f(r['npss'], '.4f')} | "
-                             f"{_f(r['foot_skating'], '.3f')} |")
+                             f"{_f(r['foot_skating'], '.3f')} | {_f(r['jerk_ratio'], '.2f')} | "
+                             f"{_f(100 * r['pop_rate'], '.1f')} % |")
             lines += ["", f"Ground truth's foot skating: {_f(anyr['foot_skating_gt'], '.3f')} m/s on "
                           f"{anyr['foot_contacts']} contacts."]
     lf = [s for s in report["settings"] if s["table"] == "lafan"]
@@ -415,8 +473,17 @@ def render(report):
             vals = [_f(s["results"][m][k], ".4f" if k == "npss" else ".3f")
                     for k in ("l2q", "l2p", "npss") for s in lf]
             lines.append(f"| {LAFAN_ROWS.get(m, m)} | " + " | ".join(vals) + " |")
+        head = [f"{name} {s['gap']}" for name in ("Jerk", "Pops %", "Hitch") for s in lf]
+        lines += ["", "Smoothness in the same setting: jerk ratio, pop rate and the key hitch at the "
+                  "last context frame, where the transition starts.", "",
+                  "| Method | " + " | ".join(head) + " |", "|---|" + "---|" * len(head)]
+        for m in lf[0]["results"]:
+            r = [s["results"][m] for s in lf]
+            vals = ([_f(x["jerk_ratio"], ".2f") for x in r] + [_f(100 * x["pop_rate"], ".1f") for x in r]
+                    + [_f(x["key_hitch"], ".2f") for x in r])
+            lines.append(f"| {LAFAN_ROWS.get(m, m)} | " + " | ".join(vals) + " |")
     fig = report.get("figures")
-    if fig:
+    if fig and "bars" in fig:
         lines += ["", "## Pictures", "", f"Setting `{fig['setting']}` of the test split.", "",
                   f"![MPJPE and NPSS per method]({fig['bars']})", "",
                   "Error grows away from the keyframes:", "",
@@ -426,7 +493,7 @@ def render(report):
                   f"![Stick figures of one test window]({fig['strip']})"]
     t = report["timings"]
     lines += ["", "## Timings", "", f"Total {t['total_s']:.1f} s (L2P statistics {t['position_stats_s']:.1f} s, "
-              f"scoring {t['scoring_s']:.1f} s). Filling, per method over all settings "
+              f"scoring {t['scoring_s']:.1f} s, long sequences {t['long_s']:.1f} s). Filling the windows, per method over all settings "
               "(Blender's includes importing each clip once):", "",
               "| Method | Seconds | Windows | ms per window |", "|---|---|---|---|"]
     for m, v in t["methods"].items():
@@ -443,6 +510,8 @@ def main(argv=None):
     p.add_argument("--split", choices=[*SPLITS, "all"],
                    help="clips to score (default: test for the default data, all otherwise)")
     p.add_argument("--limit", type=int, help="only the first N clips of the split")
+    p.add_argument("--long", action="store_true",
+                   help="only the long-sequence setting (whole clips, a key every 15/30/60 frames)")
     p.add_argument("--stride", type=int, default=20, help="frames between window starts")
     p.add_argument("--sar", default=str(DEFAULT_SAR), help="SAR TorchScript file")
     p.add_argument("--bert", default=str(DEFAULT_BERT), help="BERT-like TorchScript file")

@@ -94,3 +94,24 @@ def error_curves(path, curves, title):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     save(fig, path)
+
+
+def height_curves(path, truth, methods, keys, joints, title, fps=30):
+    """One panel per joint: its height over time, the capture (black) against each method, keys
+    as vertical lines. truth (T, J, 3); methods {label: (T, J, 3)}; joints: names in CANONICAL."""
+    plt = pyplot()
+    t = np.arange(len(truth)) / fps
+    fig, axes = plt.subplots(len(joints), 1, figsize=(13, 2.6 * len(joints)), sharex=True)
+    for ax, name in zip(np.atleast_1d(axes), joints):
+        j = CANONICAL.index(name)
+        for k in keys:
+            ax.axvline(k / fps, color="0.85", lw=0.8)
+        ax.plot(t, truth[:, j, 1], color="k", lw=1.6, label="motion capture")
+        for (label, pos), colour in zip(methods.items(), ("tab:orange", "tab:blue", "tab:green")):
+            ax.plot(t, pos[:, j, 1], color=colour, lw=1.1, label=label)
+        ax.set_ylabel(f"{name} height (m)", fontsize=8)
+        ax.grid(alpha=0.3)
+    np.atleast_1d(axes)[0].legend(fontsize=7, loc="upper right")
+    np.atleast_1d(axes)[-1].set_xlabel("time (s); grey lines are the keys")
+    fig.suptitle(title, fontsize=10)
+    save(fig, path)

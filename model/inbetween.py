@@ -141,14 +141,17 @@ class Inbetween(nn.Module):
             root[b, tgt] = torch.where(keep[:, None], root[b, tgt], base_root[b, tgt] + dr[:, 0])
         return rot6d, root
 
-    def smooth(self, rot6d: Tensor, root: Tensor, known: Tensor) -> Tuple[Tensor, Tensor]:
-        """Stage three: every frame again, in parallel, conditioned on every frame."""
+    def smooth(self, rot6d: Tensor, root: Tensor, base6d: Tensor, base_root: Tensor,
+               known: Tensor) -> Tuple[Tensor, Tensor]:
+        """Stage three: every frame again, in parallel, conditioned on every frame. Like every
+        other output it is a residual over the SLERP base, not over its own noisy input: a
+        correction of the input would have to reproduce each frame's noise to cancel it."""
         bsz, n = known.shape
         full = torch.ones(bsz, n, n, dtype=torch.bool, device=known.device)
         tgt = torch.arange(n, device=known.device).expand(bsz, n)
         d6, dr = self.net(rot6d, root, known, tgt, 1, full)
         k = known[:, :, None, None]
-        return torch.where(k, rot6d, rot6d + d6), torch.where(k[..., 0], root, root + dr)
+        return torch.where(k, rot6d, base6d + d6), torch.where(k[..., 0], root, base_root + dr)
 
     def prepare(self, quats: Tensor, root: Tensor, known: Tensor) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
         """Canonical features of the input, with unknown frames set to the SLERP base."""
@@ -168,7 +171,7 @@ class Inbetween(nn.Module):
             rot6d, root_c = self.generate(rot6d, root_c, base6d, base_root, known, order, mask,
                                           target)
         if G.smooths(kind) or kind == "parallel":
-            rot6d, root_c = self.smooth(rot6d, root_c, known)
+            rot6d, root_c = self.smooth(rot6d, root_c, base6d, base_root, known)
         q = matrix_to_quat(sixd_to_matrix(rot6d))
         return self.uncanonical(q, root_c, qy, shift)
 

@@ -133,7 +133,7 @@ def foot_skating(pred_pos, gt_pos, known, feet, fps=FPS, height=CONTACT_HEIGHT, 
 
     gt_speed = horizontal_speed(gt_pos)
     y = gt_pos[..., 1]
-    low = (y - y.min(axis=1, keepdims=True))[:, 1:] < height
+    low = (y - np.nanmin(y, axis=1, keepdims=True))[:, 1:] < height  # NaN frames: padding
     contact = low & (gt_speed < speed) & ~known[:, 1:, None]
     count = int(contact.sum())
     if count == 0:
@@ -208,9 +208,9 @@ def jerk_ratio(pred_pos, gt_pos, known):
     if known.shape[1] < 4:
         raise ValueError("jerk needs windows of at least 4 frames")
     pred_pos = _with_known(pred_pos, gt_pos, known)
-    touch = _touching(known, 3)
-    jerk = lambda p: np.linalg.norm(np.diff(p, 3, axis=1), axis=-1).mean(-1)[touch]  # (M,)
-    return float(jerk(pred_pos).mean() / jerk(gt_pos).mean())
+    jp, jg = (np.linalg.norm(np.diff(p, 3, axis=1), axis=-1).mean(-1) for p in (pred_pos, gt_pos))
+    touch = _touching(known, 3) & np.isfinite(jp) & np.isfinite(jg)  # NaN frames pad short clips
+    return float(jp[touch].mean() / jg[touch].mean())
 
 
 def frame_jerk(pos):
@@ -247,7 +247,8 @@ def key_hitch(pred_pos, gt_pos, known):
     pred_pos, gt_pos, known = _check(pred_pos, gt_pos, known, 3)
     pred_pos = _with_known(pred_pos, gt_pos, known)
     inner = known[:, 1:-1] & ~(known[:, :-2] & known[:, 2:])  # (B, N-2), frame k = index + 1
+    ap, ag = (np.linalg.norm(np.diff(p, 2, axis=1), axis=-1).mean(-1) for p in (pred_pos, gt_pos))
+    inner &= np.isfinite(ap) & np.isfinite(ag)
     if not inner.any():
         return float("nan")
-    acc = lambda p: np.linalg.norm(np.diff(p, 2, axis=1), axis=-1).mean(-1)[inner]
-    return float(acc(pred_pos).mean() / acc(gt_pos).mean())
+    return float(ap[inner].mean() / ag[inner].mean())

@@ -153,7 +153,7 @@ class Trainer:
         if graph is not None:
             with torch.no_grad():
                 x6d, xr = self.model.generate(x6d, xr, base6d, base_root, known, *graph)
-        s6d, sr = self.model.smooth(x6d, xr, known)
+        s6d, sr = self.model.smooth(x6d, xr, base6d, base_root, known)
         return self.loss(s6d, sr, gt6d, gt_root, ~known)
 
 

@@ -9,6 +9,7 @@ Spine1, Rigify's spine.002) keep their own animation and are posed through. The 
 canonical axes, scaled so that the rig's legs have the canonical length, is the root.
 """
 from dataclasses import dataclass
+from pathlib import Path
 
 import bpy
 import numpy as np
@@ -85,14 +86,69 @@ def bone_map(obj):
     return {j: out[j] for j in mapping.CANONICAL if j in out}
 
 
-def store_bone_map(armature, found):
+def bone_map_reasons(obj):
+    """({joint: bone}, {joint: reason}) as a fill uses them: the saved mapping, each row with the
+    reason it was saved with ("name", "structure", "edited" once the user picked the bone), or
+    else the automatic one."""
+    if not getattr(obj.data, "sar_bone_map", None):
+        return auto_map(obj)
+    found = bone_map(obj)
+    why = {row.joint: row.reason or "saved" for row in obj.data.sar_bone_map if row.joint in found}
+    return found, why
+
+
+def mapping_rows(obj, found=None, why=None):
+    """[(joint, bone or "", reason)] for every canonical joint, as the panel and the batch
+    command's --show-map list them; by default the mapping a fill would use."""
+    if found is None:
+        found, why = bone_map_reasons(obj)
+    hips = obj.data.bones.get(found.get("Hips", ""))
+    rows = []
+    for joint in mapping.CANONICAL:
+        if joint in found:
+            rows.append((joint, found[joint], why.get(joint, "saved")))
+        elif joint == "joint_Root" and hips is not None and hips.parent is None:
+            rows.append((joint, "", "the armature object (no bone above the hips)"))
+        else:
+            rows.append((joint, "", "not found"))
+    return rows
+
+
+def store_bone_map(armature, found, reasons=None):
     """Save {joint: bone} on the armature data as the editable list the panel shows, one row per
-    canonical joint (an empty bone leaves the joint unmapped)."""
+    canonical joint (an empty bone leaves the joint unmapped), with each joint's reason."""
     rows = armature.sar_bone_map
     rows.clear()
     for joint in mapping.CANONICAL:
         row = rows.add()
         row.joint, row.bone = joint, found.get(joint, "")
+        row.reason = (reasons or {}).get(joint, "edited") if row.bone else ""
+
+
+def read_map_file(path, obj):
+    """{joint: bone} from a JSON file of the form the panel saves ({"Hips": "pelvis", ...}),
+    checked against obj's bones; every problem is one line naming the file and the fix."""
+    import json
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as e:
+        raise FillError(f"--map {path}: cannot read it ({e.strerror})") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        where = f" (line {e.lineno}, column {e.colno})" if hasattr(e, "lineno") else ""
+        raise FillError(f"--map {path} is not JSON{where}: give an object of joint: bone "
+                        f"names, e.g. {{\"Hips\": \"pelvis\"}}") from None
+    if not isinstance(data, dict) or not all(isinstance(v, str) for v in [*data, *data.values()]):
+        raise FillError(f"--map {path} must be one JSON object of joint: bone names, "
+                        f"e.g. {{\"Hips\": \"pelvis\"}}")
+    unknown = [j for j in data if j not in mapping.CANONICAL]
+    if unknown:
+        raise FillError(f"--map {path} names unknown joint(s) {', '.join(map(repr, unknown))}; "
+                        f"the joints are {', '.join(mapping.CANONICAL)}")
+    missing = [f"{j}: {b!r}" for j, b in data.items() if b and b not in obj.data.bones]
+    if missing:
+        raise FillError(f"--map {path} maps {', '.join(missing)}, which armature {obj.name!r} "
+                        f"lacks; use its bone names")
+    return {j: data[j] for j in mapping.CANONICAL if data.get(j)}
 
 
 def _rotation_channels(mode):

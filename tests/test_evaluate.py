@@ -69,7 +69,8 @@ def test_every_row_is_scored(report):
     assert [s["key"] for s in res["settings"]] == [f"context1_gap{GAP}"]
     rows = res["settings"][0]["results"]
     assert list(rows) == list(E.METHODS)
-    assert all(v is not None for r in rows.values() for v in r.values())
+    assert all(v is not None for r in rows.values() for k, v in r.items() if k != "key_hitch")
+    assert all(r["key_hitch"] is None for r in rows.values())  # two keys: no interior key
     assert res["clips"] == 2 and res["skipped"] == []
     assert set(res["timings"]["methods"]) == set(E.METHODS)
 
@@ -95,13 +96,17 @@ def test_untrained_models_equal_slerp(report):
               "BERT-like (full attention)"):
         for k in ("mpjae", "mpjpe", "neighbour_l2", "npss", "l2q", "l2p", "foot_skating"):
             assert rows[m][k] == pytest.approx(rows["SLERP"][k], abs=1e-5), (m, k)
+        # SLERP barely jerks, so float32 rounding is a visible share of the ratio
+        assert rows[m]["jerk_ratio"] == pytest.approx(rows["SLERP"]["jerk_ratio"], rel=0.05), m
+        assert rows[m]["pop_rate"] == rows["SLERP"]["pop_rate"] == 0.0
     assert rows["Zero velocity"]["mpjpe"] > rows["SLERP"]["mpjpe"]
 
 
 def test_results_md_has_the_table_and_its_command(report):
     res, md = report
     assert res["command"] in md and "python3 build.py eval" in res["command"]
-    assert "| Method | MPJAE (rad) | MPJPE (m) | Neighbour L2 (m) | NPSS | Foot skating (m/s) |" in md
+    assert ("| Method | MPJAE (rad) | MPJPE (m) | Neighbour L2 (m) | NPSS | Foot skating (m/s) "
+            "| Jerk ratio | Pop rate |") in md
     slerp_row = next(line for line in md.splitlines() if line.startswith("| SLERP |"))
     assert f"{res['settings'][0]['results']['SLERP']['mpjpe']:.4f}" in slerp_row
 
@@ -128,3 +133,40 @@ def test_blender_fill_imports_once_and_matches_per_setting_calls(bandai_dir, mot
             q, r = blender_default_fill(bvh, [(int(st), s.known) for st in win[:, 1]])
             np.testing.assert_allclose(got[s][0], q, atol=1e-12)
             np.testing.assert_allclose(got[s][1], r, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def long_report(bandai_dir, tiny_model, tmp_path_factory):
+    out = tmp_path_factory.mktemp("long")
+    E.main(["--data", str(bandai_dir), "--split", "test", "--limit", "3", "--long",
+            "--sar", str(tiny_model), "--bert", str(tiny_model), "--out", str(out)])
+    return json.loads((out / "results.json").read_text()), out
+
+
+def test_long_sequences_rows_and_figure(long_report, motion):
+    from model.long_sequences import KEY_EVERY, METHODS, clip_keys
+    res, out = long_report
+    assert res["settings"] == [] and list(res["long"]) == [str(k) for k in KEY_EVERY]
+    test = motion.subset(split_names(motion.names)["test"][:3])
+    for k, v in res["long"].items():
+        assert list(v["results"]) == list(METHODS)
+        rows = v["results"]
+        for m in ("SAR (ours)", "SAR: each gap on its own", "BERT-like (full attention)"):
+            for key in ("mpjpe", "npss", "key_hitch"):  # untrained: SLERP
+                assert rows[m][key] == pytest.approx(rows["SLERP"][key], rel=1e-4, abs=1e-6), (m, k, key)
+        # SLERP's MPJPE over whole clips, recomputed with the baseline on each clip
+        errs, counts = [], []
+        for c in range(3):
+            keys = clip_keys(test.starts[c + 1] - test.starts[c], int(k))
+            q = test.quats[test.starts[c]:test.starts[c] + keys[-1] + 1][None]
+            r = test.root[test.starts[c]:test.starts[c] + keys[-1] + 1][None]
+            known = np.zeros(q.shape[:2], bool)
+            known[0, keys] = True
+            _, gt = forward_kinematics(q, r, motion.skeleton)
+            _, pred = forward_kinematics(*slerp(q, r, known), motion.skeleton)
+            errs.append(mpjpe(pred, gt, known, motion.skeleton.body))
+            counts.append((~known).sum())
+        assert rows["SLERP"]["mpjpe"] == pytest.approx(np.average(errs, weights=counts), rel=1e-6)
+        assert rows["SLERP"]["key_hitch"] > 1  # SLERP breaks speed at every key
+    assert (out / "long_heights.png").stat().st_size > 10_000
+    assert "## Long sequences: the animator's case" in (out / "RESULTS.md").read_text()

@@ -302,3 +302,24 @@ def test_key_hitch_sees_a_break_in_speed_at_a_key():
     two = np.zeros((1, n), bool)
     two[0, [0, n - 1]] = True
     assert math.isnan(M.key_hitch(pred, gt, two))  # no interior key
+
+
+def test_smoothness_metrics_skip_nan_padding():
+    """Clips of unequal length are scored as one batch padded with NaN, marked known."""
+    rng = np.random.default_rng(1)
+    gt = np.cumsum(np.cumsum(rng.normal(0, 1e-3, (2, 30, 3, 3)), axis=1), axis=1)
+    pred = gt + rng.normal(0, 1e-3, gt.shape)
+    known = np.zeros((2, 30), bool)
+    known[:, [0, 10, 20, 29]] = True
+    short_gt, short_pred = gt.copy(), pred.copy()
+    short_gt[1, 21:] = short_pred[1, 21:] = np.nan
+    short = known.copy()
+    short[1, 21:] = True
+    assert np.isfinite(M.jerk_ratio(short_pred, short_gt, short))
+    assert np.isfinite(M.key_hitch(short_pred, short_gt, short))
+    # the padded clip scores as its first 21 frames alone
+    alone = lambda f: f(pred[1:, :21], gt[1:, :21], known[1:, :21])
+    one = lambda f: f(short_pred[1:], short_gt[1:], short[1:])
+    assert one(M.jerk_ratio) == pytest.approx(alone(M.jerk_ratio))
+    assert one(M.key_hitch) == pytest.approx(alone(M.key_hitch))
+    assert one(M.mpjpe) == pytest.approx(alone(M.mpjpe))

@@ -1,0 +1,134 @@
+"""The animator's case: whole test clips with a key every K frames, filled the way the add-on
+fills a sequence (sar_addon.sequence.fill_chains, the same calls) and scored on accuracy and
+smoothness. Part of `build.py eval`; see docs/METRICS.md for the metrics.
+"""
+import contextlib
+
+import numpy as np
+
+from model import metrics as M
+from sar_addon import sequence
+from sar_addon.motion.rotations import aa_to_quat, quat_to_aa
+from sar_addon.motion.skeleton import forward_kinematics
+
+KEY_EVERY = (15, 30, 60)
+FIGURE_KEY_EVERY = 30
+FIGURE_JOINTS = ("Hips", "Hand_L", "Toes_R")
+# Row label -> (model kind, graph, context frames); None for Blender's own interpolation.
+METHODS = {
+    "Blender default (auto-clamped Bezier)": None,
+    "SLERP": ("slerp", "pipeline", sequence.CONTEXT),
+    "BERT-like (full attention)": ("bert", "parallel", sequence.CONTEXT),
+    "SAR (ours)": ("sar", "pipeline", sequence.CONTEXT),
+    "SAR: each gap on its own": ("sar", "pipeline", 1),
+}
+
+
+def clip_keys(length, every):
+    """Keys at 0, K, 2K, ... inside a clip of `length` frames; the frames after the last are not
+    filled, as in the add-on's "every Nth frame". None when fewer than two keys fit."""
+    keys = np.arange(0, length, every)
+    return keys if len(keys) >= 2 else None
+
+
+def chained_fill(model, quats, roots, keys, graph, context):
+    """Each clip's frames 0..keys[-1] filled from its keys by the add-on's sequence code."""
+    chains = [(quat_to_aa(q[k]).astype(np.float32), r[k].astype(np.float32), k)
+              for q, r, k in zip(quats, roots, keys)]
+    out = sequence.fill_chains(model, chains, graph=graph, context=context)
+    return [(aa_to_quat(a), t) for a, t in out]
+
+
+def padded(seqs, n):
+    """(B, n, ...) with NaN after each sequence's end, for metrics over unequal clips."""
+    out = np.full((len(seqs), n) + seqs[0].shape[1:], np.nan)
+    for i, s in enumerate(seqs):
+        out[i, :len(s)] = s
+    return out
+
+
+def score(pred_pos, gt_pos, known, skeleton, feet, threshold, every):
+    """One method's row: pred_pos/gt_pos (B, N, J, 3) NaN-padded, known (B, N) True on keys and
+    padding."""
+    body = skeleton.body
+    b, n = known.shape
+    gaps = [(i, s) for i in range(b) for s in range(0, n - every, every)
+            if known[i, s] and known[i, s + every] and np.isfinite(gt_pos[i, s + every]).all()]
+    cut = lambda x: np.stack([x[i, s + 1:s + every] for i, s in gaps]).reshape(len(gaps), every - 1, -1)
+    fs = M.foot_skating(pred_pos, gt_pos, known, feet)
+    return {
+        "mpjpe": M.mpjpe(pred_pos, gt_pos, known, body),
+        "npss": M.npss(cut(pred_pos[:, :, body]), cut(gt_pos[:, :, body])),
+        "jerk_ratio": M.jerk_ratio(pred_pos, gt_pos, known),
+        "pop_rate": M.pop_rate(pred_pos, gt_pos, known, threshold),
+        "key_hitch": M.key_hitch(pred_pos, gt_pos, known),
+        "foot_skating": fs.pred, "foot_skating_gt": fs.gt,
+    }
+
+
+def blender_fills(test, sources, root_joint):
+    """Blender's default fill of every clip for every K, importing each clip once:
+    {K: {clip: (quats, root)}} over frames 0..last key."""
+    from model.blender_baseline import blender_default_fill, extracted
+    lengths = np.diff(test.starts)
+    out = {every: {} for every in KEY_EVERY}
+    for c, name in enumerate(test.names):
+        keys = {e: clip_keys(lengths[c], e) for e in KEY_EVERY}
+        keys = {e: k for e, k in keys.items() if k is not None}
+        if not keys:
+            continue
+        masks = []
+        for k in keys.values():
+            masks.append(np.zeros(lengths[c], dtype=bool))
+            masks[-1][k] = True
+        path, member = sources[name]
+        with extracted(path, member) if member else contextlib.nullcontext(str(path)) as f:
+            q, r = blender_default_fill(f, [(0, m) for m in masks], root_joint)
+        for i, (e, k) in enumerate(keys.items()):
+            out[e][c] = (q[i, :k[-1] + 1], r[i, :k[-1] + 1])
+    return out
+
+
+def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print):
+    """{K: {"clips", "frames", "results": {method: row}}} and the figure's curves.
+
+    `models` maps "sar"/"bert" to TorchScript modules (missing ones skip their rows); `sources`
+    maps clip names to BVH files for Blender's baseline (model.evaluate.clip_sources)."""
+    lengths = np.diff(test.starts)
+    blender = blender_fills(test, sources, root_joint)
+    wrapped = {k: sequence.TorchModel(m) for k, m in models.items()}
+    wrapped["slerp"] = sequence.SlerpModel()
+    report, figure = {}, None
+    for every in KEY_EVERY:
+        clips = [c for c in range(len(lengths)) if clip_keys(lengths[c], every) is not None]
+        keys = [clip_keys(lengths[c], every) for c in clips]
+        quats = [test.quats[test.starts[c]:test.starts[c] + k[-1] + 1] for c, k in zip(clips, keys)]
+        roots = [test.root[test.starts[c]:test.starts[c] + k[-1] + 1] for c, k in zip(clips, keys)]
+        n = max(len(q) for q in quats)
+        known = np.ones((len(clips), n), dtype=bool)
+        for i, (q, k) in enumerate(zip(quats, keys)):
+            known[i, :len(q)] = False
+            known[i, k] = True
+        gt_pos = padded([forward_kinematics(q, r, skeleton)[1] for q, r in zip(quats, roots)], n)
+        threshold = M.pop_threshold(gt_pos, known)
+        rows, curves = {}, {}
+        log(f"evaluate: long sequences, key every {every}: {len(clips)} clips, "
+            f"{sum(len(q) for q in quats)} frames", flush=True)
+        for label, how in METHODS.items():
+            if how is None:
+                filled = [blender[every][c] for c in clips]
+            elif how[0] in wrapped:
+                filled = chained_fill(wrapped[how[0]], quats, roots, keys, how[1], how[2])
+            else:
+                continue
+            pos = padded([forward_kinematics(q, r, skeleton)[1] for q, r in filled], n)
+            rows[label] = score(pos, gt_pos, known, skeleton, feet, threshold, every)
+            curves[label] = pos
+        report[every] = {"clips": len(clips), "frames": int(sum(len(q) for q in quats)),
+                         "results": rows}
+        if every == FIGURE_KEY_EVERY:
+            pick = int(np.argmax([len(q) for q in quats]))
+            figure = {"clip": test.names[clips[pick]], "keys": keys[pick],
+                      "frames": len(quats[pick]), "truth": gt_pos[pick, :len(quats[pick])],
+                      "methods": {m: p[pick, :len(quats[pick])] for m, p in curves.items()}}
+    return report, figure

@@ -1,0 +1,194 @@
+"""Fill whole sequences between their keys with a model: the windowing that the add-on and
+`build.py eval` share, in numpy (torch is imported only to load a TorchScript model).
+
+Each gap is one model window, and the frames just before it (the previous gap's fill and its
+key) go in as known context, so the speed carries through every key: two gaps filled apart meet
+at their key with two unrelated velocities. Gaps are therefore filled left to right, and the same
+gap of many sequences runs as one batch.
+"""
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from . import mapping
+from .motion import rotations as rot
+
+CONTEXT = 10   # known frames at the start of a window: the key and the 9 frames before it
+GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")
+ANGLE_LIMIT = 4 * np.pi  # radians of axis-angle; the model's own output stays within pi
+ROOT_REACH = 10.0        # metres a filled hip may stray beyond its window's known hips
+
+
+class FillError(ValueError):
+    """A fill that cannot go ahead; the message says why and what to do."""
+
+
+class TorchModel:
+    """The TorchScript SAR model behind the numpy interface of `fill_chains`."""
+
+    def __init__(self, module, path=""):
+        self.module, self.path = module, str(path)
+        try:
+            self.joint_names = tuple(module.joint_names)
+            self.parents = tuple(int(p) for p in module.parent_list)
+            self.offsets = np.asarray(module.offsets, dtype=np.float64)  # (J, 3) metres
+            self.max_frames = int(module.max_frames)
+            self.version = str(module.version)
+            self.fps = float(module.fps)
+        except (AttributeError, RuntimeError) as e:
+            raise FillError(f"model file {self.path} lacks the SAR interface ({e}); "
+                            f"export it with `python3 build.py export`") from None
+
+    def fill(self, rotations, root, known, graph, spacing=8):
+        import torch
+        with torch.jit.optimized_execution(False):  # the profiling passes cost seconds per call
+            out = self.module.fill(torch.from_numpy(rotations), torch.from_numpy(root),
+                                   torch.from_numpy(known), graph, spacing)
+        return out[0].numpy(), out[1].numpy()
+
+
+class SlerpModel:
+    """SLERP of local rotations and linear root between keys; needs no model file."""
+    joint_names, parents, offsets, version = mapping.CANONICAL, mapping.CANONICAL_PARENTS, None, "slerp"
+    fps = None  # SLERP has no frame rate of its own: it runs on the scene's frames
+    path = ""
+
+    def __init__(self, max_frames=10_000):
+        self.max_frames = max_frames
+
+    def fill(self, rotations, root, known, graph, spacing=8):
+        quats = rot.aa_to_quat(rotations)  # (B, N, J, 4)
+        out_q, out_r = quats.copy(), np.array(root, dtype=np.float64)
+        for b in range(len(known)):
+            keys = np.flatnonzero(known[b])
+            for k0, k1 in zip(keys[:-1], keys[1:]):
+                t = (np.arange(k0 + 1, k1) - k0) / (k1 - k0)  # (n,)
+                out_q[b, k0 + 1:k1] = rot.quat_slerp(quats[b, k0], quats[b, k1], t[:, None])
+                out_r[b, k0 + 1:k1] = root[b, k0] + (root[b, k1] - root[b, k0]) * t[:, None]
+        aa = rot.quat_to_aa(out_q).astype(np.float32)
+        k = known[..., None]
+        return np.where(k[..., None], rotations, aa), np.where(k, root, out_r.astype(np.float32))
+
+
+_MODELS = {}  # path -> (mtime, TorchModel)
+
+
+def load_model(path):
+    """The TorchScript model at `path`, cached until the file changes."""
+    path = Path(path)
+    try:
+        import torch
+    except ImportError:
+        raise FillError("PyTorch is not installed in Blender's Python; install torch "
+                        "(see the add-on's README) and restart Blender") from None
+    if not path.is_file():
+        raise FillError(f"model file {path} does not exist; set the model path in the SAR panel")
+    mtime = path.stat().st_mtime
+    if path in _MODELS and _MODELS[path][0] == mtime:
+        return _MODELS[path][1]
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            module = torch.jit.load(str(path), map_location="cpu")
+    except Exception as e:  # torch raises RuntimeError, pickle and zip errors for corrupt files
+        raise FillError(f"model file {path} is not a TorchScript model ({type(e).__name__}); "
+                        f"re-download or re-export it") from None
+    model = TorchModel(module, path)
+    if model.joint_names != mapping.CANONICAL:
+        raise FillError(f"model file {path} is for joints {model.joint_names[:3]}..., not the "
+                        f"canonical skeleton; use a SAR Inbetween model")
+    _MODELS[path] = (mtime, model)
+    return model
+
+
+def model_grid(keys, ratio):
+    """Each key's frame on the model's time grid (model frames since the first key), or an error
+    naming the first two keys that would land on one model frame."""
+    keys = np.asarray(keys)
+    at = np.round((keys - keys[0]) * ratio).astype(int)
+    close = np.flatnonzero(np.diff(at) < 1)
+    if len(close):
+        a, b = keys[close[0]], keys[close[0] + 1]
+        raise FillError(f"keys at frames {a} and {b} are closer than one model frame; "
+                        f"remove one of them")
+    return at
+
+
+def _checked(model, rotations, root, known_root, expect, where):
+    """The model's output as float64, or an error that names the model file as the cause:
+    the shape asked for, finite, angles within ANGLE_LIMIT and hips within ROOT_REACH of the
+    known hips (B, K, 3)."""
+    rotations, root = np.asarray(rotations), np.asarray(root)
+    name = f"model file {model.path}" if model.path else "the model"
+    if rotations.shape != expect + (3,) or root.shape != expect[:2] + (3,):
+        raise FillError(f"{name} returned shapes {rotations.shape} and {root.shape} for {where}, "
+                        f"not {expect + (3,)} and {expect[:2] + (3,)}; re-export it")
+    rotations, root = rotations.astype(np.float64), root.astype(np.float64)
+    for what, x in (("rotations", rotations), ("hip positions", root)):
+        if not np.isfinite(x).all():
+            raise FillError(f"{name} returned NaN or infinite {what} for {where}; re-export it")
+    angle = np.linalg.norm(rotations, axis=-1).max()
+    lo, hi = known_root.min(axis=1, keepdims=True), known_root.max(axis=1, keepdims=True)
+    stray = np.maximum(lo - root, root - hi).max()
+    if angle > ANGLE_LIMIT or stray > ROOT_REACH:
+        what = f"a rotation of {angle:.3g} rad" if angle > ANGLE_LIMIT else \
+            f"a hip {stray:.3g} m away from every key"
+        raise FillError(f"{name} returned {what} for {where}, far outside any pose; re-export it")
+    return rotations, root
+
+
+def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, progress=None):
+    """Fill each chain's gaps in order; `chains` are (rotations (K, J, 3) axis-angle, root (K, 3),
+    at (K,) model frames of the keys, from 0, increasing).
+
+    Returns per chain the rotations (M, J, 3) and root (M, 3) of model frames 0..at[-1], keys as
+    given. A window holds one gap and, before it, up to `context` known frames ending at the
+    gap's first key (1: the key alone, each gap on its own). `progress` gets the share done.
+    """
+    if graph not in GRAPHS + ("parallel",):
+        raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
+    if context < 1:
+        raise FillError(f"context must be at least the gap's own key (1), not {context}")
+    outs = []
+    for aa, root, at in chains:
+        r = np.zeros((at[-1] + 1,) + aa.shape[1:], dtype=np.float32)
+        t = np.zeros((at[-1] + 1, 3), dtype=np.float32)
+        r[at], t[at] = aa, root
+        outs.append((r, t))
+    waves = max(len(at) - 1 for _, _, at in chains)
+    for g in range(waves):
+        groups = {}  # (frames, last context row) -> [(chain, window start)]
+        for c, (_, _, at) in enumerate(chains):
+            if g < len(at) - 1:
+                s = max(0, at[g] - (context - 1))
+                groups.setdefault((at[g + 1] - s + 1, at[g] - s), []).append((c, s))
+        for (n, last), members in groups.items():
+            known = np.zeros((len(members), n), dtype=bool)
+            known[:, :last + 1] = known[:, -1] = True
+            r_in = np.stack([outs[c][0][s:s + n] for c, s in members])
+            t_in = np.stack([outs[c][1][s:s + n] for c, s in members])
+            where = f"a window of {n} frames"
+            try:
+                r_out, t_out = model.fill(r_in, t_in, known, graph, spacing)
+            except Exception as e:
+                raise FillError(f"the model failed on {where}: {e}") from None
+            r_out, t_out = _checked(model, r_out, t_out, t_in[known].reshape(len(members), -1, 3),
+                                    r_in.shape[:3], where)
+            for j, (c, s) in enumerate(members):
+                outs[c][0][s + last + 1:s + n - 1] = r_out[j, last + 1:n - 1]
+                outs[c][1][s + last + 1:s + n - 1] = t_out[j, last + 1:n - 1]
+        if progress is not None:
+            progress((g + 1) / waves)
+    return [(r.astype(np.float64), t.astype(np.float64)) for r, t in outs]
+
+
+def resample(rotations, root, u):
+    """A chain's output on the model grid, (M, J, 3) and (M, 3), at model times `u` (n,): SLERP
+    and lerp between the two nearest model frames. Returns quats (n, J, 4) and root (n, 3)."""
+    u = np.asarray(u, dtype=np.float64)
+    i0 = np.clip(np.floor(u).astype(int), 0, max(len(root) - 2, 0))
+    i1 = np.minimum(i0 + 1, len(root) - 1)
+    w = np.clip(u - i0, 0.0, 1.0)
+    q = rot.aa_to_quat(rotations)
+    return rot.quat_slerp(q[i0], q[i1], w[:, None]), root[i0] + (root[i1] - root[i0]) * w[:, None]
