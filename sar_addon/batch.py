@@ -31,7 +31,7 @@ if __name__ == "__main__" and not __package__:  # run as a file by `blender --py
 import bpy
 import numpy as np
 
-from . import bvh_out, fill, mapping, rig as rigging
+from . import bvh_in, bvh_out, fill, mapping, rig as rigging
 from .motion.bvh import BVHError, parse_bvh, read_text
 from .operators import _KEY_STATE, DEFAULT_MODEL
 
@@ -128,27 +128,15 @@ def read_bvh_input(src):
     return text, bvh
 
 
-def load_input(path, bvh=None):
-    if path.suffix.lower() == ".blend":
-        try:
-            bpy.ops.wm.open_mainfile(filepath=str(path))
-        except RuntimeError as e:
-            raise fill.FillError(f"{path}: Blender cannot open it: {_last_line(e)}") from None
+def load_input(path, bvh_input=None):
+    if bvh_input is not None:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        bvh_in.import_bvh(path, *bvh_input)
         return
-    import addon_utils
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    addon_utils.enable("io_anim_bvh", default_set=True)
     try:
-        with contextlib.redirect_stdout(io.StringIO()):
-            bpy.ops.import_anim.bvh(filepath=str(path), rotate_mode="NATIVE", frame_start=1,
-                                    use_fps_scale=False, update_scene_fps=True)
-    except RuntimeError as e:  # a file our parser reads but Blender's importer does not
-        raise fill.FillError(f"{path}: Blender's BVH importer cannot read it: {_last_line(e)}") from None
-    obj = bpy.context.object
-    missing = [n for n in bvh.names if n not in obj.data.bones]
-    if missing:
-        raise fill.FillError(f"{path}: Blender's BVH importer renamed joint {missing[0]!r} "
-                             f"(names longer than 63 bytes or with spaces); rename it in the file")
+        bpy.ops.wm.open_mainfile(filepath=str(path))
+    except RuntimeError as e:
+        raise fill.FillError(f"{path}: Blender cannot open it: {_last_line(e)}") from None
 
 
 def _last_line(error):
@@ -325,7 +313,7 @@ def run(args):
     options = check_key_options(args)
     bvh_input = read_bvh_input(src) if src.suffix.lower() == ".bvh" else None
     model = fill.SlerpModel() if args.method != "sar" else fill.load_model(args.model)
-    load_input(src, bvh_input[1] if bvh_input else None)
+    load_input(src, bvh_input)
     obj = find_armature(args.armature)
     bones_map = rigging.read_map_file(args.map, obj) if args.map else None
     rig = fill.Rig(obj, model, bones_map)
@@ -352,7 +340,7 @@ def show_map(args):
     if not src.is_file() or src.suffix.lower() not in SUFFIXES:
         raise fill.FillError(f"input {src} must be an existing .blend or .bvh file")
     bvh_input = read_bvh_input(src) if src.suffix.lower() == ".bvh" else None
-    load_input(src, bvh_input[1] if bvh_input else None)
+    load_input(src, bvh_input)
     obj = find_armature(args.armature)
     if args.map:
         found = rigging.read_map_file(args.map, obj)

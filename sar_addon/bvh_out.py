@@ -23,6 +23,12 @@ _G = np.array(axis_conversion(from_forward="-Z", from_up="Y"), dtype=np.float64)
 _POS = ("Xposition", "Yposition", "Zposition")
 
 
+def file_rest(bone):
+    """A bone's rest rotation (3, 3) in the BVH file's axes, as Blender's importer built it (the
+    import's axis conversion is applied to the rests), made exactly orthonormal."""
+    return rot.quat_to_matrix(rot.matrix_to_quat(_G.T @ np.array(bone.matrix_local)[:3, :3]))
+
+
 def _curve_values(fc, frames, default):
     """fc's values at integer `frames`: the key there where there is one (exact), else evaluated."""
     if fc is None:
@@ -52,7 +58,7 @@ def channel_values(obj, bvh, frames, reference):
         if bone is None:
             raise FillError(f"the armature has no bone {name!r} for the BVH joint of that name; "
                             f"was it renamed after the import?")
-        rest = rot.quat_to_matrix(rot.matrix_to_quat(_G.T @ np.array(bone.matrix_local)[:3, :3]))
+        rest = file_rest(bone)
 
         def curves(prop, n):
             path = f'pose.bones["{bpy.utils.escape_identifier(name)}"].{prop}'

@@ -115,3 +115,32 @@ def test_bandai_clip_round_trip(bandai_dir, tmp_path):
     # Blender keeps float32 Euler angles: near gimbal lock single angles move, the rotation does not
     assert np.degrees(rot.quat_angle(again.rotations, bvh.rotations).max()) < 1e-4
     np.testing.assert_allclose(again.positions, bvh.positions, atol=1e-4)
+
+
+@pytest.mark.parametrize("which", ["synthetic", "small"])
+def test_bulk_import_matches_blenders_importer(clip, tmp_path, which):
+    from addon_clip import curves_co
+    from sar_addon import bvh_in
+    from sar_addon.motion.bvh import read_text
+    path = clip[0] if which == "synthetic" else tmp_path / "small.bvh"
+    bvh = read_bvh(path) if which == "synthetic" else small_clip(path)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    ref = import_bvh(path)
+    want, fps = curves_co(ref), bpy.context.scene.render.fps
+    modes = {b.name: b.rotation_mode for b in ref.pose.bones}
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    obj = bvh_in.import_bvh(path, read_text(path), bvh)
+    got = curves_co(obj)
+    assert got.keys() == want.keys() and bpy.context.scene.render.fps == fps
+    assert {b.name: b.rotation_mode for b in obj.pose.bones} == modes
+    for key in want:
+        assert got[key][:, 0].tolist() == want[key][:, 0].tolist() == list(range(1, len(bvh.values) + 1))
+        np.testing.assert_allclose(got[key][:, 1], want[key][:, 1], atol=1e-4 if "location" in key[0] else 1e-5)
+    assert {k.interpolation for fc in fill_channelbag(obj).fcurves for k in fc.keyframe_points} == {"LINEAR"}
+    frames = np.arange(1, len(bvh.values) + 1)
+    np.testing.assert_allclose(bvh_out.channel_values(obj, bvh, frames, bvh.values), bvh.values, atol=1e-4)
+
+
+def fill_channelbag(obj):
+    from sar_addon.fill import channelbag
+    return channelbag(obj)
