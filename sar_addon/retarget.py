@@ -13,10 +13,33 @@ joint's world rotation. At the rig's rest the canonical skeleton takes the rig's
 every pose each bone points the same way in both skeletons. Bone rolls cancel out of D_j, so they
 need no alignment. When the rig rests in the canonical pose (a Bandai BVH import), every A_j is
 the identity and the map is the plain change of axes.
+
+A bone's direction leaves its twist open. The canonical rest is no pose a body stands in (every
+bone along its joint's x axis, the legs along the spine), so a T- or A-posed rig's limbs would be
+turned half around from it, and a half turn's twist is arbitrary. Such rigs are aligned from
+STANDING instead, a typical standing pose of the training data: A_j = M_j S_j with S_j its world
+rotations and M_j the small turns from its bones onto the rig's. Whichever of the two poses needs
+the smaller turns is used.
 """
 import numpy as np
 
+from .motion import rotations as rot
+
 _EPS = 1e-9
+# Local rotations (w, x, y, z) of the canonical joints in a typical standing pose: the average
+# (principal eigenvector) of every second frame of the 68 walking clips of Bandai-Namco dataset-1.
+STANDING = np.array([
+    [1.0, 0.0, 0.0, 0.0], [0.7109, -0.0228, -0.0172, 0.7027], [0.7027, 0.7089, -0.0429, 0.0427],
+    [0.9986, 0.0087, -0.0001, 0.0531], [0.9999, -0.0104, -0.003, -0.0126],
+    [0.9997, -0.0263, 0.0026, -0.0007], [0.4823, -0.5093, -0.5145, -0.4933],
+    [0.8412, 0.0193, -0.0248, -0.5398], [0.9375, 0.0302, -0.3462, 0.0155],
+    [0.9875, 0.0492, -0.0103, 0.1494], [0.4908, 0.5431, -0.5152, 0.4458],
+    [0.8524, 0.0219, 0.0115, -0.5224], [0.9426, 0.0481, -0.3298, 0.0215],
+    [0.9856, 0.0567, -0.0377, 0.1551], [0.0193, -0.1385, 0.0331, -0.9896],
+    [0.9538, -0.0007, 0.3004, 0.0003], [0.876, 0.0168, -0.482, -0.0016],
+    [0.9819, -0.0032, -0.1892, 0.0035], [0.0642, 0.989, 0.0012, -0.1329],
+    [0.9583, -0.0004, 0.2858, 0.0002], [0.8761, -0.0447, -0.4783, 0.041],
+    [0.983, -0.005, -0.1834, 0.0042]])
 _MIN_SINE = 0.1  # about 6 degrees: closer to parallel, a frame's side axis is mostly noise
 
 
@@ -96,7 +119,8 @@ def _directions(j, children, names, canon, heads, tol):
 
 def alignments(names, parents, offsets, mapped, heads):
     """A (J, 3, 3), in canonical axes, for a rig whose mapped joints rest at `heads` (J, 3) (canonical
-    axes, any units; rows of unmapped joints are ignored).
+    axes, any units; rows of unmapped joints are ignored), from the canonical rest or from
+    STANDING, whichever fits the rig's rest with the smaller turns (see the module docstring).
 
     A joint is aligned by the frame its two most telling child directions span (the central child
     and the left/right pair for the hips and chest); where its children give only one direction
@@ -106,19 +130,28 @@ def alignments(names, parents, offsets, mapped, heads):
     The top joint (joint_Root, which never turns in the data) is not aligned. Raises ValueError
     naming the joint when the hips, which nothing above can stand in for, give no direction.
     """
+    poses = [np.repeat(np.eye(3)[None], len(parents), axis=0)]
+    if len(parents) == len(STANDING):
+        poses.append(global_rotations(rot.quat_to_matrix(STANDING), parents))
+    fits = [_align(names, parents, offsets, mapped, heads, S) for S in poses]
+    return min(fits, key=lambda f: f[1] - 1e-6 * (f is fits[0]))[0]  # ties: the rest
+
+
+def _align(names, parents, offsets, mapped, heads, S):
+    """(A, total turn in radians of the limbs onto the rig's) from the pose of world rotations S."""
     J = len(parents)
     mapped = np.asarray(mapped, dtype=bool)
     heads = np.asarray(heads, dtype=np.float64)
     canon = np.zeros((J, 3))
-    for j, p in enumerate(parents):  # the canonical rest positions (rest rotations are zero)
-        canon[j] = canon[p] + offsets[j] if p >= 0 else 0.0
+    for j, p in enumerate(parents):  # the canonical joints' positions in that pose
+        canon[j] = canon[p] + S[p] @ offsets[j] if p >= 0 else 0.0
     size = np.ptp(heads[mapped], axis=0).max() if mapped.any() else 0.0
     tol = max(size * 1e-6, _EPS)
     children = mapped_children(parents, mapped)
-    A = np.repeat(np.eye(3)[None], J, axis=0)
+    M, turn = np.repeat(np.eye(3)[None], J, axis=0), 0.0
     for j in range(J):  # parents come first in the canonical order
         p = mapped_parent(parents, mapped, j)
-        A[j] = A[p] if p >= 0 else np.eye(3)
+        M[j] = M[p] if p >= 0 else np.eye(3)
         if not mapped[j] or not children[j] or parents[j] < 0:
             continue  # the top joint's child offset is where the hips start, not a bone
         found = _directions(j, children, names, canon, heads, tol)
@@ -134,10 +167,12 @@ def alignments(names, parents, offsets, mapped, heads):
                 second = c, r
                 break
         if second is not None:
-            A[j] = frame(r1, second[1]) @ frame(c1, second[0]).T
+            M[j] = frame(r1, second[1]) @ frame(c1, second[0]).T
         else:
-            A[j] = swing(A[j] @ c1, r1) @ A[j]
-    return A
+            a = M[j] @ c1
+            turn += np.arccos(np.clip(a @ r1 / np.linalg.norm(a) / np.linalg.norm(r1), -1.0, 1.0))
+            M[j] = swing(a, r1) @ M[j]
+    return M @ S, turn
 
 
 def global_rotations(local, parents):

@@ -8,11 +8,12 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, synthetic_bvh  # noqa: E402
-from addon_rigs import key_random_poses, mixamo_armature, rigify_metarig  # noqa: E402
+from addon_rigs import _MIXAMO, key_random_poses, mixamo_armature, rigify_metarig  # noqa: E402
 from sar_addon import fill, retarget, rig as rigging  # noqa: E402
 from sar_addon.motion import rotations as rot  # noqa: E402
 
 MODEL = Path(__file__).resolve().parents[1] / "sar_addon" / "sar_model.pt"
+CMU_CLIP = Path(__file__).resolve().parent / "fixtures" / "cmu" / "131_02.bvh"
 KEYS = [1, 31]
 
 
@@ -30,8 +31,21 @@ def moved_bandai(tmp_path):
     return arm
 
 
+def cmu_rig(tmp_path):
+    """The CMU clip's rig (zero-length hip, spine, neck and collar joints), its motion removed."""
+    arm = import_bvh(CMU_CLIP)
+    for fc in list(fill.channelbag(arm).fcurves):
+        fill.channelbag(arm).fcurves.remove(fc)
+    return arm
+
+
+def renamed_mixamo(tmp_path):
+    """Mixamo with meaningless bone names: mapped by structure alone."""
+    return mixamo_armature(rename={n: f"bone_{i:03d}" for i, (n, _, _) in enumerate(_MIXAMO)})
+
+
 RIGS = {"mixamo": lambda tmp: mixamo_armature(), "rigify": lambda tmp: rigify_metarig(),
-        "bandai-edited-rest": moved_bandai}
+        "bandai-edited-rest": moved_bandai, "cmu": cmu_rig, "mixamo-renamed": renamed_mixamo}
 
 
 @pytest.fixture(params=sorted(RIGS))
@@ -85,6 +99,8 @@ def test_bones_point_where_blender_puts_them(rig_obj, model):
                 if rig_obj.data.bones[rig.map[names[k]]].parent.name != rig.map[names[j]]:
                     continue
                 want = rig.axes @ (pose[rig.map[names[k]]][0] - pose[rig.map[names[j]]][0])
+                if np.linalg.norm(want) < 1e-6:
+                    continue  # a zero-length bone (CMU's lowerback) points nowhere
                 got = pos[f, k] - pos[f, j]
                 cos = want @ got / np.linalg.norm(want) / np.linalg.norm(got)
                 assert cos > 1 - 1e-8, (names[j], names[k], frame)
@@ -159,3 +175,28 @@ def test_fill_writes_the_models_poses_and_keeps_the_users_keys(rig_obj, model):
             np.testing.assert_array_equal(after[key][np.isin(after[key][:, 0], KEYS)], co)
         else:  # bones the model does not drive, and other channels, keep their curves exactly
             np.testing.assert_array_equal(after[key], co)
+
+
+def test_at_rest_the_model_sees_a_standing_body(rig_obj, model):
+    """Twist as well as direction: at a T- or A-posed rig's rest, the spine and legs the model
+    sees are within 40 degrees of retarget.STANDING, joint by joint (aligned from the canonical
+    rest instead, legs would be half turned, their twist arbitrary). A rig that rests in the
+    canonical rest keeps it where its rest was not edited."""
+    for fc in list(fill.channelbag(rig_obj).fcurves):
+        fill.channelbag(rig_obj).fcurves.remove(fc)
+    for pb in rig_obj.pose.bones:
+        pb.matrix_basis.identity()
+    rig = fill.Rig(rig_obj, model)
+    quats, _ = rig.pose(np.array([1.0]))
+    names = model.joint_names
+    canonical_rest = rig_obj.name == "clip"  # the Bandai import, its left arm and knee edited
+    for joint in ("Spine", "Chest", "UpperLeg_L", "LowerLeg_L", "Foot_L", "UpperLeg_R", "LowerLeg_R",
+                  "Foot_R"):
+        j = names.index(joint)
+        if joint not in rig.map:
+            continue
+        if canonical_rest:
+            angle = np.degrees(rot.quat_angle(quats[0, j], rot.quat_identity()))
+            assert angle < (0.5 if joint in ("Spine", "Chest") or joint.endswith("_R") else 15), joint
+        else:
+            assert np.degrees(rot.quat_angle(quats[0, j], retarget.STANDING[j])) < 40, joint
