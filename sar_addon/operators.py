@@ -156,7 +156,7 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
 
 
 class ANIM_OT_sar_map_bones(bpy.types.Operator):
-    """Map the armature's bones to the model's joints by name, as a list saved with the armature that the Bone Mapping panel edits"""
+    """Map the armature's bones to the model's joints by name and structure, as a list saved with the armature that the Bone Mapping panel edits"""
     bl_idname = "anim.sar_map_bones"
     bl_label = "Auto-Map Bones"
     bl_options = {'REGISTER', 'UNDO'}
@@ -167,10 +167,12 @@ class ANIM_OT_sar_map_bones(bpy.types.Operator):
 
     def execute(self, context):
         arm = context.active_object.data
-        found = mapping.map_bones([b.name for b in arm.bones])
-        rig.store_bone_map(arm, found)
+        found, why = rig.auto_map(context.active_object)
+        rig.store_bone_map(arm, found, why)
         have, total = mapping.coverage(found)
-        self.report({'INFO'}, f"Mapped {have}/{total} joints by name; edit them in Bone Mapping")
+        by_name = sum(r == "name" for r in why.values())
+        self.report({'INFO'}, f"Mapped {have}/{total} joints ({by_name} by name, {have - by_name} by "
+                              f"structure); edit them in Bone Mapping")
         return {'FINISHED'}
 
 

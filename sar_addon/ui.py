@@ -76,9 +76,16 @@ class VIEW3D_PT_sar(bpy.types.Panel):
             col.label(text=text, icon=icon)
 
 
+def _bone_edited(row, context):
+    row.reason = "edited" if row.bone else ""
+
+
 class SARBoneLink(bpy.types.PropertyGroup):
     joint: StringProperty(name="Joint", description="The model's joint")
-    bone: StringProperty(name="Bone", description="The armature's bone that carries this joint")
+    bone: StringProperty(name="Bone", description="The armature's bone that carries this joint",
+                         update=_bone_edited)
+    reason: StringProperty(name="Reason", description="Why this bone: by its name, by the "
+                           "armature's structure, or edited by hand")
 
 
 class VIEW3D_PT_sar_bones(bpy.types.Panel):
@@ -99,14 +106,17 @@ class VIEW3D_PT_sar_bones(bpy.types.Panel):
         arm = context.active_object.data
         col = layout.column(align=True)
         if not arm.sar_bone_map:
-            col.label(text="Automatic, by bone names:")
-            found = mapping.map_bones([b.name for b in arm.bones])
-            for joint in mapping.CANONICAL:
-                col.label(text=f"{joint}: {found.get(joint, '-')}")
+            col.label(text="Automatic, by bone names and structure:")
+            for joint, bone, reason in rig.mapping_rows(context.active_object):
+                split = col.split(factor=0.75)
+                split.label(text=f"{joint}: {bone or '-'}")
+                split.label(text=reason)
             layout.operator(operators.ANIM_OT_sar_map_bones.bl_idname, text="Edit Mapping", icon='GREASEPENCIL')
             return
         for row in arm.sar_bone_map:
-            col.prop_search(row, "bone", arm, "bones", text=row.joint)
+            split = col.split(factor=0.75)
+            split.prop_search(row, "bone", arm, "bones", text=row.joint)
+            split.label(text=row.reason)
         layout.operator(operators.ANIM_OT_sar_map_bones.bl_idname, icon='FILE_REFRESH')
 
 

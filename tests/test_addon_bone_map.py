@@ -1,4 +1,6 @@
 """The bone mapping as the user edits it: saved on the armature, used by the fill and the CLI."""
+import re
+
 import numpy as np
 import pytest
 
@@ -94,3 +96,94 @@ def test_bones_map_argument_overrides_the_saved_mapping(renamed):
         fill.fill_action(arm, model=fill.SlerpModel())
     result = fill.fill_action(arm, model=fill.SlerpModel(), bones_map={j: names[j] for j in mapping.CORE})
     assert result.bones == len(mapping.CORE)
+
+
+def test_auto_map_saves_each_joints_reason_and_an_edit_marks_it(tmp_path):
+    """Auto-Map on a rig named in part: the panel's rows say "name" or "structure" beside each
+    joint, and a bone picked by hand says "edited"."""
+    from addon_rigs import mixamo_armature
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    sar_addon.register()
+    try:
+        obj = mixamo_armature()
+        for i, b in enumerate(list(obj.data.bones)):
+            if "Left" in b.name:
+                b.name = f"bone_{i:03d}"
+        assert bpy.ops.anim.sar_map_bones() == {'FINISHED'}
+        rows = {r.joint: r for r in obj.data.sar_bone_map}
+        assert (rows["Hand_R"].bone, rows["Hand_R"].reason) == ("mixamorig:RightHand", "name")
+        assert rows["Hand_L"].reason == "structure" and rows["Hand_L"].bone.startswith("bone_")
+        assert rows["joint_Root"].bone == "" and rows["joint_Root"].reason == ""
+        assert [r.reason for r in obj.data.sar_bone_map].count("structure") == 8  # the left limbs
+        rows["Hand_L"].bone = "mixamorig:RightHand"  # the user picks a bone
+        assert rows["Hand_L"].reason == "edited"
+        shown = {j: (b, why) for j, b, why in rig.mapping_rows(obj)}
+        assert shown["Hand_L"] == ("mixamorig:RightHand", "edited")
+        assert shown["UpperArm_R"] == ("mixamorig:RightArm", "name")
+        assert shown["joint_Root"][1].startswith("the armature object")
+    finally:
+        sar_addon.unregister()
+
+
+def renamed_bvh(tmp_path):
+    """A BVH whose joints are named Bone.000...: in the canonical rest no structure reads it."""
+    bvh = synthetic_bvh(tmp_path / "clip.bvh")
+    names = {n: f"Bone.{i:03d}" for i, n in enumerate(bvh.names)}
+    bvh.names = [names[n] for n in bvh.names]
+    from sar_addon.motion.bvh import write_bvh
+    write_bvh(tmp_path / "renamed.bvh", bvh)
+    return tmp_path / "renamed.bvh", names
+
+
+def test_map_file_drives_the_batch_command(tmp_path, capsys):
+    import json
+    src, names = renamed_bvh(tmp_path)
+    out = tmp_path / "out.bvh"
+    assert batch.main([str(src), "--keys", "1,31,61", "--method", "slerp", "--output", str(out)]) == 1
+    assert "core joint(s) Hips" in capsys.readouterr().err and not out.exists()
+    (tmp_path / "map.json").write_text(json.dumps({j: names[j] for j in mapping.CANONICAL}))
+    assert batch.main([str(src), "--keys", "1,31,61", "--method", "slerp", "--map",
+                       str(tmp_path / "map.json"), "--output", str(out)]) == 0
+    from sar_addon.motion.bvh import read_bvh
+    got, want = read_bvh(out), read_bvh(src)
+    assert got.names == want.names
+    np.testing.assert_allclose(got.values[[0, 30, 60]], want.values[[0, 30, 60]], atol=1e-4)
+    assert np.abs(got.values[1:30] - want.values[1:30]).max() > 1e-3  # filled, not copied
+
+
+def test_show_map_prints_the_mapping_and_writes_nothing(tmp_path, capsys):
+    import json
+    src, names = renamed_bvh(tmp_path)
+    (tmp_path / "map.json").write_text(json.dumps({"Hips": names["Hips"], "Head": names["Head"]}))
+    before = sorted(p.name for p in tmp_path.iterdir())
+    assert batch.main([str(src), "--show-map", "--map", str(tmp_path / "map.json")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("bone mapping of 'renamed': 2/22 joints mapped; missing core joint(s) Spine")
+    rows = {l.split()[0]: l.split(None, 2)[1:] for l in lines[1:]}
+    assert list(rows) == list(mapping.CANONICAL)
+    assert rows["Hips"] == [names["Hips"], f"--map {tmp_path / 'map.json'}"]
+    assert rows["Spine"] == ["-", "not found"]
+    synthetic_bvh(tmp_path / "named.bvh")
+    assert batch.main([str(tmp_path / "named.bvh"), "--show-map"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "bone mapping of 'named': 22/22 joints mapped"
+    assert all(l.split()[1] == l.split()[0] and l.split()[2] == "name" for l in lines[1:])
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(before + ["named.bvh"])
+
+
+@pytest.mark.parametrize("text, message", [
+    ('{"Hips": ', r"is not JSON \(line 1, column 10\): give an object of joint: bone names"),
+    ('["Hips"]', "must be one JSON object of joint: bone names"),
+    ('{"Hips": 3}', "must be one JSON object of joint: bone names"),
+    ('{"Pelvis": "Bone.001"}', "names unknown joint\\(s\\) 'Pelvis'; the joints are joint_Root, Hips"),
+    ('{"Hips": "NoSuchBone"}', "maps Hips: 'NoSuchBone', which armature 'renamed' lacks"),
+])
+def test_bad_map_file_is_one_line_and_nothing_is_written(tmp_path, capsys, text, message):
+    src, _ = renamed_bvh(tmp_path)
+    (tmp_path / "map.json").write_text(text)
+    out = tmp_path / "out.bvh"
+    assert batch.main([str(src), "--method", "slerp", "--map", str(tmp_path / "map.json"),
+                       "--output", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and re.search(message, err), err
+    assert not out.exists()
