@@ -270,7 +270,6 @@ def map_structure(bones):
         s = side(tree.below(k))
         if s not in arms:
             arms[s] = (k, i)
-    chest = None
     if len(arms) == 2:
         for s, (k, i) in arms.items():
             tip = max(tree.below(k), key=lambda b: np.linalg.norm(tree.head[b] - tree.head[k]))
@@ -295,8 +294,9 @@ def map_structure(bones):
 
 def auto_map(bones):
     """({canonical joint: bone name}, {joint: "name" or "structure"}): names where they are
-    clear, the structure elsewhere. A name is clear when it agrees with the tree: the bone it
-    names hangs below the bone of the joint's mapped canonical parent, and no other joint has it.
+    clear, the structure elsewhere (so names also settle what the geometry leaves open). A name is
+    clear when it agrees with the tree: the bone it names hangs below the bone of the joint's
+    mapped canonical parent (the top joint's is above the hips), and no other joint has it.
     """
     names = [b[0] for b in bones]
     parent = {b[0]: b[1] for b in bones}
