@@ -288,9 +288,9 @@ COMMANDS = {
     "bench": "measure latency, throughput, bpy fill and write speed, memory: docs/BENCH.md",
     "package": "build and validate dist/sar_inbetween-VERSION.zip (--bundle-torch: per-platform zips with PyTorch)",
 }
-MODULES = {"cache": "model.data", "eval": "model.evaluate", "train": "model.train",
-           "export": "model.export", "demo": "model.demo",
-           "bench": "model.bench"}
+MODULES = {"cache": "model.train.data", "eval": "model.eval.evaluate", "train": "model.train.trainer",
+           "export": "model.net.export", "demo": "model.tools.demo",
+           "bench": "model.tools.bench"}
 
 
 def main() -> int:

@@ -1,1 +1,2 @@
-"""The PyTorch side of SAR Inbetween: data, graphs and FDAM, network, training, evaluation."""
+"""The PyTorch side of SAR Inbetween, one folder per stage: net (network and export), train,
+eval (metrics, baselines, report) and tools (bench, demo)."""

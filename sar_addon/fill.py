@@ -120,7 +120,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     Nothing changes unless everything checks out: inputs are validated, the model runs on every
     window, and only then are keys written. A `timings` dict receives the seconds spent reading
     keys into canonical poses ("read"), in the model ("model"), converting its output back to
-    channels ("convert") and writing keys ("write"), for model/bench.py. `progress` is called
+    channels ("convert") and writing keys ("write"), for model/tools/bench.py. `progress` is called
     with the share of windows done, from 0 to 1 (the operator drives the cursor's progress).
     `bones_map` ({joint: bone}) overrides the mapping saved on the armature or found by name.
 

@@ -4,7 +4,7 @@ import io
 
 import numpy as np
 
-from model.canonical import OFFSETS, canonical_bvh
+from model.tools.canonical import OFFSETS, canonical_bvh
 from sar_addon.motion import rotations as rot
 from sar_addon.motion.bvh import write_bvh
 
@@ -35,9 +35,9 @@ def import_bvh(path, frame_start=1):
 def model_file(path, bvh):
     """An untrained TorchScript model: it returns SLERP between the keys exactly."""
     import torch
-    from model.export import script
-    from model.network import SARConfig
-    from model.train import make_model
+    from model.net.export import script
+    from model.net.network import SARConfig
+    from model.train.trainer import make_model
     from sar_addon.motion.skeleton import Skeleton
     torch.manual_seed(0)
     cfg = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2)

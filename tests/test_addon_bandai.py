@@ -13,12 +13,12 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon_clip import import_bvh, thin  # noqa: E402
-from model import metrics  # noqa: E402
-from model.baselines import slerp  # noqa: E402
-from model.blender_baseline import blender_default_fill, extracted  # noqa: E402
-from model.data import split_names  # noqa: E402
-from model.evaluate import clip_sources, load_model as eval_model  # noqa: E402
-from model.long_sequences import chained_fill  # noqa: E402
+from model.eval import metrics  # noqa: E402
+from model.eval.baselines import slerp  # noqa: E402
+from model.eval.blender_baseline import blender_default_fill, extracted  # noqa: E402
+from model.train.data import split_names  # noqa: E402
+from model.eval.evaluate import clip_sources, load_model as eval_model  # noqa: E402
+from model.eval.long_sequences import chained_fill  # noqa: E402
 from sar_addon import fill, sequence  # noqa: E402
 from sar_addon.motion.bvh import read_bvh, write_bvh  # noqa: E402
 from sar_addon.motion.skeleton import Skeleton, forward_kinematics  # noqa: E402

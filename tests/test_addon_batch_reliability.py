@@ -40,7 +40,7 @@ def files(tmp_path_factory):
 def broken_model(good, path, how):
     import torch
     from typing import Tuple
-    from model.export import script
+    from model.net.export import script
 
     class Broken(torch.nn.Module):
         def __init__(self, inner, how: int):

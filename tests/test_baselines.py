@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from model.baselines import BASELINES, linear, slerp, zero_velocity
+from model.eval.baselines import BASELINES, linear, slerp, zero_velocity
 from sar_addon.motion.rotations import aa_to_quat, quat_to_aa
 
 

@@ -4,8 +4,8 @@ import pytest
 bpy = pytest.importorskip("bpy")
 torch = pytest.importorskip("torch")
 
-from model import bench  # noqa: E402
-from model.network import SARConfig  # noqa: E402
+from model.tools import bench  # noqa: E402
+from model.net.network import SARConfig  # noqa: E402
 
 TINY = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2)
 

@@ -3,7 +3,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from model.blender_baseline import blender_default_fill, extracted  # noqa: E402
+from model.eval.blender_baseline import blender_default_fill, extracted  # noqa: E402
 from sar_addon.fill import channelbag  # noqa: E402
 from sar_addon.motion.bvh import read_bvh  # noqa: E402
 from sar_addon.motion.rotations import quat_angle  # noqa: E402
@@ -62,7 +62,7 @@ def test_two_blender_keys_ease_in_and_out():
 
 def test_bulk_keys_equal_keyframe_insert():
     """The fast path (bulk keys, then explicit Bezier and auto-clamped) gives what the UI gives."""
-    from model.blender_baseline import _fill, _scratch_curves
+    from model.eval.blender_baseline import _fill, _scratch_curves
     bpy.ops.wm.read_factory_settings(use_empty=True)
     keys, values, frames = np.array([1.0, 5, 9, 20]), np.array([0.0, 1, 0.5, 2]), np.arange(0, 23.0)
     ob = bpy.data.objects.new("o", None)

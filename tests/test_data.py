@@ -5,7 +5,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from model import data
+from model.train import data
 from sar_addon.motion.bvh import BVH, format_bvh
 from sar_addon.motion.rotations import aa_to_quat, quat_angle
 

@@ -6,8 +6,8 @@ pytest.importorskip("bpy")
 
 import bpy  # noqa: E402
 from addon_clip import curves_co, model_file, slerp_reference  # noqa: E402
-from model import demo  # noqa: E402
-from model.canonical import canonical_bvh, skeleton  # noqa: E402
+from model.tools import demo  # noqa: E402
+from model.tools.canonical import canonical_bvh, skeleton  # noqa: E402
 from sar_addon.fill import Rig, channelbag, load_model  # noqa: E402
 from sar_addon.mapping import CANONICAL  # noqa: E402
 from sar_addon.motion import rotations as rot  # noqa: E402

@@ -5,10 +5,10 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from model import evaluate as E  # noqa: E402
-from model.baselines import slerp  # noqa: E402
-from model.data import gather_windows, load_motion, split_names, window_starts  # noqa: E402
-from model.metrics import mpjpe  # noqa: E402
+from model.eval import evaluate as E  # noqa: E402
+from model.eval.baselines import slerp  # noqa: E402
+from model.train.data import gather_windows, load_motion, split_names, window_starts  # noqa: E402
+from model.eval.metrics import mpjpe  # noqa: E402
 from sar_addon.motion.skeleton import forward_kinematics  # noqa: E402
 
 GAP = 15
@@ -47,9 +47,9 @@ def test_clip_sources_name_every_clip_as_the_loader_does(bandai_dir, motion):
 
 @pytest.fixture(scope="module")
 def tiny_model(motion, tmp_path_factory):
-    from model.export import script
-    from model.network import SARConfig
-    from model.train import make_model
+    from model.net.export import script
+    from model.net.network import SARConfig
+    from model.train.trainer import make_model
     cfg = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2)
     path = tmp_path_factory.mktemp("model") / "tiny.pt"
     script(make_model(cfg, motion.skeleton).eval()).save(str(path))
@@ -122,7 +122,7 @@ def test_missing_model_rows_are_skipped_and_said(bandai_dir, tiny_model, tmp_pat
 
 def test_blender_fill_imports_once_and_matches_per_setting_calls(bandai_dir, motion):
     pytest.importorskip("bpy")
-    from model.blender_baseline import blender_default_fill, extracted
+    from model.eval.blender_baseline import blender_default_fill, extracted
     test = motion.subset(split_names(motion.names)["test"][:1])
     short, long_ = E.Setting(1, 5, "table1"), E.Setting(10, 20, "table1")
     jobs = {s: window_starts(test, s.n, 20)[-3:] for s in (short, long_)}  # the short ones moved back
@@ -144,7 +144,7 @@ def long_report(bandai_dir, tiny_model, tmp_path_factory):
 
 
 def test_long_sequences_rows_and_figure(long_report, motion):
-    from model.long_sequences import KEY_EVERY, METHODS, clip_keys
+    from model.eval.long_sequences import KEY_EVERY, METHODS, clip_keys
     res, out = long_report
     assert res["settings"] == [] and list(res["long"]) == [str(k) for k in KEY_EVERY]
     test = motion.subset(split_names(motion.names)["test"][:3])

@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from model.graph import (KINDS, adjacency, build_graph, check_graph, custom_graph, fdam,
+from model.net.graph import (KINDS, adjacency, build_graph, check_graph, custom_graph, fdam,
                          smooths)
 
 

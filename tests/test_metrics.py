@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from model import metrics as M
+from model.eval import metrics as M
 from sar_addon.motion.rotations import aa_to_quat, quat_identity
 
 

@@ -5,14 +5,14 @@ import numpy as np
 import pytest
 import torch
 
-from model import graph as G
-from model.baselines import slerp
-from model.export import script
-from model.network import SARConfig
-from model.inbetween import _rotate
-from model.rotations_torch import aa_to_quat as t_aa_to_quat
-from model.rotations_torch import matrix_to_6d, quat_mul, quat_to_aa, quat_to_matrix
-from model.train import make_model
+from model.net import graph as G
+from model.eval.baselines import slerp
+from model.net.export import script
+from model.net.network import SARConfig
+from model.net.inbetween import _rotate
+from model.net.rotations import aa_to_quat as t_aa_to_quat
+from model.net.rotations import matrix_to_6d, quat_mul, quat_to_aa, quat_to_matrix
+from model.train.trainer import make_model
 from sar_addon.motion.rotations import aa_to_quat, quat_angle
 from sar_addon.motion.skeleton import Skeleton
 

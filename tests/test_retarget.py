@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from model.canonical import OFFSETS
+from model.tools.canonical import OFFSETS
 from sar_addon import mapping, retarget
 from sar_addon.motion import rotations as rot
 

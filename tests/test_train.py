@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from model import data
-from model import train as T
-from model.canonical import canonical_bvh
+from model.train import data
+from model.train import trainer as T
+from model.tools.canonical import canonical_bvh
 from sar_addon.motion.bvh import format_bvh
 from sar_addon.motion.rotations import aa_to_quat
 

@@ -1,6 +1,6 @@
 """First-run demo: four key poses written in code, filled by SAR and by Blender's default curves.
 
-    python -m model.demo [--out DIR] [--model PATH]
+    python -m model.tools.demo [--out DIR] [--model PATH]
 
 Needs nothing but the clone and a model file: it builds a canonical-skeleton armature in an empty
 bpy scene, keys a stand, a step, a reach and a stand further on about a second apart, and writes
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from model.canonical import canonical_bvh, skeleton
-from model.figures import pyplot, save, stick_strip
+from model.tools.canonical import canonical_bvh, skeleton
+from model.eval.figures import pyplot, save, stick_strip
 from sar_addon.mapping import CANONICAL
 from sar_addon.motion import rotations as rot
 from sar_addon.motion.bvh import write_bvh
@@ -188,7 +188,7 @@ def save_curves(path, roots, positions):
 
 def parse_args(argv):
     from sar_addon.operators import DEFAULT_MODEL
-    p = argparse.ArgumentParser(prog="python -m model.demo", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m model.tools.demo", description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out/)")
     p.add_argument("--model", type=Path, default=DEFAULT_MODEL,
                    help=f"TorchScript model (default {DEFAULT_MODEL})")
@@ -200,7 +200,7 @@ def main(argv=None):
     from sar_addon.fill import FillError, load_model
     args = parse_args(sys.argv[1:] if argv is None else argv)
     if not args.model.is_file():
-        print(f"model.demo: no model at {args.model}; make one with `python3 build.py export` "
+        print(f"model.tools.demo: no model at {args.model}; make one with `python3 build.py export` "
               f"(or pass --model PATH)", file=sys.stderr)
         return 1
     times = {}
@@ -208,7 +208,7 @@ def main(argv=None):
     try:
         model = load_model(args.model)
     except FillError as e:
-        print(f"model.demo: {e}", file=sys.stderr)
+        print(f"model.tools.demo: {e}", file=sys.stderr)
         return 1
     times["load model"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -227,7 +227,7 @@ def main(argv=None):
     save_strip(args.out / "demo.png", positions)
     save_curves(args.out / "demo_curves.png", {k: r for k, (_, r) in motions.items()}, positions)
     times["pictures"] = time.perf_counter() - t
-    print(f"model.demo: keys at frames {', '.join(map(str, KEY_FRAMES))} ({FPS} fps), "
+    print(f"model.tools.demo: keys at frames {', '.join(map(str, KEY_FRAMES))} ({FPS} fps), "
           f"filled with {args.model} (version {model.version})")
     for what, path in (("Blender file (armatures 'SAR' and 'Blender default')", blend),
                        ("stick figures, SAR above Blender default", args.out / "demo.png"),

@@ -21,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from model import figures
-from model import metrics as M
-from model.long_sequences import FIGURE_JOINTS, evaluate_long
-from model.baselines import BASELINES
-from model.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_motion, split_names, window_starts
-from model.train import hip_pair
+from model.eval import figures
+from model.eval import metrics as M
+from model.eval.long_sequences import FIGURE_JOINTS, evaluate_long
+from model.eval.baselines import BASELINES
+from model.train.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_motion, split_names, window_starts
+from model.train.trainer import hip_pair
 from sar_addon.motion.rotations import aa_to_quat, quat_to_aa
 from sar_addon.motion.skeleton import forward_kinematics
 
@@ -116,7 +116,7 @@ def blender_fill(motion, sources, jobs, root_joint):
     that has windows there: a shorter window becomes that long one moved back to fit the clip, with
     the same keys. Bezier curves depend on the keys only, so the frames between them are unchanged.
     """
-    from model.blender_baseline import blender_default_fill, extracted
+    from model.eval.blender_baseline import blender_default_fill, extracted
     out = {s: (np.empty(w.shape[:1] + (s.n, len(motion.skeleton.names), 4)), np.empty(w.shape[:1] + (s.n, 3)))
            for s, w in jobs.items()}
     for c, name in enumerate(motion.names):
@@ -423,7 +423,7 @@ def render_long(long):
 def render(report):
     """RESULTS.md from results.json's content."""
     lines = ["# Results", "",
-             f"Every number here comes from `{report['command']}` (`model/evaluate.py`), which also",
+             f"Every number here comes from `{report['command']}` (`model/eval/evaluate.py`), which also",
              "writes `results.json` beside this file; rerun that command to regenerate both. Metrics are defined in",
              "`docs/METRICS.md` and are computed on generated frames only.", "",
              f"Data: `{report['data']}`, split `{report['split']}`: {report['clips']} clips, "

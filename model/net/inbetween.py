@@ -10,9 +10,9 @@ import torch
 import torch.nn as nn
 from torch import Tensor
 
-from model import graph as G
-from model.network import SARConfig, SARNet
-from model.rotations_torch import (aa_to_quat, matrix_to_6d, matrix_to_quat, quat_conj, quat_mul,
+from model.net import graph as G
+from model.net.network import SARConfig, SARNet
+from model.net.rotations import (aa_to_quat, matrix_to_6d, matrix_to_quat, quat_conj, quat_mul,
                                    quat_slerp, quat_to_aa, quat_to_matrix, sixd_to_matrix)
 
 

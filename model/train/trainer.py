@@ -15,14 +15,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from model.data import gather_windows, load_motion, split_names
-from model.inbetween import Inbetween
-from model.network import SARConfig
-from model.rotations_torch import matrix_to_6d, quat_to_matrix, sixd_to_matrix
-from model import graph as G
+from model.train.data import gather_windows, load_motion, split_names
+from model.net.inbetween import Inbetween
+from model.net.network import SARConfig
+from model.net.rotations import matrix_to_6d, quat_to_matrix, sixd_to_matrix
+from model.net import graph as G
 from sar_addon.motion.skeleton import mirror
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 RUNS = ROOT / "runs"
 
 

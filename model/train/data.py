@@ -21,7 +21,7 @@ import numpy as np
 from sar_addon.motion.bvh import parse_bvh
 from sar_addon.motion.skeleton import Skeleton
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_DATA = ROOT.parent / "shared" / "data" / "bandai-namco"
 CACHE_DIR = ROOT / "cache"
 SPLIT_FILE = ROOT / "docs" / "split.json"

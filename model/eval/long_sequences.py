@@ -6,7 +6,7 @@ import contextlib
 
 import numpy as np
 
-from model import metrics as M
+from model.eval import metrics as M
 from sar_addon import sequence
 from sar_addon.motion.rotations import aa_to_quat, quat_to_aa
 from sar_addon.motion.skeleton import forward_kinematics
@@ -69,7 +69,7 @@ def score(pred_pos, gt_pos, known, skeleton, feet, threshold, every):
 def blender_fills(test, sources, root_joint):
     """Blender's default fill of every clip for every K, importing each clip once:
     {K: {clip: (quats, root)}} over frames 0..last key."""
-    from model.blender_baseline import blender_default_fill, extracted
+    from model.eval.blender_baseline import blender_default_fill, extracted
     lengths = np.diff(test.starts)
     out = {every: {} for every in KEY_EVERY}
     for c, name in enumerate(test.names):

@@ -1,6 +1,6 @@
 """Speed and memory of the fill, every figure from one run, written to docs/BENCH.md.
 
-    python -m model.bench [--model PATH] [--out docs/BENCH.md] [--threads N] [--quick]
+    python -m model.tools.bench [--model PATH] [--out docs/BENCH.md] [--threads N] [--quick]
 
 Figures: model latency of one 30-frame gap, batched throughput, the split between the fill's
 stages with the network steps per gap, the add-on's fill in bpy (read / model / convert / write),
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_MODEL = ROOT / "sar_addon" / "sar_model.pt"
 GAP = 30                     # frames to fill between two keys: N = 32
 KINDS = ("pipeline", "pipeline_nosmooth", "binary", "ar", "parallel")
@@ -97,7 +97,7 @@ def gap_flops(cfg, n, steps, passes, attention=True):
 
 def config_of(scripted):
     """The SARConfig of a scripted Inbetween, read back from its weights."""
-    from model.network import SARConfig
+    from model.net.network import SARConfig
     sd = scripted.state_dict()
 
     def count(prefix):
@@ -113,10 +113,10 @@ def config_of(scripted):
 def untrained_file(path, cfg=None):
     """A scripted untrained model of `cfg` (default: the shipped size) saved at `path`."""
     import torch
-    from model.canonical import skeleton
-    from model.export import script
-    from model.network import SARConfig
-    from model.train import make_model
+    from model.tools.canonical import skeleton
+    from model.net.export import script
+    from model.net.network import SARConfig
+    from model.train.trainer import make_model
     torch.manual_seed(0)
     script(make_model(cfg or SARConfig(), skeleton()).eval()).save(str(path))
     return Path(path)
@@ -126,9 +126,9 @@ def load(path, loads):
     """(scripted, eager twin with the same weights, figures): file size, torch.jit.load time
     (first and median), and the add-on's load_model time."""
     import torch
-    from model.canonical import skeleton
-    from model.train import make_model
-    from sar_addon import fill
+    from model.tools.canonical import skeleton
+    from model.train.trainer import make_model
+    from sar_addon import sequence
     times = []
     for _ in range(max(loads, 1)):
         t = time.perf_counter()
@@ -136,9 +136,9 @@ def load(path, loads):
             warnings.simplefilter("ignore")
             scripted = torch.jit.load(str(path), map_location="cpu")
         times.append(time.perf_counter() - t)
-    fill._MODELS.pop(Path(path), None)
+    sequence._MODELS.pop(Path(path), None)
     t = time.perf_counter()
-    fill.load_model(path)
+    sequence.load_model(path)
     addon_s = time.perf_counter() - t
     cfg = config_of(scripted)
     eager = make_model(cfg, skeleton()).eval()
@@ -153,7 +153,7 @@ def gap_inputs(batch, gap=GAP):
     """Axis-angle (B, N, J, 3), root (B, N, 3), known (B, N): the demo's stand and step poses
     as the two keys of a `gap`-frame gap."""
     import torch
-    from model.demo import key_poses
+    from model.tools.demo import key_poses
     from sar_addon.motion import rotations as rot
     q, r = key_poses()
     n = gap + 2
@@ -205,7 +205,7 @@ def throughput(scripted, batch, reps):
 def dag_depth(known, kind):
     """Longest chain of generated frames in the graph: the fewest sequential steps a scheduler
     could use if frames that do not depend on each other ran together."""
-    from model import graph as G
+    from model.net import graph as G
     order, deps, _ = G.build_graph(known, kind)
     depth = [0] * len(known)
     for t in order:
@@ -219,7 +219,7 @@ def stages(eager, reps):
     base, graphs, generate = stages one and two, smooth, output = back to axis-angle in the
     caller's frame) and the network calls per gap (one-token steps, all-frame passes)."""
     import torch
-    from model.rotations_torch import aa_to_quat, matrix_to_quat, quat_to_aa, sixd_to_matrix
+    from model.net.rotations import aa_to_quat, matrix_to_quat, quat_to_aa, sixd_to_matrix
     aa, root, known = gap_inputs(1)
     quats = aa_to_quat(aa)
     net, calls = eager.net, {"step": 0, "pass": 0}
@@ -286,8 +286,8 @@ def demo_rig(n_keys, every):
     import io
     import addon_utils
     import bpy
-    from model.canonical import canonical_bvh
-    from model.demo import key_poses
+    from model.tools.canonical import canonical_bvh
+    from model.tools.demo import key_poses
     from sar_addon.fill import channelbag
     from sar_addon.motion.bvh import write_bvh
     q, r = key_poses()
@@ -482,7 +482,7 @@ def report(fig):
            "trained model's, the weights do not enter them")
     out = [
         "# SAR Inbetween: speed and memory", "",
-        f"Every figure below comes from one run of `python -m model.bench{' --quick' if fig['size'] == 'quick' else ''}`"
+        f"Every figure below comes from one run of `python -m model.tools.bench{' --quick' if fig['size'] == 'quick' else ''}`"
         + (" (QUICK: tiny sizes, not a benchmark)" if fig["size"] == "quick" else "") + ".", "",
         "## Machine", "",
         f"- CPU: {m['cpu']}, {m['cores']} cores at {m['ghz']:.2f} GHz "
@@ -528,7 +528,7 @@ def report(fig):
         "", "## The add-on's fill in bpy (fill_action on the demo rig)", "",
         f"Keys every {GAP + 1} frames (gaps of {GAP} frames) with the demo's poses; read = Rig, key "
         f"sampling and canonical conversion; model = `model.fill` calls (one window per gap, "
-        f"gaps of one length batched into one call); convert = model output back to channel values; write = bulk keys. "
+        f"in order, each with the frames before it as context); convert = model output back to channel values; write = bulk keys. "
         f"Seconds, one run each after a warm-up fill, {m['threads']} torch thread(s) as in every "
         f"figure but the latency table's thread rows.", "",
         "| frames filled | keys | windows | total | read | model | convert | write |",
@@ -574,7 +574,7 @@ def report(fig):
 
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(prog="python -m model.bench", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m model.tools.bench", description=__doc__.split("\n")[0])
     p.add_argument("--model", type=Path, default=DEFAULT_MODEL,
                    help="TorchScript model (default sar_addon/sar_model.pt; absent: an untrained one of "
                         "the same size)")
@@ -599,7 +599,7 @@ def main(argv=None):
         fig = run_all(path, "quick" if args.quick else "full", rss_bpy, source, args.model, addon_threads)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(report(fig))
-    print(f"model.bench: wrote {args.out}")
+    print(f"model.tools.bench: wrote {args.out}")
     return 0
 
 

@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from model.data import gather_windows, load_motion
-from model.network import SARConfig
-from model.rotations_torch import quat_to_aa
-from model.train import RUNS, make_model
+from model.train.data import gather_windows, load_motion
+from model.net.network import SARConfig
+from model.net.rotations import quat_to_aa
+from model.train.trainer import RUNS, make_model
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 VERSION = "0.1.0"
 
 
