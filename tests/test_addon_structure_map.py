@@ -1,6 +1,8 @@
 """Bone mapping by name and by structure, on rigs of each common family built in the test: every
 family maps its body joints (and the top joint where the rig has a bone above the hips), and the
 same rigs with meaningless bone names map the same by structure alone."""
+from pathlib import Path
+
 import pytest
 
 bpy = pytest.importorskip("bpy")
@@ -9,7 +11,7 @@ from addon_clip import import_bvh, synthetic_bvh  # noqa: E402
 from addon_rigs import armature, mixamo_armature, rigify_metarig  # noqa: E402
 from sar_addon import mapping, rig  # noqa: E402
 
-CMU_CLIP = __import__("pathlib").Path(__file__).parent / "fixtures" / "cmu" / "131_02.bvh"
+CMU_CLIP = Path(__file__).resolve().parent / "fixtures" / "cmu" / "131_02.bvh"
 
 # Rest positions of one T-posed body in Blender axes (Z up, facing -Y), metres; sided ones for
 # the left (+X), mirrored for the right.
@@ -158,24 +160,23 @@ def expected(family):
     return out
 
 
-def rows(text, rename=None):
-    out = []
+def rows(text):
+    """(bone, parent, head, tail or None) rows of a FAMILIES spec, sided lines once per side."""
+    out, seen = [], set()
     for line in text.strip().splitlines():
         name, parent, where, *tail = line.split()
-        for s, fill in (SIDES.items() if "{" in line else [("L", SIDES["L"])]):
-            x = fill["x"]
-            head = P[where]
-            out.append((name.format(**fill), None if parent == "-" else parent.format(**fill),
-                        (x * head[0], head[1], head[2]), (x * P[tail[0]][0], *P[tail[0]][1:]) if tail else None))
-    seen, unique = set(), []
-    for r in out:  # central rows were listed once per side
-        if r[0] not in seen:
-            seen.add(r[0])
-            unique.append(r)
-    return unique
+        for fill in (SIDES.values() if "{" in line else [SIDES["L"]]):
+            x, bone = fill["x"], name.format(**fill)
+            if bone in seen:
+                continue
+            seen.add(bone)
+            head, end = P[where], P[tail[0]] if tail else None
+            out.append((bone, None if parent == "-" else parent.format(**fill),
+                        (x * head[0], *head[1:]), end and (x * end[0], *end[1:])))
+    return out
 
 
-def build(family):
+def build(family, tmp_path):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     if family in FAMILIES:
         spec = rows(FAMILIES[family])
@@ -197,11 +198,8 @@ def build(family):
             pytest.skip("tests/fixtures/cmu is absent")
         return import_bvh(CMU_CLIP)
     if family == "bandai-bvh":
-        import tempfile
-        from pathlib import Path
-        path = Path(tempfile.mkdtemp()) / "clip.bvh"
-        synthetic_bvh(path, n_frames=3)
-        return import_bvh(path)
+        synthetic_bvh(tmp_path / "clip.bvh", n_frames=3)
+        return import_bvh(tmp_path / "clip.bvh")
     raise KeyError(family)
 
 
@@ -214,8 +212,8 @@ def rename(obj):
 
 
 @pytest.mark.parametrize("family", sorted(EXPECTED))
-def test_family_maps_every_joint(family):
-    obj = build(family)
+def test_family_maps_every_joint(family, tmp_path):
+    obj = build(family, tmp_path)
     found, why = rig.auto_map(obj)
     want = expected(family)
     assert found == want
@@ -228,8 +226,8 @@ def test_family_maps_every_joint(family):
 
 @pytest.mark.parametrize("family", ["mixamo", "rigify-metarig", "unreal", "character-creator", "daz",
                                     "cmu-upleg"])
-def test_renamed_rig_maps_as_the_named_one(family):
-    obj = build(family)
+def test_renamed_rig_maps_as_the_named_one(family, tmp_path):
+    obj = build(family, tmp_path)
     named, _ = rig.auto_map(obj)
     old = rename(obj)
     found, why = rig.auto_map(obj)
@@ -237,10 +235,10 @@ def test_renamed_rig_maps_as_the_named_one(family):
     assert set(why.values()) == {"structure"}
 
 
-def test_names_win_where_they_are_clear_and_structure_fills_the_rest():
+def test_names_win_where_they_are_clear_and_structure_fills_the_rest(tmp_path):
     """CMU's Chest by name, though the arms hang from Chest2; unknown names are filled by
     structure; a name that contradicts the tree (a "LeftHand" under the right forearm) loses."""
-    obj = build("cmu-upleg")
+    obj = build("cmu-upleg", tmp_path)
     obj.data.bones["Neck"].name = "bone_a"
     obj.data.bones["Neck1"].name = "bone_b"
     obj.data.bones["RightHand"].name = "xyz"
@@ -252,11 +250,11 @@ def test_names_win_where_they_are_clear_and_structure_fills_the_rest():
     assert (found["Hand_L"], why["Hand_L"]) == ("LeftHand", "name")
 
 
-def test_facing_and_sides_come_from_the_rest():
+def test_facing_and_sides_come_from_the_rest(tmp_path):
     """The same Mixamo rig turned to face +Y (the object turned 180 degrees): left is still the
     character's left, because the toes say which way it faces."""
     import math
-    obj = build("mixamo")
+    obj = build("mixamo", tmp_path)
     named, _ = rig.auto_map(obj)
     old = rename(obj)
     obj.rotation_euler[2] = math.pi
