@@ -194,3 +194,38 @@ def test_degenerate_rigs_never_give_nan(seed, collapsed, scale, unmapped):
             if np.linalg.norm(want) > 1e-6 * scale:
                 got = A[j] @ (c[k] - c[j])
                 assert got @ want / np.linalg.norm(got) / np.linalg.norm(want) > 1 - 1e-9, NAMES[j]
+
+
+def standing_heads(R=np.eye(3)):
+    """Joint positions of the canonical skeleton in retarget.STANDING, turned by R."""
+    G = retarget.global_rotations(rot.quat_to_matrix(retarget.STANDING), PARENTS)
+    p = np.zeros((len(NAMES), 3))
+    for j, par in enumerate(PARENTS):
+        if par >= 0:
+            p[j] = p[par] + G[par] @ OFFSETS[j]
+    return p @ R.T, G
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_rig_resting_in_the_standing_pose_aligns_to_it(seed):
+    """A rig whose rest is the standing pose (turned) gets that pose's world rotations: at its
+    rest the model sees exactly STANDING, twists included, though no bone points along its rest."""
+    R = random_rotation(np.random.default_rng(seed))
+    heads, G = standing_heads(R)
+    A = retarget.alignments(NAMES, PARENTS, OFFSETS, np.ones(len(NAMES), bool), heads)
+    np.testing.assert_allclose(A[1:], R @ G[1:], atol=1e-9)
+    local = np.einsum("jki,jkl->jil", A[list(PARENTS[2:])], A[2:])  # A_parent^T A_j below the hips
+    np.testing.assert_allclose(local, rot.quat_to_matrix(retarget.STANDING[2:]), atol=1e-9)
+
+
+def test_standing_pose_is_a_plausible_body():
+    """STANDING has the spine up, the legs down and the toes forward in the data's axes (Y up,
+    facing +Z), so rigs in a T- or A-pose are small turns away from it."""
+    p, _ = standing_heads()
+    i = NAMES.index
+    up = lambda a, b: (p[i(b)] - p[i(a)])[1] / np.linalg.norm(p[i(b)] - p[i(a)])
+    assert up("Hips", "Neck") > 0.95 and up("UpperLeg_L", "Foot_L") < -0.95 and up("UpperLeg_R", "Foot_R") < -0.95
+    for s, x in (("L", 1), ("R", -1)):
+        assert x * (p[i(f"UpperLeg_{s}")] - p[i("Hips")])[0] > 0  # left is +X
+        assert (p[i(f"Toes_{s}")] - p[i(f"Foot_{s}")])[2] > 0  # toes forward
+        assert up(f"UpperArm_{s}", f"Hand_{s}") < -0.5  # arms down
