@@ -24,6 +24,16 @@ RIGIFY = ["root", "torso", "hips", "chest", "thigh_fk.L", "thigh_ik.L", "upper_a
     "DEF-thigh.L.001", "DEF-upper_arm.R.001", "DEF-shin.L.001", "DEF-forearm.L.001"]
 GAME = ("pelvis spine chest neck head L_clavicle L_upperarm L_forearm L_hand R_clavicle R_upperarm "
         "R_forearm R_hand thigh_l calf_l foot_l ball_l thigh_r calf_r foot_r ball_r").split()
+DAZ = ("hip abdomen chest neck head lCollar lShldr lForeArm lHand rCollar rShldr rForeArm rHand "
+       "lThigh lShin lFoot lToe rThigh rShin rFoot rToe").split()
+UNREAL = ("root pelvis spine_01 spine_02 spine_03 neck_01 head clavicle_l upperarm_l "
+          "upperarm_twist_01_l lowerarm_l hand_l index_01_l clavicle_r upperarm_r lowerarm_r hand_r "
+          "thigh_l thigh_twist_01_l calf_l foot_l ball_l thigh_r calf_r foot_r ball_r ik_foot_root "
+          "ik_foot_l ik_hand_root ik_hand_gun ik_hand_l").split()
+CC = ["CC_Base_" + n for n in (
+    "BoneRoot Hip Pelvis Waist Spine01 Spine02 NeckTwist01 NeckTwist02 Head L_Clavicle L_Upperarm "
+    "L_UpperarmTwist01 L_Forearm L_Hand R_Clavicle R_Upperarm R_Forearm R_Hand L_Thigh L_ThighTwist01 "
+    "L_Calf L_Foot L_ToeBase R_Thigh R_Calf R_Foot R_ToeBase").split()]
 
 
 def test_bandai_names_map_to_themselves():
@@ -51,6 +61,13 @@ def test_bandai_names_map_to_themselves():
               "UpperArm_R": "DEF-upper_arm.R", "LowerArm_L": "DEF-forearm.L", "Foot_R": "DEF-foot.R"}),
     (GAME, {"Hips": "pelvis", "Shoulder_L": "L_clavicle", "UpperArm_R": "R_upperarm",
             "UpperLeg_L": "thigh_l", "LowerLeg_L": "calf_l", "Toes_R": "ball_r"}),
+    (DAZ, {"Hips": "hip", "Spine": "abdomen", "Chest": "chest", "Shoulder_L": "lCollar",
+           "UpperArm_L": "lShldr", "LowerArm_R": "rForeArm", "UpperLeg_R": "rThigh", "Toes_L": "lToe"}),
+    (UNREAL, {"joint_Root": "root", "Hips": "pelvis", "Spine": "spine_01", "Chest": "spine_03",
+              "Neck": "neck_01", "UpperArm_L": "upperarm_l", "Hand_L": "hand_l", "Foot_R": "foot_r"}),
+    (CC, {"Hips": "CC_Base_Hip", "Spine": "CC_Base_Waist", "Chest": "CC_Base_Spine02",
+          "Neck": "CC_Base_NeckTwist01", "UpperArm_L": "CC_Base_L_Upperarm",
+          "LowerLeg_R": "CC_Base_R_Calf", "Toes_L": "CC_Base_L_ToeBase"}),
 ])
 def test_rig_families(names, expected):
     got = map_bones(names)

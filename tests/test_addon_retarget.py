@@ -200,3 +200,47 @@ def test_at_rest_the_model_sees_a_standing_body(rig_obj, model):
             assert angle < (0.5 if joint in ("Spine", "Chest") or joint.endswith("_R") else 15), joint
         else:
             assert np.degrees(rot.quat_angle(quats[0, j], retarget.STANDING[j])) < 40, joint
+
+
+@pytest.mark.parametrize("scale", [(0.01, 0.02, 0.01), (-0.01, 0.01, 0.01), (3.0, 3.0, 3.0)])
+def test_stretched_mirrored_and_scaled_armatures_fill(scale, model):
+    """Object scale, uneven or negative, changes nothing the model sees: the fill is finite and
+    the rig's pose, read back, is the model's."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    obj = mixamo_armature()
+    obj.scale = scale
+    bpy.context.view_layer.update()
+    bpy.context.scene.render.fps = 30
+    key_random_poses(obj, KEYS, seed=2)
+    reference = fill.Rig(obj, model).pose(np.array(KEYS, dtype=np.float64))
+    result = fill.fill_action(obj, model=model)
+    assert result.written == 29
+    quats, root = fill.Rig(obj, model).pose(np.arange(KEYS[0], KEYS[1] + 1, dtype=np.float64))
+    assert np.isfinite(quats).all() and np.isfinite(root).all()
+    assert rot.quat_angle(quats[[0, -1]], reference[0]).max() < 1e-5  # the keys kept
+
+
+def test_a_rig_with_no_direction_at_the_hips_is_refused_by_bone_before_the_model(tmp_path):
+    """Every bone on one spot: no rest alignment exists, so the fill stops before the model runs,
+    naming the bone and why, and never blaming the model file."""
+    from addon_rigs import armature
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    names = ["hips", "spine", "thigh.L", "shin.L", "foot.L", "thigh.R", "shin.R", "foot.R",
+             "upper_arm.L", "forearm.L", "upper_arm.R", "forearm.R"]
+    parents = [None, "hips", "hips", "thigh.L", "shin.L", "hips", "thigh.R", "shin.R", "spine",
+               "upper_arm.L", "spine", "upper_arm.R"]
+    obj = armature("flat", [(n, p, (0, 0, 1)) for n, p in zip(names, parents)])
+    key_random_poses(obj, KEYS, seed=0)
+
+    class Untouchable:  # a model that must not be called
+        def __getattr__(self, name):
+            return getattr(fill.load_model(MODEL), name)
+
+        def fill(self, *a, **k):
+            raise AssertionError("the model ran")
+
+    with pytest.raises(fill.FillError) as e:
+        fill.fill_action(obj, model=Untouchable())
+    assert str(e.value).startswith("bone 'hips' cannot be aligned with the model's skeleton (joint "
+                                   "Hips: every mapped child (Spine, UpperLeg_L, UpperLeg_R) sits on")
+    assert "model file" not in str(e.value)
