@@ -55,7 +55,7 @@ def armature(name, spec, seed=0, up=(0, 0, 1)):
     children = {}
     for n, p, _ in spec:
         children.setdefault(p, []).append(n)
-    size = np.ptp(np.array(list(heads.values())), axis=0).max()
+    size = np.ptp(np.array(list(heads.values())), axis=0).max() or 1.0  # bones need a length
     for bone, parent, head in spec:
         kids = [k for k in children.get(bone, []) if np.linalg.norm(heads[k] - heads[bone]) > 1e-9]
         if len(kids) == 1:
