@@ -59,8 +59,7 @@ def import_bvh(path, text, bvh):
 def _write_keys(obj, bvh):
     cbag = channelbag(obj)
     F = len(bvh.values)
-    frames = np.arange(1, F + 1, dtype=np.float32)
-    linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+    curves, turns = [], []  # (data path, index, values); (bone's data path, Euler order, angles)
     col = 0
     for j, (name, chans) in enumerate(zip(bvh.names, bvh.channels)):
         bone, pb = obj.data.bones[name], obj.pose.bones[name]
@@ -68,24 +67,28 @@ def _write_keys(obj, bvh):
         esc = bpy.utils.escape_identifier(name)
         pos = [col + chans.index(c) for c in _POS if c in chans]
         rots = [col + i for i, c in enumerate(chans) if c not in _POS]
-        curves = []
         if pos:
             loc = (bvh.values[:, pos] - bvh.offsets[j]) @ rest  # R^T (p - offset), row vectors
             curves += [(f'pose.bones["{esc}"].location', i, loc[:, i]) for i in range(3)]
         if rots:
             E = rot.euler_to_matrix(np.radians(bvh.values[:, rots]), bvh.euler_order(j))
             order = pb.rotation_mode[::-1]  # Blender 'YXZ' is R = Rz Rx Ry: our "ZXY"
-            e = rot.matrix_to_euler(rest.T @ E @ rest, order)
-            e = rot.euler_continuity_sequence(e, np.zeros(3))  # the importer starts from zero
-            xyz = np.empty_like(e)
-            xyz[:, ["XYZ".index(a) for a in order]] = e
-            curves += [(f'pose.bones["{esc}"].rotation_euler', i, xyz[:, i]) for i in range(3)]
-        for data_path, index, values in curves:
-            fc = cbag.fcurves.find(data_path, index=index)
-            kp = fc.keyframe_points
-            kp.clear()
-            kp.add(F)
-            kp.foreach_set("co", np.stack([frames, values.astype(np.float32)], axis=1).ravel())
-            kp.foreach_set("interpolation", np.full(F, linear, dtype=np.int32))
-            fc.update()
+            turns.append((f'pose.bones["{esc}"].rotation_euler', order,
+                          rot.matrix_to_euler(rest.T @ E @ rest, order)))
         col += len(chans)
+    if turns:  # continuity frame after frame, every bone at once; the importer starts from zero
+        angles = rot.euler_continuity_sequence(np.stack([t[2] for t in turns], axis=1),
+                                               np.zeros((len(turns), 3)))
+        for k, (data_path, order, _) in enumerate(turns):
+            xyz = np.empty((F, 3))
+            xyz[:, ["XYZ".index(a) for a in order]] = angles[:, k]
+            curves += [(data_path, i, xyz[:, i]) for i in range(3)]
+    frames = np.arange(1, F + 1, dtype=np.float32)
+    linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+    for data_path, index, values in curves:
+        fc = cbag.fcurves.find(data_path, index=index)
+        fc.keyframe_points.clear()
+        fc.keyframe_points.add(F)
+        fc.keyframe_points.foreach_set("co", np.stack([frames, values.astype(np.float32)], 1).ravel())
+        fc.keyframe_points.foreach_set("interpolation", np.full(F, linear, dtype=np.int32))
+        fc.update()
