@@ -232,12 +232,11 @@ def map_structure(bones):
         return paths[bones[0]][n - 1] if n else -1
 
     foot_a = int(np.argmin(height))
-    feet = [b for b in np.argsort(height, kind="stable") if b != foot_a
-            and (c := common(foot_a, b)) >= 0 and tree.head[c, 1] > floor + 0.3 * span]
+    foot_b = next((int(b) for b in np.argsort(height, kind="stable") if b != foot_a
+                   and (c := common(foot_a, b)) >= 0 and tree.head[c, 1] > floor + 0.3 * span), None)
     head_top = int(np.argmax(top))
-    if not feet:
+    if foot_b is None:
         return {}
-    foot_b = int(feet[0])
     hips = common(foot_a, foot_b, head_top)
     if hips < 0 or hips in (foot_a, foot_b, head_top):
         return {}
@@ -263,7 +262,7 @@ def map_structure(bones):
             out.update({f"{j}_{s}": b for j, b in f.items()})
     on_spine = set(spine)
     branches = [(k, i) for i in spine for k in tree.children[i] if k not in on_spine]
-    reach = {k: max(np.linalg.norm(tree.head[b] - tree.head[k]) for b in tree.below(k))
+    reach = {k: np.linalg.norm(tree.head[tree.below(k)] - tree.head[k], axis=1).max()
              for k, _ in branches}
     arms = {}
     for k, i in sorted(branches, key=lambda b: -reach[b[0]]):
@@ -272,7 +271,8 @@ def map_structure(bones):
             arms[s] = (k, i)
     if len(arms) == 2:
         for s, (k, i) in arms.items():
-            tip = max(tree.below(k), key=lambda b: np.linalg.norm(tree.head[b] - tree.head[k]))
+            below = tree.below(k)
+            tip = below[int(np.argmax(np.linalg.norm(tree.head[below] - tree.head[k], axis=1)))]
             chain = paths[tip][paths[tip].index(k):]
             out.update({f"{j}_{s}": b for j, b in _limb(
                 tree, chain, ("Shoulder", "UpperArm", "LowerArm", "Hand", None)).items()})
