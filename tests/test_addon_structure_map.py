@@ -261,3 +261,15 @@ def test_facing_and_sides_come_from_the_rest(tmp_path):
     bpy.context.view_layer.update()
     found, _ = rig.auto_map(obj)
     assert {j: old[b] for j, b in found.items()} == named
+
+
+def test_a_bone_above_the_hips_is_the_top_joint(tmp_path):
+    """Daz exports put a figure bone above the hip: it carries joint_Root (by structure: no name
+    says so), and the rig maps all 22 joints."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    spec = [("Genesis", None, P["root"], None)] + [
+        (n, p or "Genesis", h, t) for n, p, h, t in rows(FAMILIES["daz"])]
+    obj = armature("daz-figure", [r[:3] for r in spec])
+    found, why = rig.auto_map(obj)
+    assert found == {**expected("daz"), "joint_Root": "Genesis"} and len(found) == 22
+    assert why["joint_Root"] == "structure" and why["Hips"] == "name"
