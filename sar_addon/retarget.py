@@ -26,6 +26,7 @@ import numpy as np
 from .motion import rotations as rot
 
 _EPS = 1e-9
+_MIN_SINE = 0.1  # about 6 degrees: closer to parallel, a frame's side axis is mostly noise
 # Local rotations (w, x, y, z) of the canonical joints in a typical standing pose: the average
 # (principal eigenvector) of every second frame of the 68 walking clips of Bandai-Namco dataset-1.
 STANDING = np.array([
@@ -40,7 +41,6 @@ STANDING = np.array([
     [0.9819, -0.0032, -0.1892, 0.0035], [0.0642, 0.989, 0.0012, -0.1329],
     [0.9583, -0.0004, 0.2858, 0.0002], [0.8761, -0.0447, -0.4783, 0.041],
     [0.983, -0.005, -0.1834, 0.0042]])
-_MIN_SINE = 0.1  # about 6 degrees: closer to parallel, a frame's side axis is mostly noise
 
 
 def mapped_children(parents, mapped):
@@ -126,15 +126,18 @@ def alignments(names, parents, offsets, mapped, heads):
     and the left/right pair for the hips and chest); where its children give only one direction
     (a limb, or children in a line), by the smallest turn from the canonical direction, as carried
     by the parent's alignment, onto the rig's; where they give none (hands, head, toes, children
-    all on the joint's head), it keeps its parent's alignment, itself perhaps the grandparent's.
+    all on the joint's head), it turns as its parent, itself perhaps turning as the grandparent.
     The top joint (joint_Root, which never turns in the data) is not aligned. Raises ValueError
     naming the joint when the hips, which nothing above can stand in for, give no direction.
     """
-    poses = [np.repeat(np.eye(3)[None], len(parents), axis=0)]
+    rest = np.repeat(np.eye(3)[None], len(parents), axis=0)
+    A, turn = _align(names, parents, offsets, mapped, heads, rest)
     if len(parents) == len(STANDING):
-        poses.append(global_rotations(rot.quat_to_matrix(STANDING), parents))
-    fits = [_align(names, parents, offsets, mapped, heads, S) for S in poses]
-    return min(fits, key=lambda f: f[1] - 1e-6 * (f is fits[0]))[0]  # ties: the rest
+        S = global_rotations(rot.quat_to_matrix(STANDING), parents)
+        A_standing, turn_standing = _align(names, parents, offsets, mapped, heads, S)
+        if turn_standing < turn - 1e-6:  # a tie keeps the rest: a Bandai import stays exact
+            return A_standing
+    return A
 
 
 def _align(names, parents, offsets, mapped, heads, S):
