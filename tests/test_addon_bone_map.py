@@ -187,3 +187,10 @@ def test_bad_map_file_is_one_line_and_nothing_is_written(tmp_path, capsys, text,
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and re.search(message, err), err
     assert not out.exists()
+
+
+def test_output_is_required_unless_showing_the_map(tmp_path, capsys):
+    src, _ = renamed_bvh(tmp_path)
+    assert batch.main([str(src), "--method", "slerp"]) == 1
+    assert capsys.readouterr().err == ("sar_addon.batch: error: --output is required (or --show-map "
+                                       "to print the bone mapping)\n")
