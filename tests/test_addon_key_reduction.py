@@ -1,0 +1,161 @@
+"""Key Reduction: few Bezier keys that Blender's own F-curve evaluation keeps within the tolerance
+of the dense fill on every frame; the user's keys stay exactly as they were."""
+import math
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from addon_clip import curves_co, import_bvh, model_file, synthetic_bvh, thin  # noqa: E402
+from sar_addon import fill, keyreduce, operators  # noqa: E402
+
+KEYS = [1, 31, 61, 91, 121]
+TOL = (0.5, 2.0)
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    d = tmp_path_factory.mktemp("kr")
+    bvh = synthetic_bvh(d / "clip.bvh", n_frames=121)
+    return d / "clip.bvh", fill.load_model(model_file(d / "model.pt", bvh))
+
+
+def key_state(obj):
+    """{(path, index): {frame: (every stored property but the auto handles)}} of obj's keys."""
+    out = {}
+    for fc in fill.channelbag(obj).fcurves:
+        keys = {}
+        for k in fc.keyframe_points:
+            auto = {"AUTO", "AUTO_CLAMPED", "VECTOR"}
+            keys[round(k.co[0])] = (tuple(k.co), k.interpolation, k.handle_left_type,
+                                    k.handle_right_type, k.easing, k.type,
+                                    None if k.handle_left_type in auto else tuple(k.handle_left),
+                                    None if k.handle_right_type in auto else tuple(k.handle_right))
+        out[fc.data_path, fc.array_index] = keys
+    return out
+
+
+def dense_and_reduced(path, model, keys, **kwargs):
+    """(dense {channel: (frames, values)}, the armature filled with Key Reduction, the result,
+    the user's keys before): one import, filled densely, put back, filled again reduced."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    arm = import_bvh(path)
+    thin(arm, keys)
+    cbag = fill.channelbag(arm)
+    saved, user = operators.snapshot(cbag), key_state(arm)
+    fill.fill_action(arm, model=model, **kwargs)
+    filled = [f for f in range(keys[0], keys[-1] + 1) if f not in keys]
+    dense = {}
+    for fc in cbag.fcurves:
+        co = curves_co(arm)[fc.data_path, fc.array_index]
+        inside = np.isin(co[:, 0], filled)
+        if inside.any():
+            dense[fc.data_path, fc.array_index] = co[inside].T
+    operators.restore(cbag, saved)
+    result = fill.fill_action(arm, model=model, tolerance=TOL, **kwargs)
+    return dense, arm, result, user
+
+
+def check(dense, arm, result, user, keys):
+    rig = fill.Rig(arm, fill.SlerpModel())
+    cbag = fill.channelbag(arm)
+    filled = keys[-1] - keys[0] + 1 - len(keys)
+    n_keys, worst = 0, 0.0
+    for (path, index), (frames, values) in dense.items():
+        fc = cbag.fcurves.find(path, index=index)
+        tol = keyreduce.channel_tolerance(path, *TOL, rig.scale)
+        got = np.array([fc.evaluate(f) for f in frames])
+        err = np.abs(got - values).max()
+        assert err <= tol, f"{path}[{index}] off by {err:.3g} > {tol:.3g}"
+        worst = max(worst, err / tol)
+        n_keys += np.isin(curves_co(arm)[path, index][:, 0], frames).sum()
+    assert n_keys == result.generated_keys and result.written == filled
+    after = key_state(arm)
+    for channel, keys_before in user.items():  # the user's keys, property by property
+        assert {f: after[channel][f] for f in keys_before} == keys_before
+    return n_keys / (len(dense) * filled), worst
+
+
+def test_slerp_fill_is_few_keys_within_tolerance(clip):
+    dense, arm, result, user = dense_and_reduced(clip[0], fill.SlerpModel(), KEYS)
+    per_frame, worst = check(dense, arm, result, user, KEYS)
+    assert per_frame <= 0.25 and 0 < worst <= 1
+
+
+def test_model_fill_with_context_is_few_keys_within_tolerance(clip):
+    dense, arm, result, user = dense_and_reduced(clip[0], clip[1], [1, 21, 26, 61, 121])
+    per_frame, _ = check(dense, arm, result, user, [1, 21, 26, 61, 121])
+    assert per_frame <= 0.25
+
+
+@pytest.mark.parametrize("interp, handle", [("BEZIER", "AUTO_CLAMPED"), ("BEZIER", "VECTOR"),
+                                            ("BEZIER", "FREE"), ("LINEAR", "AUTO"),
+                                            ("CONSTANT", "AUTO"), ("ELASTIC", "AUTO_CLAMPED")])
+def test_wiggly_curve_around_any_user_key(interp, handle):
+    """A curve far from any Bezier piece, between user keys of every interpolation and handle
+    type: Blender's evaluation stays within the tolerance and the user's keys do not move."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    action = bpy.data.actions.new("a")
+    fc = fill.new_curve(_channelbag(action), 'pose.bones["B"].rotation_euler', 0, "B")
+    user = [(0, 0.3), (40, -0.2), (100, 0.5)]
+    fc.keyframe_points.add(len(user))
+    fc.keyframe_points.foreach_set("co", np.ravel(user).astype(np.float32))
+    for k in fc.keyframe_points:
+        k.interpolation, k.handle_left_type, k.handle_right_type = interp, handle, handle
+    fc.keyframe_points[1].handle_right = (50.0, 0.4)
+    fc.update()
+    frames = np.array([f for f in range(0, 101) if f not in (0, 40, 100)])
+    values = 0.3 * np.sin(frames / 7.0) + 0.1 * np.cos(frames / 2.3) + 0.002 * frames
+    tol = math.radians(0.5)
+    before = [(tuple(k.co), k.interpolation, k.handle_left_type) for k in fc.keyframe_points]
+    free = tuple(fc.keyframe_points[1].handle_right)
+    knots = keyreduce.reduce_curve(fc, frames, values, tol)
+    err = np.abs(np.array([fc.evaluate(float(f)) for f in frames]) - values)
+    assert err.max() <= tol
+    assert len(knots) < len(frames) / 2  # a wiggle of 14 frames: a key in 2 to 3 frames
+    kept = [(tuple(k.co), k.interpolation, k.handle_left_type) for k in fc.keyframe_points
+            if round(k.co[0]) in (0, 40, 100)]
+    assert kept == before
+    if handle == "FREE":
+        k = next(k for k in fc.keyframe_points if round(k.co[0]) == 40)
+        assert tuple(k.handle_right) == free
+
+
+def test_fitted_keys_are_editable_bezier():
+    """Fitted keys are Bezier with aligned handles a third of the way to each neighbour."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    fc = fill.new_curve(_channelbag(bpy.data.actions.new("a")), 'pose.bones["B"].location', 1, "B")
+    fc.keyframe_points.add(2)
+    fc.keyframe_points.foreach_set("co", np.array([0, 0, 60, 1], dtype=np.float32))
+    fc.update()
+    frames = np.arange(1, 60)
+    values = np.sin(frames / 60 * 2 * np.pi) + frames / 60
+    knots = keyreduce.reduce_curve(fc, frames, values, 0.001)
+    ks = [k for k in fc.keyframe_points if round(k.co[0]) in knots]
+    assert ks and all(k.interpolation == "BEZIER" and k.handle_left_type == "ALIGNED" for k in ks)
+    xs = [k.co[0] for k in fc.keyframe_points]
+    for i, k in enumerate(fc.keyframe_points):
+        if k in ks:
+            assert k.handle_left[0] == pytest.approx(k.co[0] - (xs[i] - xs[i - 1]) / 3, abs=1e-4)
+            assert k.handle_right[0] == pytest.approx(k.co[0] + (xs[i + 1] - xs[i]) / 3, abs=1e-4)
+            left = np.subtract(k.co, k.handle_left)
+            right = np.subtract(k.handle_right, k.co)
+            assert left[1] / left[0] == pytest.approx(right[1] / right[0], rel=1e-4, abs=1e-6)
+
+
+def test_tolerance_per_channel():
+    deg = math.radians(0.5)
+    assert keyreduce.channel_tolerance('pose.bones["a"].rotation_euler', 0.5, 2, 0.01) == deg
+    assert keyreduce.channel_tolerance('pose.bones["a"].rotation_quaternion', 0.5, 2, 0.01) == deg / 2
+    assert keyreduce.channel_tolerance('pose.bones["a"].location', 0.5, 2, 0.01) == pytest.approx(0.2)
+
+
+def _channelbag(action):
+    from bpy_extras import anim_utils
+    if not hasattr(action, "slots"):
+        return action
+    slot = action.slots.new(id_type='OBJECT', name="Scratch")
+    if not action.layers:
+        action.layers.new("Layer").strips.new(type='KEYFRAME')
+    return anim_utils.action_ensure_channelbag_for_slot(action, slot)
