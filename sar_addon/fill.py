@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from . import sequence
+from . import keyreduce, sequence
 from .motion import rotations as rot
 from .rig import Rig, channelbag, new_curve  # noqa: F401 (channelbag: API)
 from .sequence import GRAPHS, FillError, SlerpModel, TorchModel, load_model  # noqa: F401 (API)
@@ -110,11 +110,12 @@ class FillResult:
     written: int     # frames that received generated keys
     windows: int
     bones: int
+    generated_keys: int = 0  # keys written over all channels (Key Reduction writes few)
 
 
 def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10, step=1,
                 graph="pipeline", spacing=8, markers=(), fps=None, bones_map=None, timings=None,
-                progress=None):
+                progress=None, tolerance=None):
     """Generate the frames between the chosen keys of obj's action and key them in place.
 
     Nothing changes unless everything checks out: inputs are validated, the model runs on every
@@ -123,6 +124,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     channels ("convert") and writing keys ("write"), for model/tools/bench.py. `progress` is called
     with the share of windows done, from 0 to 1 (the operator drives the cursor's progress).
     `bones_map` ({joint: bone}) overrides the mapping saved on the armature or found by name.
+    `tolerance` (degrees, millimetres) turns on Key Reduction (sparse Bezier keys; `step` unused).
 
     Other frame rates than the model's (`fps`, default the scene's) are resampled: the sequence
     runs on the model's time grid with every key on the nearest model frame (at most half a model
@@ -152,12 +154,13 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     frames, values = to_channels(rig, keys, known_vals, quats, root)
     spent["convert"] = time.perf_counter() - start
     start = time.perf_counter()
-    written = write_keys(rig, keys, known_vals, frames, values, step=step)
+    written, generated = write_keys(rig, keys, known_vals, frames, values, step=step,
+                                    tolerance=tolerance)
     spent["write"] = time.perf_counter() - start
     if timings is not None:
         timings.update(spent)
     return FillResult(keys=keys.tolist(), written=written, windows=len(keys) - 1,
-                      bones=len(rig.bones))
+                      bones=len(rig.bones), generated_keys=generated)
 
 
 def generate(model, keys, quats, root, *, fps, graph, spacing, progress=None):
@@ -188,12 +191,15 @@ def to_channels(rig, keys, known_vals, quats, root):
     return np.concatenate(frames), [np.concatenate(v) for v in values]
 
 
-def write_keys(rig, keys, known_vals, frames, values, *, step=1):
+def write_keys(rig, keys, known_vals, frames, values, *, step=1, tolerance=None):
     """Key every `step`th generated frame (counted from the first key) in bulk; keys of mapped
     bones at the dropped generated frames are removed, and a channel without a key on one of
-    `keys` gets one there. Returns how many frames were keyed."""
-    keep = (frames - keys[0]) % step == 0
+    `keys` gets one there. With `tolerance` (degrees, millimetres), Key Reduction: each channel
+    gets as few Bezier keys as keep it within the tolerance (keyreduce). Returns (frames keyed,
+    generated keys written over all channels)."""
+    keep = (frames - keys[0]) % step == 0 if tolerance is None else np.zeros(len(frames), bool)
     drop = set(frames[~keep].tolist())
+    written = 0
     for b, bone in enumerate(rig.bones):
         vals = values[b][keep]
         for c, (path, i, fc, _) in enumerate(bone.curves):
@@ -204,4 +210,9 @@ def write_keys(rig, keys, known_vals, frames, values, *, step=1):
             missing = np.flatnonzero(~np.isin(keys, np.round(have[0::2]).astype(int)))
             _write_curve(fc, np.concatenate([frames[keep], keys[missing]]),
                          np.concatenate([vals[:, c], known_vals[b][missing, c]]), drop)
-    return int(keep.sum())
+            if tolerance is None:
+                written += int(keep.sum())
+                continue
+            tol = keyreduce.channel_tolerance(path, *tolerance, rig.scale)
+            written += len(keyreduce.reduce_curve(fc, frames, values[b][:, c], tol))
+    return (int(keep.sum()) if tolerance is None else len(frames)), written
