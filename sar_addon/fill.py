@@ -12,6 +12,7 @@ import bpy
 import numpy as np
 
 from . import keyreduce, sequence
+from .strength import blend as blend_strength
 from .motion import rotations as rot
 from .rig import Rig, channelbag, new_curve  # noqa: F401 (channelbag: API)
 from .sequence import GRAPHS, FillError, SlerpModel, TorchModel, load_model  # noqa: F401 (API)
@@ -115,7 +116,7 @@ class FillResult:
 
 def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10, step=1,
                 graph="pipeline", spacing=8, markers=(), fps=None, bones_map=None, timings=None,
-                progress=None, tolerance=None):
+                progress=None, tolerance=None, strength=None):
     """Generate the frames between the chosen keys of obj's action and key them in place.
 
     Nothing changes unless everything checks out: inputs are validated, the model runs on every
@@ -125,6 +126,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     with the share of windows done, from 0 to 1 (the operator drives the cursor's progress).
     `bones_map` ({joint: bone}) overrides the mapping saved on the armature or found by name.
     `tolerance` (degrees, millimetres) turns on Key Reduction (sparse Bezier keys; `step` unused).
+    `strength` ({part: 0..1}, strength.PARTS) blends parts toward Blender's interpolation.
 
     Other frame rates than the model's (`fps`, default the scene's) are resampled: the sequence
     runs on the model's time grid with every key on the nearest model frame (at most half a model
@@ -152,6 +154,8 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     spent["model"] = time.perf_counter() - start
     start = time.perf_counter()
     frames, values = to_channels(rig, keys, known_vals, quats, root)
+    if strength:
+        values = blend_strength(rig, keys, known_vals, frames, values, strength)
     spent["convert"] = time.perf_counter() - start
     start = time.perf_counter()
     written, generated = write_keys(rig, keys, known_vals, frames, values, step=step,
