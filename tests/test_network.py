@@ -93,14 +93,18 @@ def test_perturbing_a_frame_changes_no_earlier_prediction():
         assert not torch.equal(out[0], base[0])
 
 
+@pytest.mark.parametrize("context", [1, 6])
 @pytest.mark.parametrize("kind", ["pipeline", "binary", "ar"])
-def test_one_parallel_pass_equals_step_by_step_generation(kind):
-    """The cached one-frame-at-a-time generation equals one masked pass over its own result."""
+def test_one_parallel_pass_equals_step_by_step_generation(kind, context):
+    """The cached one-frame-at-a-time generation (after its prefill of the known rows) equals one
+    masked pass over its own result."""
     model = random_model(2)
     b, n = 3, 30
     known = torch.zeros(b, n, dtype=torch.bool)
     known[:, [0, n - 1]] = True
+    known[:, :context] = True
     known[1, 10] = True
+    known[2, :context + 2] = True  # windows with unequal context: the prefill is the shortest's
     rot, root = motion(b, n, seed=5)
     with torch.no_grad():
         rot6d, rc, base6d, base_root, _, _ = model.prepare(_quats(rot), root, known)

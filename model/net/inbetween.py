@@ -124,17 +124,26 @@ class Inbetween(nn.Module):
 
     def generate(self, rot6d: Tensor, root: Tensor, base6d: Tensor, base_root: Tensor,
                  known: Tensor, order: Tensor, mask: Tensor, target: Tensor) -> Tuple[Tensor, Tensor]:
-        """Stages one and two, one frame per step along `order`, with cached keys and values."""
+        """Stages one and two, one frame per step along `order`, with cached keys and values.
+        The known frames lead every order, so the rows before the last known one, which predict
+        only known frames, go through in one call (a prefill, as a language model reads its
+        prompt): a window with ten context frames saves ten sequential steps."""
         bsz, n = known.shape
         b = torch.arange(bsz, device=known.device)
         caches = self.net.new_caches(bsz, n, known.device)
         rot6d = rot6d.clone()
         root = root.clone()
-        for s in range(n - 1):
+        first = int(known.sum(1).min()) - 1  # rows order[:first] predict known frames in every window
+        if first > 0:
+            rows = order[:, :first]
+            bb = b.unsqueeze(1)
+            self.net.step(rot6d[bb, rows], root[bb, rows], known[bb, rows], rows,
+                          target[bb, rows], mask[bb, rows], caches)
+        for s in range(max(first, 0), n - 1):
             rows = order[:, s]
             tgt = target[b, rows]
             d6, dr = self.net.step(rot6d[b, rows].unsqueeze(1), root[b, rows].unsqueeze(1),
-                                   known[b, rows].unsqueeze(1), rows, tgt,
+                                   known[b, rows].unsqueeze(1), rows.unsqueeze(1), tgt.unsqueeze(1),
                                    mask[b, rows].unsqueeze(1), caches)
             keep = known[b, tgt]
             rot6d[b, tgt] = torch.where(keep[:, None, None], rot6d[b, tgt], base6d[b, tgt] + d6[:, 0])

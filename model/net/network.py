@@ -68,12 +68,13 @@ class Block(nn.Module):
 
     def step(self, x: Tensor, cols: Tensor, mask_row: Tensor, k_cache: Tensor,
              v_cache: Tensor) -> Tensor:
-        """One new row per batch element, written into the caches at `cols`.
+        """T new rows per batch element, written into the caches at `cols` before attending.
 
-        x (B, 1, C); cols (B,) long; mask_row (B, 1, S) bool; caches (B, H, S, D), updated in place.
+        x (B, T, C); cols (B, T) long; mask_row (B, T, S) bool; caches (B, H, S, D), updated in
+        place. Rows of one call may attend to each other only where the mask allows it.
         """
         q, k, v = self._split(x)
-        idx = cols.view(-1, 1, 1, 1).expand(k.shape)
+        idx = cols.view(cols.shape[0], 1, cols.shape[1], 1).expand(k.shape)
         k_cache.scatter_(2, idx, k)
         v_cache.scatter_(2, idx, v)
         y = F.scaled_dot_product_attention(q, k_cache, v_cache, attn_mask=mask_row.unsqueeze(1))
@@ -157,9 +158,9 @@ class SARNet(nn.Module):
 
     def step(self, rot6d: Tensor, root: Tensor, known: Tensor, rows: Tensor, target: Tensor,
              mask_row: Tensor, caches: List[Tensor]) -> Tuple[Tensor, Tensor]:
-        """One row per batch element (the frame at `rows`, predicting `target`): rot6d (B, 1, J, 6),
-        root (B, 1, 3), known (B, 1), rows/target (B,), mask_row (B, 1, N)."""
-        x = self.embed(rot6d, root, known, rows.unsqueeze(1), target.unsqueeze(1), 0)
+        """T rows per batch element (the frames at `rows`, predicting `target`): rot6d (B, T, J, 6),
+        root (B, T, 3), known (B, T), rows/target (B, T), mask_row (B, T, N)."""
+        x = self.embed(rot6d, root, known, rows, target, 0)
         i = 0
         for blk in self.blocks:
             x = blk.step(x, rows, mask_row, caches[2 * i], caches[2 * i + 1])
