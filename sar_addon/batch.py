@@ -2,7 +2,8 @@
 
     python -m sar_addon.batch INPUT [--armature NAME] [--keys 1,31,61 | --key-every K]
         [--frames START:END] [--method sar|slerp|bezier] [--graph KIND] [--model PATH]
-        [--map FILE.json] --output OUT [--overwrite]
+        [--map FILE.json] [--tolerance [DEG,MM]] [--strength PART=PCT,...]
+        --output OUT [--overwrite]
     python -m sar_addon.batch INPUT [--armature NAME] [--map FILE.json] --show-map
     blender --background --python sar_addon/batch.py -- INPUT ... --output OUT
 
@@ -31,7 +32,7 @@ if __name__ == "__main__" and not __package__:  # run as a file by `blender --py
 import bpy
 import numpy as np
 
-from . import bvh_in, bvh_out, fill, mapping, rig as rigging
+from . import bvh_in, bvh_out, fill, keyreduce, mapping, rig as rigging, strength
 from .motion.bvh import BVHError, parse_bvh, read_text
 from .operators import _KEY_STATE, DEFAULT_MODEL
 
@@ -69,6 +70,14 @@ def parse_args(argv):
     p.add_argument("--show-map", action="store_true",
                    help="print the bone mapping, its coverage and why each bone was chosen, then "
                         "exit without writing anything")
+    p.add_argument("--tolerance", metavar="DEGREES,MM", nargs="?", const="",
+                   help="Key Reduction: as few Bezier keys as keep each channel within DEGREES and "
+                        "MM millimetres of the fill (alone: the panel's default, "
+                        f"{keyreduce.DEGREES:g},{keyreduce.MILLIMETRES:g})")
+    p.add_argument("--strength", metavar="PART=PCT,...", default="",
+                   help="how much of the fill each body part takes, 0 to 100 (default 100; 0 is "
+                        "Blender's interpolation of the keys): parts " + ", ".join(strength.PARTS)
+                        + "; groups " + ", ".join(strength.GROUPS) + ", e.g. legs=100,arms=50")
     p.add_argument("--output", help="required unless --show-map")
     p.add_argument("--overwrite", action="store_true",
                    help="allow --output to be the input; the input is kept as INPUT.bak")
@@ -185,6 +194,24 @@ def check_key_options(args):
         if frame_range[1] < frame_range[0]:
             raise fill.FillError(f"--frames {args.frames} is empty: the end comes before the start")
     return keys, every, frame_range
+
+
+def check_animator_options(args):
+    """fill_action's keyword arguments for --tolerance and --strength, or the one-line error."""
+    out = {"strength": strength.parse(args.strength)}
+    if args.tolerance is not None:
+        try:
+            values = [float(v) for v in args.tolerance.split(",")] if args.tolerance else []
+            if len(values) > 2:
+                raise ValueError
+        except ValueError:
+            raise fill.FillError(f"--tolerance {args.tolerance!r} must be DEGREES or DEGREES,MM, "
+                                 f"e.g. --tolerance 0.5,2") from None
+        degrees, mm = values + [keyreduce.DEGREES, keyreduce.MILLIMETRES][len(values):]
+        if not (degrees > 0 and mm > 0):
+            raise fill.FillError(f"--tolerance {args.tolerance} must be above 0 degrees and 0 mm")
+        out["tolerance"] = (degrees, mm)
+    return out
 
 
 def key_table(rig):
@@ -311,6 +338,7 @@ def run(args):
         raise fill.FillError("--output is required (or --show-map to print the bone mapping)")
     src, out = check_paths(args)
     options = check_key_options(args)
+    animator = check_animator_options(args)
     bvh_input = read_bvh_input(src) if src.suffix.lower() == ".bvh" else None
     model = fill.SlerpModel() if args.method != "sar" else fill.load_model(args.model)
     load_input(src, bvh_input)
@@ -325,7 +353,7 @@ def run(args):
         if args.method != "bezier":
             fill.fill_action(obj, model=model, keyframes="MARKERS", markers=keep.tolist(),
                              frame_range=(int(keep[0]), int(keep[-1])), graph=args.graph,
-                             bones_map=bones_map)
+                             bones_map=bones_map, **animator)
     if out.exists() and os.path.samefile(src, out):
         shutil.copy2(src, backup_path(src))
     save_output(out, obj, filled, bvh_input)

@@ -204,6 +204,8 @@ def write_keys(rig, keys, known_vals, frames, values, *, step=1, tolerance=None)
     keep = (frames - keys[0]) % step == 0 if tolerance is None else np.zeros(len(frames), bool)
     drop = set(frames[~keep].tolist())
     written = 0
+    # metres per armature unit: the rig's legs against the model's, else the scene's Unit Scale
+    metres = rig.scale if rig.model.offsets is not None else bpy.context.scene.unit_settings.scale_length
     for b, bone in enumerate(rig.bones):
         vals = values[b][keep]
         for c, (path, i, fc, _) in enumerate(bone.curves):
@@ -217,6 +219,6 @@ def write_keys(rig, keys, known_vals, frames, values, *, step=1, tolerance=None)
             if tolerance is None:
                 written += int(keep.sum())
                 continue
-            tol = keyreduce.channel_tolerance(path, *tolerance, rig.scale)
+            tol = keyreduce.channel_tolerance(path, *tolerance, metres)
             written += len(keyreduce.reduce_curve(fc, frames, values[b][:, c], tol))
     return (int(keep.sum()) if tolerance is None else len(frames)), written

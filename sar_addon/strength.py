@@ -88,7 +88,7 @@ def interpolated(bone, keys, known, frames):
     from .operators import _KEY_STATE
     action = bpy.data.actions.new("SAR scratch")
     try:
-        cbag = _channelbag(action)
+        cbag = new_channelbag(action)
         out = np.empty((len(frames), len(bone.curves)))
         for c, (_, _, fc, default) in enumerate(bone.curves):
             n = len(fc.keyframe_points) if fc is not None else 0
@@ -114,7 +114,7 @@ def interpolated(bone, keys, known, frames):
         bpy.data.actions.remove(action)
 
 
-def _channelbag(action):
+def new_channelbag(action):
     """A channelbag in a new action (Blender 4.4 and later: a slot, a layer and a strip)."""
     slot = action.slots.new(id_type='OBJECT', name="Scratch")
     strip = action.layers.new("Layer").strips.new(type='KEYFRAME')

@@ -8,7 +8,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, model_file, synthetic_bvh, thin  # noqa: E402
-from sar_addon import fill, keyreduce, operators  # noqa: E402
+from sar_addon import fill, keyreduce, operators, strength  # noqa: E402
 
 KEYS = [1, 31, 61, 91, 121]
 TOL = (0.5, 2.0)
@@ -57,14 +57,15 @@ def dense_and_reduced(path, model, keys, **kwargs):
     return dense, arm, result, user
 
 
-def check(dense, arm, result, user, keys):
-    rig = fill.Rig(arm, fill.SlerpModel())
+def check(dense, arm, result, user, keys, model):
+    rig = fill.Rig(arm, model)
     cbag = fill.channelbag(arm)
     filled = keys[-1] - keys[0] + 1 - len(keys)
     n_keys, worst = 0, 0.0
+    metres = rig.scale if model.offsets is not None else 1.0
     for (path, index), (frames, values) in dense.items():
         fc = cbag.fcurves.find(path, index=index)
-        tol = keyreduce.channel_tolerance(path, *TOL, rig.scale)
+        tol = keyreduce.channel_tolerance(path, *TOL, metres)
         got = np.array([fc.evaluate(f) for f in frames])
         err = np.abs(got - values).max()
         assert err <= tol, f"{path}[{index}] off by {err:.3g} > {tol:.3g}"
@@ -79,13 +80,13 @@ def check(dense, arm, result, user, keys):
 
 def test_slerp_fill_is_few_keys_within_tolerance(clip):
     dense, arm, result, user = dense_and_reduced(clip[0], fill.SlerpModel(), KEYS)
-    per_frame, worst = check(dense, arm, result, user, KEYS)
+    per_frame, worst = check(dense, arm, result, user, KEYS, fill.SlerpModel())
     assert per_frame <= 0.25 and 0 < worst <= 1
 
 
 def test_model_fill_with_context_is_few_keys_within_tolerance(clip):
     dense, arm, result, user = dense_and_reduced(clip[0], clip[1], [1, 21, 26, 61, 121])
-    per_frame, _ = check(dense, arm, result, user, [1, 21, 26, 61, 121])
+    per_frame, _ = check(dense, arm, result, user, [1, 21, 26, 61, 121], clip[1])
     assert per_frame <= 0.25
 
 
@@ -97,7 +98,7 @@ def test_wiggly_curve_around_any_user_key(interp, handle):
     type: Blender's evaluation stays within the tolerance and the user's keys do not move."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     action = bpy.data.actions.new("a")
-    fc = fill.new_curve(_channelbag(action), 'pose.bones["B"].rotation_euler', 0, "B")
+    fc = fill.new_curve(strength.new_channelbag(action), 'pose.bones["B"].rotation_euler', 0, "B")
     user = [(0, 0.3), (40, -0.2), (100, 0.5)]
     fc.keyframe_points.add(len(user))
     fc.keyframe_points.foreach_set("co", np.ravel(user).astype(np.float32))
@@ -125,7 +126,7 @@ def test_wiggly_curve_around_any_user_key(interp, handle):
 def test_fitted_keys_are_editable_bezier():
     """Fitted keys are Bezier with aligned handles a third of the way to each neighbour."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    fc = fill.new_curve(_channelbag(bpy.data.actions.new("a")), 'pose.bones["B"].location', 1, "B")
+    fc = fill.new_curve(strength.new_channelbag(bpy.data.actions.new("a")), 'pose.bones["B"].location', 1, "B")
     fc.keyframe_points.add(2)
     fc.keyframe_points.foreach_set("co", np.array([0, 0, 60, 1], dtype=np.float32))
     fc.update()
@@ -151,11 +152,31 @@ def test_tolerance_per_channel():
     assert keyreduce.channel_tolerance('pose.bones["a"].location', 0.5, 2, 0.01) == pytest.approx(0.2)
 
 
-def _channelbag(action):
-    from bpy_extras import anim_utils
-    if not hasattr(action, "slots"):
-        return action
-    slot = action.slots.new(id_type='OBJECT', name="Scratch")
-    if not action.layers:
-        action.layers.new("Layer").strips.new(type='KEYFRAME')
-    return anim_utils.action_ensure_channelbag_for_slot(action, slot)
+def test_batch_tolerance(clip, tmp_path, capsys):
+    from sar_addon import batch
+    from sar_addon.motion.bvh import read_bvh
+    path = clip[0]
+    runs = {}
+    for name, extra in (("dense", []), ("reduced", ["--tolerance", "1,5"])):
+        for suffix in (".bvh", ".blend"):
+            out = tmp_path / f"{name}{suffix}"
+            assert batch.main([str(path), "--key-every", "30", "--model", clip[1].path, *extra,
+                               "--output", str(out)]) == 0
+            runs[name, suffix] = out
+    dense, reduced = read_bvh(runs["dense", ".bvh"]), read_bvh(runs["reduced", ".bvh"])
+    from sar_addon.motion import rotations as rot
+    angle = np.degrees(rot.quat_angle(dense.rotations, reduced.rotations))
+    assert 0 < angle.max() <= 3 * 1.0 + 1e-3  # each of three Euler channels within 1 degree
+    hips = np.abs(dense.positions[:, 1] - reduced.positions[:, 1])
+    assert 0 < hips.max() <= 0.5 + 1e-4  # centimetres: 5 mm
+    bpy.ops.wm.open_mainfile(filepath=str(runs["reduced", ".blend"]))
+    co = curves_co(bpy.data.objects["clip"])
+    filled = set(range(2, 121)) - {31, 61, 91}
+    per = [np.isin(c[:, 0], list(filled)).sum() / len(filled) for c in co.values()]
+    assert max(per) <= 0.25
+    for bad, message in (("x", "must be DEGREES or DEGREES,MM"), ("0,2", "above 0 degrees"),
+                         ("1,2,3", "must be DEGREES or DEGREES,MM")):
+        assert batch.main([str(path), "--key-every", "30", "--method", "slerp", "--tolerance", bad,
+                           "--output", str(tmp_path / "x.bvh")]) == 1
+        assert message in capsys.readouterr().err
+        assert not (tmp_path / "x.bvh").exists()

@@ -119,3 +119,23 @@ def test_parse(text, message):
         return
     with pytest.raises(fill.FillError, match=message):
         strength.parse(text)
+
+
+def test_batch_strength_zero_is_blenders_default(path, tmp_path, capsys):
+    from sar_addon import batch
+    from sar_addon.motion.bvh import read_bvh
+    outs = {}
+    for name, extra in (("zero", ["--method", "slerp", "--strength", "all=0"]),
+                        ("bezier", ["--method", "bezier"]), ("slerp", ["--method", "slerp"]),
+                        ("arms", ["--method", "slerp", "--strength", "legs=100,arms=0"])):
+        outs[name] = tmp_path / f"{name}.bvh"
+        assert batch.main([str(path), "--key-every", "30", *extra, "--output", str(outs[name])]) == 0
+    got = {k: read_bvh(v) for k, v in outs.items()}
+    np.testing.assert_allclose(got["zero"].values, got["bezier"].values, atol=2e-4)
+    assert np.abs(got["slerp"].values - got["bezier"].values).max() > 0.1
+    arms = [got["arms"].names.index(j) for j in bones_of("arm_l", "arm_r")]
+    legs = [got["arms"].names.index(j) for j in bones_of("leg_l", "leg_r")]
+    angle = lambda a, b, j: rot.quat_angle(got[a].rotations[:, j], got[b].rotations[:, j]).max()
+    assert angle("arms", "bezier", arms) < 1e-5 and angle("arms", "slerp", legs) < 1e-5
+    assert batch.main([str(path), "--strength", "feet=3", "--output", str(tmp_path / "x.bvh")]) == 1
+    assert "unknown part 'feet'" in capsys.readouterr().err and not (tmp_path / "x.bvh").exists()
