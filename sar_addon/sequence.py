@@ -160,7 +160,7 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
     for g in range(waves):
         groups = {}  # (frames, last context row) -> [(chain, window start)]
         for c, (_, _, at) in enumerate(chains):
-            if g < len(at) - 1:
+            if g < len(at) - 1 and at[g + 1] - at[g] > 1:  # keys on neighbouring frames: no gap
                 s = max(0, at[g] - (context - 1))
                 groups.setdefault((at[g + 1] - s + 1, at[g] - s), []).append((c, s))
         for (n, last), members in groups.items():

@@ -1,0 +1,108 @@
+"""sar_addon.sequence: gaps filled in order with the frames before them as context, batched across
+sequences, the model's output checked before it is used."""
+import numpy as np
+import pytest
+
+from sar_addon import sequence
+from sar_addon.motion import rotations as rot
+
+
+class Recorder(sequence.SlerpModel):
+    """SLERP, with every call's inputs kept and the generated hips lifted by the call's number,
+    so that a later window's context shows which call made it."""
+
+    def __init__(self):
+        super().__init__()
+        self.calls = []
+
+    def fill(self, rotations, root, known, graph, spacing=8):
+        self.calls.append((rotations.copy(), root.copy(), known.copy()))
+        r, t = super().fill(rotations, root, known, graph, spacing)
+        t = t.copy()
+        t[~known] += np.float32(len(self.calls))
+        return r, t
+
+
+def chain(keys, seed=0, joints=3):
+    rng = np.random.default_rng(seed)
+    keys = np.asarray(keys)
+    aa = rng.normal(0, 0.4, (len(keys), joints, 3)).astype(np.float32)
+    return aa, rng.normal(0, 1, (len(keys), 3)).astype(np.float32), keys
+
+
+def test_each_gap_sees_the_frames_before_it():
+    model = Recorder()
+    aa, root, at = chain([0, 5, 20, 22, 30])
+    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], context=4)
+    windows = [(0, 5), (2, 20), (17, 22), (19, 30)]  # (start, end): up to 4 known frames at the start
+    assert [len(k[0]) for _, _, k in model.calls] == [e - s + 1 for s, e in windows]
+    for (s, e), (_, t_in, known), g in zip(windows, model.calls, range(4)):
+        a = at[g]
+        np.testing.assert_array_equal(known[0], np.isin(np.arange(s, e + 1), list(range(s, a + 1)) + [e]))
+        np.testing.assert_array_equal(t_in[0, :a - s + 1], t[s:a + 1])  # context = the fill so far
+    np.testing.assert_array_equal(r[at], aa)  # keys come back as given
+    np.testing.assert_array_equal(t[at], root)
+    np.testing.assert_allclose(t[21], (t[20] + t[22]) / 2 + 3, atol=1e-5)  # the third call's
+
+
+def test_context_one_fills_every_gap_on_its_own_and_batches_equal_gaps():
+    model = Recorder()
+    chains = [chain([0, 10, 20], seed=1), chain([0, 10, 20, 30], seed=2)]
+    out = sequence.fill_chains(model, chains, context=1)
+    assert len(model.calls) == 3  # wave 1 and 2 each one call for both chains, wave 3 one chain
+    assert [c[2].shape for c in model.calls] == [(2, 11), (2, 11), (1, 11)]
+    for (aa, root, at), (r, t) in zip(chains, out):
+        q = rot.aa_to_quat(r)
+        for a, b in zip(at[:-1], at[1:]):  # SLERP between the two keys of each gap, alone
+            w = (np.arange(a + 1, b) - a) / (b - a)
+            qa, qb = rot.aa_to_quat(aa[list(at).index(a)]), rot.aa_to_quat(aa[list(at).index(b)])
+            want = rot.quat_slerp(qa, qb, w[:, None])
+            assert rot.quat_angle(q[a + 1:b], want).max() < 1e-4
+
+
+def test_neighbouring_keys_need_no_window():
+    model = Recorder()
+    aa, root, at = chain([0, 1, 9])
+    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)])
+    assert len(model.calls) == 1 and model.calls[0][2].shape == (1, 10)
+
+
+class Broken(sequence.SlerpModel):
+    path = "broken.pt"
+
+    def __init__(self, how):
+        super().__init__()
+        self.how = how
+
+    def fill(self, rotations, root, known, graph, spacing=8):
+        r, t = super().fill(rotations, root, known, graph, spacing)
+        if self.how == "short":
+            return r[:, :-1], t[:, :-1]
+        r, t = r.copy(), t.copy()
+        if self.how == "nan":
+            r[0, 2, 0, 0] = np.nan
+        elif self.how == "huge":
+            t[0, 2] = 1e30
+        return r, t
+
+
+@pytest.mark.parametrize("how,message", [
+    ("short", r"model file broken.pt returned shapes \(1, 10, 3, 3\).*not \(1, 11, 3, 3\)"),
+    ("nan", "model file broken.pt returned NaN or infinite rotations"),
+    ("huge", "model file broken.pt returned a hip 1e\\+30 m away from every key"),
+])
+def test_bad_model_output_is_refused_naming_the_model(how, message):
+    with pytest.raises(sequence.FillError, match=message):
+        sequence.fill_chains(Broken(how), [chain([0, 10])])
+
+
+def test_model_grid_and_resample():
+    np.testing.assert_array_equal(sequence.model_grid(np.array([1, 25, 49]), 30 / 24), [0, 30, 60])
+    with pytest.raises(sequence.FillError, match="keys at frames 10 and 11 are closer than one model frame"):
+        sequence.model_grid(np.array([1, 10, 11]), 0.4)
+    aa, root, _ = chain([0, 1, 2])
+    q, t = sequence.resample(aa, root, np.array([0.0, 1.0, 1.5, 2.0]))
+    assert rot.quat_angle(q[[0, 1, 3]], rot.aa_to_quat(aa)).max() < 1e-6
+    np.testing.assert_allclose(t[2], (root[1] + root[2]) / 2, atol=1e-6)
+    mid = rot.quat_slerp(rot.aa_to_quat(aa[1]), rot.aa_to_quat(aa[2]), np.array([[0.5]]))
+    assert rot.quat_angle(q[2], mid[0]).max() < 1e-6
