@@ -1,4 +1,5 @@
-"""The dataset: folder and zip sources, the array cache, the file split and windows."""
+"""The dataset: folder and zip sources, several libraries, the sharded memory-mapped cache, the
+file split and windows."""
 import json
 import zipfile
 
@@ -46,9 +47,11 @@ def test_folder_and_zip_clips_are_all_read_and_cached(source):
     clip = small_clip(25, 1)
     assert quat_angle(q, clip.rotations).max() < 1e-4
     assert np.abs(r - clip.positions[:, 1] * 0.01).max() < 1e-6  # centimetres -> metres
-    cached = data.load_motion(source)  # second load comes from the npz
-    assert list(data.CACHE_DIR.glob("motion-*.npz"))
+    cached = data.load_motion(source)  # the first load wrote the cache; this one maps it
+    assert [p.name for p in data.CACHE_DIR.iterdir()] == [data._cache_path(source).name]
+    assert all(isinstance(a, np.memmap) for a in cached.quats.arrays + cached.root.arrays)
     assert cached.names == motion.names and np.array_equal(cached.quats, motion.quats)
+    assert np.array_equal(cached.starts, motion.starts) and np.array_equal(cached.root, motion.root)
     assert cached.skeleton.names == motion.skeleton.names
     assert np.array_equal(cached.skeleton.offsets, motion.skeleton.offsets)
 
@@ -96,3 +99,66 @@ def test_written_split_matches_the_hash_and_has_no_file_twice(bandai_dir):
     assert len(every) == len(set(every)) == 2760
     for k in ("train", "val", "test"):
         assert all(data.split_of(n) == k for n in written[k])
+
+
+def test_several_libraries_make_one_dataset_of_mapped_shards(source, tmp_path, monkeypatch):
+    monkeypatch.setattr(data, "SHARD_FRAMES", 50)  # a shard per clip or two: 40+25 > 50
+    other = tmp_path / "other.zip"
+    with zipfile.ZipFile(other, "w") as z:
+        z.writestr("x/d.bvh", format_bvh(small_clip(30, 3)))
+        z.writestr("x/e.bvh", format_bvh(small_clip(20, 4)))
+    both = data.load_motion([source, other])
+    alone = [data.load_motion(s, use_cache=False) for s in (source, other)]
+    assert both.names == alone[0].names + ["x/d.bvh", "x/e.bvh"]  # each library's own names
+    assert list(np.diff(both.starts)) == [40, 25, 33, 30, 20]
+    shards = sorted(p.name for p in data._cache_path(source).glob("quats-*.npy"))
+    assert shards == ["quats-000.npy", "quats-001.npy", "quats-002.npy"]  # whole clips each
+    assert [len(a) for a in both.quats.arrays] == [40, 25, 33, 50]  # 30 + 20 fit in one
+    assert np.array_equal(both.quats, np.concatenate([m.quats for m in alone]))
+    assert np.array_equal(both.root, np.concatenate([m.root for m in alone]))
+
+    sub = both.subset(["x/e.bvh", "part-1/data/b.bvh", "c.bvh"])  # across shards and libraries
+    assert all(a is b for a, b in zip(sub.quats.arrays, both.quats.arrays))  # nothing copied
+    assert list(np.diff(sub.starts)) == [20, 25, 33]
+    for i, (m, c) in enumerate([(alone[1], 1), (alone[0], 1), (alone[0], 2)]):
+        assert np.array_equal(sub.clip(i)[0], m.clip(c)[0]) and np.array_equal(sub.clip(i)[1], m.clip(c)[1])
+    w = np.array([[0, 3], [1, 0], [2, 2], [1, 5]])
+    q, r = data.gather_windows(sub, w, 20)
+    flat = [np.concatenate([m.clip(c)[k] for m, c in [(alone[1], 1), (alone[0], 1), (alone[0], 2)]])
+            for k in (0, 1)]
+    idx = sub.starts[w[:, 0]][:, None] + w[:, 1:] + np.arange(20)
+    assert np.array_equal(q, flat[0][idx]) and np.array_equal(r, flat[1][idx])
+    with pytest.raises(IndexError):
+        sub.quats[np.array([78])]
+
+
+def test_the_cache_key_hashes_the_sources(source):
+    first = data.load_motion(source)
+    key = data._cache_path(source)
+    (source / "c.bvh").write_text(format_bvh(small_clip(12, 9)))
+    assert data._cache_path(source) != key
+    again = data.load_motion(source)
+    assert list(np.diff(again.starts)) == [40, 25, 12] and len(first.quats) == 98
+
+
+def test_libraries_must_agree_on_skeleton_and_names(source, tmp_path):
+    twin = tmp_path / "twin"
+    (twin / "part-1").mkdir(parents=True)
+    (twin / "c.bvh").write_text(format_bvh(small_clip(10, 5)))
+    with pytest.raises(ValueError, match=r"clip c\.bvh is in both .*bvh and .*twin; rename one"):
+        data.load_motion([source, twin])
+    other = small_clip(10, 6)
+    other.names[2] = "Chest"
+    (twin / "c.bvh").unlink()
+    (twin / "f.bvh").write_text(format_bvh(other))
+    with pytest.raises(ValueError, match=r"twin: hierarchy differs from the skeleton of .*bvh"):
+        data.load_motion([source, twin])
+    assert sorted(p.name for p in data.CACHE_DIR.iterdir() if ".tmp-" in p.name) == []
+
+
+def test_bandai_loads_as_the_split_file_says(bandai_dir):
+    motion = data.load_motion(bandai_dir)
+    written = json.loads(data.SPLIT_FILE.read_text())
+    split = data.split_names(motion.names)
+    assert all(sorted(split[k]) == written[k] for k in ("train", "val", "test"))
+    assert len(motion.quats) == 370775 and len(motion.quats.arrays) == 2

@@ -1,16 +1,19 @@
-"""The motion dataset: BVH clips parsed once into a compressed array cache, split by file.
+"""The motion dataset: BVH clips parsed once into a memory-mapped array cache, split by file.
 
 Features are stored in world space as the files give them: local joint rotations as quaternions
 (F, J, 4) and the root (hip) translation in metres (F, 3), Y up. The canonical frame (root at the
 origin on the ground plane, facing +Z at the first known frame) is applied by the network itself, so
 that callers and baselines never need it; see docs/MODEL.md.
 
-`python3 build.py cache [--data DIR]` builds the cache and prints its time and size.
+Any number of BVH folders and zips make one dataset (`--data` once per library); each is cached
+in its own folder of shards, read where a batch needs them (docs/MODEL.md, "Large libraries").
+`python3 build.py cache [--data DIR ...]` builds the cache and prints its time and size.
 """
 import argparse
 import hashlib
-import io
 import json
+import os
+import shutil
 import time
 import zipfile
 from dataclasses import dataclass
@@ -28,14 +31,68 @@ SPLIT_FILE = ROOT / "docs" / "split.json"
 FPS = 30.0
 SPLITS = {"train": 0.7, "val": 0.1, "test": 0.2}
 SPLIT_SEED = "sar-inbetween-split-v1"
+SHARD_FRAMES = 1 << 18  # frames per cache shard: 92 MiB of quaternions, 2.4 hours at 30 fps
+
+
+class Frames:
+    """Rows of several arrays (the memory-mapped cache shards) seen as one array and read only
+    where indexed, so that a library larger than memory is never loaded whole. `spans` (P, 3)
+    lists the pieces in order: (array, first row, end row); by default every array whole."""
+
+    def __init__(self, arrays, spans=None):
+        self.arrays = list(arrays)
+        if spans is None:
+            spans = [(i, 0, len(x)) for i, x in enumerate(self.arrays)]
+        self.spans = np.asarray(spans, dtype=np.int64).reshape(-1, 3)
+        self.ends = np.cumsum(self.spans[:, 2] - self.spans[:, 1])
+        self.shape = (int(self.ends[-1]) if len(self.ends) else 0,) + self.arrays[0].shape[1:]
+        self.dtype = self.arrays[0].dtype
+
+    def __len__(self):
+        return self.shape[0]
+
+    def _locate(self, idx):
+        """(piece, array, row) of each index (any shape) of this array's rows."""
+        if idx.size and (idx.min() < 0 or idx.max() >= len(self)):
+            raise IndexError(f"frame index out of range for {len(self)} frames")
+        piece = np.searchsorted(self.ends, idx, side="right")
+        first = self.ends[piece] - (self.spans[piece, 2] - self.spans[piece, 1])
+        return piece, self.spans[piece, 0], idx - first + self.spans[piece, 1]
+
+    def __getitem__(self, idx):
+        if isinstance(idx, slice):
+            idx = np.arange(*idx.indices(len(self)))
+        idx = np.asarray(idx)
+        _, array, row = self._locate(idx)
+        out = np.empty(idx.shape + self.shape[1:], self.dtype)
+        for a in np.unique(array):
+            sel = array == a
+            out[sel] = self.arrays[a][row[sel]]
+        return out
+
+    def __array__(self, dtype=None, copy=None):
+        return self[:] if dtype is None else self[:].astype(dtype)
+
+    def take(self, first, end):
+        """The rows of the ranges [first[i], end[i]) in turn, as Frames over the same arrays;
+        each range lies within one piece (clips never cross shards)."""
+        first, end = np.asarray(first, np.int64), np.asarray(end, np.int64)
+        piece, array, row = self._locate(first)
+        if (end > self.ends[piece]).any():
+            raise ValueError("a frame range crosses two pieces")
+        return Frames(self.arrays, np.stack([array, row, row + end - first], 1))
+
+
+def as_frames(x):
+    return x if isinstance(x, Frames) else Frames([x])
 
 
 @dataclass
 class MotionSet:
     names: list           # clip names, e.g. "dataset-1/data/dataset-1_walk_normal_001.bvh"
     starts: np.ndarray    # (C + 1,) offsets of each clip's first frame in the arrays below
-    quats: np.ndarray     # (F, J, 4) float32 local rotations
-    root: np.ndarray      # (F, 3) float32 hip translation, metres
+    quats: np.ndarray     # (F, J, 4) float32 local rotations (an array or Frames)
+    root: np.ndarray      # (F, 3) float32 hip translation, metres (an array or Frames)
     skeleton: Skeleton
 
     def clip(self, i):
@@ -43,18 +100,16 @@ class MotionSet:
         return self.quats[s:e], self.root[s:e]
 
     def subset(self, names):
-        """The clips of `names` (e.g. one split), in that order."""
+        """The clips of `names` (e.g. one split), in that order; nothing is copied."""
         index = {n: i for i, n in enumerate(self.names)}
         missing = [n for n in names if n not in index]
         if missing:
             raise KeyError(f"{len(missing)} clips not in this dataset, e.g. {missing[0]}")
-        idx = [index[n] for n in names]
-        parts_q = [self.clip(i)[0] for i in idx]
-        parts_r = [self.clip(i)[1] for i in idx]
-        lengths = np.array([len(q) for q in parts_q])
-        starts = np.concatenate([[0], np.cumsum(lengths)])
-        return MotionSet(list(names), starts, np.concatenate(parts_q), np.concatenate(parts_r),
-                         self.skeleton)
+        idx = np.array([index[n] for n in names], dtype=np.int64)
+        first, end = self.starts[idx], self.starts[idx + 1]
+        starts = np.concatenate([[0], np.cumsum(end - first)])
+        return MotionSet(list(names), starts, as_frames(self.quats).take(first, end),
+                         as_frames(self.root).take(first, end), self.skeleton)
 
 
 def iter_bvh(source):
@@ -74,64 +129,143 @@ def iter_bvh(source):
             yield f.relative_to(source).as_posix(), f.read_text(encoding="utf-8", errors="replace")
 
 
-def _parse_all(source):
-    names, quats, roots, skeleton = [], [], [], None
+def _clips(source):
+    """(name, quats (F, J, 4), root (F, 3), skeleton) of every clip of `source`, one at a time."""
+    skeleton, first = None, None
     for name, text in iter_bvh(source):
         bvh = parse_bvh(text, source=name)
         if abs(bvh.frame_time * FPS - 1.0) > 1e-3:
             raise ValueError(f"{name}: frame time {bvh.frame_time:.5f} s is not 1/{FPS:g} s; "
                              f"resample the clip to {FPS:g} fps")
         if skeleton is None:
-            skeleton = Skeleton.from_bvh(bvh)
+            skeleton, first = Skeleton.from_bvh(bvh), name
         elif tuple(bvh.names) != skeleton.names or not np.array_equal(bvh.parents,
                                                                      skeleton.parents):
             raise ValueError(f"{name}: hierarchy differs from the canonical skeleton of "
-                             f"{names[0]}; every clip must use the same {len(skeleton.names)} joints")
-        names.append(name)
-        quats.append(bvh.rotations.astype(np.float32))
-        roots.append((bvh.positions[:, skeleton.root] * 0.01).astype(np.float32))
-    if not names:
+                             f"{first}; every clip must use the same {len(skeleton.names)} joints")
+        yield (name, bvh.rotations.astype(np.float32),
+               (bvh.positions[:, skeleton.root] * 0.01).astype(np.float32), skeleton)
+    if skeleton is None:
         raise FileNotFoundError(f"no .bvh files found in {source}")
+
+
+def _parse_all(source):
+    names, quats, roots, skeleton = [], [], [], None
+    for name, q, r, skeleton in _clips(source):
+        names.append(name)
+        quats.append(q)
+        roots.append(r)
     starts = np.concatenate([[0], np.cumsum([len(q) for q in quats])])
     return MotionSet(names, starts, np.concatenate(quats), np.concatenate(roots), skeleton)
 
 
-def _cache_path(source):
+def _cache_path(source, cache_dir=None):
+    """The cache folder of one source, named by a hash of its files' paths, sizes and times."""
     source = Path(source).resolve()
     files = sorted(p for p in ([source] if source.is_file() else source.rglob("*"))
                    if p.suffix.lower() in (".zip", ".bvh"))
     key = hashlib.sha1("\n".join(f"{p}:{p.stat().st_size}:{p.stat().st_mtime_ns}"
                                  for p in files).encode()).hexdigest()[:12]
-    return CACHE_DIR / f"motion-{key}.npz"
+    return Path(cache_dir or CACHE_DIR) / f"motion-{key}"
 
 
-def load_motion(source=DEFAULT_DATA, use_cache=True, verbose=False):
-    """Parse every clip of `source` (folder or zip), through the array cache when allowed."""
-    path = _cache_path(source)
-    if use_cache and path.exists():
-        z = np.load(path, allow_pickle=False)
-        skeleton = Skeleton(tuple(str(n) for n in z["joint_names"]), z["parents"], z["offsets"],
-                            int(z["root_joint"]))
-        return MotionSet([str(n) for n in z["names"]], z["starts"], z["quats"], z["root"],
-                         skeleton)
-    t0 = time.perf_counter()
-    motion = _parse_all(source)
-    parse_s = time.perf_counter() - t0
-    if use_cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        buf = io.BytesIO()
-        sk = motion.skeleton
-        np.savez_compressed(buf, names=np.array(motion.names), starts=motion.starts,
-                            quats=motion.quats, root=motion.root,
-                            joint_names=np.array(sk.names), parents=sk.parents,
-                            offsets=sk.offsets, root_joint=sk.root)
-        path.write_bytes(buf.getvalue())
-        if verbose:
-            print(f"cache: parsed {len(motion.names)} clips, {len(motion.quats)} frames in "
-                  f"{parse_s:.1f} s; wrote {path.relative_to(ROOT)} "
-                  f"({path.stat().st_size / 2**20:.1f} MiB) in "
-                  f"{time.perf_counter() - t0 - parse_s:.1f} s")
-    return motion
+def _write_cache(source, path):
+    """Parse `source` into `path`: shards of at most SHARD_FRAMES frames (quats-NNN.npy,
+    root-NNN.npy, whole clips each) and index.npz, holding one shard's clips at a time. The
+    folder appears complete or not at all."""
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    names, lengths, shards, quats, roots = [], [], [0], [], []
+
+    def flush():
+        i = len(shards) - 1
+        np.save(tmp / f"quats-{i:03d}.npy", np.concatenate(quats))
+        np.save(tmp / f"root-{i:03d}.npy", np.concatenate(roots))
+        quats.clear()
+        roots.clear()
+        shards.append(len(names))
+
+    try:
+        held = 0  # frames of the shard being gathered
+        for name, q, r, skeleton in _clips(source):
+            if quats and held + len(q) > SHARD_FRAMES:
+                flush()
+                held = 0
+            names.append(name)
+            lengths.append(len(q))
+            quats.append(q)
+            roots.append(r)
+            held += len(q)
+        flush()
+        np.savez(tmp / "index.npz", names=np.array(names), shards=np.array(shards),
+                 starts=np.concatenate([[0], np.cumsum(lengths)]), joint_names=np.array(skeleton.names),
+                 parents=skeleton.parents, offsets=skeleton.offsets, root_joint=skeleton.root)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    shutil.rmtree(path, ignore_errors=True)
+    os.replace(tmp, path)
+
+
+def _read_cache(path):
+    """The MotionSet of a cache folder, its frames memory-mapped."""
+    z = np.load(path / "index.npz", allow_pickle=False)
+    skeleton = Skeleton(tuple(str(n) for n in z["joint_names"]), z["parents"], z["offsets"],
+                        int(z["root_joint"]))
+    n = len(z["shards"]) - 1
+    quats = Frames([np.load(path / f"quats-{i:03d}.npy", mmap_mode="r") for i in range(n)])
+    root = Frames([np.load(path / f"root-{i:03d}.npy", mmap_mode="r") for i in range(n)])
+    return MotionSet([str(x) for x in z["names"]], z["starts"], quats, root, skeleton)
+
+
+def _joined(sets, sources):
+    """One MotionSet of the MotionSets of several sources (same skeleton, distinct clip names)."""
+    if len(sets) == 1:
+        return sets[0]
+    first, seen = sets[0].skeleton, {}
+    for m, src in zip(sets, sources):
+        if m.skeleton.names != first.names or not np.array_equal(m.skeleton.parents, first.parents):
+            raise ValueError(f"{src}: hierarchy differs from the skeleton of {sources[0]}; every "
+                             f"library must use the same {len(first.names)} joints")
+        for n in m.names:
+            if seen.setdefault(n, src) != src:
+                raise ValueError(f"clip {n} is in both {seen[n]} and {src}; rename one of them "
+                                 f"(names decide the train/val/test split)")
+    quats = [as_frames(m.quats) for m in sets]
+    roots = [as_frames(m.root) for m in sets]
+
+    def chain(parts):
+        arrays, spans = [], []
+        for f in parts:
+            spans.append(f.spans + [len(arrays), 0, 0])
+            arrays.extend(f.arrays)
+        return Frames(arrays, np.concatenate(spans))
+
+    offsets = np.cumsum([0] + [m.starts[-1] for m in sets])
+    starts = np.concatenate([m.starts[:-1] + o for m, o in zip(sets, offsets)] + [offsets[-1:]])
+    return MotionSet([n for m in sets for n in m.names], starts, chain(quats), chain(roots), first)
+
+
+def load_motion(source=DEFAULT_DATA, use_cache=True, verbose=False, cache_dir=None):
+    """Every clip of `source`: a BVH folder or zip, or a list of them, the sources in turn;
+    through the memory-mapped cache (one folder per source) when allowed."""
+    sources = [source] if isinstance(source, (str, os.PathLike)) else list(source)
+    sets = []
+    for src in sources:
+        if not use_cache:
+            sets.append(_parse_all(src))
+            continue
+        path = _cache_path(src, cache_dir)
+        if not (path / "index.npz").exists():
+            t0 = time.perf_counter()
+            _write_cache(src, path)
+            if verbose:
+                size = sum(f.stat().st_size for f in path.iterdir())
+                print(f"cache: parsed {src} into {path} ({len(list(path.glob('quats-*')))} "
+                      f"shards, {size / 2**20:.1f} MiB) in {time.perf_counter() - t0:.1f} s")
+        sets.append(_read_cache(path))
+    return _joined(sets, sources)
 
 
 def split_of(name):
@@ -177,12 +311,14 @@ def gather_windows(motion, windows, length):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description="Build the motion array cache and the split list.")
-    p.add_argument("--data", default=str(DEFAULT_DATA))
+    p.add_argument("--data", action="append", metavar="DIR_OR_ZIP",
+                   help="BVH folder or zip; give it once per library (default: the Bandai data)")
+    p.add_argument("--cache", default=None, help="folder of the cache (default cache/)")
     args = p.parse_args(argv)
-    path = _cache_path(args.data)
-    if path.exists():
-        path.unlink()
-    motion = load_motion(args.data, verbose=True)
+    sources = args.data or [DEFAULT_DATA]
+    for src in sources:
+        shutil.rmtree(_cache_path(src, args.cache), ignore_errors=True)
+    motion = load_motion(sources, verbose=True, cache_dir=args.cache)
     split = write_split(motion.names)
     frames = dict(zip(motion.names, np.diff(motion.starts)))
     counts = {k: (len(v), int(sum(frames[n] for n in v))) for k, v in split.items()}
