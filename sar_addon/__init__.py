@@ -5,14 +5,16 @@ The motion code in `sar_addon.motion` is plain numpy so that `model/` can share 
 
 
 def register():
-    from . import operators, preferences, ui  # bpy only once Blender loads the add-on
+    from . import menus, operators, preferences, ui  # bpy only once Blender loads the add-on
     preferences.register()
     operators.register()
     ui.register()
+    menus.register()
 
 
 def unregister():
-    from . import operators, preferences, ui
+    from . import menus, operators, preferences, ui
+    menus.unregister()
     ui.unregister()
     operators.unregister()
     preferences.unregister()

@@ -4,9 +4,10 @@ from pathlib import Path
 
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, EnumProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from . import fill, mapping, rig
+from . import fill, keyreduce, mapping, rig
+from .menus import selected_gap
 
 DEFAULT_MODEL = Path(__file__).resolve().parent / "sar_model.pt"
 
@@ -97,27 +98,78 @@ def graph_name(graph, smooth):
     return graph.lower()
 
 
+def options(flags=frozenset()):
+    """The fill's options, defined once: the scene's settings (the panel) and the operator's
+    properties, which override a setting only where a caller sets them (`flags`: the operator's
+    SKIP_SAVE, so that an unset property always means "the scene's setting")."""
+    f = {"options": set(flags)}
+    percent = dict(subtype='PERCENTAGE', min=0.0, max=100.0, default=100.0, precision=0, **f)
+    return {
+        "keyframes": EnumProperty(name="Keyframes", items=KEYFRAME_ITEMS, default="KEYED", **f),
+        "range": EnumProperty(name="Range", items=RANGE_ITEMS, default="KEYS", **f),
+        "frame_start": IntProperty(name="Start", default=1, **f),
+        "frame_end": IntProperty(name="End", default=250, **f),
+        "key_every": IntProperty(name="Key Every", description="Frames between keys for Every "
+                                 "Nth Frame", default=10, min=1, **f),
+        "spacing": IntProperty(name="Keyframe Spacing", description="Frames between the "
+                               "pipeline's first-stage keyframes", default=8, min=1, max=64, **f),
+        "smooth": BoolProperty(name="Smooth", description="Run the smoothing pass after "
+                               "generation", default=True, **f),
+        "graph": EnumProperty(name="Graph", items=GRAPH_ITEMS, default="PIPELINE", **f),
+        "step": IntProperty(name="Step", description="Key every Nth generated frame", default=1,
+                            min=1, **f),
+        "model_path": StringProperty(name="Model", description="TorchScript model; empty for the "
+                                     "bundled one", subtype='FILE_PATH', default="", **f),
+        "use_key_reduction": BoolProperty(
+            name="Key Reduction", description="Write as few Bezier keys as keep each channel "
+            "within the tolerance of the fill, rather than a key on every frame", default=False, **f),
+        "tolerance_degrees": FloatProperty(
+            name="Angle Tolerance", description="Largest change of a rotation channel Key "
+            "Reduction allows, in degrees", default=keyreduce.DEGREES, min=0.001, soft_max=5.0, **f),
+        "tolerance_mm": FloatProperty(
+            name="Distance Tolerance", description="Largest change of the hips' location Key "
+            "Reduction allows, in millimetres", default=keyreduce.MILLIMETRES, min=0.001,
+            soft_max=50.0, **f),
+        **{f"strength_{part}": FloatProperty(
+            name=label, description=f"How much of the fill the {label.lower()} take: 0% leaves "
+            "them as Blender interpolates their keys", **percent)
+           for part, label in STRENGTH_LABELS.items()},
+    }
+
+
+STRENGTH_LABELS = {"root": "Root", "spine": "Spine and Head", "arm_l": "Left Arm",
+                   "arm_r": "Right Arm", "leg_l": "Left Leg", "leg_r": "Right Leg"}
+
+
+def fill_kwargs(o):
+    """fill_action's keyword arguments from an object carrying the options (settings or op)."""
+    return {"keyframes": o.keyframes, "key_every": o.key_every, "step": o.step,
+            "graph": graph_name(o.graph, o.smooth), "spacing": o.spacing,
+            "tolerance": (o.tolerance_degrees, o.tolerance_mm) if o.use_key_reduction else None,
+            "strength": {p: getattr(o, f"strength_{p}") / 100.0 for p in STRENGTH_LABELS}}
+
+
+class _Options:
+    """Each option: the operator's property where the caller set it, else the scene's setting."""
+
+    def __init__(self, op, settings):
+        self.op, self.settings = op, settings
+
+    def __getattr__(self, name):
+        src = self.op if self.op.properties.is_property_set(name) else self.settings
+        return getattr(src, name)
+
+
 class ANIM_OT_sar_fill(bpy.types.Operator):
     """Generate the frames between the armature's keys with the SAR model"""
     bl_idname = "anim.sar_fill"
     bl_label = "Fill with SAR"
     bl_options = {'REGISTER', 'UNDO'}
-
-    keyframes: EnumProperty(name="Keyframes", items=KEYFRAME_ITEMS, default="KEYED")
-    range: EnumProperty(name="Range", items=RANGE_ITEMS, default="KEYS")
-    frame_start: IntProperty(name="Frame Start", default=1)
-    frame_end: IntProperty(name="Frame End", default=250)
-    key_every: IntProperty(name="Key Every", description="Frames between keys for Every Nth Frame",
-                           default=10, min=1)
-    spacing: IntProperty(name="Keyframe Spacing",
-                         description="Frames between the pipeline's first-stage keyframes",
-                         default=8, min=1, max=64)
-    smooth: BoolProperty(name="Smooth", description="Run the smoothing pass after generation",
-                         default=True)
-    graph: EnumProperty(name="Graph", items=GRAPH_ITEMS, default="PIPELINE")
-    step: IntProperty(name="Step", description="Key every Nth generated frame", default=1, min=1)
-    model_path: StringProperty(name="Model", description="TorchScript model; empty for the bundled one",
-                               subtype='FILE_PATH', default="")
+    __annotations__ = {
+        **options({'SKIP_SAVE'}),
+        "selected_gap": BoolProperty(name="Selected Gap", description="Fill only between the two "
+                                     "selected keys", default=False, options={'SKIP_SAVE'}),
+    }
 
     @classmethod
     def poll(cls, context):
@@ -132,16 +184,18 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
         saved = snapshot(cbag)
+        o = _Options(self, scene.sar)
         wm.progress_begin(0.0, 1.0)
         try:
-            model = fill.load_model(bpy.path.abspath(self.model_path) if self.model_path
+            model = fill.load_model(bpy.path.abspath(o.model_path) if o.model_path
                                     else DEFAULT_MODEL)
-            result = fill.fill_action(
-                context.active_object, model=model, keyframes=self.keyframes,
-                frame_range=frame_range(scene, self.range, self.frame_start, self.frame_end),
-                key_every=self.key_every, step=self.step, graph=graph_name(self.graph, self.smooth),
-                spacing=self.spacing, progress=wm.progress_update,
-                markers=[m.frame for m in scene.timeline_markers])
+            kwargs = fill_kwargs(o)
+            span = frame_range(scene, o.range, o.frame_start, o.frame_end)
+            if self.selected_gap:
+                kwargs["keyframes"], span = "SELECTED", selected_gap(context.active_object)
+            result = fill.fill_action(context.active_object, model=model, frame_range=span,
+                                      progress=wm.progress_update,
+                                      markers=[m.frame for m in scene.timeline_markers], **kwargs)
         except Exception as e:  # a FillError is expected; anything else is a bug, still undone
             restore(cbag, saved)
             self.report({'ERROR'}, str(e) if isinstance(e, fill.FillError) else

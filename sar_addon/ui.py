@@ -1,23 +1,37 @@
 """The SAR tab of the 3D Viewport's sidebar: fill options, the button, what is found, and the
 bone mapping, which is saved with the armature once edited."""
+import os
+
 import bpy
-from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, IntProperty, PointerProperty,
-                       StringProperty)
+from bpy.props import CollectionProperty, PointerProperty, StringProperty
 
 from . import fill, mapping, operators, preferences, rig
 
 
 class SARSettings(bpy.types.PropertyGroup):
-    keyframes: EnumProperty(name="Keyframes", items=operators.KEYFRAME_ITEMS, default="KEYED")
-    range: EnumProperty(name="Range", items=operators.RANGE_ITEMS, default="KEYS")
-    frame_start: IntProperty(name="Start", default=1)
-    frame_end: IntProperty(name="End", default=250)
-    key_every: IntProperty(name="Key Every", default=10, min=1)
-    spacing: IntProperty(name="Keyframe Spacing", default=8, min=1, max=64)
-    smooth: BoolProperty(name="Smooth", default=True)
-    graph: EnumProperty(name="Graph", items=operators.GRAPH_ITEMS, default="PIPELINE")
-    step: IntProperty(name="Step", default=1, min=1)
-    model_path: StringProperty(name="Model", subtype='FILE_PATH', default="")
+    __annotations__ = operators.options()  # the fill's options, which the operator reads
+
+
+_STATUS = {}  # (what the lines depend on) -> lines: computed once per change, not per redraw
+
+
+def cached_status(obj, model_path):
+    """status_lines, recomputed only when the torch found, the model file (path and time), the
+    object, its bones or its saved mapping change."""
+    path = bpy.path.abspath(model_path) if model_path else str(operators.DEFAULT_MODEL)
+    try:
+        mtime = os.stat(path).st_mtime
+    except OSError:
+        mtime = None
+    key = (id(preferences.torch_found()), path, mtime)
+    if obj is not None and obj.type == 'ARMATURE':
+        bones = tuple((b.name, b.parent and b.parent.name) for b in obj.data.bones)
+        saved = tuple((r.joint, r.bone) for r in getattr(obj.data, "sar_bone_map", ()))
+        key += (obj.name, obj.data.name, bones, saved)
+    if key not in _STATUS:
+        _STATUS.clear()
+        _STATUS[key] = status_lines(obj, model_path)
+    return _STATUS[key]
 
 
 def status_lines(obj, model_path):
@@ -66,13 +80,20 @@ class VIEW3D_PT_sar(bpy.types.Panel):
         if s.graph == "PIPELINE":
             layout.prop(s, "spacing")
             layout.prop(s, "smooth")
-        for name in ("step", "model_path"):
-            layout.prop(s, name)
-        op = layout.operator(operators.ANIM_OT_sar_fill.bl_idname, icon='IPO_EASE_IN_OUT')
-        for name in SARSettings.__annotations__:
-            setattr(op, name, getattr(s, name))
+        layout.prop(s, "use_key_reduction")
+        if s.use_key_reduction:
+            layout.prop(s, "tolerance_degrees")
+            layout.prop(s, "tolerance_mm")
+        else:
+            layout.prop(s, "step")
+        layout.prop(s, "model_path")
+        col = layout.column(heading="Strength", align=True)
+        for part in operators.STRENGTH_LABELS:
+            col.prop(s, f"strength_{part}", slider=True)
+        layout.operator(operators.ANIM_OT_sar_fill.bl_idname, icon='IPO_EASE_IN_OUT')
+        layout.operator(operators.ANIM_OT_sar_fill.bl_idname, text="Fill Selected Gap").selected_gap = True
         col = layout.column(align=True)
-        for icon, text in status_lines(context.active_object, s.model_path):
+        for icon, text in cached_status(context.active_object, s.model_path):
             col.label(text=text, icon=icon)
 
 
