@@ -3,19 +3,23 @@
 `python3 build.py train [--name sar] [--steps N]` trains in the background-friendly way: it logs
 JSON lines to runs/NAME/log.jsonl, checkpoints to runs/NAME/ckpt.pt (config included) and resumes
 from that checkpoint when run again. `--mode parallel` trains the BERT-like baseline (same
-backbone, full attention, SLERP-interpolated input) under the same budget.
+backbone, full attention, SLERP-interpolated input) under the same budget. `--nproc N` trains
+in N processes under torchrun (model/train/distributed.py), `--device cuda` on GPUs.
 """
 import argparse
 import json
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn as nn
 
-from model.train.data import gather_windows, load_motion, split_names
+from model.train import distributed
+from model.train.data import DEFAULT_DATA, gather_windows, load_motion, split_names
 from model.net.inbetween import Inbetween
 from model.net.network import SARConfig
 from model.net.rotations import matrix_to_6d, quat_to_matrix, sixd_to_matrix
@@ -94,12 +98,15 @@ def sample_task(rng, tc: TrainConfig, max_frames: int):
     return known
 
 
-def sample_batch(rng, motion, lengths, n, batch, skeleton):
+def sample_batch(rng, motion, lengths, n, batch, skeleton, part=slice(None)):
+    """Windows of n frames: a global batch of `batch` drawn from `rng`, of which the rows of
+    `part` (this process's share) are read."""
     ok = np.flatnonzero(lengths >= n)
     clips = rng.choice(ok, size=batch, p=lengths[ok] / lengths[ok].sum())
     starts = (rng.random(batch) * (lengths[clips] - n + 1)).astype(np.int64)
-    q, r = gather_windows(motion, np.stack([clips, starts], 1), n)
     flip = rng.random(batch) < 0.5
+    clips, starts, flip = clips[part], starts[part], flip[part]
+    q, r = gather_windows(motion, np.stack([clips, starts], 1), n)
     if flip.any():
         mq, mr = mirror(q[flip], r[flip], skeleton)
         q, r = q.copy(), r.copy()
@@ -107,11 +114,29 @@ def sample_batch(rng, motion, lengths, n, batch, skeleton):
     return torch.from_numpy(q.astype(np.float32)), torch.from_numpy(r.astype(np.float32))
 
 
-class Trainer:
+class Trainer(nn.Module):
+    """The loss of one step as one module's forward: what DDP needs to average its gradients."""
+
     def __init__(self, model: Inbetween, tc: TrainConfig):
+        super().__init__()
         self.model, self.tc = model, tc
         self.parents = model.parent_list
-        self.offsets = model.offsets
+
+    def forward(self, q, r, known, graph, source, smooth):
+        """The step's loss and its parts for the log: teacher forcing along `graph` (order,
+        FDAM, targets; None in parallel mode) and, when `smooth`, generation (no gradient) and
+        the smoothing pass on its output."""
+        gt6d, gt_root, base6d, base_root = self.features(q, r, known)
+        if graph is None:
+            loss = self.smoothing(gt6d, gt_root, base6d, base_root, known, None)
+            return loss, {"smooth": loss}
+        loss = self.teacher_forcing(gt6d, gt_root, base6d, base_root, known, graph[1], graph[2],
+                                    source)
+        parts = {"tf": loss}
+        if smooth:
+            parts["smooth"] = self.smoothing(gt6d, gt_root, base6d, base_root, known, graph)
+            loss = loss + parts["smooth"]
+        return loss, parts
 
     def loss(self, pred6d, pred_root, gt6d, gt_root, valid):
         """MSE on 6D rotations and root, plus FK joint positions and their first and second
@@ -124,8 +149,9 @@ class Trainer:
         pred_root = torch.where(k[:, :, None], gt_root, pred_root)
         rot = _masked_mean(((pred6d - gt6d) ** 2).mean((-1, -2)), valid)
         root = _masked_mean(((pred_root - gt_root) ** 2).mean(-1), valid)
-        p = fk(sixd_to_matrix(pred6d), pred_root, self.parents, self.offsets, self.model.root_joint)
-        g = fk(sixd_to_matrix(gt6d), gt_root, self.parents, self.offsets, self.model.root_joint)
+        m = self.model
+        p = fk(sixd_to_matrix(pred6d), pred_root, self.parents, m.offsets, m.root_joint)
+        g = fk(sixd_to_matrix(gt6d), gt_root, self.parents, m.offsets, m.root_joint)
         e = p - g  # (B, N, J, 3)
         pos = _masked_mean((e ** 2).sum(-1).mean(-1), valid)
         de, dde = e[:, 1:] - e[:, :-1], e[:, 2:] - 2 * e[:, 1:-1] + e[:, :-2]
@@ -196,50 +222,63 @@ def validate(model, val_q, val_r, known, kind):
 
 
 def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    launch, argv = distributed.launch_options(argv)
+    if launch.nproc is not None:
+        return distributed.torchrun(launch, argv)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--name", default=None, help="run folder under runs/ (default: the mode)")
     for f, v in asdict(TrainConfig()).items():  # given ones override a checkpoint's on resume
         p.add_argument(f"--{f.replace('_', '-')}", type=type(v), default=None, help=f"default {v}")
     for f, v in asdict(SARConfig()).items():
         p.add_argument(f"--net-{f.replace('_', '-')}", type=type(v), default=v)
-    p.add_argument("--data", default=None)
+    p.add_argument("--data", action="append", metavar="DIR_OR_ZIP",
+                   help="BVH folder or zip; give it once per library (default: the Bandai data)")
+    p.add_argument("--cache", default=None, help="folder of the array cache (default cache/)")
+    p.add_argument("--device", default="cpu", help="cpu, or cuda: one GPU per process")
     p.add_argument("--init", metavar="RUN", default=None,
                    help="start a new run from RUN's weights and network config (a fine-tune: "
                         "fresh optimiser and schedule); ignored when resuming")
+    distributed.add_launch_options(p)
     args = p.parse_args(argv)
+    world = distributed.init(args.device)
+    say = print if world.main else (lambda *a, **k: None)
     given = {f: getattr(args, f) for f in asdict(TrainConfig()) if getattr(args, f) is not None}
     cfg = SARConfig(**{f: getattr(args, f"net_{f}") for f in asdict(SARConfig())})
     run = RUNS / (args.name or given.get("mode", TrainConfig.mode))
-    run.mkdir(parents=True, exist_ok=True)
+    if world.main:
+        run.mkdir(parents=True, exist_ok=True)
 
-    motion = load_motion(args.data) if args.data else load_motion()
+    motion = load_motion(args.data or DEFAULT_DATA, cache_dir=args.cache)
     split = split_names(motion.names)
     train, val = motion.subset(split["train"]), motion.subset(split["val"])
     sk = motion.skeleton
     lengths = np.diff(train.starts)
 
     ckpt_path = run / "ckpt.pt"
-    state = torch.load(ckpt_path, weights_only=False) if ckpt_path.exists() else None
+    read = lambda path: torch.load(path, map_location="cpu", weights_only=False)
+    state = world.from_main(read(ckpt_path) if world.main and ckpt_path.exists() else None)
     base = asdict(TrainConfig())
     if state is not None:
         cfg, base = SARConfig(**state["config"]["net"]), state["config"]["train"]
         changed = {k: (base[k], v) for k, v in given.items() if base[k] != v}
         if changed:
-            print("resuming with " + ", ".join(f"{k} {a} -> {b}" for k, (a, b) in changed.items()),
-                  flush=True)
+            say("resuming with " + ", ".join(f"{k} {a} -> {b}" for k, (a, b) in changed.items()),
+                flush=True)
     init = None
     if state is None and args.init:
-        init = torch.load(RUNS / args.init / "ckpt.pt", weights_only=False)
+        init = world.from_main(read(RUNS / args.init / "ckpt.pt") if world.main else None)
         cfg = SARConfig(**init["config"]["net"])
     tc = TrainConfig(**{**base, **given})
+    part = world.part(tc.batch)
     torch.set_num_threads(tc.threads)
     torch.manual_seed(tc.seed)
-    model = make_model(cfg, sk)
+    model = make_model(cfg, sk).to(world.device)
     origin = state["config"].get("init") if state is not None else None
     if init is not None:
         model.load_state_dict(init["model"])
         origin = {"run": args.init, "step": init["step"], "elapsed": init["elapsed"]}
-        print(f"{run.name}: starting from {args.init} at step {init['step']}", flush=True)
+        say(f"{run.name}: starting from {args.init} at step {init['step']}", flush=True)
     opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=0.01)
     step, elapsed = 0, 0.0
     rng = np.random.default_rng(tc.seed)
@@ -249,49 +288,46 @@ def main(argv=None):
         step, elapsed = state["step"], state["elapsed"]
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
-        print(f"resumed {run.name} at step {step}", flush=True)
+        say(f"resumed {run.name} at step {step}", flush=True)
     n_params = sum(p.numel() for p in model.parameters())
-    print(f"{run.name}: {n_params / 1e6:.2f}M parameters, {tc.steps} steps", flush=True)
+    say(f"{run.name}: {n_params / 1e6:.2f}M parameters, {tc.steps} steps" + (
+        f", {world.size} processes of {tc.batch // world.size} windows on {world.device.type}"
+        if world.size > 1 else ""), flush=True)
 
     vrng = np.random.default_rng(1234)
     vwin = np.stack([vrng.integers(0, len(val.names), 256), np.zeros(256, np.int64)], 1)
     vlen = np.diff(val.starts)[vwin[:, 0]]
     vwin = vwin[vlen >= 31]
     vwin[:, 1] = (vrng.random(len(vwin)) * (np.diff(val.starts)[vwin[:, 0]] - 30)).astype(np.int64)
-    vq, vr = (torch.from_numpy(a.astype(np.float32)) for a in gather_windows(val, vwin, 31))
-    vknown = torch.zeros(1, 31, dtype=torch.bool)
+    vq, vr = (torch.from_numpy(a.astype(np.float32)).to(world.device)
+              for a in gather_windows(val, vwin, 31))
+    vknown = torch.zeros(1, 31, dtype=torch.bool, device=world.device)
     vknown[0, [0, 30]] = True
     vkind = "pipeline" if tc.mode == "sar" else "parallel"
 
-    trainer = Trainer(model, tc)
-    log = open(run / "log.jsonl", "a")
+    trainer = world.wrap(Trainer(model, tc))
+    log = open(run / "log.jsonl", "a") if world.main else None
     t_last = time.time()
+    dev = world.device
     while step < tc.steps:
         for g in opt.param_groups:
             g["lr"] = lr_at(step, tc)
         known_np = sample_task(rng, tc, cfg.max_frames)
         n = len(known_np)
-        q, r = sample_batch(rng, train, lengths, n, tc.batch, sk)
-        known = torch.from_numpy(known_np).expand(tc.batch, n)
-        gt6d, gt_root, base6d, base_root = trainer.features(q, r, known)
-        rec = {"step": step, "n": n}
-        if tc.mode == "parallel":
-            loss = trainer.smoothing(gt6d, gt_root, base6d, base_root, known, None)
-            rec["smooth"] = loss.item()
-        else:
+        q, r = sample_batch(rng, train, lengths, n, tc.batch, sk, part)
+        b = len(q)
+        known = torch.from_numpy(known_np).to(dev).expand(b, n)
+        graph, source, smooth = None, None, False
+        if tc.mode != "parallel":
             kind = rng.choice(["pipeline", "binary", "ar"], p=[0.7, 0.15, 0.15])
             spacing = int(rng.integers(4, 13))
             order, deps, _ = G.build_graph(known_np.tolist(), str(kind), spacing, None, 4)
             mask, target = G.fdam(order, deps)
-            graph = (torch.tensor(order).expand(tc.batch, n), mask.expand(tc.batch, n, n),
-                     target.expand(tc.batch, n))
-            loss = trainer.teacher_forcing(gt6d, gt_root, base6d, base_root, known, graph[1],
-                                           graph[2], predicted_by(order))
-            rec["tf"] = loss.item()
-            if step >= tc.tf_fraction * tc.steps and step % tc.smooth_every == 0:
-                ls = trainer.smoothing(gt6d, gt_root, base6d, base_root, known, graph)
-                rec["smooth"] = ls.item()
-                loss = loss + ls
+            graph = (torch.tensor(order).to(dev).expand(b, n), mask.to(dev).expand(b, n, n),
+                     target.to(dev).expand(b, n))
+            source = predicted_by(order).to(dev)
+            smooth = step >= tc.tf_fraction * tc.steps and step % tc.smooth_every == 0
+        loss, parts = trainer(q.to(dev), r.to(dev), known, graph, source, smooth)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -300,8 +336,10 @@ def main(argv=None):
         now = time.time()
         elapsed += now - t_last
         t_last = now
+        total, *values = world.mean([loss.item(), *(v.item() for v in parts.values())])
+        rec = {"step": step - 1, "n": n, **dict(zip(parts, values))}
         rec.update(lr=lr_at(step - 1, tc), elapsed=round(elapsed, 1))
-        if step % tc.val_every == 0 or step == tc.steps:
+        if world.main and (step % tc.val_every == 0 or step == tc.steps):
             rec["val_mpjpe"], rec["val_slerp"], rec["val_jerk"] = validate(model, vq, vr, vknown,
                                                                            vkind)
             torch.save({"model": model.state_dict(), "optim": opt.state_dict(), "step": step,
@@ -309,14 +347,16 @@ def main(argv=None):
                         "torch_rng": torch.get_rng_state(),
                         "config": {"net": asdict(cfg), "train": asdict(tc), "init": origin}},
                        ckpt_path)
-            print(f"step {step}/{tc.steps} loss {loss.item():.4f} val MPJPE "
+            print(f"step {step}/{tc.steps} loss {total:.4f} val MPJPE "
                   f"{rec['val_mpjpe']:.4f} m (SLERP {rec['val_slerp']:.4f}) jerk "
                   f"{rec['val_jerk']:.2f} x mocap "
                   f"{elapsed / 60:.1f} min", flush=True)
-        log.write(json.dumps(rec) + "\n")
-        log.flush()
-    print(f"done: {step} steps in {elapsed / 60:.1f} min -> {ckpt_path}", flush=True)
+        if world.main:
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+    say(f"done: {step} steps in {elapsed / 60:.1f} min -> {ckpt_path}", flush=True)
+    world.close()
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
