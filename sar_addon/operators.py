@@ -1,15 +1,12 @@
 """The "Fill with SAR" operator, which reads its options, calls `fill.fill_action` and reports;
 and "Auto-Map Bones", which saves an editable bone mapping on the armature."""
-from pathlib import Path
-
 import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from . import fill, keyreduce, mapping, rig
 from .menus import selected_gap
-
-DEFAULT_MODEL = Path(__file__).resolve().parent / "sar_model.pt"
+from .sequence import DEFAULT_MODEL
 
 KEYFRAME_ITEMS = (
     ("KEYED", "Keyed Frames", "Every frame with a key on a mapped bone"),

@@ -15,7 +15,8 @@ from . import mapping
 from .motion import rotations as rot
 
 CONTEXT = 10   # known frames at the start of a window: the key and the 9 frames before it
-GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")
+GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")  # the SAR graph kinds, everywhere
+DEFAULT_MODEL = Path(__file__).resolve().parent / "sar_model.pt"  # the model the extension ships
 ANGLE_LIMIT = 4 * np.pi  # radians of axis-angle; the model's own output stays within pi
 ROOT_REACH = 10.0        # metres a filled hip may stray beyond its window's known hips
 
@@ -74,11 +75,20 @@ class SlerpModel:
 _MODELS = {}  # path -> (mtime, TorchModel)
 
 
+def load_torchscript(path):
+    """The TorchScript module at `path`, on the CPU, without torch's deprecation warning for
+    TorchScript (a user cannot act on it)."""
+    import torch
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        return torch.jit.load(str(path), map_location="cpu")
+
+
 def load_model(path):
     """The TorchScript model at `path`, cached until the file changes."""
     path = Path(path)
     try:
-        import torch
+        import torch  # noqa: F401  (is PyTorch there at all)
     except ImportError:
         raise FillError("PyTorch is not installed in Blender's Python; install torch "
                         "(see the add-on's README) and restart Blender") from None
@@ -88,9 +98,7 @@ def load_model(path):
     if path in _MODELS and _MODELS[path][0] == mtime:
         return _MODELS[path][1]
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", FutureWarning)
-            module = torch.jit.load(str(path), map_location="cpu")
+        module = load_torchscript(path)
     except Exception as e:  # torch raises RuntimeError, pickle and zip errors for corrupt files
         raise FillError(f"model file {path} is not a TorchScript model ({type(e).__name__}); "
                         f"re-download or re-export it") from None

@@ -71,3 +71,25 @@ def test_a_resume_can_change_the_budget(clips, capsys):
     state, log = run(clips, "--steps", "4", "--smooth-every", "1")
     assert state["step"] == 4 and state["config"]["train"]["smooth_every"] == 1
     assert "resuming with steps 2 -> 4, smooth_every 2 -> 1" in capsys.readouterr().out
+
+
+def test_one_list_of_graph_kinds():
+    """sar_addon.sequence.GRAPHS is the list: the trainer draws each of its graphs, build_graph
+    knows it and names it, and the model accepts it and "parallel"."""
+    from model.net import graph as G
+    from model.net.network import SARConfig
+    from model.tools.canonical import skeleton
+    from sar_addon.sequence import GRAPHS
+    assert set(T.GRAPH_SHARES) | {"pipeline_nosmooth"} == set(GRAPHS)
+    assert abs(sum(T.GRAPH_SHARES.values()) - 1) < 1e-12 and G.KINDS is GRAPHS
+    with pytest.raises(ValueError, match="; use one of " + ", ".join(GRAPHS) + "$"):
+        G.build_graph([True, False, True], "spline")
+    model = T.make_model(SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16,
+                                   layers=1, heads=2), skeleton())
+    assert model.graph_kinds == [*GRAPHS, "parallel"]
+    known = torch.tensor([[True, False, True]])
+    for kind in model.graph_kinds:
+        rot, _ = model.fill(torch.zeros(1, 3, 22, 3), torch.zeros(1, 3, 3), known, kind)
+        assert rot.shape == (1, 3, 22, 3)
+    with pytest.raises(ValueError, match="graph must be one of " + ", ".join(model.graph_kinds) + "$"):
+        model.fill(torch.zeros(1, 3, 22, 3), torch.zeros(1, 3, 3), known, "spline")

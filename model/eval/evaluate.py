@@ -14,7 +14,6 @@ import os
 import shlex
 import sys
 import time
-import warnings
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,13 +28,13 @@ from model.train.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_mo
 from model.train.trainer import hip_pair
 from sar_addon.motion.rotations import aa_to_quat, quat_to_aa
 from sar_addon.motion.skeleton import forward_kinematics
+from sar_addon.sequence import DEFAULT_MODEL, load_torchscript
 
 TABLE1_GAPS = (15, 29, 45)
 FIGURE_GAP = 29  # the setting the pictures show
 STRIP_METHODS = ("SAR (ours)", "SLERP", "Blender default (auto-clamped Bezier)")
 LAFAN_CONTEXT = 10
 LAFAN_TRANSITIONS = (5, 15, 30, 45)
-DEFAULT_SAR = ROOT / "sar_addon" / "sar_model.pt"
 DEFAULT_BERT = ROOT / "model" / "checkpoints" / "bert.pt"
 CHUNK = 256            # windows per model call
 STATS_WINDOWS = 4096   # training windows behind L2P's (mean, std)
@@ -145,10 +144,8 @@ def blender_fill(motion, sources, jobs, root_joint):
 
 
 def load_model(path):
-    import torch
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r".*torch\.jit.*deprecated", category=FutureWarning)
-        return torch.jit.load(str(path))
+    """A method's TorchScript file, loaded as the add-on loads it."""
+    return load_torchscript(path)
 
 
 def model_fill(model, quats, root, known, graph):
@@ -513,7 +510,7 @@ def main(argv=None):
     p.add_argument("--long", action="store_true",
                    help="only the long-sequence setting (whole clips, a key every 15/30/60 frames)")
     p.add_argument("--stride", type=int, default=20, help="frames between window starts")
-    p.add_argument("--sar", default=str(DEFAULT_SAR), help="SAR TorchScript file")
+    p.add_argument("--sar", default=str(DEFAULT_MODEL), help="SAR TorchScript file")
     p.add_argument("--bert", default=str(DEFAULT_BERT), help="BERT-like TorchScript file")
     p.add_argument("--out", default=str(ROOT / "docs"), help="folder for results.json and RESULTS.md")
     args = p.parse_args(argv)

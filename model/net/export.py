@@ -15,8 +15,8 @@ from model.train.data import gather_windows, load_motion
 from model.net.network import SARConfig
 from model.net.rotations import quat_to_aa
 from model.train.trainer import RUNS, make_model
+from sar_addon.sequence import DEFAULT_MODEL, GRAPHS
 
-ROOT = Path(__file__).resolve().parents[2]
 VERSION = "0.1.0"
 
 
@@ -54,13 +54,12 @@ def parity(model, scripted, motion, kinds):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--run", default="sar", help="run folder under runs/")
-    p.add_argument("--out", default=str(ROOT / "sar_addon" / "sar_model.pt"))
+    p.add_argument("--out", default=str(DEFAULT_MODEL))
     args = p.parse_args(argv)
     motion = load_motion()
     model, state = load_run(RUNS / args.run, motion.skeleton)
     scripted = script(model)
-    kinds = ["parallel"] if state["config"]["train"]["mode"] == "parallel" else \
-        ["pipeline", "pipeline_nosmooth", "binary", "ar"]
+    kinds = ["parallel"] if state["config"]["train"]["mode"] == "parallel" else list(GRAPHS)
     diff = parity(model, scripted, motion, kinds)
     if diff > 1e-5:
         raise SystemExit(f"export: scripted and eager outputs differ by {diff:.2e} (> 1e-5)")

@@ -12,7 +12,9 @@ from typing import List, Optional, Tuple
 import torch
 from torch import Tensor
 
-KINDS = ("pipeline", "pipeline_nosmooth", "binary", "ar")
+from sar_addon.sequence import GRAPHS
+
+KINDS = GRAPHS  # the built-in kinds; build_graph's error repeats them (TorchScript reads no globals)
 
 
 def smooths(kind: str) -> bool:

@@ -14,6 +14,7 @@ from model.net import graph as G
 from model.net.network import SARConfig, SARNet
 from model.net.rotations import (aa_to_quat, matrix_to_6d, matrix_to_quat, quat_conj, quat_mul,
                                    quat_slerp, quat_to_aa, quat_to_matrix, sixd_to_matrix)
+from sar_addon.sequence import GRAPHS
 
 
 def _rotate(q: Tensor, v: Tensor) -> Tensor:
@@ -41,6 +42,7 @@ class Inbetween(nn.Module):
     parent_list: List[int]
     root_joint: int
     level_ratio: int
+    graph_kinds: List[str]
 
     def __init__(self, cfg: SARConfig, joint_names: List[str], parents: List[int],
                  offsets: Tensor, root_joint: int, hips: Tuple[int, int],
@@ -54,6 +56,7 @@ class Inbetween(nn.Module):
         self.parent_list = list(parents)
         self.root_joint = root_joint
         self.level_ratio = 4
+        self.graph_kinds = list(GRAPHS) + ["parallel"]  # an attribute: TorchScript reads no globals
         self.register_buffer("parents", torch.tensor(parents, dtype=torch.long))
         self.register_buffer("offsets", offsets.to(torch.float32))
         # left minus right hip offset, in the root joint's frame: gives the facing direction
@@ -226,8 +229,8 @@ class Inbetween(nn.Module):
              spacing: int = 8) -> Tuple[Tensor, Tensor]:
         """rotations (B, N, J, 3) axis-angle, root (B, N, 3) metres, known (B, N) bool;
         `spacing` is the pipeline's stage-one keyframe spacing in frames."""
-        if graph not in ["pipeline", "pipeline_nosmooth", "binary", "ar", "parallel"]:
-            raise ValueError("graph must be one of pipeline, pipeline_nosmooth, binary, ar, parallel")
+        if graph not in self.graph_kinds:
+            raise ValueError("graph must be one of " + ", ".join(self.graph_kinds))
         if rotations.dim() != 4 or rotations.shape[2] != len(self.joint_names) or rotations.shape[3] != 3:
             raise ValueError("rotations must be (B, N, J, 3) axis-angle for the model's J joints")
         if root.shape != rotations.shape[:2] + (3,) or known.shape != rotations.shape[:2]:

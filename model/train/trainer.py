@@ -28,6 +28,9 @@ from sar_addon.motion.skeleton import mirror
 
 ROOT = Path(__file__).resolve().parents[2]
 RUNS = ROOT / "runs"
+# The graph kinds (sar_addon.sequence.GRAPHS) drawn per batch, with their shares; pipeline_nosmooth
+# is pipeline's graph without the smoothing pass, which training always has.
+GRAPH_SHARES = {"pipeline": 0.7, "binary": 0.15, "ar": 0.15}
 
 
 @dataclass
@@ -319,7 +322,7 @@ def main(argv=None):
         known = torch.from_numpy(known_np).to(dev).expand(b, n)
         graph, source, smooth = None, None, False
         if tc.mode != "parallel":
-            kind = rng.choice(["pipeline", "binary", "ar"], p=[0.7, 0.15, 0.15])
+            kind = rng.choice(list(GRAPH_SHARES), p=list(GRAPH_SHARES.values()))
             spacing = int(rng.integers(4, 13))
             order, deps, _ = G.build_graph(known_np.tolist(), str(kind), spacing, None, 4)
             mask, target = G.fdam(order, deps)
