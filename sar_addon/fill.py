@@ -12,6 +12,7 @@ import bpy
 import numpy as np
 
 from . import keyreduce, sequence
+from .footlock import lock_feet
 from .strength import blend as blend_strength
 from .motion import rotations as rot
 from .rig import Rig, channelbag, new_curve  # noqa: F401 (channelbag: API)
@@ -116,7 +117,7 @@ class FillResult:
 
 def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10, step=1,
                 graph="pipeline", spacing=8, markers=(), fps=None, bones_map=None, timings=None,
-                progress=None, tolerance=None, strength=None):
+                progress=None, tolerance=None, strength=None, foot_lock=False):
     """Generate the frames between the chosen keys of obj's action and key them in place.
 
     Nothing changes unless everything checks out: inputs are validated, the model runs on every
@@ -127,6 +128,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     `bones_map` ({joint: bone}) overrides the mapping saved on the armature or found by name.
     `tolerance` (degrees, millimetres) turns on Key Reduction (sparse Bezier keys; `step` unused).
     `strength` ({part: 0..1}, strength.PARTS) blends parts toward Blender's interpolation.
+    `foot_lock` pins planted feet in the generated frames (footlock; needs the model's skeleton).
 
     Other frame rates than the model's (`fps`, default the scene's) are resampled: the sequence
     runs on the model's time grid with every key on the nearest model frame (at most half a model
@@ -139,6 +141,8 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
         raise FillError(f"step must be at least 1 frame, not {step}")
     if spacing < 1:
         raise FillError(f"keyframe spacing must be at least 1 frame, not {spacing}")
+    if foot_lock and model.offsets is None:
+        raise FillError("Foot Lock needs the SAR model's skeleton; turn it off to fill by SLERP")
     start = time.perf_counter()
     rig = Rig(obj, model, bones_map)
     keys = key_frames(rig, keyframes=keyframes, frame_range=frame_range, key_every=key_every,
@@ -151,6 +155,9 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     start = time.perf_counter()
     quats, root = generate(model, keys, quats, root, fps=fps, graph=graph, spacing=spacing,
                            progress=progress)
+    if foot_lock:
+        quats, root = lock_feet(quats, root, np.isin(np.arange(keys[0], keys[-1] + 1), keys),
+                                model.parents, model.offsets, model.joint_names, fps)
     spent["model"] = time.perf_counter() - start
     start = time.perf_counter()
     frames, values = to_channels(rig, keys, known_vals, quats, root)

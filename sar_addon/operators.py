@@ -127,6 +127,10 @@ def options(flags=frozenset()):
             name="Distance Tolerance", description="Largest change of the hips' location Key "
             "Reduction allows, in millimetres", default=keyreduce.MILLIMETRES, min=0.001,
             soft_max=50.0, **f),
+        "use_foot_lock": BoolProperty(
+            name="Foot Lock", description="Pin planted feet in the filled frames with two-bone IK "
+            "on the legs, blended in and out; the keys' own contacts are the anchors",
+            default=False, **f),
         **{f"strength_{part}": FloatProperty(
             name=label, description=f"How much of the fill the {label.lower()} take: 0% leaves "
             "them as Blender interpolates their keys", **percent)
@@ -143,6 +147,7 @@ def fill_kwargs(o):
     return {"keyframes": o.keyframes, "key_every": o.key_every, "step": o.step,
             "graph": graph_name(o.graph, o.smooth), "spacing": o.spacing,
             "tolerance": (o.tolerance_degrees, o.tolerance_mm) if o.use_key_reduction else None,
+            "foot_lock": o.use_foot_lock,
             "strength": {p: getattr(o, f"strength_{p}") / 100.0 for p in STRENGTH_LABELS}}
 
 

@@ -80,6 +80,7 @@ class VIEW3D_PT_sar(bpy.types.Panel):
         if s.graph == "PIPELINE":
             layout.prop(s, "spacing")
             layout.prop(s, "smooth")
+        layout.prop(s, "use_foot_lock")
         layout.prop(s, "use_key_reduction")
         if s.use_key_reduction:
             layout.prop(s, "tolerance_degrees")

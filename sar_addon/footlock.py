@@ -1,0 +1,121 @@
+"""Foot lock, in plain numpy on canonical poses: find where each foot is planted in the filled
+frames and pin it there with analytic two-bone IK on the leg, blended in and out.
+
+A foot is planted where its toe joint (the ball of the foot) is near its own floor and slow. Over
+each such contact the toe is held on one spot: where the keys inside the contact put it (the
+animator's own contacts are the anchors; between two keys it moves linearly from one to the
+other), else where it is on average. The foot is moved by the toe's slide and keeps its world
+rotation; hip, knee and ankle are solved again with the knee in the plane of the hip, the new
+ankle and the old knee, so the leg bends the way the fill bent it. The shift fades in and out
+over BLEND frames around each contact, and keys are never moved. Being on the canonical skeleton,
+it works on every rig the add-on maps.
+"""
+import numpy as np
+
+from .motion import rotations as rot
+from .motion.skeleton import Skeleton, forward_kinematics
+
+CONTACT_HEIGHT = 0.04  # metres above the toe's lowest point in the sequence
+CONTACT_SPEED = 1.0    # m/s horizontal: a fill's skating stance foot reaches 1 m/s; swing feet are faster or higher
+MIN_CONTACT = 3        # frames
+BLEND = 4              # frames to fade the lock in before a contact and out after it
+LEGS = tuple(tuple(f"{n}_{s}" for n in ("UpperLeg", "LowerLeg", "Foot", "Toes")) for s in "LR")
+
+
+def contacts(toe, fps, height=CONTACT_HEIGHT, speed=CONTACT_SPEED):
+    """(F,) True where the toe (F, 3) is within `height` of its lowest Y and slower than `speed`
+    horizontally (speed from the frames either side)."""
+    step = np.linalg.norm(np.diff(toe[:, ::2], axis=0), axis=-1) * fps  # (F - 1,)
+    v = np.maximum(np.r_[step[:1], step], np.r_[step, step[-1:]])
+    return (toe[:, 1] - toe[:, 1].min() < height) & (v < speed)
+
+
+def _runs(mask, min_len):
+    """[(start, stop)] of the runs of True at least `min_len` long."""
+    edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(int), 0]))
+    return [(s, e) for s, e in zip(edges[0::2], edges[1::2]) if e - s >= min_len]
+
+
+def toe_shift(toe, known, fps, blend=BLEND, height=CONTACT_HEIGHT, speed=CONTACT_SPEED):
+    """(F, 3) horizontal shift of the toe that pins it over each contact, faded in and out, zero
+    on every known frame."""
+    F = len(toe)
+    shift, weight = np.zeros((F, 3)), np.zeros(F)
+    keys = np.flatnonzero(known)
+    for s, e in _runs(contacts(toe, fps, height, speed), MIN_CONTACT):
+        inside = keys[(keys >= s) & (keys < e)]
+        frames = np.arange(s, e)
+        if len(inside):
+            anchor = np.stack([np.interp(frames, inside, toe[inside, i]) for i in (0, 2)], -1)
+        else:
+            anchor = np.repeat(toe[s:e, ::2].mean(axis=0, keepdims=True), e - s, axis=0)
+        fade = [_smooth(1 - k / (blend + 1)) for k in range(1, blend + 1)]
+        for f, a, w in [*zip(frames, anchor, np.ones(e - s)),
+                        *[(s - k, anchor[0], w) for k, w in enumerate(fade, 1)],
+                        *[(e - 1 + k, anchor[-1], w) for k, w in enumerate(fade, 1)]]:
+            if 0 <= f < F and w > weight[f]:
+                if len(inside) == 0 and len(keys):  # let go of the pin near a key
+                    w *= min(1.0, np.abs(keys - f).min() / (blend + 1))
+                weight[f] = w
+                shift[f, ::2] = w * (a - toe[f, ::2])
+    shift[known] = 0.0
+    return shift
+
+
+def _smooth(x):
+    return x * x * (3 - 2 * x)
+
+
+def _between(a, b):
+    """Quaternions (F, 4) of the smallest rotations taking directions a to b (F, 3)."""
+    a, b = rot.normalize(a), rot.normalize(b)
+    q = np.concatenate([1.0 + np.sum(a * b, -1, keepdims=True), np.cross(a, b)], -1)
+    return rot.normalize(q)
+
+
+def two_bone(hip, knee, ankle, target, toe):
+    """New (knee, ankle) positions (F, 3) for a leg reaching for `target`: bone lengths kept, the
+    knee in the plane of the hip, the target and the old knee (the toes' side if the leg is
+    straight), the target clamped to the leg's reach."""
+    a = np.linalg.norm(knee - hip, axis=-1)
+    b = np.linalg.norm(ankle - knee, axis=-1)
+    d_vec = target - hip
+    u = rot.normalize(d_vec)
+    d = np.clip(np.linalg.norm(d_vec, axis=-1), np.abs(a - b) + 1e-6, (a + b) * (1 - 1e-6))
+    pole = knee - hip
+    pole = pole - np.sum(pole * u, -1, keepdims=True) * u
+    fallback = toe - ankle
+    fallback = fallback - np.sum(fallback * u, -1, keepdims=True) * u
+    bent = np.linalg.norm(pole, axis=-1, keepdims=True) > 1e-6
+    v = rot.normalize(np.where(bent, pole, fallback))
+    cos = np.clip((a * a + d * d - b * b) / (2 * a * d), -1.0, 1.0)
+    sin = np.sqrt(1 - cos * cos)
+    new_knee = hip + a[:, None] * (cos[:, None] * u + sin[:, None] * v)
+    return new_knee, hip + d[:, None] * u
+
+
+def lock_feet(quats, root, known, parents, offsets, names, fps, blend=BLEND,
+              height=CONTACT_HEIGHT, speed=CONTACT_SPEED):
+    """Canonical poses (quats (F, J, 4), root (F, 3)) with both feet locked over their contacts;
+    `known` (F,) marks the keys, which come back unchanged. Only the legs' rotations change."""
+    quats = np.array(quats, dtype=np.float64)
+    known = np.asarray(known, dtype=bool)
+    sk = Skeleton(names=tuple(names), parents=np.asarray(parents), offsets=np.asarray(offsets),
+                  root=list(names).index("Hips"))
+    g, p = forward_kinematics(quats, root, sk)
+    for leg in LEGS:
+        up, low, foot, toe = (names.index(n) for n in leg)
+        shift = toe_shift(p[:, toe], known, fps, blend, height, speed)
+        on = np.flatnonzero(np.linalg.norm(shift, axis=-1) > 0)
+        if not len(on):
+            continue
+        H, K, A = p[on, up], p[on, low], p[on, foot]
+        K2, A2 = two_bone(H, K, A, A + shift[on], p[on, toe])
+        r1 = _between(K - H, K2 - H)
+        r2 = _between(rot.quat_rotate(r1, A - K), A2 - K2)
+        g_up = rot.quat_mul(r1, g[on, up])
+        g_low = rot.quat_mul(r2, rot.quat_mul(r1, g[on, low]))
+        quats[on, up] = rot.quat_mul(rot.quat_conj(g[on, parents[up]]), g_up)
+        quats[on, low] = rot.quat_mul(rot.quat_conj(g_up), g_low)
+        quats[on, foot] = rot.quat_mul(rot.quat_conj(g_low), g[on, foot])
+    return quats, np.asarray(root, dtype=np.float64)

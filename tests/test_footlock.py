@@ -1,0 +1,108 @@
+"""Foot lock on canonical poses (numpy): two-bone IK keeps the bones and the leg's plane, planted
+feet are pinned where the keys put them, swing feet and keys are left alone, no pop."""
+import numpy as np
+import pytest
+
+from model.tools.canonical import skeleton
+from sar_addon import footlock
+from sar_addon.mapping import CANONICAL
+from sar_addon.motion import rotations as rot
+from sar_addon.motion.skeleton import forward_kinematics
+from sar_addon.retarget import STANDING
+
+SK = skeleton()
+TOE, FOOT = CANONICAL.index("Toes_L"), CANONICAL.index("Foot_L")
+LEG = [CANONICAL.index(n) for n in footlock.LEGS[0][:3] + footlock.LEGS[1][:3]]
+
+
+def lock(quats, root, known):
+    return footlock.lock_feet(quats, root, known, SK.parents, SK.offsets, CANONICAL, 30)
+
+
+def standing(frames, sway):
+    """Standing still while the hips sway sideways by `sway` (F, 3) metres: the feet skate."""
+    quats = np.repeat(STANDING[None], frames, axis=0)
+    root = SK.offsets[1] + sway
+    return quats, root
+
+
+def test_two_bone_keeps_lengths_reaches_and_stays_in_the_plane():
+    rng = np.random.default_rng(0)
+    hip = rng.normal(size=(200, 3))
+    knee = hip + rot.normalize(rng.normal(size=(200, 3))) * 0.4
+    ankle = knee + rot.normalize(rng.normal(size=(200, 3))) * 0.41
+    target = hip + rot.normalize(rng.normal(size=(200, 3))) * rng.uniform(0.05, 1.0, (200, 1))
+    toe = ankle + rng.normal(size=(200, 3)) * 0.1
+    k2, a2 = footlock.two_bone(hip, knee, ankle, target, toe)
+    np.testing.assert_allclose(np.linalg.norm(k2 - hip, axis=-1), 0.4, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(a2 - k2, axis=-1), 0.41, atol=1e-9)
+    reach = np.linalg.norm(target - hip, axis=-1)
+    clamped = np.clip(reach, 0.01 + 1e-6, 0.81 * (1 - 1e-6))
+    ok = clamped == reach
+    assert ok.sum() > 150 and (~ok).sum() > 5
+    np.testing.assert_allclose(a2[ok], target[ok], atol=1e-6)
+    out = hip + rot.normalize(target - hip) * clamped[:, None]  # as far as it goes toward it
+    np.testing.assert_allclose(a2[~ok], out[~ok], atol=1e-6)
+    normal = np.cross(target - hip, knee - hip)  # the plane of hip, target and the old knee
+    np.testing.assert_allclose(np.sum((k2 - hip) * normal, -1), 0, atol=1e-9)
+    side = np.sum(np.cross(target - hip, k2 - hip) * normal, -1)
+    assert np.all(side >= -1e-12)  # the knee bends to the old knee's side
+
+
+def test_skating_stance_is_pinned_where_the_keys_put_it():
+    f = np.arange(60)
+    sway = np.stack([0.06 * np.sin(2 * np.pi * f / 59), 0 * f, 0.03 * np.sin(4 * np.pi * f / 59)], -1)
+    quats, root = standing(60, sway)
+    known = np.isin(f, [0, 59])
+    before = forward_kinematics(quats, root, SK)[1][:, TOE]
+    q2, r2 = lock(quats, root, known)
+    after = forward_kinematics(q2, r2, SK)[1][:, TOE]
+    assert np.abs(before[:, ::2] - before[0, ::2]).max() > 0.05  # it skated by 6 cm
+    # within 1 mm of the keys' spot (a standing leg is almost straight: the last bit is out of reach)
+    np.testing.assert_allclose(after[:, ::2], np.repeat(before[:1, ::2], 60, 0), atol=1e-3)
+    np.testing.assert_array_equal(q2[known], quats[known])  # keys untouched
+    np.testing.assert_array_equal(r2, root)
+    changed = np.flatnonzero(np.abs(q2 - quats).max(axis=(0, 2)) > 0)
+    assert set(changed) <= set(LEG)
+    g2, _ = forward_kinematics(q2, r2, SK)
+    g1, _ = forward_kinematics(quats, root, SK)
+    assert rot.quat_angle(g2[:, FOOT], g1[:, FOOT]).max() < 1e-6  # the foot keeps its world turn
+
+
+def test_lock_fades_in_and_out_without_a_pop():
+    """A foot that lands, skates 12 frames and lifts again: the pin fades over BLEND frames, so
+    no frame jumps more than the motion does by itself."""
+    f = np.arange(60)
+    quats, root = standing(60, np.zeros((60, 3)))
+    lift = np.clip(np.abs(f - 30) - 6, 0, None) * 0.02  # down on frames 24..36
+    root = root + np.stack([0.01 * (f - 30), lift, 0 * f], -1)  # skating 0.3 m/s
+    known = np.isin(f, [0, 59])
+    q2, r2 = lock(quats, root, known)
+    p1 = forward_kinematics(quats, root, SK)[1][:, TOE]
+    p2 = forward_kinematics(q2, r2, SK)[1][:, TOE]
+    down = (f >= 24) & (f <= 36)
+    assert np.ptp(p2[down, 0]) < 1e-3 < 0.1 < np.ptp(p1[down, 0])  # pinned while down
+    assert np.abs(p2[~down & ((f < 24 - footlock.BLEND - 1) | (f > 36 + footlock.BLEND + 1))]
+                  - p1[~down & ((f < 24 - footlock.BLEND - 1) | (f > 36 + footlock.BLEND + 1))]).max() == 0
+    step1 = np.linalg.norm(np.diff(p1, axis=0), axis=-1).max()
+    step2 = np.linalg.norm(np.diff(p2, axis=0), axis=-1).max()
+    shift = np.linalg.norm(p2 - p1, axis=-1).max()  # the slide taken up, 8 cm at the ends
+    assert shift > 0.05 and step2 <= step1 + 1.5 * shift / (footlock.BLEND + 1)  # spread, no jump
+    acc = lambda p: np.linalg.norm(np.diff(p, 2, axis=0), axis=-1).max()
+    assert acc(p2) <= acc(p1) + 6 * shift / (footlock.BLEND + 1) ** 2  # a smoothstep's at most
+
+
+def test_swing_feet_are_left_alone():
+    f = np.arange(40)
+    quats, root = standing(40, np.stack([0.06 * f, 0.0 * f, 0 * f], -1))  # 1.8 m/s: no contact
+    q2, _ = lock(quats, root, np.isin(f, [0, 39]))
+    np.testing.assert_array_equal(q2, quats)
+
+
+@pytest.mark.parametrize("speed, expect", [(0.3, True), (1.5, False)])
+def test_contacts_by_height_and_speed(speed, expect):
+    f = np.arange(20)
+    toe = np.stack([speed / 30 * f, 0.01 + 0 * f, 0 * f], -1)
+    toe[:, 1] += np.where(f < 10, 0.0, 0.2)  # lifted after frame 9
+    c = footlock.contacts(toe, 30)
+    assert c[:9].all() == expect and not c[11:].any()
