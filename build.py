@@ -285,7 +285,7 @@ COMMANDS = {
     "eval": "evaluate every method and regenerate docs/RESULTS.md",
     "train": "train the SAR model (resumes from its checkpoint; --nproc N: N processes under torchrun)",
     "export": "export the trained model to TorchScript in sar_addon/",
-    "bench": "measure latency, throughput, bpy fill and write speed, memory: docs/BENCH.md",
+    "bench": "measure latency, throughput, bpy fill and write speed, memory: docs/bench.json, docs/BENCH.md",
     "package": "build and validate dist/sar_inbetween-VERSION.zip (--bundle-torch: per-platform zips with PyTorch)",
 }
 MODULES = {"cache": "model.train.data", "eval": "model.eval.evaluate", "train": "model.train.trainer",

@@ -1,11 +1,14 @@
+import json
+
 import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
 torch = pytest.importorskip("torch")
 
-from model.tools import bench  # noqa: E402
+from model.tools import bench, bench_report  # noqa: E402
 from model.net.network import SARConfig  # noqa: E402
+from sar_addon.sequence import GRAPHS  # noqa: E402
 
 TINY = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2)
 
@@ -22,8 +25,12 @@ def figures(tmp_path_factory):
     return fig
 
 
-def test_report_has_every_figure(figures):
-    text = bench.report(figures)
+def test_report_has_every_figure(figures, tmp_path):
+    path = tmp_path / "bench.json"
+    path.write_text(json.dumps(figures))  # what bench writes, and all the page is made from
+    assert bench_report.main(["--json", str(path), "--out", str(tmp_path / "BENCH.md")]) == 0
+    text = (tmp_path / "BENCH.md").read_text()
+    assert "{" not in text and "}" not in text  # every field of the template filled
     for needle in ("AMD" if "AMD" in figures["machine"]["cpu"] else figures["machine"]["cpu"],
                    "torch " + torch.__version__, "bpy " + bpy.app.version_string, "intra-op threads",
                    "untrained model", "| add-on executor |", "| default executor |", "p95",
@@ -33,9 +40,15 @@ def test_report_has_every_figure(figures):
     for kind in bench.KINDS:
         assert f"| {kind} |" in text
     assert text.count("MET") + text.count("MISSED") + text.count("not measured") == 4
+    f, lat = figures["flops"], figures["latency"]["add-on executor"]
+    peak, _ = bench_report.peak_gflops(figures["machine"])
+    share = 100 * f["per_gap"] / (lat["median_ms"] / 1e3) / 1e9 / peak
+    assert f"GFLOP/s, {share:.2f}% of peak" in text
+    assert f"| {figures['fill'][60]['written']} | {figures['fill'][60]['keys']} |" in text
 
 
 def test_figures_are_consistent(figures):
+    assert bench.KINDS == (*GRAPHS, "parallel")
     st = figures["stages"]
     for kind in ("pipeline", "pipeline_nosmooth", "binary", "ar"):
         assert st[kind]["steps"] == bench.GAP + 1  # every frame but the last feeds one step
@@ -82,7 +95,7 @@ def test_bulk_write_and_keyframe_insert_give_identical_curves():
 
 
 def test_verdict():
-    assert bench.verdict(50.0, 100.0) == "MET"
-    assert bench.verdict(150.0, 100.0) == "MISSED by 1.50x"
-    assert bench.verdict(25.0, 20.0, below=False) == "MET"
-    assert bench.verdict(10.0, 20.0, below=False) == "MISSED by 2.00x"
+    assert bench_report.verdict(50.0, 100.0) == "MET"
+    assert bench_report.verdict(150.0, 100.0) == "MISSED by 1.50x"
+    assert bench_report.verdict(25.0, 20.0, below=False) == "MET"
+    assert bench_report.verdict(10.0, 20.0, below=False) == "MISSED by 2.00x"

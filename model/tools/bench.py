@@ -1,6 +1,9 @@
-"""Speed and memory of the fill, every figure from one run, written to docs/BENCH.md.
+"""Speed and memory of the fill, every figure from one run, written to docs/bench.json.
 
-    python -m model.tools.bench [--model PATH] [--out docs/BENCH.md] [--threads N] [--quick]
+    python -m model.tools.bench [--model PATH] [--json docs/bench.json] [--out docs/BENCH.md]
+                                [--threads N] [--quick]
+
+model/tools/bench_report.py then renders the page (--out) from the JSON.
 
 Figures: model latency of one 30-frame gap, batched throughput, the split between the fill's
 stages with the network steps per gap, the add-on's fill in bpy (read / model / convert / write),
@@ -8,6 +11,7 @@ bulk F-curve writes against a keyframe_insert loop, memory, model file size and 
 the forward pass's FLOPs against the CPU's peak. `--quick` runs tiny sizes, for tests only.
 """
 import argparse
+import json
 import os
 import platform
 import resource
@@ -15,22 +19,23 @@ import statistics
 import sys
 import tempfile
 import time
-import warnings
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
+from model.tools import bench_report
+from sar_addon.sequence import DEFAULT_MODEL, GRAPHS, load_torchscript
+
 ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_MODEL = ROOT / "sar_addon" / "sar_model.pt"
 GAP = 30                     # frames to fill between two keys: N = 32
-KINDS = ("pipeline", "pipeline_nosmooth", "binary", "ar", "parallel")
+KINDS = GRAPHS + ("parallel",)
 SIZES = {  # full run / --quick
     "full": dict(reps=100, warm=10, batches=(64, 256), batch_reps=5, stage_reps=20,
                  fill_frames=(30, 300, 3000), write_frames=1000, loads=5),
     "quick": dict(reps=4, warm=2, batches=(4, 8), batch_reps=1, stage_reps=1,
                   fill_frames=(30, 60), write_frames=8, loads=1),
 }
-TARGETS = {"gap_ms": 100.0, "fill3000_s": 2.0, "write_ratio": 20.0, "mem_mib": 1024.0}
 
 
 def rss_mib():
@@ -59,14 +64,6 @@ def machine():
             "torch": torch.__version__, "bpy": bpy.app.version_string, "python": platform.python_version(),
             "threads": torch.get_num_threads(), "interop_threads": torch.get_num_interop_threads(),
             "load": os.getloadavg()}
-
-
-def peak_gflops(m):
-    """cores x GHz x fp32 FLOPs per cycle, assuming two FMA units of the widest vector width
-    (AVX-512: 16 lanes, AVX2: 8) and an FMA counting as two FLOPs."""
-    lanes = 16 if m["avx512"] else 8 if m["avx2"] else 4
-    per_cycle = 2 * 2 * lanes if m["fma"] else 2 * lanes
-    return m["cores"] * m["ghz"] * per_cycle, per_cycle
 
 
 def flops_per_token(cfg, n, attention=True):
@@ -125,16 +122,13 @@ def untrained_file(path, cfg=None):
 def load(path, loads):
     """(scripted, eager twin with the same weights, figures): file size, torch.jit.load time
     (first and median), and the add-on's load_model time."""
-    import torch
     from model.tools.canonical import skeleton
     from model.train.trainer import make_model
     from sar_addon import sequence
     times = []
     for _ in range(max(loads, 1)):
         t = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            scripted = torch.jit.load(str(path), map_location="cpu")
+        scripted = load_torchscript(path)
         times.append(time.perf_counter() - t)
     sequence._MODELS.pop(Path(path), None)
     t = time.perf_counter()
@@ -219,6 +213,7 @@ def stages(eager, reps):
     base, graphs, generate = stages one and two, smooth, output = back to axis-angle in the
     caller's frame) and the network calls per gap (one-token steps, all-frame passes)."""
     import torch
+    from model.net import graph as G
     from model.net.rotations import aa_to_quat, matrix_to_quat, quat_to_aa, sixd_to_matrix
     aa, root, known = gap_inputs(1)
     quats = aa_to_quat(aa)
@@ -248,7 +243,7 @@ def stages(eager, reps):
                     else:
                         t.append(time.perf_counter())
                     t.append(time.perf_counter())
-                    if kind in ("pipeline", "parallel"):
+                    if G.smooths(kind) or kind == "parallel":
                         rot6d, r = eager.smooth(rot6d, r, base6d, base_r, known)
                     t.append(time.perf_counter())
                     q, r = eager.uncanonical(matrix_to_quat(sixd_to_matrix(rot6d)), r, qy, shift)
@@ -420,14 +415,7 @@ def write_speed(n_frames):
             "identical": same_curves(curve_state(bulk), curve_state(naive))}
 
 
-# ---- report --------------------------------------------------------------------------------
-
-def verdict(value, target, below=True):
-    """MET, or MISSED by how much, for `value` against an upper (below) or lower bound."""
-    if (value < target) if below else (value >= target):
-        return "MET"
-    return f"MISSED by {value / target:.2f}x" if below else f"MISSED by {target / max(value, 1e-12):.2f}x"
-
+# ---- all figures ----------------------------------------------------------------------------
 
 def run_all(model_path, size, rss_bpy, model_source, name=None, addon_threads=None):
     """Every figure, measured in one run; `name` is the model as the user gave it and
@@ -435,9 +423,10 @@ def run_all(model_path, size, rss_bpy, model_source, name=None, addon_threads=No
     import torch
     from sar_addon import fill
     sz = SIZES[size]
-    fig = {"size": size, "model": str(name or model_path), "model_source": model_source, "rss_bpy_mib": rss_bpy}
+    fig = {"size": size, "model": str(name or model_path), "model_source": model_source,
+           "rss_bpy_mib": rss_bpy, "gap": GAP}
     scripted, eager, cfg, fig["file"] = load(model_path, sz["loads"])
-    fig["config"] = cfg
+    fig["config"] = asdict(cfg)
     aa, root, known = gap_inputs(1)
     with torch.jit.optimized_execution(False):
         a = scripted.fill(aa, root, known, "pipeline")
@@ -468,117 +457,13 @@ def run_all(model_path, size, rss_bpy, model_source, name=None, addon_threads=No
     return fig
 
 
-def report(fig):
-    """docs/BENCH.md from run_all's figures."""
-    m, cfg, lat = fig["machine"], fig["config"], fig["latency"]
-    peak, per_cycle = peak_gflops(m)
-    gap = fig["fill"][GAP]
-    big = max(fig["fill"])
-    w, mem, f = fig["write"], fig["memory"], fig["flops"]
-    med = lat["add-on executor"]["median_ms"]
-    achieved = f["per_gap"] / (med / 1e3) / 1e9
-    src = ("the shipped model" if fig["model_source"] == "file" else
-           "an untrained model of the shipped size (no sar_addon/sar_model.pt); timings equal a "
-           "trained model's, the weights do not enter them")
-    out = [
-        "# SAR Inbetween: speed and memory", "",
-        f"Every figure below comes from one run of `python -m model.tools.bench{' --quick' if fig['size'] == 'quick' else ''}`"
-        + (" (QUICK: tiny sizes, not a benchmark)" if fig["size"] == "quick" else "") + ".", "",
-        "## Machine", "",
-        f"- CPU: {m['cpu']}, {m['cores']} cores at {m['ghz']:.2f} GHz "
-        f"(AVX-512 {'yes' if m['avx512'] else 'no'}, AVX2 {'yes' if m['avx2'] else 'no'}, "
-        f"FMA {'yes' if m['fma'] else 'no'}); load average at the end {m['load'][0]:.2f}",
-        f"- torch {m['torch']} ({m['threads']} intra-op threads, {m['interop_threads']} inter-op), "
-        f"bpy {m['bpy']}, Python {m['python']}",
-        f"- Model: {fig['model']}: {src}. Config: joint_dim {cfg.joint_dim}, spatial "
-        f"{cfg.spatial_layers}x{cfg.spatial_heads} heads, width {cfg.width}, {cfg.layers} temporal "
-        f"blocks x {cfg.heads} heads, max_frames {cfg.max_frames}; {fig['file']['params']:,} parameters.",
-        "", "## Targets", "",
-        "| target | figure | verdict |", "|---|---|---|",
-        f"| one 30-frame gap end to end (fill_action) < {TARGETS['gap_ms']:.0f} ms | {1e3 * gap['total']:.1f} ms | "
-        f"{verdict(1e3 * gap['total'], TARGETS['gap_ms'])} |",
-        f"| {big} frames (fill_action) < {TARGETS['fill3000_s']:.0f} s | {fig['fill'][big]['total']:.2f} s | "
-        + (verdict(fig['fill'][big]['total'], TARGETS['fill3000_s']) if big == 3000 else "not measured (quick)") + " |",
-        f"| bulk write >= {TARGETS['write_ratio']:.0f}x keyframe_insert | {w['ratio']:.1f}x | "
-        f"{verdict(w['ratio'], TARGETS['write_ratio'], below=False)} |",
-        f"| memory above bpy's own < {TARGETS['mem_mib']:.0f} MiB | {mem['above_bpy_mib']:.0f} MiB | "
-        f"{verdict(mem['above_bpy_mib'], TARGETS['mem_mib'])} |",
-        "", "## Model latency: one 30-frame gap (N = 32, two keys), batch 1, pipeline graph", "",
-        f"TorchScript `fill`, after warm-up calls; the add-on runs it under "
-        f"`torch.jit.optimized_execution(False)`. Eager and scripted outputs differ by "
-        f"{fig['eager_vs_scripted']:.1e}.", "",
-        "| executor | median ms | p95 ms | runs |", "|---|---|---|---|",
-        *[f"| {k} | {v['median_ms']:.1f} | {v['p95_ms']:.1f} | {v['reps']} |" for k, v in lat.items()],
-        "", "## Throughput: many gaps in one call (add-on executor)", "",
-        "| batch | gaps / s | ms per call | largest difference of a row from the gap filled alone |",
-        "|---|---|---|---|",
-        *[f"| {b} | {v['gaps_per_s']:.0f} | {v['ms_per_call']:.0f} | {v['batch_vs_alone']:.1e} |"
-          for b, v in fig["throughput"].items()],
-        "", "## Where the time goes, per graph kind (one gap, batch 1)", "",
-        "Timed by calling the eager module's methods in turn (`prepare` = canonical frame + SLERP base, "
-        "`graphs`, `generate` = stages one and two, `smooth`, then back to axis-angle), median ms. "
-        "Steps: one-token network calls (`net.step`); passes: all-frame calls (`net.forward`, the "
-        "smoothing). DAG depth: the longest chain of generated frames, the fewest sequential steps "
-        "if every frame whose dependencies are ready ran in the same step.", "",
-        "| graph | prepare | graphs | generate | smooth | output | steps | passes | DAG depth |",
-        "|---|---|---|---|---|---|---|---|---|",
-        *[f"| {k} | {v['prepare']:.2f} | {v['graphs']:.2f} | {v['generate']:.1f} | {v['smooth']:.2f} | "
-          f"{v['output']:.2f} | {v['steps']} | {v['passes']} | {v['depth'] or '-'} |"
-          for k, v in fig["stages"].items()],
-        "", "## The add-on's fill in bpy (fill_action on the demo rig)", "",
-        f"Keys every {GAP + 1} frames (gaps of {GAP} frames) with the demo's poses; read = Rig, key "
-        f"sampling and canonical conversion; model = `model.fill` calls (one window per gap, "
-        f"in order, each with the frames before it as context); convert = model output back to channel values; write = bulk keys. "
-        f"Seconds, one run each after a warm-up fill, {m['threads']} torch thread(s) as in every "
-        f"figure but the latency table's thread rows.", "",
-        "| frames filled | keys | windows | total | read | model | convert | write |",
-        "|---|---|---|---|---|---|---|---|",
-        *[f"| {v['written']} | {v['keys']} | {v['windows']} | {v['total']:.3f} | {v['read']:.3f} | "
-          f"{v['model']:.3f} | {v['convert']:.3f} | {v['write']:.3f} |" for v in fig["fill"].values()],
-        "", "## F-curve writes", "",
-        f"{w['keys']:,} keys on {w['curves']} F-curves of the demo rig, into two equal empty actions: "
-        f"the add-on's `_write_curve` (keyframe_points.add + foreach_set(\"co\") + update()) against "
-        f"setting each pose bone's channels and calling keyframe_insert per bone and frame.", "",
-        f"- bulk: {w['bulk_keys_per_s']:,.0f} keys/s; keyframe_insert: {w['naive_keys_per_s']:,.0f} keys/s; "
-        f"ratio {w['ratio']:.1f}x",
-        f"- identical F-curves (groups, keys, values, handles, interpolation): "
-        f"{'yes' if w['identical'] else 'NO'}",
-        "", "## Memory and model file", "",
-        f"- resident after `import bpy` alone: {fig['rss_bpy_mib']:.0f} MiB; peak (getrusage maxrss): "
-        f"{mem['peak_mib']:.0f} MiB; at the end: {mem['now_mib']:.0f} MiB; peak above bpy's own: "
-        f"{mem['above_bpy_mib']:.0f} MiB (torch, the model and every figure above)",
-        f"- file: {fig['file']['size_mib']:.2f} MiB; torch.jit.load first {1e3 * fig['file']['load_first_s']:.0f} ms, "
-        f"median {1e3 * fig['file']['load_median_s']:.0f} ms; the add-on's load_model (uncached) "
-        f"{1e3 * fig['file']['addon_load_s']:.0f} ms",
-        "", "## FLOPs", "",
-        "Per token through the network attending over n frames (LayerNorm, GELU, softmax left out), "
-        "with J joints, spatial width d, T = J + 1 tokens, temporal width w:", "",
-        "    block(t, s, width) = 24 t width^2 + 4 t s width      (qkv, projection, MLP; scores, values)",
-        "    encoder = 2 (6J + 3) d + spatial_layers block(T, T, d) + 2 T d w",
-        "    token(n) = encoder + 2 w^2 + layers block(1, n, w) + 2 w^2 + 2 w (6J + 3)",
-        "    gap = (steps + passes n) token(n)", "",
-        f"- one token at n = {GAP + 2}: {f['per_token'] / 1e6:.2f} MFLOP; one pipeline gap "
-        f"({fig['stages']['pipeline']['steps']} steps + {fig['stages']['pipeline']['passes']} pass of {GAP + 2} frames): "
-        f"{f['per_gap'] / 1e6:.1f} MFLOP; without the attention terms {f['no_attention'] / 1e6:.1f} "
-        f"MFLOP, against {f['counted'] / 1e6:.1f} MFLOP counted by torch's FlopCounterMode on the "
-        f"eager fill (it counts the matmuls but not CPU scaled_dot_product_attention)",
-        f"- peak: {m['cores']} cores x {m['ghz']:.2f} GHz x {per_cycle} FLOPs/cycle = {peak:.0f} GFLOP/s, "
-        f"assuming two FMA units of the widest vector width (AVX-512: 16 fp32 lanes) per core; a "
-        f"Zen 4 EPYC runs AVX-512 on 256-bit units, which halves the peak and doubles the share",
-        f"- at the batch-1 median: {achieved:.2f} GFLOP/s, {100 * achieved / peak:.2f}% of peak; "
-        f"at batch {max(fig['throughput'])}: "
-        f"{fig['throughput'][max(fig['throughput'])]['gaps_per_s'] * f['per_gap'] / 1e9:.1f} GFLOP/s, "
-        f"{100 * fig['throughput'][max(fig['throughput'])]['gaps_per_s'] * f['per_gap'] / 1e9 / peak:.1f}% of peak",
-    ]
-    return "\n".join(out) + "\n"
-
-
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="python -m model.tools.bench", description=__doc__.split("\n")[0])
     p.add_argument("--model", type=Path, default=DEFAULT_MODEL,
                    help="TorchScript model (default sar_addon/sar_model.pt; absent: an untrained one of "
                         "the same size)")
-    p.add_argument("--out", type=Path, default=ROOT / "docs" / "BENCH.md")
+    p.add_argument("--json", type=Path, default=ROOT / "docs" / "bench.json", help="the figures")
+    p.add_argument("--out", type=Path, default=ROOT / "docs" / "BENCH.md", help="the page")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default torch's)")
     p.add_argument("--quick", action="store_true", help="tiny sizes, for tests; not a benchmark")
     return p.parse_args(argv)
@@ -597,10 +482,10 @@ def main(argv=None):
         if not path.is_file():
             path, source = untrained_file(Path(d) / "untrained.pt"), "untrained"
         fig = run_all(path, "quick" if args.quick else "full", rss_bpy, source, args.model, addon_threads)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(report(fig))
-    print(f"model.tools.bench: wrote {args.out}")
-    return 0
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(fig, indent=1) + "\n")
+    print(f"model.tools.bench: wrote {args.json}")
+    return bench_report.main(["--json", str(args.json), "--out", str(args.out)])
 
 
 if __name__ == "__main__":

@@ -1,0 +1,210 @@
+"""docs/BENCH.md from the figures model/tools/bench.py measured (docs/bench.json).
+
+    python -m model.tools.bench_report [--json docs/bench.json] [--out docs/BENCH.md]
+
+The page is TEMPLATE with its fields filled in: `fields` derives every value and table row from
+the JSON, so the text can be reworded, or the page re-rendered, without measuring again.
+"""
+import argparse
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+TARGETS = {"gap_ms": 100.0, "fill3000_s": 2.0, "write_ratio": 20.0, "mem_mib": 1024.0}
+
+TEMPLATE = """\
+# SAR Inbetween: speed and memory
+
+Every figure below comes from one run of `python -m model.tools.bench{quick_flag}`{quick_note}.
+
+## Machine
+
+- CPU: {cpu}, {cores} cores at {ghz:.2f} GHz (AVX-512 {avx512}, AVX2 {avx2}, FMA {fma}); load \
+average at the end {load:.2f}
+- torch {torch} ({threads} intra-op threads, {interop_threads} inter-op), bpy {bpy}, Python {python}
+- Model: {model}: {source}. Config: joint_dim {joint_dim}, spatial {spatial_layers}x{spatial_heads} \
+heads, width {width}, {layers} temporal blocks x {heads} heads, max_frames {max_frames}; \
+{params:,} parameters.
+
+## Targets
+
+| target | figure | verdict |
+|---|---|---|
+{target_rows}
+
+## Model latency: one {gap}-frame gap (N = {n}, two keys), batch 1, pipeline graph
+
+TorchScript `fill`, after warm-up calls; the add-on runs it under \
+`torch.jit.optimized_execution(False)`. Eager and scripted outputs differ by {eager_vs_scripted:.1e}.
+
+| executor | median ms | p95 ms | runs |
+|---|---|---|---|
+{latency_rows}
+
+## Throughput: many gaps in one call (add-on executor)
+
+| batch | gaps / s | ms per call | largest difference of a row from the gap filled alone |
+|---|---|---|---|
+{throughput_rows}
+
+## Where the time goes, per graph kind (one gap, batch 1)
+
+Timed by calling the eager module's methods in turn (`prepare` = canonical frame + SLERP base, \
+`graphs`, `generate` = stages one and two, `smooth`, then back to axis-angle), median ms. Steps: \
+one-token network calls (`net.step`); passes: all-frame calls (`net.forward`, the smoothing). DAG \
+depth: the longest chain of generated frames, the fewest sequential steps if every frame whose \
+dependencies are ready ran in the same step.
+
+| graph | prepare | graphs | generate | smooth | output | steps | passes | DAG depth |
+|---|---|---|---|---|---|---|---|---|
+{stage_rows}
+
+## The add-on's fill in bpy (fill_action on the demo rig)
+
+Keys every {every} frames (gaps of {gap} frames) with the demo's poses; read = Rig, key sampling \
+and canonical conversion; model = `model.fill` calls (one window per gap, in order, each with the \
+frames before it as context); convert = model output back to channel values; write = bulk keys. \
+Seconds, one run each after a warm-up fill, {threads} torch thread(s) as in every figure but the \
+latency table's thread rows.
+
+| frames filled | keys | windows | total | read | model | convert | write |
+|---|---|---|---|---|---|---|---|
+{fill_rows}
+
+## F-curve writes
+
+{write_keys:,} keys on {write_curves} F-curves of the demo rig, into two equal empty actions: the \
+add-on's `_write_curve` (keyframe_points.add + foreach_set("co") + update()) against setting each \
+pose bone's channels and calling keyframe_insert per bone and frame.
+
+- bulk: {bulk_keys_per_s:,.0f} keys/s; keyframe_insert: {naive_keys_per_s:,.0f} keys/s; ratio \
+{write_ratio:.1f}x
+- identical F-curves (groups, keys, values, handles, interpolation): {identical}
+
+## Memory and model file
+
+- resident after `import bpy` alone: {rss_bpy_mib:.0f} MiB; peak (getrusage maxrss): \
+{peak_mib:.0f} MiB; at the end: {now_mib:.0f} MiB; peak above bpy's own: {above_bpy_mib:.0f} MiB \
+(torch, the model and every figure above)
+- file: {size_mib:.2f} MiB; torch.jit.load first {load_first_ms:.0f} ms, median \
+{load_median_ms:.0f} ms; the add-on's load_model (uncached) {addon_load_ms:.0f} ms
+
+## FLOPs
+
+Per token through the network attending over n frames (LayerNorm, GELU, softmax left out), with J \
+joints, spatial width d, T = J + 1 tokens, temporal width w:
+
+    block(t, s, width) = 24 t width^2 + 4 t s width      (qkv, projection, MLP; scores, values)
+    encoder = 2 (6J + 3) d + spatial_layers block(T, T, d) + 2 T d w
+    token(n) = encoder + 2 w^2 + layers block(1, n, w) + 2 w^2 + 2 w (6J + 3)
+    gap = (steps + passes n) token(n)
+
+- one token at n = {n}: {per_token_mflop:.2f} MFLOP; one pipeline gap ({steps} steps + {passes} \
+pass of {n} frames): {per_gap_mflop:.1f} MFLOP; without the attention terms \
+{no_attention_mflop:.1f} MFLOP, against {counted_mflop:.1f} MFLOP counted by torch's \
+FlopCounterMode on the eager fill (it counts the matmuls but not CPU scaled_dot_product_attention)
+- peak: {cores} cores x {ghz:.2f} GHz x {per_cycle} FLOPs/cycle = {peak:.0f} GFLOP/s, assuming \
+two FMA units of the widest vector width (AVX-512: 16 fp32 lanes) per core; a Zen 4 EPYC runs \
+AVX-512 on 256-bit units, which halves the peak and doubles the share
+- at the batch-1 median: {achieved:.2f} GFLOP/s, {achieved_pct:.2f}% of peak; at batch \
+{big_batch}: {big_gflops:.1f} GFLOP/s, {big_pct:.1f}% of peak
+"""
+
+
+def verdict(value, target, below=True):
+    """MET, or MISSED by how much, for `value` against an upper (below) or lower bound."""
+    if (value < target) if below else (value >= target):
+        return "MET"
+    return f"MISSED by {value / target:.2f}x" if below else f"MISSED by {target / max(value, 1e-12):.2f}x"
+
+
+def peak_gflops(m):
+    """cores x GHz x fp32 FLOPs per cycle, assuming two FMA units of the widest vector width
+    (AVX-512: 16 lanes, AVX2: 8) and an FMA counting as two FLOPs."""
+    lanes = 16 if m["avx512"] else 8 if m["avx2"] else 4
+    per_cycle = 2 * 2 * lanes if m["fma"] else 2 * lanes
+    return m["cores"] * m["ghz"] * per_cycle, per_cycle
+
+
+def fields(fig):
+    """Every field of TEMPLATE, from bench.run_all's figures as the JSON holds them."""
+    m, cfg, lat, f = fig["machine"], fig["config"], fig["latency"], fig["flops"]
+    fill = {int(k): v for k, v in fig["fill"].items()}
+    thr = {int(k): v for k, v in fig["throughput"].items()}
+    gap, w, mem, st = fig["gap"], fig["write"], fig["memory"], fig["stages"]
+    peak, per_cycle = peak_gflops(m)
+    big, big_batch = max(fill), max(thr)
+    achieved = f["per_gap"] / (lat["add-on executor"]["median_ms"] / 1e3) / 1e9
+    big_gflops = thr[big_batch]["gaps_per_s"] * f["per_gap"] / 1e9
+    one, many = fill[gap], fill[big]
+    yes = lambda b: "yes" if b else "no"
+    targets = [
+        (f"one {gap}-frame gap end to end (fill_action) < {TARGETS['gap_ms']:.0f} ms",
+         f"{1e3 * one['total']:.1f} ms", verdict(1e3 * one["total"], TARGETS["gap_ms"])),
+        (f"{big} frames (fill_action) < {TARGETS['fill3000_s']:.0f} s", f"{many['total']:.2f} s",
+         verdict(many["total"], TARGETS["fill3000_s"]) if big == 3000 else "not measured (quick)"),
+        (f"bulk write >= {TARGETS['write_ratio']:.0f}x keyframe_insert", f"{w['ratio']:.1f}x",
+         verdict(w["ratio"], TARGETS["write_ratio"], below=False)),
+        (f"memory above bpy's own < {TARGETS['mem_mib']:.0f} MiB", f"{mem['above_bpy_mib']:.0f} MiB",
+         verdict(mem["above_bpy_mib"], TARGETS["mem_mib"])),
+    ]
+    rows = lambda items: "\n".join("| " + " | ".join(map(str, r)) + " |" for r in items)
+    quick = fig["size"] == "quick"
+    return {
+        **cfg, **{k: m[k] for k in ("cpu", "cores", "ghz", "torch", "threads", "interop_threads",
+                                    "bpy", "python")},
+        "quick_flag": " --quick" if quick else "",
+        "quick_note": " (QUICK: tiny sizes, not a benchmark)" if quick else "",
+        "avx512": yes(m["avx512"]), "avx2": yes(m["avx2"]), "fma": yes(m["fma"]), "load": m["load"][0],
+        "model": fig["model"], "params": fig["file"]["params"],
+        "source": "the shipped model" if fig["model_source"] == "file" else
+        "an untrained model of the shipped size (no sar_addon/sar_model.pt); timings equal a "
+        "trained model's, the weights do not enter them",
+        "gap": gap, "n": gap + 2, "every": gap + 1, "eager_vs_scripted": fig["eager_vs_scripted"],
+        "target_rows": rows(targets),
+        "latency_rows": rows((k, f"{v['median_ms']:.1f}", f"{v['p95_ms']:.1f}", v["reps"])
+                             for k, v in lat.items()),
+        "throughput_rows": rows((b, f"{v['gaps_per_s']:.0f}", f"{v['ms_per_call']:.0f}",
+                                 f"{v['batch_vs_alone']:.1e}") for b, v in thr.items()),
+        "stage_rows": rows((k, f"{v['prepare']:.2f}", f"{v['graphs']:.2f}", f"{v['generate']:.1f}",
+                            f"{v['smooth']:.2f}", f"{v['output']:.2f}", v["steps"], v["passes"],
+                            v["depth"] or "-") for k, v in st.items()),
+        "fill_rows": rows((v["written"], v["keys"], v["windows"], f"{v['total']:.3f}",
+                           f"{v['read']:.3f}", f"{v['model']:.3f}", f"{v['convert']:.3f}",
+                           f"{v['write']:.3f}") for v in fill.values()),
+        "write_keys": w["keys"], "write_curves": w["curves"], "bulk_keys_per_s": w["bulk_keys_per_s"],
+        "naive_keys_per_s": w["naive_keys_per_s"], "write_ratio": w["ratio"],
+        "identical": "yes" if w["identical"] else "NO",
+        "rss_bpy_mib": fig["rss_bpy_mib"], **mem, "size_mib": fig["file"]["size_mib"],
+        "load_first_ms": 1e3 * fig["file"]["load_first_s"],
+        "load_median_ms": 1e3 * fig["file"]["load_median_s"],
+        "addon_load_ms": 1e3 * fig["file"]["addon_load_s"],
+        "per_token_mflop": f["per_token"] / 1e6, "per_gap_mflop": f["per_gap"] / 1e6,
+        "no_attention_mflop": f["no_attention"] / 1e6, "counted_mflop": f["counted"] / 1e6,
+        "steps": st["pipeline"]["steps"], "passes": st["pipeline"]["passes"],
+        "peak": peak, "per_cycle": per_cycle, "achieved": achieved,
+        "achieved_pct": 100 * achieved / peak, "big_batch": big_batch, "big_gflops": big_gflops,
+        "big_pct": 100 * big_gflops / peak,
+    }
+
+
+def render(fig):
+    return TEMPLATE.format(**fields(fig))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m model.tools.bench_report", description=__doc__.split("\n")[0])
+    p.add_argument("--json", type=Path, default=ROOT / "docs" / "bench.json")
+    p.add_argument("--out", type=Path, default=ROOT / "docs" / "BENCH.md")
+    args = p.parse_args(argv)
+    if not args.json.is_file():
+        raise SystemExit(f"bench_report: no figures at {args.json}; measure them with "
+                         f"`python3 build.py bench`")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(render(json.loads(args.json.read_text())))
+    print(f"model.tools.bench_report: wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
