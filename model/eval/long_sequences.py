@@ -8,18 +8,21 @@ import numpy as np
 
 from model.eval import metrics as M
 from sar_addon import sequence
+from sar_addon.footlock import lock_feet
 from sar_addon.motion.rotations import aa_to_quat, quat_to_aa
 from sar_addon.motion.skeleton import forward_kinematics
 
 KEY_EVERY = (15, 30, 60)
 FIGURE_KEY_EVERY = 30
 FIGURE_JOINTS = ("Hips", "Hand_L", "Toes_R")
-# Row label -> (model kind, graph, context frames); None for Blender's own interpolation.
+# Row label -> (model kind, graph, context frames[, "foot lock"]); None for Blender's own
+# interpolation. Foot lock is the add-on's (sar_addon.footlock), on the fill's canonical poses.
 METHODS = {
     "Blender default (auto-clamped Bezier)": None,
     "SLERP": ("slerp", "pipeline", sequence.CONTEXT),
     "BERT-like (full attention)": ("bert", "parallel", sequence.CONTEXT),
     "SAR (ours)": ("sar", "pipeline", sequence.CONTEXT),
+    "SAR + foot lock": ("sar", "pipeline", sequence.CONTEXT, "foot lock"),
     "SAR: each gap on its own": ("sar", "pipeline", 1),
 }
 
@@ -39,6 +42,13 @@ def chained_fill(model, quats, roots, keys, graph, context):
     return [(aa_to_quat(a), t) for a, t in out]
 
 
+def locked(model, quats, root, keys):
+    """A chained fill with the add-on's foot lock, as fill_action applies it."""
+    known = np.isin(np.arange(len(root)), keys)
+    return lock_feet(quats, root, known, model.parents, model.offsets, model.joint_names,
+                     M.FPS)
+
+
 def padded(seqs, n):
     """(B, n, ...) with NaN after each sequence's end, for metrics over unequal clips."""
     out = np.full((len(seqs), n) + seqs[0].shape[1:], np.nan)
@@ -56,6 +66,7 @@ def score(pred_pos, gt_pos, known, skeleton, feet, threshold, every):
             if known[i, s] and known[i, s + every] and np.isfinite(gt_pos[i, s + every]).all()]
     cut = lambda x: np.stack([x[i, s + 1:s + every] for i, s in gaps]).reshape(len(gaps), every - 1, -1)
     fs = M.foot_skating(pred_pos, gt_pos, known, feet)
+    toes = [j for j in feet if "toe" in skeleton.names[j].lower()] or list(feet)
     return {
         "mpjpe": M.mpjpe(pred_pos, gt_pos, known, body),
         "npss": M.npss(cut(pred_pos[:, :, body]), cut(gt_pos[:, :, body])),
@@ -63,6 +74,8 @@ def score(pred_pos, gt_pos, known, skeleton, feet, threshold, every):
         "pop_rate": M.pop_rate(pred_pos, gt_pos, known, threshold),
         "key_hitch": M.key_hitch(pred_pos, gt_pos, known),
         "foot_skating": fs.pred, "foot_skating_gt": fs.gt,
+        "skating_own": M.foot_skating_own(pred_pos, known, toes),
+        "skating_own_gt": M.foot_skating_own(gt_pos, known, toes),
     }
 
 
@@ -119,6 +132,8 @@ def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print):
                 filled = [blender[every][c] for c in clips]
             elif how[0] in wrapped:
                 filled = chained_fill(wrapped[how[0]], quats, roots, keys, how[1], how[2])
+                if how[3:] == ("foot lock",):
+                    filled = [locked(wrapped[how[0]], q, r, k) for (q, r), k in zip(filled, keys)]
             else:
                 continue
             pos = padded([forward_kinematics(q, r, skeleton)[1] for q, r in filled], n)

@@ -17,6 +17,9 @@ FPS = 30
 # 1-4 m/s, so the speed test alone separates them and the height test drops slow lifted feet.
 CONTACT_HEIGHT = 0.05
 CONTACT_SPEED = 0.3
+# Skating on a motion's own contacts: the toes count in full on their floor, not at all 2 cm up
+# (a swing toe clears the floor by 2 to 10 cm; at 5 cm the capture's own swing would weigh in).
+SKATE_HEIGHT = 0.02
 
 FootSkating = namedtuple("FootSkating", "pred gt count")
 
@@ -139,6 +142,32 @@ def foot_skating(pred_pos, gt_pos, known, feet, fps=FPS, height=CONTACT_HEIGHT, 
     if count == 0:
         return FootSkating(float("nan"), float("nan"), 0)
     return FootSkating(float(horizontal_speed(pred_pos)[contact].mean()), float(gt_speed[contact].mean()), count)
+
+
+def foot_skating_own(pos, known, feet, fps=FPS, height=SKATE_HEIGHT):
+    """Foot skating on a motion's own contacts, m/s: the feet's horizontal speed near the floor,
+    weighted by closeness to it, one rule for any motion (the capture's or a fill's).
+
+    Speed at frame n is |xz[n] - xz[n-1]| * fps on generated frames n; the weight of foot joint f
+    there is the smaller over frames n-1 and n of clip(2 - 2 ** (h / height), 0, 1), h its height
+    above its own lowest Y in the window (1 on that floor, 0 from `height` up), so that touching
+    down is not a slide. Returns sum(weight * speed) / sum(weight). A foot that
+    slides while down counts; one that is merely at another phase of the step than the capture's
+    does not, since each motion is judged by where its own feet are. NaN frames (padding) and
+    windows without a low foot are left out; NaN when no weight remains.
+    """
+    pos, _, known = _check(pos, pos, known, 3)
+    feet = list(feet)
+    if not feet:
+        raise ValueError("foot_skating_own needs at least one foot joint index in `feet`")
+    p = pos[:, :, feet]  # (B, N, F, 3)
+    speed = np.linalg.norm(p[:, 1:, :, ::2] - p[:, :-1, :, ::2], axis=-1) * fps  # (B, N-1, F)
+    h = p[..., 1] - np.nanmin(p[..., 1], axis=1, keepdims=True)
+    w = np.clip(2.0 - 2.0 ** (h / height), 0.0, 1.0)
+    w = np.minimum(w[:, 1:], w[:, :-1])  # down at both ends of the step: touch-down is no slide
+    ok = ~known[:, 1:, None] & np.isfinite(speed) & np.isfinite(w)
+    total = w[ok].sum()
+    return float((w[ok] * speed[ok]).sum() / total) if total > 0 else float("nan")
 
 
 def align_quats(pred_gq, gt_gq):
