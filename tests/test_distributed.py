@@ -7,10 +7,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from model.net.network import SARConfig
-from model.train import data
+from model.train import data, distributed
 from model.train import trainer as T
 from test_train import TINY, clips  # noqa: F401  (the fixture: tiny clips, isolated cache and runs)
 
@@ -77,3 +78,32 @@ def test_two_processes_train_one_process_weights_and_resume_exactly(clips):
     single(clips, runs / "half-on-one", *STEPS)  # 2 processes' checkpoint, 1 process goes on
     on_one, _ = result(runs / "half-on-one")
     assert on_one["step"] == 4 and gap(on_one["model"], two["model"]) < TOL
+
+
+def test_the_launcher_hands_torchrun_the_processes_and_the_rendezvous(monkeypatch):
+    calls = []
+    monkeypatch.setattr(distributed.subprocess, "call", lambda cmd, cwd: calls.append(cmd) or 0)
+    assert T.main(["--nproc", "8", "--nnodes", "2", "--rdzv-endpoint", "node0:29400", "--rdzv-id",
+                   "big", "--name", "big", "--device", "cuda"]) == 0
+    assert T.main(["--steps", "3", "--nproc", "2"]) == 0
+    assert [c[1:] for c in calls] == [
+        ["-m", "torch.distributed.run", "--nproc-per-node", "8", "--nnodes", "2", "--rdzv-backend",
+         "c10d", "--rdzv-endpoint", "node0:29400", "--rdzv-id", "big", "-m", "model.train.trainer",
+         "--name", "big", "--device", "cuda"],
+        ["-m", "torch.distributed.run", "--nproc-per-node", "2", "--standalone", "-m",
+         "model.train.trainer", "--steps", "3"]]
+    with pytest.raises(SystemExit, match="--nnodes 2 needs --rdzv-endpoint HOST:PORT"):
+        T.main(["--nproc", "2", "--nnodes", "2"])
+    with pytest.raises(SystemExit, match="--nproc 0: give one process or more"):
+        T.main(["--nproc", "0"])
+
+
+def test_bad_worlds_are_refused_in_one_line():
+    assert distributed.World(1, 2).part(64) == slice(32, 64)
+    with pytest.raises(SystemExit, match="--batch 63 does not split over 2 processes; use a multiple of 2"):
+        distributed.World(0, 2).part(63)
+    if not torch.cuda.is_available():
+        with pytest.raises(SystemExit, match="--device cuda, but torch .* sees no CUDA GPU"):
+            distributed.init("cuda")
+    with pytest.raises(SystemExit, match="unknown --device 'tpu'; use cpu or cuda"):
+        distributed.init("tpu")
