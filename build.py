@@ -25,7 +25,6 @@ BARE_VENVS = {VENV: ROOT / ".venv-bare", ROOT / ".venv-blender45": ROOT / ".venv
 BARE_PACKAGES = ("bpy", "numpy")
 ADDON = ROOT / "sar_addon"
 MANIFEST = ROOT / "blender_manifest.toml"
-MODEL = ADDON / "sar_model.pt"
 
 
 def venv_python(venv: Path = VENV) -> Path:
@@ -155,18 +154,27 @@ def run_blender_ext(*args) -> None:
         raise RuntimeError(f"blender_ext {args[0]} failed: {(done.stdout + done.stderr).strip()}")
 
 
-def stage_addon(stage: Path, model: Path, manifest: str) -> None:
-    """The zip's root must be the add-on package (manifest beside __init__.py): stage it so."""
-    model = Path(model)
+def shipped_model() -> Path:
+    """The model file the add-on looks for (sar_addon.sequence.DEFAULT_MODEL; numpy, so only
+    once this runs in the venv)."""
+    from sar_addon.sequence import DEFAULT_MODEL
+    return DEFAULT_MODEL
+
+
+def stage_addon(stage: Path, model, manifest: str) -> None:
+    """The zip's root must be the add-on package (manifest beside __init__.py): stage it so,
+    with `model` (default: the shipped one) under the shipped model's name."""
+    shipped = shipped_model()
+    model = Path(model or shipped)
     if not model.is_file():
         raise FileNotFoundError(f"{model} is missing; create it with `python3 build.py export`")
     shutil.copytree(ADDON, stage, dirs_exist_ok=True,
-                    ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "sar_model.pt"))
+                    ignore=shutil.ignore_patterns("__pycache__", "*.pyc", shipped.name))
     (stage / MANIFEST.name).write_text(manifest)
-    shutil.copy2(model, stage / "sar_model.pt")
+    shutil.copy2(model, stage / shipped.name)
 
 
-def build_extension(out_dir: Path, model: Path = MODEL) -> Path:
+def build_extension(out_dir: Path, model: Path = None) -> Path:
     """Build and validate the small extension zip in `out_dir`, with `model` bundled as
     sar_model.pt and torch left to the add-on's Install PyTorch button."""
     out_dir = Path(out_dir)
@@ -231,7 +239,7 @@ def bundled_manifest(text: str, platforms: list, wheels: list) -> str:
     return "\n".join(lines[:first_table] + keys + lines[first_table:]) + "\n"
 
 
-def build_bundled(out_dir: Path, model: Path = MODEL, platforms=None) -> list:
+def build_bundled(out_dir: Path, model: Path = None, platforms=None) -> list:
     """Build and validate one zip per platform, each with torch's CPU wheel and its run-time wheels,
     which Blender installs with the extension. Every wheel is fetched before a zip is written."""
     platforms = list(platforms or [this_platform()])
@@ -267,9 +275,9 @@ def package(args: list) -> int:
     if a.platforms and not a.bundle_torch:
         p.error("--platforms needs --bundle-torch")
     try:
-        zips = build_bundled(ROOT / "dist", MODEL, a.platforms) if a.bundle_torch else [
-            build_extension(ROOT / "dist", MODEL)]
-    except (RuntimeError, ValueError) as e:
+        zips = build_bundled(ROOT / "dist", platforms=a.platforms) if a.bundle_torch else [
+            build_extension(ROOT / "dist")]
+    except (RuntimeError, ValueError, FileNotFoundError) as e:
         print(f"package: {e}", file=sys.stderr)
         return 1
     for z in zips:
@@ -303,8 +311,6 @@ def main() -> int:
     if cmd == "setup":
         setup()
         return 0
-    if cmd == "package" and not MODEL.is_file():
-        sys.exit(f"build.py: {MODEL.relative_to(ROOT)} is missing; create it with `python3 build.py export`")
     if not in_venv():
         reexec_in_venv()
     if cmd == "test":
