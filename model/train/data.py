@@ -262,8 +262,9 @@ def load_motion(source=DEFAULT_DATA, use_cache=True, verbose=False, cache_dir=No
             _write_cache(src, path)
             if verbose:
                 size = sum(f.stat().st_size for f in path.iterdir())
-                print(f"cache: parsed {src} into {path} ({len(list(path.glob('quats-*')))} "
-                      f"shards, {size / 2**20:.1f} MiB) in {time.perf_counter() - t0:.1f} s")
+                shards = len(list(path.glob("quats-*")))
+                print(f"cache: parsed {src} into {path} ({shards} shard{'s' * (shards > 1)}, "
+                      f"{size / 2**20:.1f} MiB) in {time.perf_counter() - t0:.1f} s")
         sets.append(_read_cache(path))
     return _joined(sets, sources)
 
