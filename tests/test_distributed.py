@@ -96,6 +96,8 @@ def test_the_launcher_hands_torchrun_the_processes_and_the_rendezvous(monkeypatc
         T.main(["--nproc", "2", "--nnodes", "2"])
     with pytest.raises(SystemExit, match="--nproc 0: give one process or more"):
         T.main(["--nproc", "0"])
+    with pytest.raises(SystemExit, match="--nnodes and --rdzv-endpoint go with --nproc N"):
+        T.main(["--rdzv-endpoint", "node0:29400"])
 
 
 def test_bad_worlds_are_refused_in_one_line():

@@ -44,7 +44,8 @@ class World:
         if self.size == 1:
             return module
         ids = [self.device.index] if self.device.type == "cuda" else None
-        return DistributedDataParallel(module, device_ids=ids, forward_sync_buffers=False)  # constants
+        # the model's buffers (parents, offsets) never change: no need to send them every step
+        return DistributedDataParallel(module, device_ids=ids, forward_sync_buffers=False)
 
     def mean(self, values: list) -> list:
         """The processes' mean of each float in `values` (for the log)."""
@@ -111,6 +112,9 @@ def launch_options(argv):
 
 def torchrun(opts, argv) -> int:
     """Run the trainer with `argv` in opts.nproc processes per machine under torchrun."""
+    if opts.nproc is None:
+        raise SystemExit("train: --nnodes and --rdzv-endpoint go with --nproc N, the processes "
+                         "on each machine")
     if opts.nproc < 1:
         raise SystemExit(f"train: --nproc {opts.nproc}: give one process or more")
     if opts.rdzv_endpoint:

@@ -227,7 +227,7 @@ def validate(model, val_q, val_r, known, kind):
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     launch, argv = distributed.launch_options(argv)
-    if launch.nproc is not None:
+    if launch.nproc is not None or launch.nnodes or launch.rdzv_endpoint:
         return distributed.torchrun(launch, argv)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--name", default=None, help="run folder under runs/ (default: the mode)")
