@@ -16,7 +16,8 @@ from model.train import trainer as T
 from test_train import TINY, clips  # noqa: F401  (the fixture: tiny clips, isolated cache and runs)
 
 ROOT = Path(__file__).resolve().parents[1]
-# Largest weight difference allowed between 2 processes and 1 (measured: 2e-7 after 4-6 steps).
+# Largest weight difference allowed between 2 processes and 1 (measured: 1.1e-7 here after 4
+# steps, which move the weights by 3e-3; 1.9e-7 after 6).
 # DDP adds the two halves' gradients where one process sums the whole batch: the same terms in
 # another order, so the weights agree to float32 rounding, not bit for bit.
 TOL = 1e-5
