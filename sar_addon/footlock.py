@@ -16,7 +16,8 @@ from .motion import rotations as rot
 from .motion.skeleton import Skeleton, forward_kinematics
 
 CONTACT_HEIGHT = 0.04  # metres above the toe's lowest point in the sequence
-CONTACT_SPEED = 1.0    # m/s horizontal: a fill's skating stance foot reaches 1 m/s; swing feet are faster or higher
+CONTACT_SPEED = 1.0    # m/s horizontal: a fill's skating stance foot reaches 1 m/s, swing feet
+#                        are faster or higher (chosen on held-out walks: see the report)
 MIN_CONTACT = 3        # frames
 BLEND = 4              # frames to fade the lock in before a contact and out after it
 LEGS = tuple(tuple(f"{n}_{s}" for n in ("UpperLeg", "LowerLeg", "Foot", "Toes")) for s in "LR")

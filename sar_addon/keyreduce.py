@@ -20,7 +20,9 @@ _BEZIER = _KEY["interpolation"].enum_items["BEZIER"].value
 _LINEAR = _KEY["interpolation"].enum_items["LINEAR"].value
 _CONSTANT = _KEY["interpolation"].enum_items["CONSTANT"].value
 _ALIGNED = _KEY["handle_left_type"].enum_items["ALIGNED"].value
-DEGREES, MILLIMETRES = 1.0, 5.0  # the default tolerance: 0.5 and 2 mm hold motion capture itself to 1 key in 3 to 4 frames
+# The default tolerance: at 0.5 degrees and 2 mm, motion capture itself needs a key in 3 to 4
+# frames (held-out Bandai walks, a key every 30 frames), which is hardly sparse.
+DEGREES, MILLIMETRES = 1.0, 5.0
 
 
 def channel_tolerance(data_path, degrees, millimetres, metres_per_unit):
@@ -109,7 +111,8 @@ def _system(knots, values_at, fixed, frames, lo, hi):
         inside = (frames > a) & (frames < b)
         if not inside.any():
             continue
-        left = (a, values_at[a], None, _BEZIER) if a in col else (a, fixed[a][0], fixed[a][2], fixed[a][3])
+        left = (a, values_at[a], None, _BEZIER) if a in col else \
+            (a, fixed[a][0], fixed[a][2], fixed[a][3])
         right = (b, values_at[b], None, None) if b in col else (b, fixed[b][0], fixed[b][1], None)
         piece = _Piece(frames[inside].astype(np.float64), left, right)
         c[inside] = piece.const
@@ -153,7 +156,7 @@ def fit_slopes(knots, values_at, fixed, frames, values):
 
 def reduce_curve(fc, frames, values, tolerance, max_rounds=64):
     """Add to `fc` (which holds the user's keys and none at `frames`) as few keys as keep its
-    evaluation within `tolerance` of `values` at every frame of `frames`. Returns the frames keyed."""
+    evaluation within `tolerance` of `values` at every frame of `frames`; returns their frames."""
     from .operators import _KEY_STATE
     kp = fc.keyframe_points
     user = {name: _read(kp, name, width, dtype) for name, width, dtype in _KEY_STATE}

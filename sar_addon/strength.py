@@ -57,7 +57,8 @@ def blend(rig, keys, known_vals, frames, values, strengths):
             out.append(values[b])
             continue
         base = interpolated(bone, keys, known_vals[b], frames)
-        out.append(base if s <= 0.0 else _mix(bone, keys, known_vals[b], frames, base, values[b], s))
+        out.append(base if s <= 0.0 else
+                   _mix(bone, keys, known_vals[b], frames, base, values[b], s))
     return out
 
 
