@@ -20,9 +20,9 @@ _BEZIER = _KEY["interpolation"].enum_items["BEZIER"].value
 _LINEAR = _KEY["interpolation"].enum_items["LINEAR"].value
 _CONSTANT = _KEY["interpolation"].enum_items["CONSTANT"].value
 _ALIGNED = _KEY["handle_left_type"].enum_items["ALIGNED"].value
-# The default tolerance: at 0.5 degrees and 2 mm, motion capture itself needs a key in 3 to 4
-# frames (held-out Bandai walks, a key every 30 frames), which is hardly sparse.
-DEGREES, MILLIMETRES = 1.0, 5.0
+# The default tolerance. With the shipped model (0.1.0+sar-v2.1200) and a key every 30 frames it
+# writes a key in 4 to 7 filled frames on held-out walks (the motion capture itself needs one in 3).
+DEGREES, MILLIMETRES = 0.5, 2.0
 
 
 def channel_tolerance(data_path, degrees, millimetres, metres_per_unit):
