@@ -36,7 +36,7 @@ def key_state(obj):
     return out
 
 
-def dense_and_reduced(path, model, keys, **kwargs):
+def dense_and_reduced(path, model, keys, tol=TOL, **kwargs):
     """(dense {channel: (frames, values)}, the armature filled with Key Reduction, the result,
     the user's keys before): one import, filled densely, put back, filled again reduced."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -53,11 +53,11 @@ def dense_and_reduced(path, model, keys, **kwargs):
         if inside.any():
             dense[fc.data_path, fc.array_index] = co[inside].T
     operators.restore(cbag, saved)
-    result = fill.fill_action(arm, model=model, tolerance=TOL, **kwargs)
+    result = fill.fill_action(arm, model=model, tolerance=tol, **kwargs)
     return dense, arm, result, user
 
 
-def check(dense, arm, result, user, keys, model):
+def check(dense, arm, result, user, keys, model, tol=TOL):
     rig = fill.Rig(arm, model)
     cbag = fill.channelbag(arm)
     filled = keys[-1] - keys[0] + 1 - len(keys)
@@ -65,11 +65,11 @@ def check(dense, arm, result, user, keys, model):
     metres = rig.scale if model.offsets is not None else 1.0
     for (path, index), (frames, values) in dense.items():
         fc = cbag.fcurves.find(path, index=index)
-        tol = keyreduce.channel_tolerance(path, *TOL, metres)
+        limit = keyreduce.channel_tolerance(path, *tol, metres)
         got = np.array([fc.evaluate(f) for f in frames])
         err = np.abs(got - values).max()
-        assert err <= tol, f"{path}[{index}] off by {err:.3g} > {tol:.3g}"
-        worst = max(worst, err / tol)
+        assert err <= limit, f"{path}[{index}] off by {err:.3g} > {limit:.3g}"
+        worst = max(worst, err / limit)
         n_keys += np.isin(curves_co(arm)[path, index][:, 0], frames).sum()
     assert n_keys == result.generated_keys and result.written == filled
     after = key_state(arm)
@@ -180,3 +180,19 @@ def test_batch_tolerance(clip, tmp_path, capsys):
                            "--output", str(tmp_path / "x.bvh")]) == 1
         assert message in capsys.readouterr().err
         assert not (tmp_path / "x.bvh").exists()
+
+
+def test_held_out_walk_with_the_shipped_model(bandai_dir, tmp_path):
+    """The issue's measure: a held-out walk, a key every 30 frames, the shipped model and the
+    default tolerance: at most one key per 4 filled frames, Blender's curves within it."""
+    import zipfile
+    from pathlib import Path
+    import sar_addon
+    with zipfile.ZipFile(bandai_dir / "dataset-1" / "data.zip") as z:
+        (tmp_path / "walk.bvh").write_bytes(z.read("data/dataset-1_walk_normal_001.bvh"))
+    model = fill.load_model(Path(sar_addon.__file__).parent / "sar_model.pt")
+    keys = list(range(1, 152, 30))
+    tol = keyreduce.DEGREES, keyreduce.MILLIMETRES
+    dense, arm, result, user = dense_and_reduced(tmp_path / "walk.bvh", model, keys, tol=tol)
+    per_frame, worst = check(dense, arm, result, user, keys, model, tol=tol)
+    assert per_frame <= 0.25 and worst <= 1
