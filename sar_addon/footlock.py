@@ -15,10 +15,12 @@ import numpy as np
 from .motion import rotations as rot
 from .motion.skeleton import Skeleton, forward_kinematics
 
-CONTACT_HEIGHT = 0.04  # metres above the toe's lowest point in the sequence
-CONTACT_SPEED = 1.0    # m/s horizontal: a fill's skating stance foot reaches 1 m/s, swing feet
-#                        are faster or higher (chosen on held-out walks: see the issue's report)
-MIN_CONTACT = 3        # frames
+# Chosen on the first 40 held-out clips, a key every 30 frames, with 0.1.0+sar-v2.1200: skating
+# on the fill's own contacts 3.4 -> 2.3 x the capture's, MPJPE -1.6 %, jerk ratio +0.04.
+CONTACT_HEIGHT = 0.03  # metres above the toe's lowest point in the sequence
+CONTACT_SPEED = 0.6    # m/s horizontal: a skating stance foot is slower, a swinging one faster
+MIN_CONTACT = 6        # frames: a shorter contact is a foot brushing the floor, not planted
+MERGE = 2              # frames: contacts this close are one (a flicker is no lift)
 BLEND = 4              # frames to fade the lock in before a contact and out after it
 LEGS = tuple(tuple(f"{n}_{s}" for n in ("UpperLeg", "LowerLeg", "Foot", "Toes")) for s in "LR")
 
@@ -31,10 +33,16 @@ def contacts(toe, fps, height=CONTACT_HEIGHT, speed=CONTACT_SPEED):
     return (toe[:, 1] - toe[:, 1].min() < height) & (v < speed)
 
 
-def _runs(mask, min_len):
-    """[(start, stop)] of the runs of True at least `min_len` long."""
+def _runs(mask, min_len, merge=MERGE):
+    """[(start, stop)] of the runs of True at least `min_len` long, once runs at most `merge`
+    frames apart are joined."""
     edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(int), 0]))
-    return [(s, e) for s, e in zip(edges[0::2], edges[1::2]) if e - s >= min_len]
+    runs = []
+    for s, e in zip(edges[0::2], edges[1::2]):
+        if runs and s - runs[-1][1] <= merge:
+            s = runs.pop()[0]
+        runs.append((s, e))
+    return [(s, e) for s, e in runs if e - s >= min_len]
 
 
 def toe_shift(toe, known, fps, blend=BLEND, height=CONTACT_HEIGHT, speed=CONTACT_SPEED):

@@ -106,3 +106,10 @@ def test_contacts_by_height_and_speed(speed, expect):
     toe[:, 1] += np.where(f < 10, 0.0, 0.2)  # lifted after frame 9
     c = footlock.contacts(toe, 30)
     assert c[:9].all() == expect and not c[11:].any()
+
+
+def test_contacts_close_together_are_one_and_short_ones_none():
+    mask = np.zeros(40, bool)
+    mask[2:8] = mask[9:15] = True  # a one-frame flicker
+    mask[20:24] = True             # too short to be planted
+    assert footlock._runs(mask, footlock.MIN_CONTACT) == [(2, 15)]
