@@ -176,8 +176,8 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
 
 def generate(model, keys, quats, root, *, fps, graph, spacing, progress=None):
     """Canonical poses (quats (F, J, 4), root (F, 3)) of every frame from the first key to the
-    last, from the keys' poses (K, J, 4), (K, 3): the model runs on its own time grid, each gap
-    with the frames before it as context (sequence.fill_chains)."""
+    last, from the keys' poses (K, J, 4), (K, 3): the model runs on its own time grid, one
+    window per gap (sequence.fill_chains)."""
     ratio = 1.0 if model.fps is None else model.fps / fps  # model frames per scene frame
     at = sequence.model_grid(keys, ratio)
     aa = rot.quat_to_aa(quats).astype(np.float32)

@@ -1,10 +1,11 @@
 """Fill whole sequences between their keys with a model: the windowing that the add-on and
 `build.py eval` share, in numpy (torch is imported only to load a TorchScript model).
 
-Each gap is one model window, and the frames just before it (the previous gap's fill and its
-key) go in as known context, so the speed carries through every key: two gaps filled apart meet
-at their key with two unrelated velocities. Gaps are therefore filled left to right, and the same
-gap of many sequences runs as one batch.
+Each gap between two keys is one model window, and every window of one length runs in one
+batch. A window may also take the frames just before its gap (the previous gap's fill) as known
+context, so that the speed carries through the key; the gaps then run left to right. Measured on
+the long-sequence setting of `build.py eval` (docs/RESULTS.md), the shipped model is better on
+every metric with each gap on its own (CONTEXT = 1): it does not yet carry a context's speed on.
 """
 import warnings
 from pathlib import Path
@@ -14,7 +15,7 @@ import numpy as np
 from . import mapping
 from .motion import rotations as rot
 
-CONTEXT = 10   # known frames at the start of a window: the key and the 9 frames before it
+CONTEXT = 1    # known frames at the start of a window: 1 is the gap's key alone (see above)
 GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")  # the SAR graph kinds, everywhere
 DEFAULT_MODEL = Path(__file__).resolve().parent / "sar_model.pt"  # the model the extension ships
 ANGLE_LIMIT = 4 * np.pi  # radians of axis-angle; the model's own output stays within pi
@@ -147,12 +148,13 @@ def _checked(model, rotations, root, known_root, expect, where):
 
 
 def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, progress=None):
-    """Fill each chain's gaps in order; `chains` are (rotations (K, J, 3) axis-angle, root (K, 3),
-    at (K,) model frames of the keys, from 0, increasing).
+    """Fill each chain's gaps; `chains` are (rotations (K, J, 3) axis-angle, root (K, 3), at (K,)
+    model frames of the keys, from 0, increasing).
 
     Returns per chain the rotations (M, J, 3) and root (M, 3) of model frames 0..at[-1], keys as
     given. A window holds one gap and, before it, up to `context` known frames ending at the
-    gap's first key (1: the key alone, each gap on its own). `progress` gets the share done.
+    gap's first key (1: the key alone, and every gap in one pass; more: gap after gap).
+    `progress` gets the share of windows done.
     """
     if graph not in GRAPHS + ("parallel",):
         raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
@@ -164,13 +166,17 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
         t = np.zeros((at[-1] + 1, 3), dtype=np.float32)
         r[at], t[at] = aa, root
         outs.append((r, t))
-    waves = max(len(at) - 1 for _, _, at in chains)
-    for g in range(waves):
+    gaps = [(c, g) for c, (_, _, at) in enumerate(chains) for g in range(len(at) - 1)
+            if at[g + 1] - at[g] > 1]  # keys on neighbouring frames leave no gap
+    waves = [gaps] if context == 1 else \
+        [[(c, g) for c, g in gaps if g == w] for w in range(max(g for _, g in gaps) + 1)] if gaps else []
+    done = 0
+    for wave in waves:
         groups = {}  # (frames, last context row) -> [(chain, window start)]
-        for c, (_, _, at) in enumerate(chains):
-            if g < len(at) - 1 and at[g + 1] - at[g] > 1:  # keys on neighbouring frames: no gap
-                s = max(0, at[g] - (context - 1))
-                groups.setdefault((at[g + 1] - s + 1, at[g] - s), []).append((c, s))
+        for c, g in wave:
+            at = chains[c][2]
+            s = max(0, at[g] - (context - 1))
+            groups.setdefault((at[g + 1] - s + 1, at[g] - s), []).append((c, s))
         for (n, last), members in groups.items():
             known = np.zeros((len(members), n), dtype=bool)
             known[:, :last + 1] = known[:, -1] = True
@@ -186,8 +192,9 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
             for j, (c, s) in enumerate(members):
                 outs[c][0][s + last + 1:s + n - 1] = r_out[j, last + 1:n - 1]
                 outs[c][1][s + last + 1:s + n - 1] = t_out[j, last + 1:n - 1]
-        if progress is not None:
-            progress((g + 1) / waves)
+            done += len(members)
+            if progress is not None:
+                progress(done / len(gaps))
     return [(r.astype(np.float64), t.astype(np.float64)) for r, t in outs]
 
 

@@ -1,5 +1,5 @@
-"""sar_addon.sequence: gaps filled in order with the frames before them as context, batched across
-sequences, the model's output checked before it is used."""
+"""sar_addon.sequence: one window per gap, batched across gaps and sequences, or gap after gap
+with the frames before each as context; the model's output checked before it is used."""
 import numpy as np
 import pytest
 
@@ -49,8 +49,8 @@ def test_context_one_fills_every_gap_on_its_own_and_batches_equal_gaps():
     model = Recorder()
     chains = [chain([0, 10, 20], seed=1), chain([0, 10, 20, 30], seed=2)]
     out = sequence.fill_chains(model, chains, context=1)
-    assert len(model.calls) == 3  # wave 1 and 2 each one call for both chains, wave 3 one chain
-    assert [c[2].shape for c in model.calls] == [(2, 11), (2, 11), (1, 11)]
+    assert len(model.calls) == 1  # every gap of both chains in one call
+    assert model.calls[0][2].shape == (5, 11)
     for (aa, root, at), (r, t) in zip(chains, out):
         q = rot.aa_to_quat(r)
         for a, b in zip(at[:-1], at[1:]):  # SLERP between the two keys of each gap, alone
@@ -64,7 +64,7 @@ def test_neighbouring_keys_need_no_window():
     model = Recorder()
     aa, root, at = chain([0, 1, 9])
     [(r, t)] = sequence.fill_chains(model, [(aa, root, at)])
-    assert len(model.calls) == 1 and model.calls[0][2].shape == (1, 10)
+    assert len(model.calls) == 1 and model.calls[0][2].shape == (1, 9)  # frames 1..9 only
 
 
 class Broken(sequence.SlerpModel):

@@ -400,7 +400,8 @@ def render_long(long):
     """The long-sequence section of RESULTS.md."""
     lines = ["", "## Long sequences: the animator's case", "",
              "Whole test clips with a key every K frames, filled the way the add-on fills a sequence "
-             "(`sar_addon/sequence.py`: one gap per window, the frames before it as context). "
+             "(`sar_addon/sequence.py`: one window per gap; the last row gives each window the 9 "
+             "frames filled before its gap as context, filling the gaps in order). "
              "Jerk ratio and key hitch are the fill's over the capture's (1 is the capture's own); "
              "the pop rate is the share of generated frames jerking more than the capture does on 99 % "
              "of them (the capture's own: 1 %). Foot skating on the ground truth's contacts."]

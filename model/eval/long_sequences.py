@@ -13,6 +13,7 @@ from sar_addon.motion.rotations import aa_to_quat, quat_to_aa
 from sar_addon.motion.skeleton import forward_kinematics
 
 KEY_EVERY = (15, 30, 60)
+CHAINED_CONTEXT = 10  # the chained row: the key and the 9 generated frames before it
 FIGURE_KEY_EVERY = 30
 FIGURE_JOINTS = ("Hips", "Hand_L", "Toes_R")
 # Row label -> (model kind, graph, context frames[, "foot lock"]); None for Blender's own
@@ -23,7 +24,7 @@ METHODS = {
     "BERT-like (full attention)": ("bert", "parallel", sequence.CONTEXT),
     "SAR (ours)": ("sar", "pipeline", sequence.CONTEXT),
     "SAR + foot lock": ("sar", "pipeline", sequence.CONTEXT, "foot lock"),
-    "SAR: each gap on its own": ("sar", "pipeline", 1),
+    "SAR: the previous frames as context": ("sar", "pipeline", CHAINED_CONTEXT),
 }
 
 

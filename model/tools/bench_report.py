@@ -62,8 +62,8 @@ dependencies are ready ran in the same step.
 ## The add-on's fill in bpy (fill_action on the demo rig)
 
 Keys every {every} frames (gaps of {gap} frames) with the demo's poses; read = Rig, key sampling \
-and canonical conversion; model = `model.fill` calls (one window per gap, in order, each with the \
-frames before it as context); convert = model output back to channel values; write = bulk keys. \
+and canonical conversion; model = `model.fill` calls (one window per gap, gaps of one length \
+batched into one call); convert = model output back to channel values; write = bulk keys. \
 Seconds, one run each after a warm-up fill, {threads} torch thread(s) as in every figure but the \
 latency table's thread rows.
 
