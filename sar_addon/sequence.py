@@ -16,6 +16,7 @@ from . import mapping
 from .motion import rotations as rot
 
 CONTEXT = 1    # known frames at the start of a window: 1 is the gap's key alone (see above)
+BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at once cost 0.4 GB more
 GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")  # the SAR graph kinds, everywhere
 DEFAULT_MODEL = Path(__file__).resolve().parent / "sar_model.pt"  # the model the extension ships
 ANGLE_LIMIT = 4 * np.pi  # radians of axis-angle; the model's own output stays within pi
@@ -177,7 +178,9 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
             at = chains[c][2]
             s = max(0, at[g] - (context - 1))
             groups.setdefault((at[g + 1] - s + 1, at[g] - s), []).append((c, s))
-        for (n, last), members in groups.items():
+        calls = [(key, members[i:i + BATCH]) for key, members in groups.items()
+                 for i in range(0, len(members), BATCH)]
+        for (n, last), members in calls:
             known = np.zeros((len(members), n), dtype=bool)
             known[:, :last + 1] = known[:, -1] = True
             r_in = np.stack([outs[c][0][s:s + n] for c, s in members])
