@@ -15,10 +15,11 @@ import numpy as np
 from .motion import rotations as rot
 from .motion.skeleton import Skeleton, forward_kinematics
 
-# Chosen on the first 40 held-out clips, a key every 30 frames, with 0.1.0+sar-v2.1200: skating
-# on the fill's own contacts 3.4 -> 2.3 x the capture's, MPJPE -1.6 %, jerk ratio +0.04.
+# Chosen with 0.1.0+sar-v2.1200, a key every 30 frames, gaps filled on their own: on the first 40
+# held-out clips skating on the fill's own contacts 2.8 -> 1.45 x the capture's, MPJPE -2.3 %,
+# jerk ratio +0.09; on 60 other held-out walks and runs 4.7 -> 3.3 x, MPJPE +0.2 %, jerk +0.005.
 CONTACT_HEIGHT = 0.03  # metres above the toe's lowest point in the sequence
-CONTACT_SPEED = 0.6    # m/s horizontal: a skating stance foot is slower, a swinging one faster
+CONTACT_SPEED = 1.0    # m/s horizontal: a fill's skating stance foot is slower, a swinging one faster
 MIN_CONTACT = 6        # frames: a shorter contact is a foot brushing the floor, not planted
 MERGE = 2              # frames: contacts this close are one (a flicker is no lift)
 BLEND = 4              # frames to fade the lock in before a contact and out after it
