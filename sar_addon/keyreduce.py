@@ -55,14 +55,11 @@ def _solve_t(x, x0, x1, x2, x3):
     return (lo + hi) / 2
 
 
-def _corrected(p0, h0, h1, p3):
-    """Blender's BKE_fcurve_correct_bezpart: handles whose time extents overlap are shortened
-    toward their keys by one factor. Returns the factors (f0, f1) applied to (h0 - p0, h1 - p3)."""
-    len0, len1, span = abs(h0[0] - p0[0]), abs(p3[0] - h1[0]), p3[0] - p0[0]
-    if len0 + len1 > span and len0 + len1 > 0:
-        f = span / (len0 + len1)
-        return f, f
-    return 1.0, 1.0
+def _shortened(p0, h0, h1, p3):
+    """Blender's BKE_fcurve_correct_bezpart: the factor by which both handles are drawn toward
+    their keys when their time extents overlap (1 when they do not)."""
+    extent, span = abs(h0[0] - p0[0]) + abs(p3[0] - h1[0]), p3[0] - p0[0]
+    return span / extent if extent > span else 1.0
 
 
 class _Piece:
@@ -73,7 +70,7 @@ class _Piece:
         # left/right: (frame, value, handle (2,) or None for a fitted key, interpolation of left)
         (x0, y0, hr, interp), (x3, y3, hl, _) = left, right
         dx = x3 - x0
-        self.frames, self.const, self.coef = frames, np.zeros(len(frames)), []
+        self.const, self.coef = np.zeros(len(frames)), []
         if interp == _CONSTANT:
             self.const[:] = y0
             return
@@ -83,7 +80,7 @@ class _Piece:
             return
         h0 = np.array([x0 + dx / 3, y0]) if hr is None else np.asarray(hr, dtype=np.float64)
         h1 = np.array([x3 - dx / 3, y3]) if hl is None else np.asarray(hl, dtype=np.float64)
-        f0, f1 = _corrected((x0, y0), h0, h1, (x3, y3))
+        f0 = f1 = _shortened((x0, y0), h0, h1, (x3, y3))
         hx0, hx1 = x0 + f0 * (h0[0] - x0), x3 + f1 * (h1[0] - x3)
         t = u if hr is None and hl is None else _solve_t(frames, x0, hx0, hx1, x3)
         s = 1 - t
