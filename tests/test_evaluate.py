@@ -151,7 +151,7 @@ def test_long_sequences_rows_and_figure(long_report, motion):
     for k, v in res["long"].items():
         assert list(v["results"]) == list(METHODS)
         rows = v["results"]
-        for m in ("SAR (ours)", "SAR: each gap on its own", "BERT-like (full attention)"):
+        for m in ("SAR (ours)", "SAR: the previous frames as context", "BERT-like (full attention)"):
             for key in ("mpjpe", "npss", "key_hitch"):  # untrained: SLERP
                 assert rows[m][key] == pytest.approx(rows["SLERP"][key], rel=1e-4, abs=1e-6), (m, k, key)
         # SLERP's MPJPE over whole clips, recomputed with the baseline on each clip

@@ -408,13 +408,17 @@ def render_long(long):
     for k, v in long.items():
         gt = next(iter(v["results"].values()))["foot_skating_gt"]
         lines += ["", f"### A key every {k} frames ({v['clips']} clips, {v['frames']} frames)", "",
-                  "| Method | MPJPE (m) | NPSS | Jerk ratio | Pop rate | Key hitch | Foot skating (m/s) |",
-                  "|---|---|---|---|---|---|---|"]
+                  "| Method | MPJPE (m) | NPSS | Jerk ratio | Pop rate | Key hitch | Foot skating (m/s) "
+                  "| Skating, own contacts (m/s) |",
+                  "|---|---|---|---|---|---|---|---|"]
         for m, r in v["results"].items():
             lines.append(f"| {m} | {_f(r['mpjpe'], '.4f')} | {_f(r['npss'], '.4f')} | "
                          f"{_f(r['jerk_ratio'], '.2f')} | {_f(r['pop_rate'] and 100 * r['pop_rate'], '.1f')} % | "
-                         f"{_f(r['key_hitch'], '.2f')} | {_f(r['foot_skating'], '.3f')} |")
-        lines += ["", f"Motion capture's foot skating there: {_f(gt, '.3f')} m/s."]
+                         f"{_f(r['key_hitch'], '.2f')} | {_f(r['foot_skating'], '.3f')} | "
+                         f"{_f(r['skating_own'], '.3f')} |")
+        own = next(iter(v["results"].values()))["skating_own_gt"]
+        lines += ["", f"Motion capture's foot skating there: {_f(gt, '.3f')} m/s on its contacts, "
+                      f"{_f(own, '.3f')} m/s by the own-contact rule (docs/METRICS.md)."]
     return lines
 
 
