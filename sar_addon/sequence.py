@@ -169,8 +169,11 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
         outs.append((r, t))
     gaps = [(c, g) for c, (_, _, at) in enumerate(chains) for g in range(len(at) - 1)
             if at[g + 1] - at[g] > 1]  # keys on neighbouring frames leave no gap
-    waves = [gaps] if context == 1 else \
-        [[(c, g) for c, g in gaps if g == w] for w in range(max(g for _, g in gaps) + 1)] if gaps else []
+    if context == 1:
+        waves = [gaps]  # independent windows: all in one pass
+    else:  # each gap waits for the one before it
+        depth = max((g for _, g in gaps), default=-1) + 1
+        waves = [[(c, g) for c, g in gaps if g == w] for w in range(depth)]
     done = 0
     for wave in waves:
         groups = {}  # (frames, last context row) -> [(chain, window start)]

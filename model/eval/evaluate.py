@@ -406,7 +406,7 @@ def render_long(long):
              "the pop rate is the share of generated frames jerking more than the capture does on 99 % "
              "of them (the capture's own: 1 %). Foot skating on the ground truth's contacts."]
     for k, v in long.items():
-        gt = next(iter(v["results"].values()))["foot_skating_gt"]
+        anyr = next(iter(v["results"].values()))
         lines += ["", f"### A key every {k} frames ({v['clips']} clips, {v['frames']} frames)", "",
                   "| Method | MPJPE (m) | NPSS | Jerk ratio | Pop rate | Key hitch | Foot skating (m/s) "
                   "| Skating, own contacts (m/s) |",
@@ -416,9 +416,9 @@ def render_long(long):
                          f"{_f(r['jerk_ratio'], '.2f')} | {_f(r['pop_rate'] and 100 * r['pop_rate'], '.1f')} % | "
                          f"{_f(r['key_hitch'], '.2f')} | {_f(r['foot_skating'], '.3f')} | "
                          f"{_f(r['skating_own'], '.3f')} |")
-        own = next(iter(v["results"].values()))["skating_own_gt"]
-        lines += ["", f"Motion capture's foot skating there: {_f(gt, '.3f')} m/s on its contacts, "
-                      f"{_f(own, '.3f')} m/s by the own-contact rule (docs/METRICS.md)."]
+        lines += ["", f"Motion capture's foot skating there: {_f(anyr['foot_skating_gt'], '.3f')} m/s "
+                      f"on its contacts, {_f(anyr['skating_own_gt'], '.3f')} m/s by the own-contact "
+                      "rule (docs/METRICS.md)."]
     return lines
 
 

@@ -35,7 +35,7 @@ def clip_keys(length, every):
     return keys if len(keys) >= 2 else None
 
 
-def chained_fill(model, quats, roots, keys, graph, context):
+def sequence_fill(model, quats, roots, keys, graph, context):
     """Each clip's frames 0..keys[-1] filled from its keys by the add-on's sequence code."""
     chains = [(quat_to_aa(q[k]).astype(np.float32), r[k].astype(np.float32), k)
               for q, r, k in zip(quats, roots, keys)]
@@ -44,7 +44,7 @@ def chained_fill(model, quats, roots, keys, graph, context):
 
 
 def locked(model, quats, root, keys):
-    """A chained fill with the add-on's foot lock, as fill_action applies it."""
+    """A sequence fill with the add-on's foot lock, as fill_action applies it."""
     known = np.isin(np.arange(len(root)), keys)
     return lock_feet(quats, root, known, model.parents, model.offsets, model.joint_names,
                      M.FPS)
@@ -125,14 +125,17 @@ def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print):
             known[i, k] = True
         gt_pos = padded([forward_kinematics(q, r, skeleton)[1] for q, r in zip(quats, roots)], n)
         threshold = M.pop_threshold(gt_pos, known)
-        rows, curves = {}, {}
+        rows, curves, fills = {}, {}, {}  # fills: one model run per (kind, graph, context)
         log(f"evaluate: long sequences, key every {every}: {len(clips)} clips, "
             f"{sum(len(q) for q in quats)} frames", flush=True)
         for label, how in METHODS.items():
             if how is None:
                 filled = [blender[every][c] for c in clips]
             elif how[0] in wrapped:
-                filled = chained_fill(wrapped[how[0]], quats, roots, keys, how[1], how[2])
+                if how[:3] not in fills:
+                    fills[how[:3]] = sequence_fill(wrapped[how[0]], quats, roots, keys, how[1],
+                                                   how[2])
+                filled = fills[how[:3]]
                 if how[3:] == ("foot lock",):
                     filled = [locked(wrapped[how[0]], q, r, k) for (q, r), k in zip(filled, keys)]
             else:
