@@ -2,7 +2,7 @@
 
     python -m sar_addon.batch INPUT [--armature NAME] [--keys 1,31,61 | --key-every K]
         [--frames START:END] [--method sar|slerp|bezier] [--graph KIND] [--model PATH]
-        [--map FILE.json] [--tolerance [DEG,MM]] [--strength PART=PCT,...] [--foot-lock]
+        [--map FILE.json] [--tolerance [DEG,MM]] [--strength PART=PCT,...] [--[no-]foot-lock]
         --output OUT [--overwrite]
     python -m sar_addon.batch INPUT [--armature NAME] [--map FILE.json] --show-map
     blender --background --python sar_addon/batch.py -- INPUT ... --output OUT
@@ -78,8 +78,9 @@ def parse_args(argv):
                    help="how much of the fill each body part takes, 0 to 100 (default 100; 0 is "
                         "Blender's interpolation of the keys): parts " + ", ".join(strength.PARTS)
                         + "; groups " + ", ".join(strength.GROUPS) + ", e.g. legs=100,arms=50")
-    p.add_argument("--foot-lock", action=argparse.BooleanOptionalAction, default=False,
-                   help="pin planted feet in the filled frames (sar only; default off)")
+    p.add_argument("--foot-lock", action=argparse.BooleanOptionalAction, default=None,
+                   help="pin planted feet in the filled frames (sar only; default on with "
+                        "--method sar)")
     p.add_argument("--output", help="required unless --show-map")
     p.add_argument("--overwrite", action="store_true",
                    help="allow --output to be the input; the input is kept as INPUT.bak")
@@ -201,7 +202,8 @@ def check_key_options(args):
 def check_animator_options(args):
     """fill_action's keyword arguments for --tolerance, --strength and --foot-lock, or the
     one-line error."""
-    out = {"strength": strength.parse(args.strength), "foot_lock": args.foot_lock}
+    lock = args.method == "sar" if args.foot_lock is None else args.foot_lock
+    out = {"strength": strength.parse(args.strength), "foot_lock": lock}
     if args.foot_lock and args.method != "sar":
         raise fill.FillError(f"--foot-lock needs --method sar (the model's skeleton), not "
                              f"{args.method}; drop --foot-lock")

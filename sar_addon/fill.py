@@ -188,18 +188,13 @@ def generate(model, keys, quats, root, *, fps, graph, spacing, progress=None):
 
 def to_channels(rig, keys, known_vals, quats, root):
     """The generated frames strictly between keys and, per mapped bone, their channel values
-    (F, C), each gap continuous with the key before it (Euler and quaternion signs)."""
-    frames, values = [], [[] for _ in rig.bones]
-    for i, (k0, k1) in enumerate(zip(keys[:-1], keys[1:])):
-        if k1 - k0 < 2:
-            continue
-        seg = np.arange(k0 + 1, k1)
-        vals = rig.from_canonical(quats[seg - keys[0]], root[seg - keys[0]],
-                                  [v[i] for v in known_vals], seg)
-        frames.append(seg)
-        for b, v in enumerate(vals):
-            values[b].append(v)
-    return np.concatenate(frames), [np.concatenate(v) for v in values]
+    (F, C), each gap continuous with the key before it (Euler and quaternion signs): all gaps
+    in one call, side by side."""
+    frames = np.concatenate([np.arange(k0 + 1, k1) for k0, k1 in zip(keys[:-1], keys[1:])])
+    gap = np.searchsorted(keys, frames) - 1  # the key before each frame
+    values = rig.from_canonical(quats[frames - keys[0]], root[frames - keys[0]], known_vals,
+                                frames, segment=gap)
+    return frames, values
 
 
 def write_keys(rig, keys, known_vals, frames, values, *, step=1, tolerance=None):

@@ -130,7 +130,7 @@ def options(flags=frozenset()):
         "use_foot_lock": BoolProperty(
             name="Foot Lock", description="Pin planted feet in the filled frames with two-bone IK "
             "on the legs, blended in and out; the keys' own contacts are the anchors",
-            default=False, **f),
+            default=True, **f),
         **{f"strength_{part}": FloatProperty(
             name=label, description=f"How much of the fill the {label.lower()} take: 0% leaves "
             "them as Blender interpolates their keys", **percent)

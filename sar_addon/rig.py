@@ -343,11 +343,15 @@ class Rig:
         """Canonical (quats, root) of the rig as animated at `frames`."""
         return self.to_canonical(self.sample(frames), frames)
 
-    def from_canonical(self, quats, root, previous, frames):
+    def from_canonical(self, quats, root, previous, frames, segment=None):
         """Canonical (F, J, 4), (F, 3) at `frames` -> per mapped bone channel values (F, C),
-        continuous with `previous` (per-bone (C,) values of the key before the first frame)."""
+        continuous with `previous` (per-bone (C,) values of the key before the first frame), or
+        in runs: frame f continues from previous[bone][segment[f]] ((S, C); `segment` sorted)
+        where its run starts, as every gap does from its own key."""
         frames = np.asarray(frames, dtype=np.float64)
         F = len(frames)
+        if segment is None:
+            segment, previous = np.zeros(F, dtype=int), [np.asarray(p)[None] for p in previous]
         G = retarget.global_rotations(rot.quat_to_matrix(quats), self.model.parents)  # (F, J, 3, 3)
         head = (np.einsum("fij,fj->fi", G[:, 0], root) / self.scale) @ self.axes  # (F, 3) armature
         M, out, euler = {}, [], []
@@ -360,7 +364,7 @@ class Rig:
             W = self.axes.T @ G[:, b.joint] @ self.align[b.joint].T @ b.rest  # armature space
             T_inv = np.swapaxes(T[:, :3, :3], -1, -2)
             basis = T_inv @ W
-            vals = _quat_to_channels(rot.matrix_to_quat(basis), b.mode, prev[id(b)])
+            vals = _quat_to_channels(rot.matrix_to_quat(basis), b.mode, prev[id(b)], segment)
             if b.is_root:
                 loc = np.einsum("fij,fj->fi", T_inv, head - T[:, :3, 3])
                 M[i] = T @ self._basis(b, vals, loc)
@@ -374,8 +378,8 @@ class Rig:
             # own axis order (the flipped solution changes the middle angle)
             idx = [["XYZ".index(a) for a in self.bones[i].mode[::-1]] for i in euler]
             angles = np.stack([out[i][:, x] for i, x in zip(euler, idx)], axis=1)  # (F, E, 3)
-            refs = np.stack([previous[i][x] for i, x in zip(euler, idx)])
-            angles = rot.euler_continuity_sequence(angles, refs)
+            refs = np.stack([previous[i][:, x] for i, x in zip(euler, idx)], axis=1)  # (S, E, 3)
+            angles = rot.euler_continuity_runs(angles, refs, segment)
             for k, (i, x) in enumerate(zip(euler, idx)):
                 out[i][:, x] = angles[:, k]
         return out
@@ -398,17 +402,21 @@ def _channels_to_quat(vals, mode):
     return rot.matrix_to_quat(rot.euler_to_matrix(vals[:, ["XYZ".index(a) for a in order]], order))
 
 
-def _quat_to_channels(q, mode, prev):
-    """(F, 4) -> (F, C) in `mode`; quaternion and axis-angle continuous with `prev` and frame
-    to frame (Euler angles are made continuous by the caller)."""
+def _quat_to_channels(q, mode, prev, segment=None):
+    """(F, 4) -> (F, C) in `mode`; quaternion and axis-angle continuous with `prev` (C,) and
+    frame to frame, or in runs from prev[segment[f]] ((S, C)) as in Rig.from_canonical (Euler
+    angles are made continuous by the caller)."""
     if mode in ("QUATERNION", "AXIS_ANGLE"):
-        ref = _channels_to_quat(prev[None, :4], mode)[0] if mode == "AXIS_ANGLE" else prev[:4]
-        q = rot.quat_continuity(np.concatenate([ref[None], q]), axis=0)[1:]
+        prev = np.asarray(prev, dtype=np.float64)
+        if segment is None:
+            segment, prev = np.zeros(len(q), dtype=int), prev[None]
+        ref = _channels_to_quat(prev[:, :4], mode) if mode == "AXIS_ANGLE" else prev[:, :4]
+        q = rot.quat_continuity_from(q, ref, segment)
         if mode == "QUATERNION":
             return q
         s = np.linalg.norm(q[:, 1:], axis=1, keepdims=True)
         angle = 2.0 * np.arctan2(s, q[:, :1])
-        axis = np.where(s > 1e-9, q[:, 1:] / np.maximum(s, 1e-12), rot.normalize(prev[None, 1:4]))
+        axis = np.where(s > 1e-9, q[:, 1:] / np.maximum(s, 1e-12), rot.normalize(prev[segment, 1:4]))
         return np.concatenate([angle, axis], axis=1)
     order = mode[::-1]
     idx = ["XYZ".index(a) for a in order]

@@ -16,6 +16,7 @@ from . import mapping
 from .motion import rotations as rot
 
 CONTEXT = 1    # known frames at the start of a window: 1 is the gap's key alone (see above)
+SPAN = 1       # gaps per window, centred on the one it fills (see above)
 BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at once cost 0.4 GB more
 GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")  # the SAR graph kinds, everywhere
 DEFAULT_MODEL = Path(__file__).resolve().parent / "sar_model.pt"  # the model the extension ships
@@ -148,19 +149,40 @@ def _checked(model, rotations, root, known_root, expect, where):
     return rotations, root
 
 
-def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, progress=None):
+def _window(at, g, context, span, max_frames):
+    """The window that fills gap g of a chain with keys `at`: (first frame, known rows from it,
+    the gap's key rows). It holds the `span` gaps centred on g (fewer at the chain's ends or
+    where they would exceed max_frames), or gap g after `context` known frames."""
+    if context > 1:
+        s = max(0, at[g] - (context - 1))
+        return s, tuple(range(at[g] - s + 1)) + (at[g + 1] - s,), (at[g] - s, at[g + 1] - s)
+    lo, hi = max(0, g - span // 2), min(len(at) - 1, g + 1 + span // 2)
+    while at[hi] - at[lo] >= max_frames and (lo < g or hi > g + 1):
+        if hi - g - 1 >= g - lo and hi > g + 1:
+            hi -= 1
+        else:
+            lo += 1
+    s = at[lo]
+    return s, tuple(int(a - s) for a in at[lo:hi + 1]), (at[g] - s, at[g + 1] - s)
+
+
+def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, span=SPAN,
+                progress=None):
     """Fill each chain's gaps; `chains` are (rotations (K, J, 3) axis-angle, root (K, 3), at (K,)
     model frames of the keys, from 0, increasing).
 
     Returns per chain the rotations (M, J, 3) and root (M, 3) of model frames 0..at[-1], keys as
-    given. A window holds one gap and, before it, up to `context` known frames ending at the
-    gap's first key (1: the key alone, and every gap in one pass; more: gap after gap).
-    `progress` gets the share of windows done.
+    given. The window of a gap holds the `span` gaps centred on it with their keys (odd; the
+    model sees the keys on both sides of the gap's own keys), of which only the gap itself is
+    kept; or, with `context` > 1, the gap alone after up to `context` known frames ending at its
+    first key, the previous gaps' fill (gap after gap). `progress` gets the share of windows done.
     """
     if graph not in GRAPHS + ("parallel",):
         raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
     if context < 1:
         raise FillError(f"context must be at least the gap's own key (1), not {context}")
+    if span < 1 or span % 2 == 0 or (span > 1 and context > 1):
+        raise FillError(f"span must be an odd number of gaps, and 1 with context, not {span}")
     outs = []
     for aa, root, at in chains:
         r = np.zeros((at[-1] + 1,) + aa.shape[1:], dtype=np.float32)
@@ -176,16 +198,16 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
         waves = [[(c, g) for c, g in gaps if g == w] for w in range(depth)]
     done = 0
     for wave in waves:
-        groups = {}  # (frames, last context row) -> [(chain, window start)]
+        groups = {}  # (known rows, gap's key rows) -> [(chain, window start)]
         for c, g in wave:
-            at = chains[c][2]
-            s = max(0, at[g] - (context - 1))
-            groups.setdefault((at[g + 1] - s + 1, at[g] - s), []).append((c, s))
+            s, rows, keep = _window(chains[c][2], g, context, span, model.max_frames)
+            groups.setdefault((rows, keep), []).append((c, s))
         calls = [(key, members[i:i + BATCH]) for key, members in groups.items()
                  for i in range(0, len(members), BATCH)]
-        for (n, last), members in calls:
+        for (rows, (a, b)), members in calls:
+            n = rows[-1] + 1
             known = np.zeros((len(members), n), dtype=bool)
-            known[:, :last + 1] = known[:, -1] = True
+            known[:, list(rows)] = True
             r_in = np.stack([outs[c][0][s:s + n] for c, s in members])
             t_in = np.stack([outs[c][1][s:s + n] for c, s in members])
             where = f"a window of {n} frames"
@@ -196,8 +218,8 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
             r_out, t_out = _checked(model, r_out, t_out, t_in[known].reshape(len(members), -1, 3),
                                     r_in.shape[:3], where)
             for j, (c, s) in enumerate(members):
-                outs[c][0][s + last + 1:s + n - 1] = r_out[j, last + 1:n - 1]
-                outs[c][1][s + last + 1:s + n - 1] = t_out[j, last + 1:n - 1]
+                outs[c][0][s + a + 1:s + b] = r_out[j, a + 1:b]
+                outs[c][1][s + a + 1:s + b] = t_out[j, a + 1:b]
             done += len(members)
             if progress is not None:
                 progress(done / len(gaps))

@@ -70,15 +70,10 @@ def _mix(bone, keys, known, frames, base, fill, s):
     q1 = rigging._channels_to_quat(fill[:, :n], bone.mode)
     q = rot.quat_slerp(q0, q1, np.full(len(frames), s))
     gap = np.searchsorted(keys, frames) - 1  # the key before each frame
-    rows = []
-    for g in np.unique(gap):
-        at = gap == g
-        vals = rigging._quat_to_channels(q[at], bone.mode, known[g])
-        if bone.mode not in ("QUATERNION", "AXIS_ANGLE"):
-            idx = ["XYZ".index(a) for a in bone.mode[::-1]]
-            vals[:, idx] = rot.euler_continuity_sequence(vals[:, idx], known[g][idx])
-        rows.append(vals)
-    rotation = np.concatenate(rows)
+    rotation = rigging._quat_to_channels(q, bone.mode, known, gap)
+    if bone.mode not in ("QUATERNION", "AXIS_ANGLE"):
+        idx = ["XYZ".index(a) for a in bone.mode[::-1]]
+        rotation[:, idx] = rot.euler_continuity_runs(rotation[:, idx], known[:, idx], gap)
     location = base[:, n:] + (fill[:, n:] - base[:, n:]) * s
     return np.concatenate([rotation, location], axis=1)
 

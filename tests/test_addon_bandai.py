@@ -18,7 +18,7 @@ from model.eval.baselines import slerp  # noqa: E402
 from model.eval.blender_baseline import blender_default_fill, extracted  # noqa: E402
 from model.train.data import split_names  # noqa: E402
 from model.eval.evaluate import clip_sources, load_model as eval_model  # noqa: E402
-from model.eval.long_sequences import sequence_fill  # noqa: E402
+from model.eval.long_sequences import locked, sequence_fill  # noqa: E402
 from sar_addon import fill, sequence  # noqa: E402
 from sar_addon.motion.bvh import read_bvh, write_bvh  # noqa: E402
 from sar_addon.motion.skeleton import Skeleton, forward_kinematics  # noqa: E402
@@ -67,14 +67,15 @@ def read_back(obj):
 
 
 def eval_path(path, bvh):
-    """The same fills through build.py eval's code: sequence_fill, SLERP, blender_default_fill."""
+    """The same fills through build.py eval's code: sequence_fill with the foot lock of its
+    "SAR + foot lock" row (the add-on's default), SLERP, blender_default_fill."""
     sk = Skeleton.from_bvh(bvh)
     q, r = bvh.rotations[None, :FRAMES], bvh.positions[None, :FRAMES, sk.root] * 0.01
     known = np.zeros((1, FRAMES), bool)
     known[0, [k - 1 for k in KEYS]] = True
     model = sequence.TorchModel(eval_model(MODEL))
     [sar] = sequence_fill(model, q, r, [np.array(KEYS) - 1], "pipeline", sequence.CONTEXT)
-    return {"sar": sar, "slerp": tuple(a[0] for a in slerp(q, r, known)),
+    return {"sar": locked(model, *sar, np.array(KEYS) - 1), "slerp": tuple(a[0] for a in slerp(q, r, known)),
             "bezier": tuple(a[0] for a in blender_default_fill(path, [(0, known[0])]))}
 
 

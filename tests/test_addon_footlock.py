@@ -68,7 +68,8 @@ def test_operator_reads_foot_lock_from_the_scene(walk):
         arm = import_bvh(path)
         thin(arm, KEYS)
         s = bpy.context.scene.sar
-        s.model_path, s.use_foot_lock = model.path, True
+        assert s.use_foot_lock  # on by default: it measures better (docs/RESULTS.md)
+        s.model_path = model.path
         name, before = arm.name, curves_co(arm)
         bpy.ops.ed.undo_push(message="before")
         assert bpy.ops.anim.sar_fill('EXEC_DEFAULT', True) == {"FINISHED"}
@@ -90,11 +91,13 @@ def test_batch_foot_lock(walk, tmp_path, capsys):
     from sar_addon.motion.bvh import read_bvh
     path, model = walk
     outs = {}
-    for flag in ("--foot-lock", "--no-foot-lock"):
-        outs[flag] = tmp_path / f"{flag[2:]}.bvh"
+    for flag in ("--foot-lock", "--no-foot-lock", None):  # None: the default, on with sar
+        outs[flag] = tmp_path / f"{flag or 'default'}.bvh"
         assert batch.main([str(path), "--keys", ",".join(map(str, KEYS)), "--frames", "1:91",
-                           "--model", model.path, flag, "--output", str(outs[flag])]) == 0
-    a, b = (read_bvh(outs[f]) for f in outs)
+                           "--model", model.path, *([flag] if flag else []),
+                           "--output", str(outs[flag])]) == 0
+    a, b, default = (read_bvh(outs[f]) for f in outs)
+    np.testing.assert_array_equal(default.rotations, a.rotations)
     legs = [a.names.index(n) for leg in footlock.LEGS for n in leg[:3]]
     others = [j for j in range(len(a.names)) if j not in legs]
     assert rot.quat_angle(a.rotations[:, legs], b.rotations[:, legs]).max() > 0.05
@@ -103,3 +106,5 @@ def test_batch_foot_lock(walk, tmp_path, capsys):
                        str(tmp_path / "x.bvh")]) == 1
     assert "--foot-lock needs --method sar" in capsys.readouterr().err
     assert not (tmp_path / "x.bvh").exists()
+    assert batch.main([str(path), "--method", "slerp", "--keys", "1,31", "--frames", "1:31",
+                       "--output", str(tmp_path / "x.bvh")]) == 0  # off by default without sar

@@ -50,7 +50,8 @@ def test_operator_fills_with_the_model(clip, registered):
     arm = import_bvh(path)
     thin(arm, [1, 31, 61])
     before = curves_co(arm)
-    assert bpy.ops.anim.sar_fill(model_path=str(model), graph="PIPELINE", smooth=True) == {"FINISHED"}
+    assert bpy.ops.anim.sar_fill(model_path=str(model), graph="PIPELINE", smooth=True,
+                                 use_foot_lock=False) == {"FINISHED"}
     rig = fill.Rig(arm, fill.load_model(model))
     q, r = rig.pose(np.arange(1, 62.0))
     rq, rr = slerp_reference(bvh.rotations, bvh.positions[:, 1] * 0.01, [0, 30, 60])

@@ -158,3 +158,22 @@ def test_euler_continuity_sequence_equals_frame_by_frame():
     for f in range(len(angles)):
         expect[f] = last = rot.euler_continuity(angles[f], last)
     assert np.array_equal(rot.euler_continuity_sequence(angles, ref), expect)
+
+
+def test_continuity_in_runs_equals_each_run_on_its_own():
+    rng = np.random.default_rng(7)
+    segment = np.repeat(np.arange(5), [5, 0, 1, 9, 3])  # run 1 is empty: its reference is unused
+    q = rot.normalize(rng.normal(size=(len(segment), 4))) * rng.choice([-1.0, 1.0], (len(segment), 1))
+    qref = rot.normalize(rng.normal(size=(5, 4)))
+    angles = np.mod(np.cumsum(rng.normal(scale=0.7, size=(len(segment), 4, 3)), 0) + np.pi,
+                    2 * np.pi) - np.pi
+    eref = rng.normal(scale=3.0, size=(5, 4, 3))
+    got_q = rot.quat_continuity_from(q, qref, segment)
+    got_e = rot.euler_continuity_runs(angles, eref, segment)
+    for s in range(5):
+        at = segment == s
+        if not at.any():
+            continue
+        want_q = rot.quat_continuity(np.concatenate([qref[s:s + 1], q[at]]))[1:]
+        np.testing.assert_array_equal(got_q[at], want_q)
+        assert np.array_equal(got_e[at], rot.euler_continuity_sequence(angles[at], eref[s]))

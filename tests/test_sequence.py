@@ -1,5 +1,6 @@
-"""sar_addon.sequence: one window per gap, batched across gaps and sequences, or gap after gap
-with the frames before each as context; the model's output checked before it is used."""
+"""sar_addon.sequence: one window per gap, batched across gaps and sequences, with the gaps
+around it or gap after gap with the frames before each as context; the model's output checked
+before it is used."""
 import numpy as np
 import pytest
 
@@ -58,6 +59,33 @@ def test_context_one_fills_every_gap_on_its_own_and_batches_equal_gaps():
             qa, qb = rot.aa_to_quat(aa[list(at).index(a)]), rot.aa_to_quat(aa[list(at).index(b)])
             want = rot.quat_slerp(qa, qb, w[:, None])
             assert rot.quat_angle(q[a + 1:b], want).max() < 1e-4
+
+
+def test_span_windows_hold_the_gaps_around_each_gap_and_keep_only_it():
+    model = Recorder()
+    model.max_frames = 36
+    aa, root, at = chain([0, 10, 20, 30, 40, 60])
+    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], span=3)
+    # (first frame, known rows) per gap: a gap on either side, one at the first gap; for gap
+    # 30..40, 20..60 would be 41 frames, so the window loses its last gap
+    want = [(0, (0, 10, 20)), (0, (0, 10, 20, 30)), (10, (0, 10, 20, 30)), (20, (0, 10, 20)),
+            (30, (0, 10, 30))]
+    got = []
+    for _, t_in, known in model.calls:
+        for j in range(len(known)):
+            rows = tuple(int(i) for i in np.flatnonzero(known[j]))
+            first = [k for k in at if np.array_equal(t_in[j, 0], root[list(at).index(k)])][0]
+            np.testing.assert_array_equal(t_in[j, list(rows)], root[np.searchsorted(at, first + np.array(rows))])
+            got.append((int(first), rows))
+    assert sorted(got) == sorted(want)
+    for a, b in zip(at[:-1], at[1:]):  # each gap is SLERP between its own keys
+        ka, kb = list(at).index(a), list(at).index(b)
+        w = (np.arange(a + 1, b) - a) / (b - a)
+        want_q = rot.quat_slerp(rot.aa_to_quat(aa[ka]), rot.aa_to_quat(aa[kb]), w[:, None])
+        assert rot.quat_angle(rot.aa_to_quat(r[a + 1:b]), want_q).max() < 1e-4
+    np.testing.assert_array_equal(t[at], root)
+    with pytest.raises(sequence.FillError, match="span must be an odd number"):
+        sequence.fill_chains(model, [(aa, root, at)], span=2)
 
 
 def test_neighbouring_keys_need_no_window():

@@ -16,15 +16,19 @@ KEY_EVERY = (15, 30, 60)
 CHAINED_CONTEXT = 10  # the chained row: the key and the 9 generated frames before it
 FIGURE_KEY_EVERY = 30
 FIGURE_JOINTS = ("Hips", "Hand_L", "Toes_R")
-# Row label -> (model kind, graph, context frames[, "foot lock"]); None for Blender's own
-# interpolation. Foot lock is the add-on's (sar_addon.footlock), on the fill's canonical poses.
+SPAN = 3  # the row with the gaps on either side in each window
+# Row label -> (model kind, graph, context frames, gaps per window[, "foot lock"]); None for
+# Blender's own interpolation. Foot lock is the add-on's (sar_addon.footlock), on the fill's
+# canonical poses.
+C, S = sequence.CONTEXT, sequence.SPAN
 METHODS = {
     "Blender default (auto-clamped Bezier)": None,
-    "SLERP": ("slerp", "pipeline", sequence.CONTEXT),
-    "BERT-like (full attention)": ("bert", "parallel", sequence.CONTEXT),
-    "SAR (ours)": ("sar", "pipeline", sequence.CONTEXT),
-    "SAR + foot lock": ("sar", "pipeline", sequence.CONTEXT, "foot lock"),
-    "SAR: the previous frames as context": ("sar", "pipeline", CHAINED_CONTEXT),
+    "SLERP": ("slerp", "pipeline", C, S),
+    "BERT-like (full attention)": ("bert", "parallel", C, S),
+    "SAR (ours)": ("sar", "pipeline", C, S),
+    "SAR + foot lock": ("sar", "pipeline", C, S, "foot lock"),
+    "SAR: the previous frames as context": ("sar", "pipeline", CHAINED_CONTEXT, 1),
+    f"SAR: {SPAN} gaps per window": ("sar", "pipeline", 1, SPAN),
 }
 
 
@@ -35,11 +39,11 @@ def clip_keys(length, every):
     return keys if len(keys) >= 2 else None
 
 
-def sequence_fill(model, quats, roots, keys, graph, context):
+def sequence_fill(model, quats, roots, keys, graph, context=sequence.CONTEXT, span=sequence.SPAN):
     """Each clip's frames 0..keys[-1] filled from its keys by the add-on's sequence code."""
     chains = [(quat_to_aa(q[k]).astype(np.float32), r[k].astype(np.float32), k)
               for q, r, k in zip(quats, roots, keys)]
-    out = sequence.fill_chains(model, chains, graph=graph, context=context)
+    out = sequence.fill_chains(model, chains, graph=graph, context=context, span=span)
     return [(aa_to_quat(a), t) for a, t in out]
 
 
@@ -125,18 +129,17 @@ def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print):
             known[i, k] = True
         gt_pos = padded([forward_kinematics(q, r, skeleton)[1] for q, r in zip(quats, roots)], n)
         threshold = M.pop_threshold(gt_pos, known)
-        rows, curves, fills = {}, {}, {}  # fills: one model run per (kind, graph, context)
+        rows, curves, fills = {}, {}, {}  # fills: one model run per (kind, graph, context, span)
         log(f"evaluate: long sequences, key every {every}: {len(clips)} clips, "
             f"{sum(len(q) for q in quats)} frames", flush=True)
         for label, how in METHODS.items():
             if how is None:
                 filled = [blender[every][c] for c in clips]
             elif how[0] in wrapped:
-                if how[:3] not in fills:
-                    fills[how[:3]] = sequence_fill(wrapped[how[0]], quats, roots, keys, how[1],
-                                                   how[2])
-                filled = fills[how[:3]]
-                if how[3:] == ("foot lock",):
+                if how[:4] not in fills:
+                    fills[how[:4]] = sequence_fill(wrapped[how[0]], quats, roots, keys, *how[1:4])
+                filled = fills[how[:4]]
+                if how[4:] == ("foot lock",):
                     filled = [locked(wrapped[how[0]], q, r, k) for (q, r), k in zip(filled, keys)]
             else:
                 continue

@@ -48,7 +48,9 @@ class TrainConfig:
     pos_weight: float = 4.0      # weight of the FK position loss (metres) beside the 6D loss
     vel_weight: float = 1.0      # weight of the joints' per-frame velocity error, times pos_weight
     acc_weight: float = 4.0      # and of their acceleration error: what one-frame pops are made of
-    context_tasks: float = 0.4   # share of tasks with 2-10 context frames (the add-on's chained fill)
+    hitch_weight: float = 4.0    # and, again, of the acceleration error on keys: the key hitch
+    context_tasks: float = 0.3   # share of tasks with 2-10 context frames (the LaFAN1 setting)
+    key_tasks: float = 0.25      # share with 2-4 gaps of similar length: the add-on's windows
     seed: int = 0
     threads: int = 2
     val_every: int = 250
@@ -83,12 +85,22 @@ def fk(mats, root, parents, offsets, root_joint):
 
 
 def sample_task(rng, tc: TrainConfig, max_frames: int):
-    """A known-frame set shared by the batch: two keys, several keys, or context + end key."""
+    """A known-frame set shared by the batch: context + end key, keys at a near-regular spacing,
+    two keys, or several keys anywhere."""
     u = rng.random()
-    if u >= tc.context_tasks and u < tc.context_tasks + 2 / 3 * (1 - tc.context_tasks):
+    rest = tc.context_tasks + tc.key_tasks
+    if tc.context_tasks <= u < rest:
+        m = int(rng.integers(2, 5))
+        k = int(rng.integers(tc.min_gap, (max_frames - 1) // m + 1))
+        gaps = np.clip(k + rng.integers(-(k // 4), k // 4 + 1, size=m), 2, None)
+        while gaps.sum() + 1 > max_frames:
+            gaps[np.argmax(gaps)] -= 1
+        known = np.zeros(int(gaps.sum()) + 1, bool)
+        known[np.cumsum(gaps)] = True
+    elif rest <= u < rest + 2 / 3 * (1 - rest):
         n = int(rng.integers(tc.min_gap, tc.max_gap + 1)) + 2
         known = np.zeros(n, bool)
-    elif u >= tc.context_tasks:
+    elif u >= rest:
         n = int(rng.integers(16, min(max_frames, 2 * tc.max_gap) + 1))
         known = np.zeros(n, bool)
         known[rng.choice(np.arange(2, n - 2), size=int(rng.integers(1, 4)), replace=False)] = True
@@ -159,8 +171,11 @@ class Trainer(nn.Module):
         pos = _masked_mean((e ** 2).sum(-1).mean(-1), valid)
         de, dde = e[:, 1:] - e[:, :-1], e[:, 2:] - 2 * e[:, 1:-1] + e[:, :-2]
         vel = _masked_mean((de ** 2).sum(-1).mean(-1), valid[:, 1:] | valid[:, :-1])
-        acc = _masked_mean((dde ** 2).sum(-1).mean(-1), valid[:, 2:] | valid[:, 1:-1] | valid[:, :-2])
-        return rot + root + tc.pos_weight * (pos + tc.vel_weight * vel + tc.acc_weight * acc)
+        acc2 = (dde ** 2).sum(-1).mean(-1)  # (B, N - 2), centred on frames 1..N-2
+        acc = _masked_mean(acc2, valid[:, 2:] | valid[:, 1:-1] | valid[:, :-2])
+        hitch = _masked_mean(acc2, k[:, 1:-1] & (valid[:, 2:] | valid[:, :-2]))
+        return rot + root + tc.pos_weight * (pos + tc.vel_weight * vel + tc.acc_weight * acc
+                                             + tc.hitch_weight * hitch)
 
     def features(self, q, r, known):
         m = self.model

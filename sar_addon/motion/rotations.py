@@ -62,6 +62,23 @@ def quat_continuity(q, axis=0):
     return np.moveaxis(q, 0, axis)
 
 
+def quat_continuity_from(q, reference, segment):
+    """quat_continuity of (F, 4) in runs: frame f follows the frame before it, or the run's
+    `reference` (S, 4) where its run `segment[f]` (sorted) begins. Each sign is the product of
+    the sign changes since the run's start, so no loop over frames."""
+    q = np.array(q, dtype=np.float64, copy=True)
+    segment = np.asarray(segment)
+    first = np.searchsorted(segment, segment, side="left")  # (F,) each run's first frame
+    before = np.concatenate([q[:1], q[:-1]])
+    starts = first == np.arange(len(q))
+    before[starts] = np.asarray(reference, dtype=np.float64)[segment[starts]]
+    neg = np.sum(q * before, axis=-1) < 0
+    count = np.cumsum(neg)
+    odd = (count - count[first] + neg[first]) % 2 == 1
+    q[odd] = -q[odd]
+    return q
+
+
 def quat_angle(a, b):
     """Geodesic angle in radians between rotations a and b, in [0, pi]; sign-invariant.
 
@@ -224,6 +241,19 @@ def euler_continuity(angles, reference):
             best = np.where(d < best_d, cand, best)
             best_d = np.minimum(d, best_d)
     return best
+
+
+def euler_continuity_runs(angles, reference, segment):
+    """euler_continuity_sequence of (F, ..., 3) in runs: each run `segment[f]` (sorted) starts
+    against its `reference` (S, ..., 3). The runs go side by side, so the loop is as long as the
+    longest run, not the whole sequence."""
+    angles = np.asarray(angles, dtype=np.float64)
+    segment = np.asarray(segment)
+    first = np.searchsorted(segment, segment, side="left")
+    pos = np.arange(len(angles)) - first  # (F,) frame within its run
+    runs = np.zeros((pos.max(initial=-1) + 1, len(reference)) + angles.shape[1:])
+    runs[pos, segment] = angles
+    return euler_continuity_sequence(runs, reference)[pos, segment]
 
 
 def euler_continuity_sequence(angles, reference):
