@@ -282,7 +282,7 @@ class Rig:
     def _basis(self, b, vals, loc):
         """(F, 4, 4) basis matrices from rotation channels and a location (F, 3) or None."""
         out = np.zeros((len(vals), 4, 4))
-        out[:, :3, :3] = rot.quat_to_matrix(_channels_to_quat(vals, b.mode))
+        out[:, :3, :3] = _channels_to_matrix(vals, b.mode)
         out[:, 3, 3] = 1.0
         if loc is not None:
             out[:, :3, 3] = loc
@@ -364,7 +364,7 @@ class Rig:
             W = self.axes.T @ G[:, b.joint] @ self.align[b.joint].T @ b.rest  # armature space
             T_inv = np.swapaxes(T[:, :3, :3], -1, -2)
             basis = T_inv @ W
-            vals = _quat_to_channels(rot.matrix_to_quat(basis), b.mode, prev[id(b)], segment)
+            vals = _matrix_to_channels(basis, b.mode, prev[id(b)], segment)
             if b.is_root:
                 loc = np.einsum("fij,fj->fi", T_inv, head - T[:, :3, 3])
                 M[i] = T @ self._basis(b, vals, loc)
@@ -402,6 +402,24 @@ def _channels_to_quat(vals, mode):
     return rot.matrix_to_quat(rot.euler_to_matrix(vals[:, ["XYZ".index(a) for a in order]], order))
 
 
+def _channels_to_matrix(vals, mode):
+    """(F, C) rotation channels -> (F, 3, 3); Euler straight to the matrix, without a quaternion."""
+    if mode in ("QUATERNION", "AXIS_ANGLE"):
+        return rot.quat_to_matrix(_channels_to_quat(vals, mode))
+    order = mode[::-1]
+    return rot.euler_to_matrix(vals[:, ["XYZ".index(a) for a in order]], order)
+
+
+def _matrix_to_channels(m, mode, prev, segment=None):
+    """(F, 3, 3) -> (F, C) as _quat_to_channels; Euler straight from the matrix."""
+    if mode in ("QUATERNION", "AXIS_ANGLE"):
+        return _quat_to_channels(rot.matrix_to_quat(m), mode, prev, segment)
+    order = mode[::-1]
+    out = np.empty((len(m), 3))
+    out[:, ["XYZ".index(a) for a in order]] = rot.matrix_to_euler(m, order)
+    return out
+
+
 def _quat_to_channels(q, mode, prev, segment=None):
     """(F, 4) -> (F, C) in `mode`; quaternion and axis-angle continuous with `prev` (C,) and
     frame to frame, or in runs from prev[segment[f]] ((S, C)) as in Rig.from_canonical (Euler
@@ -418,9 +436,5 @@ def _quat_to_channels(q, mode, prev, segment=None):
         angle = 2.0 * np.arctan2(s, q[:, :1])
         axis = np.where(s > 1e-9, q[:, 1:] / np.maximum(s, 1e-12), rot.normalize(prev[segment, 1:4]))
         return np.concatenate([angle, axis], axis=1)
-    order = mode[::-1]
-    idx = ["XYZ".index(a) for a in order]
-    e = rot.matrix_to_euler(rot.quat_to_matrix(q), order)  # (F, 3) in `order`'s order
-    out = np.empty_like(e)
-    out[:, idx] = e
-    return out  # Euler continuity is applied by Rig.from_canonical, for all bones at once
+    return _matrix_to_channels(rot.quat_to_matrix(q), mode, prev)  # Euler: continuity is the
+    # caller's (Rig.from_canonical, for all bones at once)
