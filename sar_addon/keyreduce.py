@@ -43,16 +43,28 @@ def _read(kp, name, width, dtype=np.float64):
     return out.reshape(len(kp), width).astype(dtype) if width > 1 else out.astype(dtype)
 
 
+def _bezier_x(t, x0, x1, x2, x3):
+    s = 1 - t
+    return s * s * s * x0 + 3 * s * s * t * x1 + 3 * s * t * t * x2 + t * t * t * x3
+
+
 def _solve_t(x, x0, x1, x2, x3):
-    """The Bezier parameter t in [0, 1] where x(t) = x (x increasing), by bisection."""
-    lo, hi = np.zeros_like(x), np.ones_like(x)
-    for _ in range(40):
-        t = (lo + hi) / 2
+    """The Bezier parameter t in [0, 1] where x(t) = x (x increasing): Newton's method from the
+    linear guess, and bisection for any frame where it has not settled."""
+    t = np.clip((x - x0) / (x3 - x0), 0.0, 1.0)
+    for _ in range(8):
         s = 1 - t
-        xt = s * s * s * x0 + 3 * s * s * t * x1 + 3 * s * t * t * x2 + t * t * t * x3
-        below = xt < x
-        lo, hi = np.where(below, t, lo), np.where(below, hi, t)
-    return (lo + hi) / 2
+        slope = 3 * (s * s * (x1 - x0) + 2 * s * t * (x2 - x1) + t * t * (x3 - x2))
+        t = np.clip(t - (_bezier_x(t, x0, x1, x2, x3) - x) / np.maximum(slope, 1e-12), 0.0, 1.0)
+    off = np.abs(_bezier_x(t, x0, x1, x2, x3) - x) > 1e-9 * (x3 - x0)
+    if off.any():
+        lo, hi = np.zeros(int(off.sum())), np.ones(int(off.sum()))
+        for _ in range(40):
+            mid = (lo + hi) / 2
+            below = _bezier_x(mid, x0, x1, x2, x3) < x[off]
+            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+        t[off] = (lo + hi) / 2
+    return t
 
 
 def _shortened(p0, h0, h1, p3):
@@ -136,19 +148,34 @@ def _minimax(A, c, y, rounds=8):
     return best
 
 
-def fit_slopes(knots, values_at, fixed, frames, values):
+def fit_slopes(knots, values_at, fixed, frames, values, memo=None):
     """Slopes {knot: slope} of the fitted keys `knots` between the fixed keys `fixed` ({frame:
     (value, left handle, right handle, interpolation)}), fitted gap by gap (a gap between two
-    fixed keys does not depend on another) to the dense (frames, values)."""
+    fixed keys does not depend on another) to the dense (frames, values). `memo` keeps each
+    gap's fit by its knots and its fixed keys, for the rounds of one curve: a round refits only
+    the gaps that changed."""
     edges = sorted(fixed)
     slopes = {}
     for lo, hi in zip(edges[:-1], edges[1:]):
         inside = (frames > lo) & (frames < hi)
         ks = [k for k in knots if lo < k < hi]
-        if inside.any() and ks:
+        if not (inside.any() and ks):
+            continue
+        key = (tuple(ks), _state(lo, fixed[lo]), _state(hi, fixed[hi]))
+        if memo is None or key not in memo:
             m, _ = _minimax(*_system(ks, values_at, fixed, frames[inside], lo, hi), values[inside])
-            slopes.update(zip(ks, m))
+            if memo is None:
+                slopes.update(zip(ks, m))
+                continue
+            memo[key] = m
+        slopes.update(zip(ks, memo[key]))
     return slopes
+
+
+def _state(frame, key):
+    """A fixed key as a hashable tuple: frame, value, both handles and interpolation."""
+    value, left, right, interp = key
+    return (frame, float(value), *map(float, left), *map(float, right), int(interp))
 
 
 def reduce_curve(fc, frames, values, tolerance, max_rounds=64):
@@ -163,11 +190,12 @@ def reduce_curve(fc, frames, values, tolerance, max_rounds=64):
     at = dict(zip(frames.tolist(), values.tolist()))
     knots = {int(f) + 1 for f, i in zip(user_frames, user["interpolation"])  # easing modes:
              if i not in (_BEZIER, _LINEAR, _CONSTANT) and int(f) + 1 in at}  # a one-frame piece
+    memo = {}
     for _ in range(max_rounds):
         ks = sorted(knots)
         _set_keys(fc, user, ks, [at[k] for k in ks], None)
         fixed = _fixed(kp, set(user_frames.tolist()))
-        slopes = fit_slopes(ks, at, fixed, frames, values)
+        slopes = fit_slopes(ks, at, fixed, frames, values, memo)
         _set_keys(fc, user, ks, [at[k] for k in ks], slopes)
         err = np.array([fc.evaluate(float(f)) for f in frames]) - values
         bad = np.abs(err) > tolerance

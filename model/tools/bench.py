@@ -307,13 +307,14 @@ def demo_rig(n_keys, every):
 
 
 def fill_times(model, frames, every=GAP + 1):
-    """fill_action on the demo rig with `frames` frames to fill, a key every `every` frames
-    (gaps of every - 1 frames): total and the read / model / convert / write split, seconds."""
+    """fill_action on the demo rig with `frames` frames to fill, a key every `every` frames (gaps
+    of every - 1 frames) and the panel's defaults (Foot Lock on): total and the read / model /
+    convert / write split, seconds."""
     from sar_addon import fill
     obj = demo_rig(frames // (every - 1) + 1, every)
     spent = {}
     t = time.perf_counter()
-    res = fill.fill_action(obj, model=model, timings=spent)
+    res = fill.fill_action(obj, model=model, timings=spent, foot_lock=True)
     spent["total"] = time.perf_counter() - t
     spent.update(written=res.written, windows=res.windows, keys=len(res.keys))
     return spent

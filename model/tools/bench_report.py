@@ -63,7 +63,7 @@ dependencies are ready ran in the same step.
 
 Keys every {every} frames (gaps of {gap} frames) with the demo's poses; read = Rig, key sampling \
 and canonical conversion; model = `model.fill` calls (one window per gap, gaps of one length \
-batched into one call); convert = model output back to channel values; write = bulk keys. \
+batched into one call) and Foot Lock (on, the panel's default); convert = model output back to channel values; write = bulk keys. \
 Seconds, one run each after a warm-up fill, {threads} torch thread(s) as in every figure but the \
 latency table's thread rows.
 
