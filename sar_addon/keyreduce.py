@@ -20,7 +20,7 @@ _BEZIER = _KEY["interpolation"].enum_items["BEZIER"].value
 _LINEAR = _KEY["interpolation"].enum_items["LINEAR"].value
 _CONSTANT = _KEY["interpolation"].enum_items["CONSTANT"].value
 _ALIGNED = _KEY["handle_left_type"].enum_items["ALIGNED"].value
-# The default tolerance. With the shipped model (0.1.0+sar-v2.1200) and a key every 30 frames it
+# The default tolerance. With the model 0.1.0+sar-v2.1200 and a key every 30 frames it
 # writes a key in 4 to 7 filled frames on held-out walks (the motion capture itself needs one in 3).
 DEGREES, MILLIMETRES = 0.5, 2.0
 

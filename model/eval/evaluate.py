@@ -400,8 +400,11 @@ def render_long(long):
     """The long-sequence section of RESULTS.md."""
     lines = ["", "## Long sequences: the animator's case", "",
              "Whole test clips with a key every K frames, filled the way the add-on fills a sequence "
-             "(`sar_addon/sequence.py`: one window per gap; the last row gives each window the 9 "
-             "frames filled before its gap as context, filling the gaps in order). "
+             "(`sar_addon/sequence.py`: one window per gap). Two other cuts have rows of their own: "
+             "\"the previous frames as context\" gives each window the 9 frames filled before its "
+             "gap as known context, filling the gaps in order; \"3 gaps per window\" gives it the "
+             "gaps on either side and keeps the middle one (with a key every 60 frames three gaps "
+             "exceed the model's 96-frame window, so there it is the plain fill). "
              "Jerk ratio and key hitch are the fill's over the capture's (1 is the capture's own); "
              "the pop rate is the share of generated frames jerking more than the capture does on 99 % "
              "of them (the capture's own: 1 %). Foot skating on the ground truth's contacts."]
