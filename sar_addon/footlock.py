@@ -23,6 +23,7 @@ CONTACT_SPEED = 1.0    # m/s horizontal: a fill's skating stance foot is slower,
 MIN_CONTACT = 6        # frames: a shorter contact is a foot brushing the floor, not planted
 MERGE = 2              # frames: contacts this close are one (a flicker is no lift)
 BLEND = 4              # frames to fade the lock in before a contact and out after it
+REACH = 0.995          # of the leg's length: a lock gives way before it straightens the knee
 LEGS = tuple(tuple(f"{n}_{s}" for n in ("UpperLeg", "LowerLeg", "Foot", "Toes")) for s in "LR")
 
 
@@ -104,6 +105,21 @@ def two_bone(hip, knee, ankle, target, toe):
     return new_knee, hip + d[:, None] * u
 
 
+def within_reach(hip, knee, ankle, shift, reach=REACH):
+    """`shift` (F, 3) of the ankle scaled down where it would take the ankle further from the hip
+    than `reach` x the leg's length (or than the fill's own ankle, where that is further): a pin
+    out of reach would snap the knee straight, so the foot slides there instead. The scale is
+    continuous in the pose, so giving way adds no pop."""
+    d0 = ankle - hip
+    length = np.linalg.norm(knee - hip, axis=-1) + np.linalg.norm(ankle - knee, axis=-1)
+    r = np.maximum(reach * length, np.linalg.norm(d0, axis=-1))
+    ss, ds = np.sum(shift * shift, -1), np.sum(d0 * shift, -1)
+    # largest w in [0, 1] with |d0 + w shift| <= r: the larger root of the quadratic in w
+    disc = np.maximum(ds * ds - ss * (np.sum(d0 * d0, -1) - r * r), 0.0)
+    w = np.where(ss > 0, (-ds + np.sqrt(disc)) / np.maximum(ss, 1e-300), 1.0)
+    return shift * np.clip(w, 0.0, 1.0)[:, None]
+
+
 def lock_feet(quats, root, known, parents, offsets, names, fps, blend=BLEND,
               height=CONTACT_HEIGHT, speed=CONTACT_SPEED):
     """Canonical poses (quats (F, J, 4), root (F, 3)) with both feet locked over their contacts;
@@ -120,7 +136,7 @@ def lock_feet(quats, root, known, parents, offsets, names, fps, blend=BLEND,
         if not len(on):
             continue
         H, K, A = p[on, up], p[on, low], p[on, foot]
-        K2, A2 = two_bone(H, K, A, A + shift[on], p[on, toe])
+        K2, A2 = two_bone(H, K, A, A + within_reach(H, K, A, shift[on]), p[on, toe])
         r1 = _between(K - H, K2 - H)
         r2 = _between(rot.quat_rotate(r1, A - K), A2 - K2)
         g_up = rot.quat_mul(r1, g[on, up])

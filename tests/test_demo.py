@@ -9,6 +9,7 @@ from addon_clip import curves_co, model_file, slerp_reference  # noqa: E402
 from model.tools import demo  # noqa: E402
 from model.tools.canonical import canonical_bvh, skeleton  # noqa: E402
 from sar_addon.fill import Rig, channelbag, load_model  # noqa: E402
+from sar_addon import footlock  # noqa: E402
 from sar_addon.mapping import CANONICAL  # noqa: E402
 from sar_addon.motion import rotations as rot  # noqa: E402
 from sar_addon.motion.skeleton import forward_kinematics  # noqa: E402
@@ -67,11 +68,19 @@ def test_keys_are_the_written_poses(reopened):
     np.testing.assert_allclose(root, want_r, atol=1e-5)
 
 
-def test_untrained_model_fills_with_slerp(reopened):
+def test_untrained_model_fills_with_slerp_and_foot_lock(reopened):
     sar, default, model = reopened
     got_q, got_r = demo.sample_motion(sar, model)
     want_q, want_r = slerp_reference(got_q, got_r, KEYS)
-    assert np.degrees(rot.quat_angle(got_q, want_q)).max() < 1e-2
+    legs = [CANONICAL.index(n) for leg in footlock.LEGS for n in leg[:3]]
+    rest = [j for j in range(len(CANONICAL)) if j not in legs]
+    assert np.degrees(rot.quat_angle(got_q[:, rest], want_q[:, rest])).max() < 1e-2
+    # the legs as the panel's default Foot Lock bends them (its IK on nearly straight legs turns
+    # float32 differences of the fill into a tenth of a degree)
+    lock_q, _ = footlock.lock_feet(want_q, want_r, np.isin(np.arange(len(FRAMES)), KEYS),
+                                   model.parents, model.offsets, CANONICAL, demo.FPS)
+    assert np.degrees(rot.quat_angle(got_q[:, legs], lock_q[:, legs])).max() < 0.5
+    assert np.degrees(rot.quat_angle(lock_q[:, legs], want_q[:, legs])).max() > 1.0  # it locked
     np.testing.assert_allclose(got_r, want_r, atol=1e-5)
     bez_q, bez_r = demo.sample_motion(default, model)  # Blender's curves are not SLERP
     assert np.abs(bez_r - want_r).max() > 1e-3

@@ -113,3 +113,24 @@ def test_contacts_close_together_are_one_and_short_ones_none():
     mask[2:8] = mask[9:15] = True  # a one-frame flicker
     mask[20:24] = True             # too short to be planted
     assert footlock._runs(mask, footlock.MIN_CONTACT) == [(2, 15)]
+
+
+def test_a_pin_out_of_reach_gives_way_instead_of_straightening_the_knee():
+    hip, knee = np.zeros((5, 3)), np.tile([0.0, -0.5, 0.05], (5, 1))  # bones of 0.502 and 0.5 m
+    ankle = np.tile([0.0, -0.98, 0.0], (5, 1))
+    length = np.linalg.norm(knee - hip, axis=-1) + np.linalg.norm(ankle - knee, axis=-1)
+    shift = np.array([[0.01, 0, 0], [0.0, -0.5, 0], [0.0, 0.05, 0], [0.2, 0, 0], [0, 0, 0]])
+    got = footlock.within_reach(hip, knee, ankle, shift)
+    reach = np.linalg.norm(ankle + got - hip, axis=-1)
+    np.testing.assert_array_equal(got[[0, 2, 4]], shift[[0, 2, 4]])  # within reach, or toward the hip
+    np.testing.assert_allclose(reach[[1, 3]], footlock.REACH * length[[1, 3]], rtol=1e-9)
+    assert np.all(np.sum(got * shift, -1) >= 0) and np.all(np.linalg.norm(got, axis=-1) <= np.linalg.norm(shift, axis=-1))
+    # a fill whose own leg is straighter than REACH: the pin may not take the ankle further
+    far = np.tile([0.0, -0.999, 0.0], (1, 1))
+    out = footlock.within_reach(hip[:1], knee[:1], far, np.array([[0.05, -0.01, 0.0]]))
+    assert np.linalg.norm(far + out) <= 0.999 + 1e-12
+    # and the scale is continuous in the pose: no pop where the pin starts to give way
+    ys = np.linspace(-0.96, -0.999, 200)
+    steps = [footlock.within_reach(hip[:1], knee[:1], np.array([[0.0, y, 0.0]]), shift[3:4])[0, 0]
+             for y in ys]
+    assert np.abs(np.diff(steps)).max() < 0.01

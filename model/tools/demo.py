@@ -131,7 +131,7 @@ def make_scene(quats, root, model):
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = KEY_FRAMES[0], KEY_FRAMES[-1]
     scene.render.fps, scene.render.fps_base = FPS, 1.0
-    fill_action(sar, model=model)
+    fill_action(sar, model=model, foot_lock=True)  # the panel's defaults
     scene.frame_set(KEY_FRAMES[0])
     return sar, default
 
