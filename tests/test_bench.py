@@ -45,6 +45,7 @@ def test_report_has_every_figure(figures, tmp_path):
     share = 100 * f["per_gap"] / (lat["median_ms"] / 1e3) / 1e9 / peak
     assert f"GFLOP/s, {share:.2f}% of peak" in text
     assert f"| {figures['fill'][60]['written']} | {figures['fill'][60]['keys']} |" in text
+    assert f"| {figures['fill'][60]['reduced_keys']} of {figures['fill'][60]['dense_keys']} |" in text
 
 
 def test_figures_are_consistent(figures):
@@ -57,6 +58,9 @@ def test_figures_are_consistent(figures):
     assert st["ar"]["depth"] == bench.GAP and st["binary"]["depth"] == 5  # ceil(log2(31))
     assert figures["fill"][30]["written"] == 30 and figures["fill"][60]["written"] == 60
     assert figures["fill"][60]["keys"] == 3 and figures["fill"][60]["windows"] == 2  # one per gap
+    fill = figures["fill"][60]
+    assert fill["dense_keys"] == 60 * 69  # every generated frame, on each of the rig's channels
+    assert 0 < fill["reduced_keys"] < fill["dense_keys"]  # Key Reduction keeps a few of them
     f = figures["flops"]
     assert f["counted"] == f["no_attention"]  # the formula's matmuls, as torch counts them
     assert f["per_gap"] > f["no_attention"]

@@ -309,15 +309,23 @@ def demo_rig(n_keys, every):
 def fill_times(model, frames, every=GAP + 1):
     """fill_action on the demo rig with `frames` frames to fill, a key every `every` frames (gaps
     of every - 1 frames) and the panel's defaults (Foot Lock on): total and the read / model /
-    convert / write split, seconds."""
-    from sar_addon import fill
-    obj = demo_rig(frames // (every - 1) + 1, every)
-    spent = {}
-    t = time.perf_counter()
-    res = fill.fill_action(obj, model=model, timings=spent, foot_lock=True)
-    spent["total"] = time.perf_counter() - t
-    spent.update(written=res.written, windows=res.windows, keys=len(res.keys))
-    return spent
+    convert / write split, seconds; then the same fill with Key Reduction at its default
+    tolerance: its total and the keys it writes against a key on every frame."""
+    from sar_addon import fill, keyreduce
+    out = {}
+    for tolerance in (None, (keyreduce.DEGREES, keyreduce.MILLIMETRES)):
+        obj = demo_rig(frames // (every - 1) + 1, every)
+        spent = {}
+        t = time.perf_counter()
+        res = fill.fill_action(obj, model=model, timings=spent, foot_lock=True, tolerance=tolerance)
+        spent["total"] = time.perf_counter() - t
+        if tolerance is None:
+            out.update(spent, written=res.written, windows=res.windows, keys=len(res.keys),
+                       dense_keys=res.generated_keys)
+        else:
+            out.update(reduced_total=spent["total"], reduced_keys=res.generated_keys,
+                       tolerance=list(tolerance))
+    return out
 
 
 def empty_copy(obj, name):

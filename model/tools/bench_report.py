@@ -65,10 +65,11 @@ Keys every {every} frames (gaps of {gap} frames) with the demo's poses; read = R
 and canonical conversion; model = `model.fill` calls (one window per gap, gaps of one length \
 batched into one call) and Foot Lock (on, the panel's default); convert = model output back to channel values; write = bulk keys. \
 Seconds, one run each after a warm-up fill, {threads} torch thread(s) as in every figure but the \
-latency table's thread rows.
+latency table's thread rows. Key Reduction: the same fill with Key Reduction at its default \
+tolerance ({kr_degrees:g} degrees, {kr_mm:g} mm), its total seconds and the keys it writes of the dense fill's.
 
-| frames filled | keys | windows | total | read | model | convert | write |
-|---|---|---|---|---|---|---|---|
+| frames filled | keys | windows | total | read | model | convert | write | Key Reduction | its keys |
+|---|---|---|---|---|---|---|---|---|---|
 {fill_rows}
 
 ## F-curve writes
@@ -171,7 +172,9 @@ def fields(fig):
                             v["depth"] or "-") for k, v in st.items()),
         "fill_rows": rows((v["written"], v["keys"], v["windows"], f"{v['total']:.3f}",
                            f"{v['read']:.3f}", f"{v['model']:.3f}", f"{v['convert']:.3f}",
-                           f"{v['write']:.3f}") for v in fill.values()),
+                           f"{v['write']:.3f}", f"{v['reduced_total']:.3f}",
+                           f"{v['reduced_keys']} of {v['dense_keys']}") for v in fill.values()),
+        "kr_degrees": one["tolerance"][0], "kr_mm": one["tolerance"][1],
         "write_keys": w["keys"], "write_curves": w["curves"], "bulk_keys_per_s": w["bulk_keys_per_s"],
         "naive_keys_per_s": w["naive_keys_per_s"], "write_ratio": w["ratio"],
         "identical": "yes" if w["identical"] else "NO",
