@@ -2,10 +2,13 @@
 `build.py eval` share, in numpy (torch is imported only to load a TorchScript model).
 
 Each gap between two keys is one model window, and every window of one length runs in one
-batch. A window may also take the frames just before its gap (the previous gap's fill) as known
-context, so that the speed carries through the key; the gaps then run left to right. Measured on
-the long-sequence setting of `build.py eval` (docs/RESULTS.md), the shipped model is better on
-every metric with each gap on its own (CONTEXT = 1): it does not yet carry a context's speed on.
+batch. A window may instead take the frames just before its gap (the previous gap's fill) as
+known context, so that the speed carries through the key (the gaps then run left to right), or
+hold the gaps on either side of its own (`span`), so that the model sees the keys beyond. Measured
+on the long-sequence setting of `build.py eval` (docs/RESULTS.md), the shipped model is more
+accurate and smoother with each gap on its own (CONTEXT = SPAN = 1): it does not yet carry a
+context's speed on, and its accuracy falls with the distance from a window's first key
+(docs/MODEL.md).
 """
 import warnings
 from pathlib import Path
