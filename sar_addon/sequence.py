@@ -7,7 +7,7 @@ known context, so that the speed carries through the key (the gaps then run left
 hold the gaps on either side of its own (`span`), so that the model sees the keys beyond. Measured
 on the long-sequence setting of `build.py eval` (docs/RESULTS.md), the shipped model is more
 accurate and smoother with each gap on its own (CONTEXT = SPAN = 1): it does not yet carry a
-context's speed on, and its accuracy falls with the distance from a window's first key
+context's speed on, and its accuracy falls with a gap's place in a longer window
 (docs/MODEL.md).
 """
 import warnings
