@@ -155,6 +155,7 @@ def fit_slopes(knots, values_at, fixed, frames, values, memo=None):
     gap's fit by its knots and its fixed keys, for the rounds of one curve: a round refits only
     the gaps that changed."""
     edges = sorted(fixed)
+    memo = {} if memo is None else memo
     slopes = {}
     for lo, hi in zip(edges[:-1], edges[1:]):
         inside = (frames > lo) & (frames < hi)
@@ -162,12 +163,9 @@ def fit_slopes(knots, values_at, fixed, frames, values, memo=None):
         if not (inside.any() and ks):
             continue
         key = (tuple(ks), _state(lo, fixed[lo]), _state(hi, fixed[hi]))
-        if memo is None or key not in memo:
-            m, _ = _minimax(*_system(ks, values_at, fixed, frames[inside], lo, hi), values[inside])
-            if memo is None:
-                slopes.update(zip(ks, m))
-                continue
-            memo[key] = m
+        if key not in memo:
+            memo[key], _ = _minimax(*_system(ks, values_at, fixed, frames[inside], lo, hi),
+                                    values[inside])
         slopes.update(zip(ks, memo[key]))
     return slopes
 

@@ -16,19 +16,19 @@ KEY_EVERY = (15, 30, 60)
 CHAINED_CONTEXT = 10  # the chained row: the key and the 9 generated frames before it
 FIGURE_KEY_EVERY = 30
 FIGURE_JOINTS = ("Hips", "Hand_L", "Toes_R")
-SPAN = 3  # the row with the gaps on either side in each window
+SPAN_ROW = 3  # gaps per window in the row that gives each window the gaps on either side
 # Row label -> (model kind, graph, context frames, gaps per window[, "foot lock"]); None for
 # Blender's own interpolation. Foot lock is the add-on's (sar_addon.footlock), on the fill's
-# canonical poses.
-C, S = sequence.CONTEXT, sequence.SPAN
+# canonical poses. The add-on's own windows: sequence.CONTEXT and sequence.SPAN.
+ADDON = (sequence.CONTEXT, sequence.SPAN)
 METHODS = {
     "Blender default (auto-clamped Bezier)": None,
-    "SLERP": ("slerp", "pipeline", C, S),
-    "BERT-like (full attention)": ("bert", "parallel", C, S),
-    "SAR (ours)": ("sar", "pipeline", C, S),
-    "SAR + foot lock": ("sar", "pipeline", C, S, "foot lock"),
+    "SLERP": ("slerp", "pipeline", *ADDON),
+    "BERT-like (full attention)": ("bert", "parallel", *ADDON),
+    "SAR (ours)": ("sar", "pipeline", *ADDON),
+    "SAR + foot lock": ("sar", "pipeline", *ADDON, "foot lock"),
     "SAR: the previous frames as context": ("sar", "pipeline", CHAINED_CONTEXT, 1),
-    f"SAR: {SPAN} gaps per window": ("sar", "pipeline", 1, SPAN),
+    f"SAR: {SPAN_ROW} gaps per window": ("sar", "pipeline", 1, SPAN_ROW),
 }
 
 
