@@ -14,7 +14,7 @@ from model.net.rotations import aa_to_quat as t_aa_to_quat
 from model.net.rotations import matrix_to_6d, quat_mul, quat_to_aa, quat_to_matrix
 from model.train.trainer import make_model
 from sar_addon.motion.rotations import aa_to_quat, quat_angle
-from sar_addon.motion.skeleton import Skeleton
+from sar_addon.motion.skeleton import Skeleton, mirror
 
 NAMES = ("Root", "Hips", "Spine", "UpperLeg_L", "LowerLeg_L", "UpperLeg_R", "LowerLeg_R")
 PARENTS = np.array([-1, 0, 1, 1, 3, 1, 5])
@@ -163,6 +163,30 @@ def test_fill_is_equivariant_to_where_the_character_stands_and_faces():
     expect_root = _rotate(qy.expand(1, 24, 4), out_root) + torch.tensor([3.0, 0.0, -2.0])
     assert quat_angle(_quats(mv_rot).double().numpy(), expect_q.double().numpy()).max() < 1e-3
     assert (mv_root - expect_root).abs().max() < 1e-4
+
+
+def test_fill_is_mirror_symmetric_and_mirrors_as_the_numpy_code_does():
+    """The fill averages the poses' fill with their mirror image's, so a mirrored input gets
+    exactly the mirrored fill, which a single pass of a trained model does not give."""
+    model = random_model(7)
+    sk = Skeleton(NAMES, PARENTS, OFFSETS, 1)
+    rot, root = motion(2, 24, seed=12)
+    q = _quats(rot)
+    mq, mr = model.mirror(q, root)
+    ref_q, ref_r = mirror(q.double().numpy(), root.double().numpy(), sk)
+    assert quat_angle(mq.double().numpy(), ref_q).max() < 1e-4
+    assert np.abs(mr.double().numpy() - ref_r).max() < 1e-6
+    known = torch.zeros(2, 24, dtype=torch.bool)
+    known[:, [0, 9, 23]] = True
+    out_rot, out_root = model.fill(rot, root, known, "pipeline")
+    m_rot, m_root = model.fill(quat_to_aa(mq), mr, known, "pipeline")
+    expect_q, expect_r = model.mirror(_quats(out_rot), out_root)
+    assert quat_angle(_quats(m_rot).double().numpy(), expect_q.double().numpy()).max() < 1e-3
+    assert (m_root - expect_r).abs().max() < 1e-5
+    with torch.no_grad():  # one pass alone is not symmetric
+        one_q, _ = model.fill_quats(q, root, known, "pipeline")
+        one_m, _ = model.fill_quats(mq, mr, known, "pipeline")
+    assert quat_angle(model.mirror(one_q, root)[0].double().numpy(), one_m.double().numpy()).max() > 1e-2
 
 
 @pytest.mark.parametrize("bad, message", [

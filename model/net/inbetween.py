@@ -46,6 +46,7 @@ class Inbetween(nn.Module):
 
     def __init__(self, cfg: SARConfig, joint_names: List[str], parents: List[int],
                  offsets: Tensor, root_joint: int, hips: Tuple[int, int],
+                 mirror: Tuple[Tensor, Tensor, Tensor, Tensor],
                  version: str = "0.1.0", fps: float = 30.0):
         super().__init__()
         self.net = SARNet(cfg)
@@ -61,6 +62,9 @@ class Inbetween(nn.Module):
         self.register_buffer("offsets", offsets.to(torch.float32))
         # left minus right hip offset, in the root joint's frame: gives the facing direction
         self.register_buffer("across", (offsets[hips[0]] - offsets[hips[1]]).to(torch.float32))
+        # the skeleton's left/right mirror (sar_addon.motion.skeleton.mirror_map), not weights
+        for name, x in zip(("pairs", "sign", "turn", "factor"), mirror):
+            self.register_buffer("mirror_" + name, x, persistent=False)
 
     # ---- frames and features -------------------------------------------------------------
 
@@ -100,6 +104,11 @@ class Inbetween(nn.Module):
         r1 = torch.gather(root, 1, nxt[:, :, None].expand(root.shape))
         q = quat_slerp(q0, q1, w[:, :, None].expand(q0.shape[:-1]))
         return q, r0 + (r1 - r0) * w[:, :, None]
+
+    def mirror(self, quats: Tensor, root: Tensor) -> Tuple[Tensor, Tensor]:
+        """The left/right mirror image of poses (B, N, J, 4) and root (B, N, 3)."""
+        q = quat_mul(quats[:, :, self.mirror_pairs] * self.mirror_sign, self.mirror_turn)
+        return q, root * self.mirror_factor
 
     # ---- SAR ------------------------------------------------------------------------------
 
@@ -187,6 +196,20 @@ class Inbetween(nn.Module):
         q = matrix_to_quat(sixd_to_matrix(rot6d))
         return self.uncanonical(q, root_c, qy, shift)
 
+    def fill_both(self, quats: Tensor, root: Tensor, known: Tensor, kind: str,
+                  spacing: int) -> Tuple[Tensor, Tensor]:
+        """The fill of the poses and of their mirror image in one batch, the second mirrored
+        back, averaged. Trained on both sides, the model errs differently on each; the average
+        is more accurate and smoother, and the fill is exactly mirror-symmetric (docs/MODEL.md)."""
+        b = quats.shape[0]
+        mq, mr = self.mirror(quats, root)
+        q, r = self.fill_quats(torch.cat([quats, mq]), torch.cat([root, mr]),
+                               torch.cat([known, known]), kind, spacing)
+        back, back_r = self.mirror(q[b:], r[b:])
+        back = torch.where((q[:b] * back).sum(-1, keepdim=True) < 0, -back, back)
+        q = q[:b] + back
+        return q / q.norm(p=2, dim=-1, keepdim=True), 0.5 * (r[:b] + back_r)
+
     def fill_long(self, quats: Tensor, root: Tensor, known: Tensor, kind: str,
                   spacing: int) -> Tuple[Tensor, Tensor]:
         """Sequences longer than max_frames, one at a time. A gap too long for one window first
@@ -207,7 +230,7 @@ class Inbetween(nn.Module):
                     ck = torch.zeros(1, m + 1, dtype=torch.bool)
                     ck[0, 0] = True
                     ck[0, m] = True
-                    cq, cr = self.fill_quats(q[:, idx], r[:, idx], ck, kind, spacing)
+                    cq, cr = self.fill_both(q[:, idx], r[:, idx], ck, kind, spacing)
                     q[:, idx], r[:, idx] = cq, cr
                     k[0, idx] = True
             cuts: List[int] = torch.nonzero(k[0]).flatten().tolist()
@@ -216,7 +239,7 @@ class Inbetween(nn.Module):
                 while i + 1 < len(cuts) and cuts[i + 1] - s <= w - 1:
                     i += 1
                 e = cuts[i]
-                wq, wr = self.fill_quats(q[:, s:e + 1], r[:, s:e + 1], k[:, s:e + 1], kind,
+                wq, wr = self.fill_both(q[:, s:e + 1], r[:, s:e + 1], k[:, s:e + 1], kind,
                                          spacing)
                 q[:, s:e + 1], r[:, s:e + 1] = wq, wr
                 s = e
@@ -241,7 +264,7 @@ class Inbetween(nn.Module):
             if rotations.shape[1] > self.max_frames:
                 q, r = self.fill_long(aa_to_quat(rotations), root, known, graph, spacing)
             else:
-                q, r = self.fill_quats(aa_to_quat(rotations), root, known, graph, spacing)
+                q, r = self.fill_both(aa_to_quat(rotations), root, known, graph, spacing)
             aa = quat_to_aa(q)
         k = known[:, :, None]
         return torch.where(k[..., None], rotations, aa), torch.where(k, root, r)

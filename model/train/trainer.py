@@ -24,7 +24,7 @@ from model.net.inbetween import Inbetween
 from model.net.network import SARConfig
 from model.net.rotations import matrix_to_6d, quat_to_matrix, sixd_to_matrix
 from model.net import graph as G
-from sar_addon.motion.skeleton import mirror
+from sar_addon.motion.skeleton import mirror, mirror_map
 
 ROOT = Path(__file__).resolve().parents[2]
 RUNS = ROOT / "runs"
@@ -67,7 +67,13 @@ def hip_pair(skeleton):
 def make_model(cfg: SARConfig, skeleton) -> Inbetween:
     return Inbetween(cfg, list(skeleton.names), [int(p) for p in skeleton.parents],
                      torch.tensor(skeleton.offsets, dtype=torch.float32), int(skeleton.root),
-                     hip_pair(skeleton))
+                     hip_pair(skeleton), _mirror_tables(skeleton))
+
+
+def _mirror_tables(skeleton):
+    pairs, sign, turn, factor = mirror_map(skeleton)
+    return (torch.from_numpy(pairs).long(), *(torch.tensor(x, dtype=torch.float32)
+                                              for x in (sign, turn, factor)))
 
 
 def fk(mats, root, parents, offsets, root_joint):

@@ -150,14 +150,14 @@ def _lead_sign(q):
     return np.where(first < 0, -1.0, 1.0)
 
 
-def mirror(quats, root, skeleton, axis=None, tol=0.01):
-    """Left/right mirror: reflect the world along `axis` and swap sides.
+def mirror_map(skeleton, axis=None, tol=0.01):
+    """The left/right mirror of `skeleton` as per-joint tables: (pairs (J,), sign (J, 4),
+    turn (J, 4), root factor (3,)), so that a mirrored pose is quat_mul(q[pairs] * sign, turn)
+    per joint and root * factor. The model applies the same tables in torch.
 
     With the world reflection M, a world rotation G maps to M G_pair A; per joint that is
     L'_j = A_p L_pair(j) A_j, with A_p the parent's local reflection (M above the top joint),
-    and root' = A_p root. These are sign flips and products with basis quaternions only, and
-    each output quaternion takes the sign of its source's first nonzero component (the lift
-    of a half turn squares to -1), so mirror(mirror(m)) == m exactly.
+    and root' = A_p root: sign flips and products with basis quaternions only.
     `axis` defaults to `skeleton.lateral_axis`, a vote over offsets; pass the world's lateral
     axis where bone frames make that vote wrong (for Bandai it is right: x).
     `tol` (metres) bounds the skeleton's asymmetry; beyond it mirroring would distort the pose.
@@ -190,9 +190,15 @@ def mirror(quats, root, skeleton, axis=None, tol=0.01):
     identity = d.min(axis=1) > 0
     turn[identity, 0] = 1.0
     turn[np.flatnonzero(~identity), 1 + np.argmax(d[~identity], axis=1)] = 1.0
-    quats = np.asarray(quats, dtype=np.float64)
-    src = quats[..., pairs, :]
+    return pairs, sign, turn, a_p[skeleton.root]
+
+
+def mirror(quats, root, skeleton, axis=None, tol=0.01):
+    """Left/right mirror: reflect the world along `axis` and swap sides (mirror_map's tables).
+    Each output quaternion takes the sign of its source's first nonzero component (the lift
+    of a half turn squares to -1), so mirror(mirror(m)) == m exactly."""
+    pairs, sign, turn, factor = mirror_map(skeleton, axis, tol)
+    src = np.asarray(quats, dtype=np.float64)[..., pairs, :]
     out_q = rot.quat_mul(src * sign, turn)
     out_q = out_q * (_lead_sign(out_q) * _lead_sign(src))
-    out_root = np.asarray(root, dtype=np.float64) * a_p[skeleton.root]
-    return out_q, out_root
+    return out_q, np.asarray(root, dtype=np.float64) * factor
