@@ -41,7 +41,8 @@ STATS_WINDOWS = 4096   # training windows behind L2P's (mean, std)
 STATS_SEED = 0
 FOOT_NAMES = ("foot", "toe")
 
-# Row label -> (source, argument): a BASELINES key, Blender's importer, or a TorchScript graph.
+# Row label -> (source, argument[, mirror-averaged]): a BASELINES key, Blender's importer, or a
+# TorchScript graph (the model's fill averages with its mirror image unless the third is False).
 METHODS = {
     "Zero velocity": ("baseline", "zero_velocity"),
     "Linear (axis-angle)": ("baseline", "linear"),
@@ -52,6 +53,7 @@ METHODS = {
     "SAR: original AR": ("sar", "ar"),
     "SAR: binary search": ("sar", "binary"),
     "SAR: w/o smoothing": ("sar", "pipeline_nosmooth"),
+    "SAR: one pass, not mirror-averaged": ("sar", "pipeline", False),
 }
 LAFAN_ROWS = {"Zero velocity": "Zero-velocity", "SLERP": "Interp (SLERP)", "SAR (ours)": "SAR (ours)",
               "BERT-like (full attention)": "BERT-like (full attention)"}
@@ -148,7 +150,7 @@ def load_model(path):
     return load_torchscript(path)
 
 
-def model_fill(model, quats, root, known, graph):
+def model_fill(model, quats, root, known, graph, mirrored=True):
     """The TorchScript `fill` over chunks of windows; quats in and out."""
     import torch
     aa = quat_to_aa(quats).astype(np.float32)
@@ -158,7 +160,8 @@ def model_fill(model, quats, root, known, graph):
     with torch.no_grad():
         for i in range(0, len(aa), size):
             a, r = model.fill(torch.from_numpy(aa[i:i + size]), torch.from_numpy(root[i:i + size]),
-                              torch.from_numpy(np.ascontiguousarray(known[i:i + size])), graph)
+                              torch.from_numpy(np.ascontiguousarray(known[i:i + size])), graph,
+                              mirrored=mirrored)
             out_aa.append(a.numpy())
             out_r.append(r.numpy())
     return aa_to_quat(np.concatenate(out_aa).astype(np.float64)), np.concatenate(out_r)
@@ -284,7 +287,7 @@ def evaluate(args, argv):
             raise SystemExit(f"evaluate: no clip of the split has {s.n} frames for gap {s.gap}")
         jobs[s] = win
 
-    rows = {s: [m for m, (src, _) in METHODS.items()
+    rows = {s: [m for m, (src, *_) in METHODS.items()
                 if (s.table == "table1" or m in LAFAN_ROWS) and (src not in ("sar", "bert") or src in models)]
             for s in settings}
     timing = {m: {"seconds": 0.0, "windows": 0} for m in METHODS}
@@ -309,14 +312,14 @@ def evaluate(args, argv):
             strip = {"Ground truth": truth.canon[strip_window]}
         print(f"evaluate: {s.key}: {len(q)} windows of {s.n} frames", flush=True)
         for m in rows[s]:
-            src, arg = METHODS[m]
+            src, arg, *mirrored = METHODS[m]
             t0 = time.perf_counter()
             if src == "baseline":
                 pq, pr = BASELINES[arg](q, r, known)
             elif src == "blender":
                 pq, pr = blender[s]
             else:
-                pq, pr = model_fill(models[src][0], q, r, known, arg)
+                pq, pr = model_fill(models[src][0], q, r, known, arg, *mirrored)
             if src != "blender":
                 timing[m]["seconds"] += time.perf_counter() - t0
                 timing[m]["windows"] += len(q)

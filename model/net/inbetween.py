@@ -197,10 +197,13 @@ class Inbetween(nn.Module):
         return self.uncanonical(q, root_c, qy, shift)
 
     def fill_both(self, quats: Tensor, root: Tensor, known: Tensor, kind: str,
-                  spacing: int) -> Tuple[Tensor, Tensor]:
+                  spacing: int, mirrored: bool) -> Tuple[Tensor, Tensor]:
         """The fill of the poses and of their mirror image in one batch, the second mirrored
-        back, averaged. Trained on both sides, the model errs differently on each; the average
-        is more accurate and smoother, and the fill is exactly mirror-symmetric (docs/MODEL.md)."""
+        back, averaged (or, without `mirrored`, the first alone). Trained on both sides, the
+        model errs differently on each; the average is more accurate and smoother, and the fill
+        is exactly mirror-symmetric (docs/MODEL.md)."""
+        if not mirrored:
+            return self.fill_quats(quats, root, known, kind, spacing)
         b = quats.shape[0]
         mq, mr = self.mirror(quats, root)
         q, r = self.fill_quats(torch.cat([quats, mq]), torch.cat([root, mr]),
@@ -211,7 +214,7 @@ class Inbetween(nn.Module):
         return q / q.norm(p=2, dim=-1, keepdim=True), 0.5 * (r[:b] + back_r)
 
     def fill_long(self, quats: Tensor, root: Tensor, known: Tensor, kind: str,
-                  spacing: int) -> Tuple[Tensor, Tensor]:
+                  spacing: int, mirrored: bool) -> Tuple[Tensor, Tensor]:
         """Sequences longer than max_frames, one at a time. A gap too long for one window first
         gets coarse keyframes from a pass over a time-downsampled window (an extra keyframe level);
         then the sequence is cut at known frames into windows of at most max_frames frames."""
@@ -230,7 +233,7 @@ class Inbetween(nn.Module):
                     ck = torch.zeros(1, m + 1, dtype=torch.bool)
                     ck[0, 0] = True
                     ck[0, m] = True
-                    cq, cr = self.fill_both(q[:, idx], r[:, idx], ck, kind, spacing)
+                    cq, cr = self.fill_both(q[:, idx], r[:, idx], ck, kind, spacing, mirrored)
                     q[:, idx], r[:, idx] = cq, cr
                     k[0, idx] = True
             cuts: List[int] = torch.nonzero(k[0]).flatten().tolist()
@@ -240,7 +243,7 @@ class Inbetween(nn.Module):
                     i += 1
                 e = cuts[i]
                 wq, wr = self.fill_both(q[:, s:e + 1], r[:, s:e + 1], k[:, s:e + 1], kind,
-                                         spacing)
+                                        spacing, mirrored)
                 q[:, s:e + 1], r[:, s:e + 1] = wq, wr
                 s = e
             out_q.append(q)
@@ -249,9 +252,10 @@ class Inbetween(nn.Module):
 
     @torch.jit.export
     def fill(self, rotations: Tensor, root: Tensor, known: Tensor, graph: str = "pipeline",
-             spacing: int = 8) -> Tuple[Tensor, Tensor]:
+             spacing: int = 8, mirrored: bool = True) -> Tuple[Tensor, Tensor]:
         """rotations (B, N, J, 3) axis-angle, root (B, N, 3) metres, known (B, N) bool;
-        `spacing` is the pipeline's stage-one keyframe spacing in frames."""
+        `spacing` is the pipeline's stage-one keyframe spacing in frames; `mirrored` averages
+        the fill with its mirror image's (fill_both)."""
         if graph not in self.graph_kinds:
             raise ValueError("graph must be one of " + ", ".join(self.graph_kinds))
         if rotations.dim() != 4 or rotations.shape[2] != len(self.joint_names) or rotations.shape[3] != 3:
@@ -262,9 +266,9 @@ class Inbetween(nn.Module):
             raise ValueError("the first and last frames of every window must be known")
         with torch.no_grad():
             if rotations.shape[1] > self.max_frames:
-                q, r = self.fill_long(aa_to_quat(rotations), root, known, graph, spacing)
+                q, r = self.fill_long(aa_to_quat(rotations), root, known, graph, spacing, mirrored)
             else:
-                q, r = self.fill_both(aa_to_quat(rotations), root, known, graph, spacing)
+                q, r = self.fill_both(aa_to_quat(rotations), root, known, graph, spacing, mirrored)
             aa = quat_to_aa(q)
         k = known[:, :, None]
         return torch.where(k[..., None], rotations, aa), torch.where(k, root, r)
