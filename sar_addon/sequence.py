@@ -2,13 +2,15 @@
 `build.py eval` share, in numpy (torch is imported only to load a TorchScript model).
 
 Each gap between two keys is one model window, and every window of one length runs in one
-batch. A window may instead take the frames just before its gap (the previous gap's fill) as
-known context, so that the speed carries through the key (the gaps then run left to right), or
-hold the gaps on either side of its own (`span`), so that the model sees the keys beyond. Measured
-on the long-sequence setting of `build.py eval` (docs/RESULTS.md), the shipped model is more
-accurate and smoother with each gap on its own (CONTEXT = SPAN = 1): it does not yet carry a
-context's speed on, and its accuracy falls with a gap's place in a longer window
-(docs/MODEL.md).
+batch. Each key between two gaps also gets a window of its own, the two gaps around it with
+the three keys (`overlap`), which is faded into the gaps' fills near the key: there the motion
+comes from one window that passes through the key, not from two that meet at it, so the speed
+carries through. A window may instead take the frames just before its gap (the previous gap's
+fill) as known context (the gaps then run left to right), or hold the gaps on either side of its
+own (`span`). Measured on the long-sequence setting of `build.py eval` (docs/RESULTS.md), the
+shipped model is most accurate with each gap its own window (CONTEXT = SPAN = 1): it does not
+yet carry a context's speed on, and its accuracy falls with a gap's place in a longer window,
+which the fade keeps to the frames near the keys (docs/MODEL.md).
 """
 import warnings
 from pathlib import Path
@@ -20,6 +22,8 @@ from .motion import rotations as rot
 
 CONTEXT = 1    # known frames at the start of a window: 1 is the gap's key alone (see above)
 SPAN = 1       # gaps per window, centred on the one it fills (see above)
+OVERLAP = True  # each key between two gaps gets a window of both, faded in near it (see above)
+FADE = 0.25    # share of each gap, from the key, over which the key's window fades out
 BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at once cost 0.4 GB more
 GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")  # the SAR graph kinds, everywhere
 DEFAULT_MODEL = Path(__file__).resolve().parent / "sar_model.pt"  # the model the extension ships
@@ -169,8 +173,40 @@ def _window(at, g, context, span, max_frames):
     return s, tuple(int(a - s) for a in at[lo:hi + 1]), (at[g] - s, at[g + 1] - s)
 
 
+def _call(model, outs, members, rows, graph, spacing):
+    """One model call over windows (chain, first frame) that share known rows: the checked
+    rotations (B, n, J, 3) and root (B, n, 3)."""
+    n = rows[-1] + 1
+    known = np.zeros((len(members), n), dtype=bool)
+    known[:, list(rows)] = True
+    r_in = np.stack([outs[c][0][s:s + n] for c, s in members])
+    t_in = np.stack([outs[c][1][s:s + n] for c, s in members])
+    where = f"a window of {n} frames"
+    try:
+        r_out, t_out = model.fill(r_in, t_in, known, graph, spacing)
+    except Exception as e:
+        raise FillError(f"the model failed on {where}: {e}") from None
+    return _checked(model, r_out, t_out, t_in[known].reshape(len(members), -1, 3),
+                    r_in.shape[:3], where)
+
+
+def _fade_in(out, s, rows, rotations, root, fade):
+    """Fade a key's window (first frame s, known rows (0, key, end)) into the chain's fill `out`:
+    its own at the key, cos^2 down to the fill at `fade` of each gap from the key."""
+    f = np.arange(1, rows[2])
+    f = f[f != rows[1]]
+    reach = np.where(f < rows[1], rows[1], rows[2] - rows[1]) * fade
+    w = np.cos(0.5 * np.pi * np.minimum(np.abs(f - rows[1]) / reach, 1.0)) ** 2
+    f, w = f[w > 0], w[w > 0, None]
+    q0, q1 = rot.aa_to_quat(out[0][s + f].astype(np.float64)), rot.aa_to_quat(rotations[f])
+    q1 = np.where(np.sum(q0 * q1, axis=-1, keepdims=True) < 0, -q1, q1)
+    q = (1 - w[..., None]) * q0 + w[..., None] * q1
+    out[0][s + f] = rot.quat_to_aa(q / np.linalg.norm(q, axis=-1, keepdims=True))
+    out[1][s + f] = (1 - w) * out[1][s + f] + w * root[f]
+
+
 def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, span=SPAN,
-                progress=None):
+                overlap=OVERLAP, progress=None):
     """Fill each chain's gaps; `chains` are (rotations (K, J, 3) axis-angle, root (K, 3), at (K,)
     model frames of the keys, from 0, increasing).
 
@@ -178,7 +214,9 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
     given. The window of a gap holds the `span` gaps centred on it with their keys (odd; the
     model sees the keys on both sides of the gap's own keys), of which only the gap itself is
     kept; or, with `context` > 1, the gap alone after up to `context` known frames ending at its
-    first key, the previous gaps' fill (gap after gap). `progress` gets the share of windows done.
+    first key, the previous gaps' fill (gap after gap). With `overlap` (one gap per window only),
+    each key between two gaps that fit one window together gets their window, faded in near the
+    key (FADE). `progress` gets the share of windows done.
     """
     if graph not in GRAPHS + ("parallel",):
         raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
@@ -186,6 +224,9 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
         raise FillError(f"context must be at least the gap's own key (1), not {context}")
     if span < 1 or span % 2 == 0 or (span > 1 and context > 1):
         raise FillError(f"span must be an odd number of gaps, and 1 with context, not {span}")
+    if overlap and (span > 1 or context > 1):
+        raise FillError(f"overlap needs one gap per window without context, not span {span} "
+                        f"and context {context}")
     outs = []
     for aa, root, at in chains:
         r = np.zeros((at[-1] + 1,) + aa.shape[1:], dtype=np.float32)
@@ -194,38 +235,43 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
         outs.append((r, t))
     gaps = [(c, g) for c, (_, _, at) in enumerate(chains) for g in range(len(at) - 1)
             if at[g + 1] - at[g] > 1]  # keys on neighbouring frames leave no gap
+    keyed = {}  # a key's window: (0, key, end) rows -> [(chain, window start)]
+    for c, (_, _, at) in enumerate(chains):
+        for g in range(1, len(at) - 1) if overlap else ():
+            if at[g] - at[g - 1] > 1 and at[g + 1] - at[g] > 1 and at[g + 1] - at[g - 1] < model.max_frames:
+                keyed.setdefault((0, at[g] - at[g - 1], at[g + 1] - at[g - 1]), []).append((c, at[g - 1]))
+    total = len(gaps) + sum(len(m) for m in keyed.values())
     if context == 1:
         waves = [gaps]  # independent windows: all in one pass
     else:  # each gap waits for the one before it
         depth = max((g for _, g in gaps), default=-1) + 1
         waves = [[(c, g) for c, g in gaps if g == w] for w in range(depth)]
     done = 0
+
+    def batches(groups):
+        return [(key, members[i:i + BATCH]) for key, members in groups.items()
+                for i in range(0, len(members), BATCH)]
+
     for wave in waves:
         groups = {}  # (known rows, gap's key rows) -> [(chain, window start)]
         for c, g in wave:
             s, rows, keep = _window(chains[c][2], g, context, span, model.max_frames)
             groups.setdefault((rows, keep), []).append((c, s))
-        calls = [(key, members[i:i + BATCH]) for key, members in groups.items()
-                 for i in range(0, len(members), BATCH)]
-        for (rows, (a, b)), members in calls:
-            n = rows[-1] + 1
-            known = np.zeros((len(members), n), dtype=bool)
-            known[:, list(rows)] = True
-            r_in = np.stack([outs[c][0][s:s + n] for c, s in members])
-            t_in = np.stack([outs[c][1][s:s + n] for c, s in members])
-            where = f"a window of {n} frames"
-            try:
-                r_out, t_out = model.fill(r_in, t_in, known, graph, spacing)
-            except Exception as e:
-                raise FillError(f"the model failed on {where}: {e}") from None
-            r_out, t_out = _checked(model, r_out, t_out, t_in[known].reshape(len(members), -1, 3),
-                                    r_in.shape[:3], where)
+        for (rows, (a, b)), members in batches(groups):
+            r_out, t_out = _call(model, outs, members, rows, graph, spacing)
             for j, (c, s) in enumerate(members):
                 outs[c][0][s + a + 1:s + b] = r_out[j, a + 1:b]
                 outs[c][1][s + a + 1:s + b] = t_out[j, a + 1:b]
             done += len(members)
             if progress is not None:
-                progress(done / len(gaps))
+                progress(done / total)
+    for rows, members in batches(keyed):  # reads only keys; the fades of two keys never meet
+        r_out, t_out = _call(model, outs, members, rows, graph, spacing)
+        for j, (c, s) in enumerate(members):
+            _fade_in(outs[c], s, rows, r_out[j], t_out[j], FADE)
+        done += len(members)
+        if progress is not None:
+            progress(done / total)
     return [(r.astype(np.float64), t.astype(np.float64)) for r, t in outs]
 
 

@@ -1,6 +1,6 @@
-"""sar_addon.sequence: one window per gap, batched across gaps and sequences, with the gaps
-around it or gap after gap with the frames before each as context; the model's output checked
-before it is used."""
+"""sar_addon.sequence: one window per gap, batched across gaps and sequences, with each key's
+window of the two gaps around it faded in, or with the gaps around it, or gap after gap with
+the frames before each as context; the model's output checked before it is used."""
 import numpy as np
 import pytest
 
@@ -34,7 +34,7 @@ def chain(keys, seed=0, joints=3):
 def test_each_gap_sees_the_frames_before_it():
     model = Recorder()
     aa, root, at = chain([0, 5, 20, 22, 30])
-    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], context=4)
+    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], context=4, overlap=False)
     windows = [(0, 5), (2, 20), (17, 22), (19, 30)]  # (start, end): up to 4 known frames at the start
     assert [len(k[0]) for _, _, k in model.calls] == [e - s + 1 for s, e in windows]
     for (s, e), (_, t_in, known), g in zip(windows, model.calls, range(4)):
@@ -49,7 +49,7 @@ def test_each_gap_sees_the_frames_before_it():
 def test_context_one_fills_every_gap_on_its_own_and_batches_equal_gaps():
     model = Recorder()
     chains = [chain([0, 10, 20], seed=1), chain([0, 10, 20, 30], seed=2)]
-    out = sequence.fill_chains(model, chains, context=1)
+    out = sequence.fill_chains(model, chains, context=1, overlap=False)
     assert len(model.calls) == 1  # every gap of both chains in one call
     assert model.calls[0][2].shape == (5, 11)
     for (aa, root, at), (r, t) in zip(chains, out):
@@ -65,7 +65,7 @@ def test_span_windows_hold_the_gaps_around_each_gap_and_keep_only_it():
     model = Recorder()
     model.max_frames = 36
     aa, root, at = chain([0, 10, 20, 30, 40, 60])
-    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], span=3)
+    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], span=3, overlap=False)
     # (first frame, known rows) per gap: a gap on either side, one at the first gap; for gap
     # 30..40, 20..60 would be 41 frames, so the window loses its last gap
     want = [(0, (0, 10, 20)), (0, (0, 10, 20, 30)), (10, (0, 10, 20, 30)), (20, (0, 10, 20)),
@@ -85,7 +85,37 @@ def test_span_windows_hold_the_gaps_around_each_gap_and_keep_only_it():
         assert rot.quat_angle(rot.aa_to_quat(r[a + 1:b]), want_q).max() < 1e-4
     np.testing.assert_array_equal(t[at], root)
     with pytest.raises(sequence.FillError, match="span must be an odd number"):
-        sequence.fill_chains(model, [(aa, root, at)], span=2)
+        sequence.fill_chains(model, [(aa, root, at)], span=2, overlap=False)
+
+
+def test_each_key_between_two_gaps_gets_their_window_faded_in_near_it():
+    model = Recorder()  # gaps' windows lift their hips by 1, the keys' windows by 2
+    aa, root, at = chain([0, 10, 20, 30])
+    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)])
+    assert [c[2].shape for c in model.calls] == [(3, 11), (2, 21)]
+    for j, first in enumerate((0, 10)):  # the keys at 10 and 20: from the key before to the key after
+        np.testing.assert_array_equal(np.flatnonzero(model.calls[1][2][j]), [0, 10, 20])
+        np.testing.assert_array_equal(model.calls[1][1][j, [0, 10, 20]], root[[first // 10, first // 10 + 1, first // 10 + 2]])
+    lerp = np.concatenate([root[g] + (root[g + 1] - root[g]) * np.arange(10)[:, None] / 10
+                           for g in range(3)] + [root[3:]])
+    w = lambda d: np.cos(0.5 * np.pi * min(d / 2.5, 1.0)) ** 2  # FADE 0.25 of a 10-frame gap
+    lift = np.ones(31)
+    for key in (10, 20):
+        for d in (1, 2):
+            lift[key - d] = lift[key + d] = 1 + w(d)
+    lift[at] = 0
+    np.testing.assert_allclose(t, lerp + lift[:, None], atol=1e-5)
+    assert 1 < lift[11] < 2 and lift[13] == 1 and lift[9] == lift[11]
+    q = rot.aa_to_quat(r)  # SLERP's key windows are its gaps' own fills
+    for g in range(3):
+        want = rot.quat_slerp(rot.aa_to_quat(aa[g]), rot.aa_to_quat(aa[g + 1]), (np.arange(1, 10) / 10)[:, None])
+        assert rot.quat_angle(q[at[g] + 1:at[g + 1]], want).max() < 1e-4
+    model = Recorder()
+    model.max_frames = 20  # the two gaps around a key do not fit one window: no key windows
+    sequence.fill_chains(model, [(aa, root, at)])
+    assert len(model.calls) == 1
+    with pytest.raises(sequence.FillError, match="overlap needs one gap per window"):
+        sequence.fill_chains(model, [(aa, root, at)], span=3)
 
 
 def test_neighbouring_keys_need_no_window():

@@ -403,7 +403,9 @@ def render_long(long):
     """The long-sequence section of RESULTS.md."""
     lines = ["", "## Long sequences: the animator's case", "",
              "Whole test clips with a key every K frames, filled the way the add-on fills a sequence "
-             "(`sar_addon/sequence.py`: one window per gap). Two other cuts have rows of their own: "
+             "(`sar_addon/sequence.py`: one window per gap, and for each key between two gaps a "
+             "window of both, faded into their fills near the key). Three other cuts have rows of "
+             "their own: \"each gap alone, no key windows\" leaves the key windows out; "
              "\"the previous frames as context\" gives each window the 9 frames filled before its "
              "gap as known context, filling the gaps in order; \"3 gaps per window\" gives it the "
              "gaps on either side and keeps the middle one (with a key every 60 frames three gaps "

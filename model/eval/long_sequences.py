@@ -17,18 +17,19 @@ CHAINED_CONTEXT = 10  # the chained row: the key and the 9 generated frames befo
 FIGURE_KEY_EVERY = 30
 FIGURE_JOINTS = ("Hips", "Hand_L", "Toes_R")
 SPAN_ROW = 3  # gaps per window in the row that gives each window the gaps on either side
-# Row label -> (model kind, graph, context frames, gaps per window[, "foot lock"]); None for
-# Blender's own interpolation. Foot lock is the add-on's (sar_addon.footlock), on the fill's
-# canonical poses. The add-on's own windows: sequence.CONTEXT and sequence.SPAN.
-ADDON = (sequence.CONTEXT, sequence.SPAN)
+# Row label -> (model kind, graph, context frames, gaps per window, key windows[, "foot lock"]);
+# None for Blender's own interpolation. Foot lock is the add-on's (sar_addon.footlock), on the
+# fill's canonical poses. The add-on's own windows: sequence.CONTEXT, SPAN and OVERLAP.
+ADDON = (sequence.CONTEXT, sequence.SPAN, sequence.OVERLAP)
 METHODS = {
     "Blender default (auto-clamped Bezier)": None,
     "SLERP": ("slerp", "pipeline", *ADDON),
     "BERT-like (full attention)": ("bert", "parallel", *ADDON),
     "SAR (ours)": ("sar", "pipeline", *ADDON),
     "SAR + foot lock": ("sar", "pipeline", *ADDON, "foot lock"),
-    "SAR: the previous frames as context": ("sar", "pipeline", CHAINED_CONTEXT, 1),
-    f"SAR: {SPAN_ROW} gaps per window": ("sar", "pipeline", 1, SPAN_ROW),
+    "SAR: each gap alone, no key windows": ("sar", "pipeline", 1, 1, False),
+    "SAR: the previous frames as context": ("sar", "pipeline", CHAINED_CONTEXT, 1, False),
+    f"SAR: {SPAN_ROW} gaps per window": ("sar", "pipeline", 1, SPAN_ROW, False),
 }
 
 
@@ -39,11 +40,13 @@ def clip_keys(length, every):
     return keys if len(keys) >= 2 else None
 
 
-def sequence_fill(model, quats, roots, keys, graph, context=sequence.CONTEXT, span=sequence.SPAN):
+def sequence_fill(model, quats, roots, keys, graph, context=sequence.CONTEXT, span=sequence.SPAN,
+                  overlap=sequence.OVERLAP):
     """Each clip's frames 0..keys[-1] filled from its keys by the add-on's sequence code."""
     chains = [(quat_to_aa(q[k]).astype(np.float32), r[k].astype(np.float32), k)
               for q, r, k in zip(quats, roots, keys)]
-    out = sequence.fill_chains(model, chains, graph=graph, context=context, span=span)
+    out = sequence.fill_chains(model, chains, graph=graph, context=context, span=span,
+                               overlap=overlap)
     return [(aa_to_quat(a), t) for a, t in out]
 
 
@@ -129,17 +132,17 @@ def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print):
             known[i, k] = True
         gt_pos = padded([forward_kinematics(q, r, skeleton)[1] for q, r in zip(quats, roots)], n)
         threshold = M.pop_threshold(gt_pos, known)
-        rows, curves, fills = {}, {}, {}  # fills: one model run per (kind, graph, context, span)
+        rows, curves, fills = {}, {}, {}  # fills: one model run per (kind, graph, windows)
         log(f"evaluate: long sequences, key every {every}: {len(clips)} clips, "
             f"{sum(len(q) for q in quats)} frames", flush=True)
         for label, how in METHODS.items():
             if how is None:
                 filled = [blender[every][c] for c in clips]
             elif how[0] in wrapped:
-                if how[:4] not in fills:
-                    fills[how[:4]] = sequence_fill(wrapped[how[0]], quats, roots, keys, *how[1:4])
-                filled = fills[how[:4]]
-                if how[4:] == ("foot lock",):
+                if how[:5] not in fills:
+                    fills[how[:5]] = sequence_fill(wrapped[how[0]], quats, roots, keys, *how[1:5])
+                filled = fills[how[:5]]
+                if how[5:] == ("foot lock",):
                     filled = [locked(wrapped[how[0]], q, r, k) for (q, r), k in zip(filled, keys)]
             else:
                 continue
