@@ -2,10 +2,11 @@
 `build.py eval` share, in numpy (torch is imported only to load a TorchScript model).
 
 Each gap between two keys is one model window, and every window of one length runs in one
-batch. Each key between two gaps also gets a window of its own, the two gaps around it with
-the three keys (`overlap`), which is faded into the gaps' fills near the key: there the motion
-comes from one window that passes through the key, not from two that meet at it, so the speed
-carries through. A window may instead take the frames just before its gap (the previous gap's
+batch. Each key between two gaps then gets a window of its own, the two gaps around it with the
+three keys (`overlap`), where the graph's last pass, the one that sees every frame, runs again
+over the gaps' fills (KEY_PASS: SAR's smoothing stage); the result is faded into the fills near
+the key. There the motion comes from one pass through the key, not from two windows that meet
+at it, so the speed carries through. A window may instead take the frames just before its gap (the previous gap's
 fill) as known context (the gaps then run left to right), or hold the gaps on either side of its
 own (`span`). Measured on the long-sequence setting of `build.py eval` (docs/RESULTS.md), the
 shipped model is most accurate with each gap its own window (CONTEXT = SPAN = 1): it does not
@@ -24,6 +25,9 @@ CONTEXT = 1    # known frames at the start of a window: 1 is the gap's key alone
 SPAN = 1       # gaps per window, centred on the one it fills (see above)
 OVERLAP = True  # each key between two gaps gets a window of both, faded in near it (see above)
 FADE = 0.25    # share of each gap, from the key, over which the key's window fades out
+# A graph's pass over a key's window: SAR's smoothing stage over the gaps' fills, or the
+# BERT-like model's one pass; the other graphs have no pass that sees the whole window.
+KEY_PASS = {"pipeline": "smoothing", "parallel": "parallel"}
 BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at once cost 0.4 GB more
 GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")  # the SAR graph kinds, everywhere
 DEFAULT_MODEL = Path(__file__).resolve().parent / "sar_model.pt"  # the model the extension ships
@@ -47,6 +51,7 @@ class TorchModel:
             self.max_frames = int(module.max_frames)
             self.version = str(module.version)
             self.fps = float(module.fps)
+            self.graph_kinds = tuple(module.graph_kinds)
         except (AttributeError, RuntimeError) as e:
             raise FillError(f"model file {self.path} lacks the SAR interface ({e}); "
                             f"export it with `python3 build.py export`") from None
@@ -215,8 +220,9 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
     model sees the keys on both sides of the gap's own keys), of which only the gap itself is
     kept; or, with `context` > 1, the gap alone after up to `context` known frames ending at its
     first key, the previous gaps' fill (gap after gap). With `overlap` (one gap per window only),
-    each key between two gaps that fit one window together gets their window, faded in near the
-    key (FADE). `progress` gets the share of windows done.
+    each key between two gaps that fit one window together gets their window, the graph's
+    KEY_PASS over their fills, faded in near the key (FADE); models without that pass (an older
+    model file) skip it. `progress` gets the share of windows done.
     """
     if graph not in GRAPHS + ("parallel",):
         raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
@@ -235,9 +241,10 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
         outs.append((r, t))
     gaps = [(c, g) for c, (_, _, at) in enumerate(chains) for g in range(len(at) - 1)
             if at[g + 1] - at[g] > 1]  # keys on neighbouring frames leave no gap
+    key_pass = KEY_PASS.get(graph) if overlap else None
     keyed = {}  # a key's window: (0, key, end) rows -> [(chain, window start)]
     for c, (_, _, at) in enumerate(chains):
-        for g in range(1, len(at) - 1) if overlap else ():
+        for g in range(1, len(at) - 1) if key_pass in getattr(model, "graph_kinds", ()) else ():
             if at[g] - at[g - 1] > 1 and at[g + 1] - at[g] > 1 and at[g + 1] - at[g - 1] < model.max_frames:
                 keyed.setdefault((0, at[g] - at[g - 1], at[g + 1] - at[g - 1]), []).append((c, at[g - 1]))
     total = len(gaps) + sum(len(m) for m in keyed.values())
@@ -265,8 +272,9 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
             done += len(members)
             if progress is not None:
                 progress(done / total)
-    for rows, members in batches(keyed):  # reads only keys; the fades of two keys never meet
-        r_out, t_out = _call(model, outs, members, rows, graph, spacing)
+    fills = [(r.copy(), t.copy()) for r, t in outs] if keyed else outs
+    for rows, members in batches(keyed):  # the fades of two keys never meet
+        r_out, t_out = _call(model, fills, members, rows, key_pass, spacing)
         for j, (c, s) in enumerate(members):
             _fade_in(outs[c], s, rows, r_out[j], t_out[j], FADE)
         done += len(members)

@@ -233,3 +233,19 @@ def test_gaps_longer_than_the_window_get_a_coarse_keyframe_level():
     assert (s_rot - out_rot).abs().max() < 1e-5 and (s_root - out_root).abs().max() < 1e-5
     first = model.fill(rot[:1], root[:1], known[:1], "pipeline")[0]
     assert torch.equal(first, out_rot[:1])  # sequences are filled independently
+
+
+def test_only_the_smoothing_kind_reads_the_unknown_frames_it_is_given():
+    """Every graph fills from the known frames alone, but "smoothing" (the key windows' pass in
+    sar_addon.sequence) refines the frames it is given."""
+    model = random_model(8)
+    rot, root = motion(1, 20, seed=14)
+    known = torch.zeros(1, 20, dtype=torch.bool)
+    known[0, [0, 10, 19]] = True
+    other = rot.clone()
+    other[:, 3:7] += 0.3
+    for kind, reads in (("pipeline", False), ("parallel", False), ("smoothing", True)):
+        a, _ = model.fill(rot, root, known, kind)
+        b, _ = model.fill(other, root, known, kind)
+        assert torch.equal(a[known], rot[known]) and torch.equal(b[known], other[known])
+        assert ((a - b).abs().max() > 1e-3) == reads, kind

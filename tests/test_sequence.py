@@ -12,6 +12,8 @@ class Recorder(sequence.SlerpModel):
     """SLERP, with every call's inputs kept and the generated hips lifted by the call's number,
     so that a later window's context shows which call made it."""
 
+    graph_kinds = ("smoothing",)  # a key's pass: SLERP again, lifted by its call's number
+
     def __init__(self):
         super().__init__()
         self.calls = []
@@ -96,6 +98,11 @@ def test_each_key_between_two_gaps_gets_their_window_faded_in_near_it():
     for j, first in enumerate((0, 10)):  # the keys at 10 and 20: from the key before to the key after
         np.testing.assert_array_equal(np.flatnonzero(model.calls[1][2][j]), [0, 10, 20])
         np.testing.assert_array_equal(model.calls[1][1][j, [0, 10, 20]], root[[first // 10, first // 10 + 1, first // 10 + 2]])
+        # the key's pass reads the gaps' own fills (SLERP lifted by 1), not the other key's fade
+        lerp2 = [root[first // 10 + g] + (root[first // 10 + g + 1] - root[first // 10 + g]) * np.arange(1, 10)[:, None] / 10
+                 for g in (0, 1)]
+        np.testing.assert_allclose(model.calls[1][1][j, 1:10], lerp2[0] + 1, atol=1e-5)
+        np.testing.assert_allclose(model.calls[1][1][j, 11:20], lerp2[1] + 1, atol=1e-5)
     lerp = np.concatenate([root[g] + (root[g + 1] - root[g]) * np.arange(10)[:, None] / 10
                            for g in range(3)] + [root[3:]])
     w = lambda d: np.cos(0.5 * np.pi * min(d / 2.5, 1.0)) ** 2  # FADE 0.25 of a 10-frame gap

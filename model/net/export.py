@@ -59,7 +59,7 @@ def main(argv=None):
     motion = load_motion()
     model, state = load_run(RUNS / args.run, motion.skeleton)
     scripted = script(model)
-    kinds = ["parallel"] if state["config"]["train"]["mode"] == "parallel" else list(GRAPHS)
+    kinds = ["parallel"] if state["config"]["train"]["mode"] == "parallel" else list(GRAPHS) + ["smoothing"]
     diff = parity(model, scripted, motion, kinds)
     if diff > 1e-5:
         raise SystemExit(f"export: scripted and eager outputs differ by {diff:.2e} (> 1e-5)")

@@ -57,7 +57,9 @@ class Inbetween(nn.Module):
         self.parent_list = list(parents)
         self.root_joint = root_joint
         self.level_ratio = 4
-        self.graph_kinds = list(GRAPHS) + ["parallel"]  # an attribute: TorchScript reads no globals
+        # an attribute: TorchScript reads no globals. "smoothing" is stage three alone, over the
+        # frames as given: the key windows of sar_addon.sequence
+        self.graph_kinds = list(GRAPHS) + ["parallel", "smoothing"]
         self.register_buffer("parents", torch.tensor(parents, dtype=torch.long))
         self.register_buffer("offsets", offsets.to(torch.float32))
         # left minus right hip offset, in the root joint's frame: gives the facing direction
@@ -174,24 +176,30 @@ class Inbetween(nn.Module):
         k = known[:, :, None, None]
         return torch.where(k, rot6d, base6d + d6), torch.where(k[..., 0], root, base_root + dr)
 
-    def prepare(self, quats: Tensor, root: Tensor, known: Tensor) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """Canonical features of the input, with unknown frames set to the SLERP base."""
+    def prepare(self, quats: Tensor, root: Tensor, known: Tensor, given: bool = False
+                ) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """Canonical features of the input, with unknown frames set to the SLERP base (or, when
+        `given`, kept as they are)."""
         quats_c, root_c, qy, shift = self.canonical(quats, root, known)
         bq, br = self.base(quats_c, root_c, known)
         base6d = matrix_to_6d(quat_to_matrix(bq))
         k = known[:, :, None, None]
+        if given:
+            k = torch.ones_like(k)
         rot6d = torch.where(k, matrix_to_6d(quat_to_matrix(quats_c)), base6d)
         root_in = torch.where(k[..., 0], root_c, br)
         return rot6d, root_in, base6d, br, qy, shift
 
     def fill_quats(self, quats: Tensor, root: Tensor, known: Tensor, kind: str,
                    spacing: int = 8) -> Tuple[Tensor, Tensor]:
-        rot6d, root_c, base6d, base_root, qy, shift = self.prepare(quats, root, known)
-        if kind != "parallel":
+        """`kind` "smoothing" is stage three alone, over the unknown frames as given."""
+        rot6d, root_c, base6d, base_root, qy, shift = self.prepare(quats, root, known,
+                                                                   kind == "smoothing")
+        if kind != "parallel" and kind != "smoothing":
             order, mask, target = self.graphs(known, kind, spacing)
             rot6d, root_c = self.generate(rot6d, root_c, base6d, base_root, known, order, mask,
                                           target)
-        if G.smooths(kind) or kind == "parallel":
+        if G.smooths(kind) or kind == "parallel" or kind == "smoothing":
             rot6d, root_c = self.smooth(rot6d, root_c, base6d, base_root, known)
         q = matrix_to_quat(sixd_to_matrix(rot6d))
         return self.uncanonical(q, root_c, qy, shift)
@@ -255,7 +263,8 @@ class Inbetween(nn.Module):
              spacing: int = 8, mirrored: bool = True) -> Tuple[Tensor, Tensor]:
         """rotations (B, N, J, 3) axis-angle, root (B, N, 3) metres, known (B, N) bool;
         `spacing` is the pipeline's stage-one keyframe spacing in frames; `mirrored` averages
-        the fill with its mirror image's (fill_both)."""
+        the fill with its mirror image's (fill_both). Every graph reads only the known frames
+        but "smoothing", which refines the unknown frames as given."""
         if graph not in self.graph_kinds:
             raise ValueError("graph must be one of " + ", ".join(self.graph_kinds))
         if rotations.dim() != 4 or rotations.shape[2] != len(self.joint_names) or rotations.shape[3] != 3:
