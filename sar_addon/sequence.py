@@ -28,6 +28,9 @@ FADE = 0.25    # share of each gap, from the key, over which the key's window fa
 # A graph's pass over a key's window: SAR's smoothing stage over the gaps' fills, or the
 # BERT-like model's one pass; the other graphs have no pass that sees the whole window.
 KEY_PASS = {"pipeline": "smoothing", "parallel": "parallel"}
+# The key pass runs once, not also on its mirror image (the gaps' windows do both): on a long
+# fill the mirror image's second pass cost more than the 2-second target allows (docs/BENCH.md).
+KEY_MIRRORED = False
 BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at once cost 0.4 GB more
 GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")  # the SAR graph kinds, everywhere
 DEFAULT_MODEL = Path(__file__).resolve().parent / "sar_model.pt"  # the model the extension ships
@@ -51,16 +54,19 @@ class TorchModel:
             self.max_frames = int(module.max_frames)
             self.version = str(module.version)
             self.fps = float(module.fps)
-            self.graph_kinds = tuple(module.graph_kinds)
         except (AttributeError, RuntimeError) as e:
             raise FillError(f"model file {self.path} lacks the SAR interface ({e}); "
                             f"export it with `python3 build.py export`") from None
+        self.graph_kinds = tuple(getattr(module, "graph_kinds", ()))  # older files lack it
 
-    def fill(self, rotations, root, known, graph, spacing=8):
+    def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
+        """`mirrored` is the module's own default; a model file older than it takes no such
+        argument, and is only ever called with the default."""
         import torch
+        args = [torch.from_numpy(rotations), torch.from_numpy(root), torch.from_numpy(known),
+                graph, spacing] + ([] if mirrored else [False])
         with torch.jit.optimized_execution(False):  # the profiling passes cost seconds per call
-            out = self.module.fill(torch.from_numpy(rotations), torch.from_numpy(root),
-                                   torch.from_numpy(known), graph, spacing)
+            out = self.module.fill(*args)
         return out[0].numpy(), out[1].numpy()
 
 
@@ -73,7 +79,7 @@ class SlerpModel:
     def __init__(self, max_frames=10_000):
         self.max_frames = max_frames
 
-    def fill(self, rotations, root, known, graph, spacing=8):
+    def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
         quats = rot.aa_to_quat(rotations)  # (B, N, J, 4)
         out_q, out_r = quats.copy(), np.array(root, dtype=np.float64)
         for b in range(len(known)):
@@ -178,7 +184,7 @@ def _window(at, g, context, span, max_frames):
     return s, tuple(int(a - s) for a in at[lo:hi + 1]), (at[g] - s, at[g + 1] - s)
 
 
-def _call(model, outs, members, rows, graph, spacing):
+def _call(model, outs, members, rows, graph, spacing, mirrored=True):
     """One model call over windows (chain, first frame) that share known rows: the checked
     rotations (B, n, J, 3) and root (B, n, 3)."""
     n = rows[-1] + 1
@@ -188,7 +194,7 @@ def _call(model, outs, members, rows, graph, spacing):
     t_in = np.stack([outs[c][1][s:s + n] for c, s in members])
     where = f"a window of {n} frames"
     try:
-        r_out, t_out = model.fill(r_in, t_in, known, graph, spacing)
+        r_out, t_out = model.fill(r_in, t_in, known, graph, spacing, mirrored)
     except Exception as e:
         raise FillError(f"the model failed on {where}: {e}") from None
     return _checked(model, r_out, t_out, t_in[known].reshape(len(members), -1, 3),
@@ -274,7 +280,7 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
                 progress(done / total)
     fills = [(r.copy(), t.copy()) for r, t in outs] if keyed else outs
     for rows, members in batches(keyed):  # the fades of two keys never meet
-        r_out, t_out = _call(model, fills, members, rows, key_pass, spacing)
+        r_out, t_out = _call(model, fills, members, rows, key_pass, spacing, KEY_MIRRORED)
         for j, (c, s) in enumerate(members):
             _fade_in(outs[c], s, rows, r_out[j], t_out[j], FADE)
         done += len(members)

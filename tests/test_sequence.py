@@ -16,10 +16,11 @@ class Recorder(sequence.SlerpModel):
 
     def __init__(self):
         super().__init__()
-        self.calls = []
+        self.calls, self.kinds = [], []
 
-    def fill(self, rotations, root, known, graph, spacing=8):
+    def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
         self.calls.append((rotations.copy(), root.copy(), known.copy()))
+        self.kinds.append((graph, mirrored))
         r, t = super().fill(rotations, root, known, graph, spacing)
         t = t.copy()
         t[~known] += np.float32(len(self.calls))
@@ -95,6 +96,7 @@ def test_each_key_between_two_gaps_gets_their_window_faded_in_near_it():
     aa, root, at = chain([0, 10, 20, 30])
     [(r, t)] = sequence.fill_chains(model, [(aa, root, at)])
     assert [c[2].shape for c in model.calls] == [(3, 11), (2, 21)]
+    assert model.kinds == [("pipeline", True), ("smoothing", False)]  # the key pass, once
     for j, first in enumerate((0, 10)):  # the keys at 10 and 20: from the key before to the key after
         np.testing.assert_array_equal(np.flatnonzero(model.calls[1][2][j]), [0, 10, 20])
         np.testing.assert_array_equal(model.calls[1][1][j, [0, 10, 20]], root[[first // 10, first // 10 + 1, first // 10 + 2]])
@@ -139,7 +141,7 @@ class Broken(sequence.SlerpModel):
         super().__init__()
         self.how = how
 
-    def fill(self, rotations, root, known, graph, spacing=8):
+    def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
         r, t = super().fill(rotations, root, known, graph, spacing)
         if self.how == "short":
             return r[:, :-1], t[:, :-1]

@@ -43,6 +43,10 @@ class Inbetween(nn.Module):
     root_joint: int
     level_ratio: int
     graph_kinds: List[str]
+    mirror_pairs: Tensor
+    mirror_sign: Tensor
+    mirror_turn: Tensor
+    mirror_factor: Tensor
 
     def __init__(self, cfg: SARConfig, joint_names: List[str], parents: List[int],
                  offsets: Tensor, root_joint: int, hips: Tuple[int, int],
@@ -64,9 +68,9 @@ class Inbetween(nn.Module):
         self.register_buffer("offsets", offsets.to(torch.float32))
         # left minus right hip offset, in the root joint's frame: gives the facing direction
         self.register_buffer("across", (offsets[hips[0]] - offsets[hips[1]]).to(torch.float32))
-        # the skeleton's left/right mirror (sar_addon.motion.skeleton.mirror_map), not weights
-        for name, x in zip(("pairs", "sign", "turn", "factor"), mirror):
-            self.register_buffer("mirror_" + name, x, persistent=False)
+        # the skeleton's left/right mirror (sar_addon.motion.skeleton.mirror_map): plain
+        # attributes, not state, so that checkpoints and state dicts hold weights alone
+        self.mirror_pairs, self.mirror_sign, self.mirror_turn, self.mirror_factor = mirror
 
     # ---- frames and features -------------------------------------------------------------
 
@@ -109,8 +113,10 @@ class Inbetween(nn.Module):
 
     def mirror(self, quats: Tensor, root: Tensor) -> Tuple[Tensor, Tensor]:
         """The left/right mirror image of poses (B, N, J, 4) and root (B, N, 3)."""
-        q = quat_mul(quats[:, :, self.mirror_pairs] * self.mirror_sign, self.mirror_turn)
-        return q, root * self.mirror_factor
+        dev = quats.device
+        q = quat_mul(quats[:, :, self.mirror_pairs.to(dev)] * self.mirror_sign.to(dev),
+                     self.mirror_turn.to(dev))
+        return q, root * self.mirror_factor.to(dev)
 
     # ---- SAR ------------------------------------------------------------------------------
 
