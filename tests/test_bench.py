@@ -75,7 +75,8 @@ def test_flops_by_hand():
     # encoder: inputs 2*15*2 = 60, block(3, 3, 2) = 24*3*4 + 4*3*3*2 = 360, flatten 2*3*2*4 = 48
     # target 32, block(1, 5, 4) = 384 + 80, decoder 32 + 2*4*15 = 152
     assert bench.flops_per_token(cfg, 5) == 60 + 360 + 48 + 32 + 464 + 152
-    assert bench.gap_flops(cfg, 5, 4, 1) == 9 * bench.flops_per_token(cfg, 5)
+    assert bench.gap_flops(cfg, 5, 4, 1) == 2 * 9 * bench.flops_per_token(cfg, 5)  # and its mirror image
+    assert bench.gap_flops(cfg, 5, 4, 1, windows=1) == 9 * bench.flops_per_token(cfg, 5)
 
 
 def test_bulk_write_and_keyframe_insert_give_identical_curves():

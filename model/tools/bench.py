@@ -85,9 +85,10 @@ def flops_per_token(cfg, n, attention=True):
     return enc + 2 * w * w + cfg.layers * block(1, n, w) + 2 * w * w + 2 * w * (6 * j + 3)
 
 
-def gap_flops(cfg, n, steps, passes, attention=True):
-    """FLOPs of one window: `steps` one-token steps plus `passes` all-frame passes."""
-    return (steps + passes * n) * flops_per_token(cfg, n, attention)
+def gap_flops(cfg, n, steps, passes, attention=True, windows=2):
+    """FLOPs of one gap's fill: `windows` windows (the window and its mirror image, which the
+    fill averages) of `steps` one-token steps plus `passes` all-frame passes each."""
+    return windows * (steps + passes * n) * flops_per_token(cfg, n, attention)
 
 
 # ---- the model -----------------------------------------------------------------------------

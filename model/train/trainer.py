@@ -48,7 +48,7 @@ class TrainConfig:
     pos_weight: float = 4.0      # weight of the FK position loss (metres) beside the 6D loss
     vel_weight: float = 1.0      # weight of the joints' per-frame velocity error, times pos_weight
     acc_weight: float = 4.0      # and of their acceleration error: what one-frame pops are made of
-    hitch_weight: float = 4.0    # and, again, of the acceleration error on keys: the key hitch
+    hitch_weight: float = 32.0   # and, again, of the acceleration error on keys: the key hitch
     context_tasks: float = 0.3   # share of tasks with 2-10 context frames (the LaFAN1 setting)
     key_tasks: float = 0.25      # share with 2-4 gaps of similar length: the add-on's windows
     seed: int = 0
