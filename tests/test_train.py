@@ -75,7 +75,7 @@ def test_a_resume_can_change_the_budget(clips, capsys):
 
 def test_one_list_of_graph_kinds():
     """sar_addon.sequence.GRAPHS is the list: the trainer draws each of its graphs, build_graph
-    knows it and names it, and the model accepts it and "parallel"."""
+    knows it and names it, and the model accepts it, "parallel" and "smoothing"."""
     from model.net import graph as G
     from model.net.network import SARConfig
     from model.tools.canonical import skeleton
@@ -86,7 +86,7 @@ def test_one_list_of_graph_kinds():
         G.build_graph([True, False, True], "spline")
     model = T.make_model(SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16,
                                    layers=1, heads=2), skeleton())
-    assert model.graph_kinds == [*GRAPHS, "parallel"]
+    assert model.graph_kinds == [*GRAPHS, "parallel", "smoothing"]
     known = torch.tensor([[True, False, True]])
     for kind in model.graph_kinds:
         rot, _ = model.fill(torch.zeros(1, 3, 22, 3), torch.zeros(1, 3, 3), known, kind)
