@@ -6,12 +6,12 @@ batch. Each key between two gaps then gets a window of its own, the two gaps aro
 three keys (`overlap`), where the graph's last pass, the one that sees every frame, runs again
 over the gaps' fills (KEY_PASS: SAR's smoothing stage); the result is faded into the fills near
 the key. There the motion comes from one pass through the key, not from two windows that meet
-at it, so the speed carries through. A window may instead take the frames just before its gap (the previous gap's
-fill) as known context (the gaps then run left to right), or hold the gaps on either side of its
-own (`span`). Measured on the long-sequence setting of `build.py eval` (docs/RESULTS.md), the
-shipped model is most accurate with each gap its own window (CONTEXT = SPAN = 1): it does not
-yet carry a context's speed on, and its accuracy falls with a gap's place in a longer window,
-which the fade keeps to the frames near the keys (docs/MODEL.md).
+at it, so the speed carries through. A window may instead take the frames just before its gap
+(the previous gap's fill) as known context (the gaps then run left to right), or hold the gaps
+on either side of its own (`span`). Measured on the long-sequence setting of `build.py eval`
+(docs/RESULTS.md), the shipped model is most accurate with each gap its own window (CONTEXT =
+SPAN = 1): it does not yet carry a context's speed on, and its accuracy falls with a gap's place
+in a longer window, which the fade keeps to the frames near the keys (docs/MODEL.md).
 """
 import warnings
 from pathlib import Path
