@@ -249,10 +249,12 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
             if at[g + 1] - at[g] > 1]  # keys on neighbouring frames leave no gap
     key_pass = KEY_PASS.get(graph) if overlap else None
     keyed = {}  # a key's window: (0, key, end) rows -> [(chain, window start)]
-    for c, (_, _, at) in enumerate(chains):
-        for g in range(1, len(at) - 1) if key_pass in getattr(model, "graph_kinds", ()) else ():
-            if at[g] - at[g - 1] > 1 and at[g + 1] - at[g] > 1 and at[g + 1] - at[g - 1] < model.max_frames:
-                keyed.setdefault((0, at[g] - at[g - 1], at[g + 1] - at[g - 1]), []).append((c, at[g - 1]))
+    if key_pass in getattr(model, "graph_kinds", ()):
+        for c, (_, _, at) in enumerate(chains):
+            for g in range(1, len(at) - 1):
+                a, k, b = at[g - 1], at[g], at[g + 1]
+                if k - a > 1 and b - k > 1 and b - a < model.max_frames:
+                    keyed.setdefault((0, k - a, b - a), []).append((c, a))
     total = len(gaps) + sum(len(m) for m in keyed.values())
     if context == 1:
         waves = [gaps]  # independent windows: all in one pass

@@ -189,11 +189,11 @@ class Inbetween(nn.Module):
         quats_c, root_c, qy, shift = self.canonical(quats, root, known)
         bq, br = self.base(quats_c, root_c, known)
         base6d = matrix_to_6d(quat_to_matrix(bq))
-        k = known[:, :, None, None]
-        if given:
-            k = torch.ones_like(k)
-        rot6d = torch.where(k, matrix_to_6d(quat_to_matrix(quats_c)), base6d)
-        root_in = torch.where(k[..., 0], root_c, br)
+        rot6d, root_in = matrix_to_6d(quat_to_matrix(quats_c)), root_c
+        if not given:
+            k = known[:, :, None, None]
+            rot6d = torch.where(k, rot6d, base6d)
+            root_in = torch.where(k[..., 0], root_in, br)
         return rot6d, root_in, base6d, br, qy, shift
 
     def fill_quats(self, quats: Tensor, root: Tensor, known: Tensor, kind: str,
