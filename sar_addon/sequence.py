@@ -24,7 +24,7 @@ from .motion import rotations as rot
 CONTEXT = 1    # known frames at the start of a window: 1 is the gap's key alone (see above)
 SPAN = 1       # gaps per window, centred on the one it fills (see above)
 OVERLAP = True  # each key between two gaps gets a window of both, faded in near it (see above)
-FADE = 0.25    # share of each gap, from the key, over which the key's window fades out
+FADE = 7.0     # model frames from the key over which the key's window fades out
 # A graph's pass over a key's window: SAR's smoothing stage over the gaps' fills, or the
 # BERT-like model's one pass; the other graphs have no pass that sees the whole window.
 KEY_PASS = {"pipeline": "smoothing", "parallel": "parallel"}
@@ -203,17 +203,16 @@ def _call(model, outs, members, rows, graph, spacing, mirrored=True):
 
 def _fade_in(out, s, rows, rotations, root, fade):
     """Fade a key's window (first frame s, known rows (0, key, end)) into the chain's fill `out`:
-    its own at the key, cos^2 down to the fill at `fade` of each gap from the key."""
+    its own at the key, cos^2 down to the fill `fade` frames from the key, or half the gap where
+    that is shorter. A fade in frames, not in shares of the gap, is as gentle on short gaps."""
     f = np.arange(1, rows[2])
     f = f[f != rows[1]]
-    reach = np.where(f < rows[1], rows[1], rows[2] - rows[1]) * fade
+    reach = np.minimum(np.where(f < rows[1], rows[1], rows[2] - rows[1]) / 2, fade)
     w = np.cos(0.5 * np.pi * np.minimum(np.abs(f - rows[1]) / reach, 1.0)) ** 2
-    f, w = f[w > 0], w[w > 0, None]
-    q0, q1 = rot.aa_to_quat(out[0][s + f].astype(np.float64)), rot.aa_to_quat(rotations[f])
-    q1 = np.where(np.sum(q0 * q1, axis=-1, keepdims=True) < 0, -q1, q1)
-    q = (1 - w[..., None]) * q0 + w[..., None] * q1
-    out[0][s + f] = rot.quat_to_aa(q / np.linalg.norm(q, axis=-1, keepdims=True))
-    out[1][s + f] = (1 - w) * out[1][s + f] + w * root[f]
+    f, w = f[w > 0], w[w > 0]
+    q = rot.quat_slerp(rot.aa_to_quat(out[0][s + f]), rot.aa_to_quat(rotations[f]), w[:, None])
+    out[0][s + f] = rot.quat_to_aa(q)
+    out[1][s + f] = (1 - w[:, None]) * out[1][s + f] + w[:, None] * root[f]
 
 
 def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, span=SPAN,

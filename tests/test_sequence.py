@@ -91,6 +91,28 @@ def test_span_windows_hold_the_gaps_around_each_gap_and_keep_only_it():
         sequence.fill_chains(model, [(aa, root, at)], span=2, overlap=False)
 
 
+def faded_lift(at, reach):
+    """The Recorder's hips lift over frames 0..at[-1]: 1 from the gaps' windows, up to 2 near the
+    interior keys, cos^2 down to 1 at `reach` frames from them; 0 on the keys."""
+    w = lambda d: np.cos(0.5 * np.pi * min(d / reach, 1.0)) ** 2
+    lift = np.ones(at[-1] + 1)
+    for key in at[1:-1]:
+        for d in range(1, int(np.ceil(reach))):
+            lift[key - d] = lift[key + d] = 1 + w(d)
+    lift[at] = 0
+    return lift
+
+
+def test_a_keys_window_fades_out_over_fade_frames_on_long_gaps():
+    aa, root, at = chain([0, 30, 60])
+    [(r, t)] = sequence.fill_chains(Recorder(), [(aa, root, at)])
+    lerp = np.concatenate([root[g] + (root[g + 1] - root[g]) * np.arange(30)[:, None] / 30
+                           for g in range(2)] + [root[2:]])
+    lift = faded_lift(at, sequence.FADE)
+    np.testing.assert_allclose(t, lerp + lift[:, None], atol=1e-5)
+    assert lift[30 - int(sequence.FADE)] == lift[30 + int(sequence.FADE)] == 1 < lift[29]
+
+
 def test_each_key_between_two_gaps_gets_their_window_faded_in_near_it():
     model = Recorder()  # gaps' windows lift their hips by 1, the keys' windows by 2
     aa, root, at = chain([0, 10, 20, 30])
@@ -107,14 +129,8 @@ def test_each_key_between_two_gaps_gets_their_window_faded_in_near_it():
         np.testing.assert_allclose(model.calls[1][1][j, 11:20], lerp2[1] + 1, atol=1e-5)
     lerp = np.concatenate([root[g] + (root[g + 1] - root[g]) * np.arange(10)[:, None] / 10
                            for g in range(3)] + [root[3:]])
-    w = lambda d: np.cos(0.5 * np.pi * min(d / 2.5, 1.0)) ** 2  # FADE 0.25 of a 10-frame gap
-    lift = np.ones(31)
-    for key in (10, 20):
-        for d in (1, 2):
-            lift[key - d] = lift[key + d] = 1 + w(d)
-    lift[at] = 0
-    np.testing.assert_allclose(t, lerp + lift[:, None], atol=1e-5)
-    assert 1 < lift[11] < 2 and lift[13] == 1 and lift[9] == lift[11]
+    np.testing.assert_allclose(t, lerp + faded_lift(at, min(10 / 2, sequence.FADE))[:, None], atol=1e-5)
+    assert sequence.FADE >= 5  # a 10-frame gap's fade: half of it, to the fill's own at frame 15
     q = rot.aa_to_quat(r)  # SLERP's key windows are its gaps' own fills
     for g in range(3):
         want = rot.quat_slerp(rot.aa_to_quat(aa[g]), rot.aa_to_quat(aa[g + 1]), (np.arange(1, 10) / 10)[:, None])
