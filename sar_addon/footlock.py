@@ -24,6 +24,7 @@ MIN_CONTACT = 6        # frames: a shorter contact is a foot brushing the floor,
 MERGE = 2              # frames: contacts this close are one (a flicker is no lift)
 BLEND = 4              # frames to fade the lock in before a contact and out after it
 REACH = 0.995          # of the leg's length: a lock gives way before it straightens the knee
+SOFT = 0.97            # of the leg's length: past it a lock's pull eases toward REACH (soft IK)
 LEGS = tuple(tuple(f"{n}_{s}" for n in ("UpperLeg", "LowerLeg", "Foot", "Toes")) for s in "LR")
 
 
@@ -105,18 +106,28 @@ def two_bone(hip, knee, ankle, target, toe):
     return new_knee, hip + d[:, None] * u
 
 
-def within_reach(hip, knee, ankle, shift, reach=REACH):
+def soft_reach(x, start, limit):
+    """Distances x eased from `start` toward `limit` (all (F,)), which they never reach: x itself
+    below `start`, with a continuous slope past it. A hard clamp at `limit` would hold the knee
+    at one angle for as long as the pin stays out of reach, then let go with a kink."""
+    span = limit - start
+    return np.where(x <= start, x, start + span * (1 - np.exp(-(x - start) / span)))
+
+
+def within_reach(hip, knee, ankle, shift, reach=REACH, soft=SOFT):
     """`shift` (F, 3) of the ankle scaled down where it would take the ankle further from the hip
-    than `reach` x the leg's length (or than the fill's own ankle, where that is further): a pin
-    out of reach would snap the knee straight, so the foot slides there instead. The scale is
+    than `soft` x the leg's length: there the distance eases toward `reach` x the length
+    (soft_reach), but never pulls in an ankle the fill itself has further out. A pin out of
+    reach would snap the knee straight, so the foot slides there instead. The scale is
     continuous in the pose, so giving way adds no pop."""
     d0 = ankle - hip
     length = np.linalg.norm(knee - hip, axis=-1) + np.linalg.norm(ankle - knee, axis=-1)
-    r = np.maximum(reach * length, np.linalg.norm(d0, axis=-1))
+    want = np.linalg.norm(d0 + shift, axis=-1)
+    r = np.maximum(soft_reach(want, soft * length, reach * length), np.linalg.norm(d0, axis=-1))
     ss, ds = np.sum(shift * shift, -1), np.sum(d0 * shift, -1)
     # largest w in [0, 1] with |d0 + w shift| <= r: the larger root of the quadratic in w
     disc = np.maximum(ds * ds - ss * (np.sum(d0 * d0, -1) - r * r), 0.0)
-    w = np.where(ss > 0, (-ds + np.sqrt(disc)) / np.maximum(ss, 1e-300), 1.0)
+    w = np.where(want > r, (-ds + np.sqrt(disc)) / np.maximum(ss, 1e-300), 1.0)
     return shift * np.clip(w, 0.0, 1.0)[:, None]
 
 

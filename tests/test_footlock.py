@@ -116,16 +116,20 @@ def test_contacts_close_together_are_one_and_short_ones_none():
 
 
 def test_a_pin_out_of_reach_gives_way_instead_of_straightening_the_knee():
-    hip, knee = np.zeros((5, 3)), np.tile([0.0, -0.5, 0.05], (5, 1))  # bones of 0.502 and 0.5 m
-    ankle = np.tile([0.0, -0.98, 0.0], (5, 1))
-    length = np.linalg.norm(knee - hip, axis=-1) + np.linalg.norm(ankle - knee, axis=-1)
-    shift = np.array([[0.01, 0, 0], [0.0, -0.5, 0], [0.0, 0.05, 0], [0.2, 0, 0], [0, 0, 0]])
-    got = footlock.within_reach(hip, knee, ankle, shift)
+    hip, bent = np.zeros((5, 3)), np.tile([0.0, -0.45, 0.2], (5, 1))  # a leg of 0.896 m
+    ankle = np.tile([0.0, -0.8, 0.0], (5, 1))
+    length = np.linalg.norm(bent - hip, axis=-1) + np.linalg.norm(ankle - bent, axis=-1)
+    shift = np.array([[0.01, 0, 0], [0.0, -0.5, 0], [0.0, 0.05, 0], [0.4, 0, 0], [0, 0, 0]])
+    got = footlock.within_reach(hip, bent, ankle, shift)
     reach = np.linalg.norm(ankle + got - hip, axis=-1)
     np.testing.assert_array_equal(got[[0, 2, 4]], shift[[0, 2, 4]])  # within reach, or toward the hip
-    np.testing.assert_allclose(reach[[1, 3]], footlock.REACH * length[[1, 3]], rtol=1e-9)
+    want = np.linalg.norm(ankle + shift - hip, axis=-1)
+    eased = footlock.soft_reach(want, footlock.SOFT * length, footlock.REACH * length)
+    np.testing.assert_allclose(reach[[1, 3]], eased[[1, 3]], rtol=1e-9)
+    assert np.all(reach[[1, 3]] < footlock.REACH * length[[1, 3]])
     assert np.all(np.sum(got * shift, -1) >= 0) and np.all(np.linalg.norm(got, axis=-1) <= np.linalg.norm(shift, axis=-1))
     # a fill whose own leg is straighter than REACH: the pin may not take the ankle further
+    knee = np.array([[0.0, -0.5, 0.05]])  # bones of 0.502 and 0.5 m
     far = np.tile([0.0, -0.999, 0.0], (1, 1))
     out = footlock.within_reach(hip[:1], knee[:1], far, np.array([[0.05, -0.01, 0.0]]))
     assert np.linalg.norm(far + out) <= 0.999 + 1e-12
@@ -134,3 +138,16 @@ def test_a_pin_out_of_reach_gives_way_instead_of_straightening_the_knee():
     steps = [footlock.within_reach(hip[:1], knee[:1], np.array([[0.0, y, 0.0]]), shift[3:4])[0, 0]
              for y in ys]
     assert np.abs(np.diff(steps)).max() < 0.01
+
+
+def test_a_pin_pulling_further_and_further_bends_the_knee_less_and_less_without_stopping():
+    hip, knee = np.zeros((1, 3)), np.array([[0.0, -0.45, 0.2]])  # a leg of 0.896 m
+    ankle = np.array([[0.0, -0.8, 0.0]])
+    length = np.linalg.norm(knee - hip) + np.linalg.norm(ankle - knee)
+    pulls = np.linspace(0.0, 0.4, 401)  # the pinned ankle 0.8 to 1.2 m from the hip
+    reach = np.array([np.linalg.norm(ankle + footlock.within_reach(hip, knee, ankle, np.array([[0.0, -y, 0.0]])) - hip)
+                      for y in pulls])
+    step = np.diff(reach)
+    assert np.all(step > 0) and reach.max() < footlock.REACH * length  # no knee held at one angle
+    np.testing.assert_allclose(reach[pulls <= footlock.SOFT * length - 0.8], 0.8 + pulls[pulls <= footlock.SOFT * length - 0.8])
+    assert np.abs(np.diff(step)).max() < 1e-4  # and no kink where the easing starts (steps 1e-3)
