@@ -93,3 +93,22 @@ def test_one_list_of_graph_kinds():
         assert rot.shape == (1, 3, 22, 3)
     with pytest.raises(ValueError, match="graph must be one of " + ", ".join(model.graph_kinds) + "$"):
         model.fill(torch.zeros(1, 3, 22, 3), torch.zeros(1, 3, 3), known, "spline")
+
+
+def test_the_distance_term_is_the_mean_joint_distance_on_generated_frames():
+    from model.net.network import SARConfig
+    from model.tools.canonical import skeleton
+    cfg = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2)
+    rng = np.random.default_rng(0)
+    gt6d = torch.from_numpy(rng.normal(size=(2, 12, 22, 6)).astype(np.float32))
+    gt_root = torch.from_numpy(rng.normal(size=(2, 12, 3)).astype(np.float32))
+    valid = torch.zeros(2, 12, dtype=torch.bool)
+    valid[:, 3:9] = True
+    shift = torch.tensor([0.03, -0.04, 0.0])  # every joint of the valid frames 5 cm off
+    losses = {}
+    for w in (0.0, 1.0):
+        tr = T.Trainer(T.make_model(cfg, skeleton()), T.TrainConfig(dist_weight=w))
+        assert tr.loss(gt6d, gt_root, gt6d, gt_root, valid).item() == 0.0
+        losses[w] = tr.loss(gt6d, gt_root + shift, gt6d, gt_root, valid).item()
+    moved = 21 / 22  # every joint but joint_Root, the Hips' parent, which the root does not move
+    assert losses[1.0] - losses[0.0] == pytest.approx(0.05 * moved, rel=1e-5)

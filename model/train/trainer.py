@@ -49,6 +49,8 @@ class TrainConfig:
     vel_weight: float = 1.0      # weight of the joints' per-frame velocity error, times pos_weight
     acc_weight: float = 4.0      # and of their acceleration error: what one-frame pops are made of
     hitch_weight: float = 32.0   # and, again, of the acceleration error on keys: the key hitch
+    dist_weight: float = 0.4     # weight of the mean joint distance (m), MPJPE itself: squared
+                                 # errors alone chase the mean of ambiguous poses, MPJPE the median
     context_tasks: float = 0.3   # share of tasks with 2-10 context frames (the LaFAN1 setting)
     key_tasks: float = 0.25      # share with 2-4 gaps of similar length: the add-on's windows
     seed: int = 0
@@ -175,13 +177,14 @@ class Trainer(nn.Module):
         g = fk(sixd_to_matrix(gt6d), gt_root, self.parents, m.offsets, m.root_joint)
         e = p - g  # (B, N, J, 3)
         pos = _masked_mean((e ** 2).sum(-1).mean(-1), valid)
+        dist = _masked_mean(e.norm(p=2, dim=-1).mean(-1), valid)
         de, dde = e[:, 1:] - e[:, :-1], e[:, 2:] - 2 * e[:, 1:-1] + e[:, :-2]
         vel = _masked_mean((de ** 2).sum(-1).mean(-1), valid[:, 1:] | valid[:, :-1])
         acc2 = (dde ** 2).sum(-1).mean(-1)  # (B, N - 2), centred on frames 1..N-2
         acc = _masked_mean(acc2, valid[:, 2:] | valid[:, 1:-1] | valid[:, :-2])
         hitch = _masked_mean(acc2, k[:, 1:-1] & (valid[:, 2:] | valid[:, :-2]))
-        return rot + root + tc.pos_weight * (pos + tc.vel_weight * vel + tc.acc_weight * acc
-                                             + tc.hitch_weight * hitch)
+        return rot + root + tc.dist_weight * dist + tc.pos_weight * (
+            pos + tc.vel_weight * vel + tc.acc_weight * acc + tc.hitch_weight * hitch)
 
     def features(self, q, r, known):
         m = self.model
@@ -284,7 +287,8 @@ def main(argv=None):
     state = world.from_main(read(ckpt_path) if world.main and ckpt_path.exists() else None)
     base = asdict(TrainConfig())
     if state is not None:
-        cfg, base = SARConfig(**state["config"]["net"]), state["config"]["train"]
+        # a checkpoint older than a field takes its default
+        cfg, base = SARConfig(**state["config"]["net"]), {**base, **state["config"]["train"]}
         changed = {k: (base[k], v) for k, v in given.items() if base[k] != v}
         if changed:
             say("resuming with " + ", ".join(f"{k} {a} -> {b}" for k, (a, b) in changed.items()),
