@@ -112,3 +112,31 @@ def test_the_distance_term_is_the_mean_joint_distance_on_generated_frames():
         losses[w] = tr.loss(gt6d, gt_root + shift, gt6d, gt_root, valid).item()
     moved = 21 / 22  # every joint but joint_Root, the Hips' parent, which the root does not move
     assert losses[1.0] - losses[0.0] == pytest.approx(0.05 * moved, rel=1e-5)
+
+
+def test_slowed_windows_play_the_same_motion_at_a_lower_pace():
+    rng = np.random.default_rng(1)
+    q = aa_to_quat(np.cumsum(rng.normal(scale=0.05, size=(3, 9, 22, 3)), axis=1))  # (W, N, J, 4)
+    r = np.arange(9)[None, :, None] * np.array([0.03, 0.0, 0.04]) + rng.normal(size=(3, 1, 3))
+    sq, sr = T.slowed(q, r, np.array([1.0, 0.5, 0.25]))
+    assert sq.shape == q.shape and sr.shape == r.shape
+    np.testing.assert_allclose(sq[0], q[0], atol=1e-7)  # pace 1: unchanged
+    np.testing.assert_allclose(sr[0], r[0], atol=1e-12)
+    np.testing.assert_allclose(sq[1, ::2], q[1, :5], atol=1e-7)  # half pace: every frame twice
+    np.testing.assert_allclose(sr[1, 1], (r[1, 0] + r[1, 1]) / 2, atol=1e-12)
+    np.testing.assert_allclose(sq[2, ::4], q[2, :3], atol=1e-7)  # quarter pace: 3 frames in 9
+    np.testing.assert_allclose(np.linalg.norm(sq, axis=-1), 1.0, atol=1e-9)
+    step = np.linalg.norm(np.diff(sr, axis=1), axis=-1)  # the root's speed scales with the pace
+    np.testing.assert_allclose(step, 0.05 * np.array([[1.0], [0.5], [0.25]]).repeat(8, 1))
+
+
+def test_slow_windows_leave_the_draws_of_a_run_without_them_alone(clips):
+    motion = data.load_motion(clips)
+    from model.tools.canonical import skeleton
+    lengths = np.diff(motion.starts)
+    a = T.sample_batch(np.random.default_rng(3), motion, lengths, 20, 6, skeleton())
+    b = T.sample_batch(np.random.default_rng(3), motion, lengths, 20, 6, skeleton(), slow=(0.0, 0.25))
+    c = T.sample_batch(np.random.default_rng(3), motion, lengths, 20, 6, skeleton(), slow=(1.0, 0.25))
+    assert all(torch.equal(x, y) for x, y in zip(a, b))
+    speed = [np.linalg.norm(np.diff(x[1].numpy(), axis=1), axis=-1).mean() for x in (a, c)]
+    assert speed[1] < 0.9 * speed[0]  # every window slowed, to a pace in [0.25, 1]

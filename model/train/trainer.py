@@ -24,6 +24,7 @@ from model.net.inbetween import Inbetween
 from model.net.network import SARConfig
 from model.net.rotations import matrix_to_6d, quat_to_matrix, sixd_to_matrix
 from model.net import graph as G
+from sar_addon.motion.rotations import quat_slerp
 from sar_addon.motion.skeleton import mirror, mirror_map
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -53,6 +54,8 @@ class TrainConfig:
                                  # errors alone chase the mean of ambiguous poses, MPJPE the median
     context_tasks: float = 0.3   # share of tasks with 2-10 context frames (the LaFAN1 setting)
     key_tasks: float = 0.25      # share with 2-4 gaps of similar length: the add-on's windows
+    slow_share: float = 0.0      # share of windows played slower, at a pace drawn from
+    slow_pace: float = 0.25      # [slow_pace, 1]: mocap is mostly brisk, keyed gaps often not
     seed: int = 0
     threads: int = 2
     val_every: int = 250
@@ -121,20 +124,38 @@ def sample_task(rng, tc: TrainConfig, max_frames: int):
     return known
 
 
-def sample_batch(rng, motion, lengths, n, batch, skeleton, part=slice(None)):
+def sample_batch(rng, motion, lengths, n, batch, skeleton, part=slice(None), slow=(0.0, 1.0)):
     """Windows of n frames: a global batch of `batch` drawn from `rng`, of which the rows of
-    `part` (this process's share) are read."""
+    `part` (this process's share) are read; a share slow[0] of them slowed to a pace drawn from
+    [slow[1], 1] (`slowed`)."""
     ok = np.flatnonzero(lengths >= n)
     clips = rng.choice(ok, size=batch, p=lengths[ok] / lengths[ok].sum())
     starts = (rng.random(batch) * (lengths[clips] - n + 1)).astype(np.int64)
     flip = rng.random(batch) < 0.5
-    clips, starts, flip = clips[part], starts[part], flip[part]
+    pace = np.ones(batch)
+    if slow[0] > 0:  # no draws otherwise: runs from before the option resume unchanged
+        pace = np.where(rng.random(batch) < slow[0], rng.uniform(slow[1], 1.0, batch), 1.0)
+    clips, starts, flip, pace = clips[part], starts[part], flip[part], pace[part]
     q, r = gather_windows(motion, np.stack([clips, starts], 1), n)
+    if (pace < 1).any():
+        q, r = slowed(q, r, pace)
     if flip.any():
         mq, mr = mirror(q[flip], r[flip], skeleton)
         q, r = q.copy(), r.copy()
         q[flip], r[flip] = mq, mr
     return torch.from_numpy(q.astype(np.float32)), torch.from_numpy(r.astype(np.float32))
+
+
+def slowed(q, r, pace):
+    """Windows quats (W, N, J, 4) and root (W, N, 3) played at `pace` (W,) times their speed from
+    their first frame: SLERP and lerp between the two nearest frames. Without it a gap of slow
+    motion is rare in training, and the model adds motion where interpolation is already right."""
+    u = np.arange(q.shape[1])[None] * pace[:, None]  # (W, N) source frames
+    i0 = np.minimum(np.floor(u).astype(np.int64), q.shape[1] - 2)
+    w, rows = u - i0, np.arange(len(q))[:, None]
+    q = quat_slerp(q[rows, i0], q[rows, i0 + 1], w[..., None])  # (W, N, J, 4)
+    r = r[rows, i0] + (r[rows, i0 + 1] - r[rows, i0]) * w[..., None]  # (W, N, 3)
+    return q, r
 
 
 class Trainer(nn.Module):
@@ -342,7 +363,8 @@ def main(argv=None):
             g["lr"] = lr_at(step, tc)
         known_np = sample_task(rng, tc, cfg.max_frames)
         n = len(known_np)
-        q, r = sample_batch(rng, train, lengths, n, tc.batch, sk, part)
+        q, r = sample_batch(rng, train, lengths, n, tc.batch, sk, part,
+                            (tc.slow_share, tc.slow_pace))
         b = len(q)
         known = torch.from_numpy(known_np).to(dev).expand(b, n)
         graph, source, smooth = None, None, False
