@@ -20,6 +20,9 @@ from .motion.skeleton import Skeleton, forward_kinematics
 # jerk ratio +0.09; on 60 other held-out walks and runs 4.7 -> 3.3 x, MPJPE +0.2 %, jerk +0.005.
 CONTACT_HEIGHT = 0.03  # metres above the toe's lowest point in the sequence
 CONTACT_SPEED = 1.0    # m/s horizontal: a fill's skating stance foot is slower, a swinging one faster
+# Frame counts, at RATE frames per second: other frame rates scale them, so that a 120 fps rig
+# fades a lock in over the same time as a 30 fps one, not a quarter of it.
+RATE = 30.0
 MIN_CONTACT = 6        # frames: a shorter contact is a foot brushing the floor, not planted
 MERGE = 2              # frames: contacts this close are one (a flicker is no lift)
 BLEND = 4              # frames to fade the lock in before a contact and out after it
@@ -50,11 +53,12 @@ def _runs(mask, min_len, merge=MERGE):
 
 def toe_shift(toe, known, fps, blend=BLEND, height=CONTACT_HEIGHT, speed=CONTACT_SPEED):
     """(F, 3) horizontal shift of the toe that pins it over each contact, faded in and out, zero
-    on every known frame."""
+    on every known frame; `blend` counts frames at RATE."""
     F = len(toe)
     shift, weight = np.zeros((F, 3)), np.zeros(F)
     keys = np.flatnonzero(known)
-    for s, e in _runs(contacts(toe, fps, height, speed), MIN_CONTACT):
+    blend, least, merge = (max(1, round(n * fps / RATE)) for n in (blend, MIN_CONTACT, MERGE))
+    for s, e in _runs(contacts(toe, fps, height, speed), least, merge):
         inside = keys[(keys >= s) & (keys < e)]
         frames = np.arange(s, e)
         if len(inside):

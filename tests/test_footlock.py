@@ -92,6 +92,21 @@ def test_lock_fades_in_and_out_without_a_pop():
     assert acc(p2) <= acc(p1) + 6 * shift / (footlock.BLEND + 1) ** 2  # a smoothstep's at most
 
 
+def test_a_lock_takes_the_same_time_at_any_frame_rate():
+    """The fade-in test's motion at 120 fps: every fourth frame is the 30 fps lock's, fades
+    included (a fade of BLEND frames at 120 fps would be a quarter as long, a snap)."""
+    out = []
+    for rate in (30, 120):
+        f = np.arange(59 * rate // 30 + 1) * 30 / rate  # 30 fps frames
+        quats, root = standing(len(f), np.zeros((len(f), 3)))
+        lift = np.clip(np.abs(f - 30) - 6, 0, None) * 0.02
+        root = root + np.stack([0.01 * (f - 30), lift, 0 * f], -1)
+        q2, r2 = footlock.lock_feet(quats, root, np.isin(f, [0, 59]), SK.parents, SK.offsets,
+                                    CANONICAL, rate)
+        out.append(forward_kinematics(q2, r2, SK)[1][:, TOE])
+    assert np.abs(out[1][::4] - out[0]).max() < 0.01 < np.abs(out[0] - out[0][30]).max()
+
+
 def test_swing_feet_are_left_alone():
     f = np.arange(40)
     quats, root = standing(40, np.stack([0.06 * f, 0.0 * f, 0 * f], -1))  # 1.8 m/s: no contact
