@@ -37,17 +37,23 @@ def script(model):
 
 
 def parity(model, scripted, motion, kinds):
-    """Largest difference between eager and scripted fills on a few real windows."""
+    """Largest difference between eager and scripted fills on a few real windows, on one
+    thread: on several, a sum's order can vary from call to call, and a fill's autoregressive
+    steps carry that rounding on (1.2e-4 seen once), which is no fault of the scripting."""
     windows = np.array([[0, 0], [1, 5], [2, 10]])
     q, r = gather_windows(motion, windows, 40)
     aa, root = quat_to_aa(torch.from_numpy(q)).float(), torch.from_numpy(r)
     known = torch.zeros(3, 40, dtype=torch.bool)
     known[:, [0, 17, 39]] = True
-    worst = 0.0
-    for kind in kinds:
-        a = model.fill(aa, root, known, kind)
-        b = scripted.fill(aa, root, known, kind)
-        worst = max(worst, (a[0] - b[0]).abs().max().item(), (a[1] - b[1]).abs().max().item())
+    worst, threads = 0.0, torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for kind in kinds:
+            a = model.fill(aa, root, known, kind)
+            b = scripted.fill(aa, root, known, kind)
+            worst = max(worst, (a[0] - b[0]).abs().max().item(), (a[1] - b[1]).abs().max().item())
+    finally:
+        torch.set_num_threads(threads)
     return worst
 
 
