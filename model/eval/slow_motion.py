@@ -62,7 +62,7 @@ def main(argv=None):
     index = {n: i for i, n in enumerate(motion.names)}
     clips = [tuple(np.asarray(x[:FRAMES], np.float64) for x in motion.clip(index[n]))
              for n in names]
-    sar, bert = load_model(args.sar), load_model(args.bert)
+    sar, bert = (sequence.TorchModel(load_model(m), m) for m in (args.sar, args.bert))
     methods = {"SLERP": (sequence.SlerpModel(), "pipeline"),
                f"BERT-like ({bert.version})": (bert, "parallel"),
                f"SAR ({sar.version})": (sar, "pipeline")}
