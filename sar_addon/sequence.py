@@ -293,9 +293,15 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
 def resample(rotations, root, u):
     """A chain's output on the model grid, (M, J, 3) and (M, 3), at model times `u` (n,): SLERP
     and lerp between the two nearest model frames. Returns quats (n, J, 4) and root (n, 3)."""
+    return resample_quats(rot.aa_to_quat(rotations), root, u)
+
+
+def resample_quats(quats, root, u):
+    """`resample` of a motion in quaternions (M, J, 4), also the training's and the slow-motion
+    check's way of playing a motion slower."""
     u = np.asarray(u, dtype=np.float64)
     i0 = np.clip(np.floor(u).astype(int), 0, max(len(root) - 2, 0))
     i1 = np.minimum(i0 + 1, len(root) - 1)
     w = np.clip(u - i0, 0.0, 1.0)
-    q = rot.aa_to_quat(rotations)
-    return rot.quat_slerp(q[i0], q[i1], w[:, None]), root[i0] + (root[i1] - root[i0]) * w[:, None]
+    return (rot.quat_slerp(quats[i0], quats[i1], w[:, None]),
+            root[i0] + (root[i1] - root[i0]) * w[:, None])

@@ -65,6 +65,15 @@ def padded(seqs, n):
     return out
 
 
+def padded_known(lengths, keys, n):
+    """(B, n) True on each sequence's keys and on the padding after its `lengths` frames."""
+    known = np.ones((len(lengths), n), dtype=bool)
+    for i, (m, k) in enumerate(zip(lengths, keys)):
+        known[i, :m] = False
+        known[i, k] = True
+    return known
+
+
 def score(pred_pos, gt_pos, known, skeleton, feet, threshold, every):
     """One method's row: pred_pos/gt_pos (B, N, J, 3) NaN-padded, known (B, N) True on keys and
     padding."""
@@ -126,10 +135,7 @@ def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print):
         quats = [test.quats[test.starts[c]:test.starts[c] + k[-1] + 1] for c, k in zip(clips, keys)]
         roots = [test.root[test.starts[c]:test.starts[c] + k[-1] + 1] for c, k in zip(clips, keys)]
         n = max(len(q) for q in quats)
-        known = np.ones((len(clips), n), dtype=bool)
-        for i, (q, k) in enumerate(zip(quats, keys)):
-            known[i, :len(q)] = False
-            known[i, k] = True
+        known = padded_known([len(q) for q in quats], keys, n)
         gt_pos = padded([forward_kinematics(q, r, skeleton)[1] for q, r in zip(quats, roots)], n)
         threshold = M.pop_threshold(gt_pos, known)
         rows, curves, fills = {}, {}, {}  # fills: one model run per (kind, graph, windows)

@@ -10,10 +10,9 @@ import numpy as np
 
 from model.eval import metrics as M
 from model.eval.evaluate import DEFAULT_BERT, load_model
-from model.eval.long_sequences import clip_keys, padded, sequence_fill
+from model.eval.long_sequences import clip_keys, padded, padded_known, sequence_fill
 from model.train.data import DEFAULT_DATA, load_motion, split_names
 from sar_addon import sequence
-from sar_addon.motion.rotations import quat_to_aa
 from sar_addon.motion.skeleton import forward_kinematics
 
 PACES = (1.0, 0.5, 0.3)  # times the capture's speed
@@ -25,7 +24,7 @@ def played_at(quats, root, pace):
     """A clip (F, J, 4), (F, 3) at `pace` times its speed, frame 0 first: SLERP and lerp between
     the two nearest frames."""
     u = np.arange(0.0, len(root) - 1 + 1e-9, pace)
-    return sequence.resample(quat_to_aa(quats), root, u)
+    return sequence.resample_quats(quats, root, u)
 
 
 def evaluate(clips, methods, skeleton, paces=PACES, every=EVERY):
@@ -39,8 +38,7 @@ def evaluate(clips, methods, skeleton, paces=PACES, every=EVERY):
         slow = [(q[:k[-1] + 1], r[:k[-1] + 1], k) for (q, r), k in zip(slow, keys) if k is not None]
         n = max(len(r) for _, r, _ in slow)
         gt = padded([forward_kinematics(q, r, skeleton)[1] for q, r, _ in slow], n)
-        known = padded([np.isin(np.arange(len(r)), k) for _, r, k in slow], n)
-        known = np.where(np.isnan(known), 1.0, known).astype(bool)
+        known = padded_known([len(r) for _, r, _ in slow], [k for _, _, k in slow], n)
         out[pace] = {}
         for label, (model, graph) in methods.items():
             fills = sequence_fill(model, [q for q, _, _ in slow], [r for _, r, _ in slow],

@@ -24,7 +24,7 @@ from model.net.inbetween import Inbetween
 from model.net.network import SARConfig
 from model.net.rotations import matrix_to_6d, quat_to_matrix, sixd_to_matrix
 from model.net import graph as G
-from sar_addon.motion.rotations import quat_slerp
+from sar_addon import sequence
 from sar_addon.motion.skeleton import mirror, mirror_map
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -148,14 +148,11 @@ def sample_batch(rng, motion, lengths, n, batch, skeleton, part=slice(None), slo
 
 def slowed(q, r, pace):
     """Windows quats (W, N, J, 4) and root (W, N, 3) played at `pace` (W,) times their speed from
-    their first frame: SLERP and lerp between the two nearest frames. Without it a gap of slow
-    motion is rare in training, and the model adds motion where interpolation is already right."""
-    u = np.arange(q.shape[1])[None] * pace[:, None]  # (W, N) source frames
-    i0 = np.minimum(np.floor(u).astype(np.int64), q.shape[1] - 2)
-    w, rows = u - i0, np.arange(len(q))[:, None]
-    q = quat_slerp(q[rows, i0], q[rows, i0 + 1], w[..., None])  # (W, N, J, 4)
-    r = r[rows, i0] + (r[rows, i0 + 1] - r[rows, i0]) * w[..., None]  # (W, N, 3)
-    return q, r
+    their first frame (sequence.resample_quats). Without it a gap of slow motion is rare in
+    training, and the model adds motion where interpolation is already right."""
+    rows = [sequence.resample_quats(q[i], r[i], np.arange(q.shape[1]) * pace[i])
+            for i in range(len(q))]  # every row, as the run that trained v10 did
+    return np.stack([a for a, _ in rows]), np.stack([b for _, b in rows])
 
 
 class Trainer(nn.Module):
