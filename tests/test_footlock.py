@@ -107,6 +107,79 @@ def test_a_lock_takes_the_same_time_at_any_frame_rate():
     assert np.abs(out[1][::4] - out[0]).max() < 0.01 < np.abs(out[0] - out[0][30]).max()
 
 
+def skating_toe(down):
+    """A toe (60, 3) skating along X at 0.3 m/s, on the floor where `down` (60,), else 10 cm up."""
+    f = np.arange(60)
+    return np.stack([0.01 * f, np.where(down, 0.0, 0.1), 0 * f], -1)
+
+
+def shift_steps(toe, known):
+    """The largest frame-to-frame step of Foot Lock's toe shift, the largest shift, and the
+    shift on the keys."""
+    shift = footlock.toe_shift(toe, known, 30)
+    return np.linalg.norm(np.diff(shift, axis=0), axis=-1).max(), np.abs(shift).max(), shift[known]
+
+
+def test_a_contact_beginning_beside_a_key_is_pinned_without_a_pop_at_the_key():
+    """The foot lands one frame after a key and is held where a later key puts it, 29 cm along:
+    the shift is taken up over the fade's frames, not between the key and the next frame."""
+    f = np.arange(60)
+    step, most, on_keys = shift_steps(skating_toe(f > 10), np.isin(f, [0, 10, 40, 59]))
+    assert most > 0.2 and np.all(on_keys == 0)
+    assert step <= 1.5 * most / (footlock.BLEND + 1)
+
+
+def test_the_fades_of_two_nearby_contacts_blend_without_a_jump():
+    """Two contacts, each holding a key, are 4 frames apart: the pinned toe goes from the first
+    key's spot to the second's, 59 cm on, over those frames; no frame takes more than 40 % of
+    the way (an even share is 20 %), where taking the stronger pin alone jumped by 65 %."""
+    f = np.arange(60)
+    toe = skating_toe((f < 25) | (f >= 29))
+    pinned = toe + footlock.toe_shift(toe, np.isin(f, [0, 59]), 30)
+    np.testing.assert_allclose(pinned[f < 25, 0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(pinned[f >= 29, 0], 0.59, atol=1e-12)
+    step = np.diff(pinned[:, 0])
+    assert np.all(step >= 0) and step.max() < 0.4 * 0.59
+
+
+def sinking(depth):
+    """Standing, keyed on the first and last of 40 frames; between them the hips go `depth`
+    metres down and come back, and the feet with them."""
+    f = np.arange(40)
+    dip = -depth * np.sin(np.pi * f / 39) ** 2
+    quats, root = standing(40, np.stack([0 * f, dip, 0 * f], -1))
+    return quats, root, np.isin(f, [0, 39])
+
+
+def toes(quats, root):
+    return forward_kinematics(quats, root, SK)[1][:, [TOE, CANONICAL.index("Toes_R")]]
+
+
+def test_toes_do_not_sink_below_the_floor_the_keys_stand_on():
+    quats, root, known = sinking(0.03)
+    before = toes(quats, root)
+    floor = footlock.key_floor(before, known, 30)
+    assert floor == before[0, :, 1].min()  # the lower toe of the keys, both planted
+    q2, r2 = lock(quats, root, known)
+    after = toes(q2, r2)
+    assert before[..., 1].min() < floor - 0.025  # 3 cm down with the hips
+    assert after[..., 1].min() >= floor - footlock.FLOOR_EASE
+    lifted = before[..., 1] + np.stack([footlock.floor_lift(y, floor) for y in before[..., 1].T], -1)
+    # the knees take them up, within 1 mm (a standing leg is almost straight, as above)
+    np.testing.assert_allclose(after[..., 1], lifted, atol=1e-3)
+    np.testing.assert_array_equal(q2[known], quats[known])
+    acc = lambda y: np.abs(np.diff(y, 2, axis=0)).max()
+    assert acc(after[..., 1]) <= 2 * acc(before[..., 1])  # they land softly, no corner
+
+
+def test_keys_in_the_air_give_no_floor():
+    """A jump keyed at its height only: between the keys the feet go 30 cm lower, untouched."""
+    quats, root, known = sinking(0.3)
+    before = toes(quats, root)
+    assert footlock.key_floor(before, known, 30) == -np.inf
+    np.testing.assert_allclose(toes(*lock(quats, root, known))[..., 1], before[..., 1], atol=1e-12)
+
+
 def test_swing_feet_are_left_alone():
     f = np.arange(40)
     quats, root = standing(40, np.stack([0.06 * f, 0.0 * f, 0 * f], -1))  # 1.8 m/s: no contact
