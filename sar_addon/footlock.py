@@ -9,9 +9,8 @@ contact that begins beside a key, or fades in across one, cannot pop there; wher
 two contacts meet, their pulls are averaged by weight. The foot is moved by the toe's slide and
 keeps its world rotation; hip, knee and ankle are solved again with the knee in the plane of the
 hip, the new ankle and the old knee, so the leg bends the way the fill bent it. The shift fades
-in and out over BLEND frames around each contact, and keys are never moved. Nor may a toe sink
-below the floor that the keys stand on (the model's fill and Bezier's both dip between keys).
-Being on the canonical skeleton, it works on every rig the add-on maps.
+in and out over BLEND frames around each contact, and keys are never moved. Being on the
+canonical skeleton, it works on every rig the add-on maps.
 """
 import numpy as np
 
@@ -29,7 +28,6 @@ RATE = 30.0
 MIN_CONTACT = 6        # frames: a shorter contact is a foot brushing the floor, not planted
 MERGE = 2              # frames: contacts this close are one (a flicker is no lift)
 BLEND = 4              # frames to fade the lock in before a contact and out after it
-FLOOR_EASE = 0.005     # metres: the most a toe may sink below the floor that the keys stand on
 REACH = 0.995          # of the leg's length: a lock gives way before it straightens the knee
 SOFT = 0.97            # of the leg's length: past it a lock's pull eases toward REACH (soft IK)
 LEGS = tuple(tuple(f"{n}_{s}" for n in ("UpperLeg", "LowerLeg", "Foot", "Toes")) for s in "LR")
@@ -85,24 +83,6 @@ def toe_shift(toe, known, fps, blend=BLEND, height=CONTACT_HEIGHT, speed=CONTACT
     shift[:, ::2] = pull / np.maximum(weight, 1.0)[:, None]
     shift[known] = 0.0
     return shift
-
-
-def key_floor(toes, known, fps, height=CONTACT_HEIGHT, speed=CONTACT_SPEED):
-    """The floor that the keys stand on: the lowest of the toes (F, 2, 3) on a key, if that foot
-    is planted there (contacts); else -inf, no floor (a jump keyed only in the air)."""
-    keys = np.flatnonzero(known)
-    if not len(keys):
-        return -np.inf
-    k, t = np.unravel_index(np.argmin(toes[keys, :, 1]), (len(keys), 2))
-    return toes[keys[k], t, 1] if contacts(toes[:, t], fps, height, speed)[keys[k]] else -np.inf
-
-
-def floor_lift(y, floor, ease=FLOOR_EASE):
-    """(F,) lift of a toe's heights y (F,) below `floor` (the lowest toe of a key, so zero on
-    every key): the depth below it eases exponentially toward `ease`, which it never
-    reaches, so a sinking toe lands softly instead of stopping dead; above the floor, nothing."""
-    d = np.minimum(y - floor, 0.0)
-    return -ease * (1 - np.exp(d / ease)) - d
 
 
 def _smooth(x):
@@ -165,19 +145,15 @@ def within_reach(hip, knee, ankle, shift, reach=REACH, soft=SOFT):
 def lock_feet(quats, root, known, parents, offsets, names, fps, blend=BLEND,
               height=CONTACT_HEIGHT, speed=CONTACT_SPEED):
     """Canonical poses (quats (F, J, 4), root (F, 3)) with both feet locked over their contacts;
-    `known` (F,) marks the keys, which come back unchanged and give the floor: the lowest toe
-    of a key, where that foot is planted (key_floor, floor_lift). Only the legs' rotations change."""
+    `known` (F,) marks the keys, which come back unchanged. Only the legs' rotations change."""
     quats = np.array(quats, dtype=np.float64)
     known = np.asarray(known, dtype=bool)
     sk = Skeleton(names=tuple(names), parents=np.asarray(parents), offsets=np.asarray(offsets),
                   root=list(names).index("Hips"))
     g, p = forward_kinematics(quats, root, sk)
-    toes = [names.index(leg[3]) for leg in LEGS]
-    floor = key_floor(p[:, toes], known, fps, height, speed)
     for leg in LEGS:
         up, low, foot, toe = (names.index(n) for n in leg)
         shift = toe_shift(p[:, toe], known, fps, blend, height, speed)
-        shift[:, 1] = floor_lift(p[:, toe, 1], floor)
         on = np.flatnonzero(np.linalg.norm(shift, axis=-1) > 0)
         if not len(on):
             continue

@@ -142,44 +142,6 @@ def test_the_fades_of_two_nearby_contacts_blend_without_a_jump():
     assert np.all(step >= 0) and step.max() < 0.4 * 0.59
 
 
-def sinking(depth):
-    """Standing, keyed on the first and last of 40 frames; between them the hips go `depth`
-    metres down and come back, and the feet with them."""
-    f = np.arange(40)
-    dip = -depth * np.sin(np.pi * f / 39) ** 2
-    quats, root = standing(40, np.stack([0 * f, dip, 0 * f], -1))
-    return quats, root, np.isin(f, [0, 39])
-
-
-def toes(quats, root):
-    return forward_kinematics(quats, root, SK)[1][:, [TOE, CANONICAL.index("Toes_R")]]
-
-
-def test_toes_do_not_sink_below_the_floor_the_keys_stand_on():
-    quats, root, known = sinking(0.03)
-    before = toes(quats, root)
-    floor = footlock.key_floor(before, known, 30)
-    assert floor == before[0, :, 1].min()  # the lower toe of the keys, both planted
-    q2, r2 = lock(quats, root, known)
-    after = toes(q2, r2)
-    assert before[..., 1].min() < floor - 0.025  # 3 cm down with the hips
-    assert after[..., 1].min() >= floor - footlock.FLOOR_EASE
-    lifted = before[..., 1] + np.stack([footlock.floor_lift(y, floor) for y in before[..., 1].T], -1)
-    # the knees take them up, within 1 mm (a standing leg is almost straight, as above)
-    np.testing.assert_allclose(after[..., 1], lifted, atol=1e-3)
-    np.testing.assert_array_equal(q2[known], quats[known])
-    acc = lambda y: np.abs(np.diff(y, 2, axis=0)).max()
-    assert acc(after[..., 1]) <= 2 * acc(before[..., 1])  # they land softly, no corner
-
-
-def test_keys_in_the_air_give_no_floor():
-    """A jump keyed at its height only: between the keys the feet go 30 cm lower, untouched."""
-    quats, root, known = sinking(0.3)
-    before = toes(quats, root)
-    assert footlock.key_floor(before, known, 30) == -np.inf
-    np.testing.assert_allclose(toes(*lock(quats, root, known))[..., 1], before[..., 1], atol=1e-12)
-
-
 def test_swing_feet_are_left_alone():
     f = np.arange(40)
     quats, root = standing(40, np.stack([0.06 * f, 0.0 * f, 0 * f], -1))  # 1.8 m/s: no contact
