@@ -390,8 +390,9 @@ def write_figures(out, rows, setting, strip, clip, start):
 
 
 def write_long_figure(out, fig):
-    """Joint heights over one long test clip: capture, SAR and Blender's default."""
-    shown = {m: fig["methods"][m] for m in ("SAR (ours)", "Blender default (auto-clamped Bezier)")
+    """Joint heights over one long test clip: capture, SAR as the add-on fills by default (with
+    foot lock) and Blender's default."""
+    shown = {m: fig["methods"][m] for m in ("SAR + foot lock", "Blender default (auto-clamped Bezier)")
              if m in fig["methods"]}
     figures.height_curves(out / "long_heights.png", fig["truth"], shown, fig["keys"], FIGURE_JOINTS,
                           f"{fig['clip']}, {fig['frames']} frames, a key every "
