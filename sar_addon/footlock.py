@@ -60,7 +60,8 @@ def toe_shift(toe, known, fps, blend=BLEND, height=CONTACT_HEIGHT, speed=CONTACT
     pull, weight = np.zeros((F, 2)), np.zeros(F)  # sums over contacts of w (anchor - toe) and w
     keys = np.flatnonzero(known)
     blend, least, merge = (max(1, round(n * fps / RATE)) for n in (blend, MIN_CONTACT, MERGE))
-    fade = _smooth(1 - np.arange(1, blend + 1) / (blend + 1))
+    ends = np.arange(1, blend + 1)  # frames before a contact and after it that fade
+    fade = _smooth(1 - ends / (blend + 1))
     for s, e in _runs(contacts(toe, fps, height, speed), least, merge):
         inside = keys[(keys >= s) & (keys < e)]
         frames = np.arange(s, e)
@@ -68,14 +69,12 @@ def toe_shift(toe, known, fps, blend=BLEND, height=CONTACT_HEIGHT, speed=CONTACT
             anchor = np.stack([np.interp(frames, inside, toe[inside, i]) for i in (0, 2)], -1)
         else:
             anchor = np.repeat(toe[s:e, ::2].mean(axis=0, keepdims=True), e - s, axis=0)
-        ends = np.arange(1, blend + 1)
         f = np.r_[s - ends[::-1], frames, e - 1 + ends]
         a = np.r_[np.repeat(anchor[:1], blend, 0), anchor, np.repeat(anchor[-1:], blend, 0)]
         w = np.r_[fade[::-1], np.ones(e - s), fade]
         outside = keys[(keys < s) | (keys >= e)]
         if len(outside):  # let go of the pin near a key that it does not hold
-            near = np.abs(f[:, None] - outside[None]).min(axis=1)
-            w = w * np.minimum(1.0, near / (blend + 1))
+            w = w * np.minimum(1.0, _nearest(f, outside) / (blend + 1))
         ok = (f >= 0) & (f < F)
         np.add.at(pull, f[ok], w[ok, None] * (a[ok] - toe[f[ok]][:, ::2]))
         np.add.at(weight, f[ok], w[ok])
@@ -83,6 +82,14 @@ def toe_shift(toe, known, fps, blend=BLEND, height=CONTACT_HEIGHT, speed=CONTACT
     shift[:, ::2] = pull / np.maximum(weight, 1.0)[:, None]
     shift[known] = 0.0
     return shift
+
+
+def _nearest(frames, keys):
+    """Distance of each of `frames` to the nearest of the sorted `keys`, in O(n log k)."""
+    i = np.searchsorted(keys, frames)
+    before = keys[np.maximum(i - 1, 0)]
+    after = keys[np.minimum(i, len(keys) - 1)]
+    return np.minimum(np.abs(frames - before), np.abs(after - frames))
 
 
 def _smooth(x):

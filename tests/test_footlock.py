@@ -201,3 +201,12 @@ def test_a_pin_pulling_further_and_further_bends_the_knee_less_and_less_without_
     assert np.all(step > 0) and reach.max() < footlock.REACH * length  # no knee held at one angle
     np.testing.assert_allclose(reach[pulls <= footlock.SOFT * length - 0.8], 0.8 + pulls[pulls <= footlock.SOFT * length - 0.8])
     assert np.abs(np.diff(step)).max() < 1e-4  # and no kink where the easing starts (steps 1e-3)
+
+
+def test_the_distance_to_the_nearest_key_matches_every_key_checked():
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        keys = np.unique(rng.integers(0, 400, rng.integers(1, 12)))
+        frames = rng.integers(-30, 430, 60)
+        brute = np.abs(frames[:, None] - keys[None]).min(axis=1)
+        np.testing.assert_array_equal(footlock._nearest(frames, keys), brute)

@@ -64,7 +64,10 @@ class World:
         return box[0]
 
     def close(self):
+        """Leave together: rank 0 validates and writes the last checkpoint after the others are
+        done, and a rank that tore gloo down meanwhile was seen to abort under load."""
         if self.size > 1:
+            dist.barrier()
             dist.destroy_process_group()
 
 
