@@ -10,18 +10,13 @@ import pytest
 bpy = pytest.importorskip("bpy")
 pytest.importorskip("torch")
 
+from model.eval.bvh_gaps import errors, kept_and_filled  # noqa: E402
 from sar_addon import batch  # noqa: E402
 from sar_addon.motion.bvh import read_bvh  # noqa: E402
-from sar_addon.motion.skeleton import Skeleton, forward_kinematics  # noqa: E402
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures" / "cmu"
 CLIPS = ("131_02", "131_03")
 EVERY = 60
-
-
-def positions(bvh):
-    skeleton = Skeleton.from_bvh(bvh, scale=1.0)  # file units
-    return forward_kinematics(bvh.rotations, bvh.positions[:, skeleton.root], skeleton)[1]
 
 
 @pytest.fixture(scope="module")
@@ -39,10 +34,8 @@ def filled(tmp_path_factory):
 
 
 def mpjpe(clip, method, filled):
-    _, src, dst = filled[clip, method]
-    keep = np.arange(0, len(src.values), EVERY)  # file frames (Blender frame 1 is file frame 0)
-    gaps = np.setdiff1d(np.arange(keep[0], keep[-1] + 1), keep)
-    return np.linalg.norm(positions(dst)[gaps] - positions(src)[gaps], axis=-1).mean()
+    _, src, dst = filled[clip, method]  # file frames (Blender frame 1 is file frame 0)
+    return errors(src, dst, EVERY).mean()
 
 
 @pytest.mark.parametrize("clip", CLIPS)
@@ -51,7 +44,7 @@ def test_cmu_clip_fills_with_sar(clip, filled):
     assert code == 0 and dst is not None
     assert dst.names == src.names and dst.values.shape == src.values.shape
     assert np.isfinite(dst.values).all()
-    keep = np.arange(0, len(src.values), EVERY)
+    keep, _ = kept_and_filled(len(src.values), EVERY)
     np.testing.assert_allclose(dst.values[keep], src.values[keep], atol=1e-4)  # the keys, as given
     between = np.setdiff1d(np.arange(keep[-1]), keep)
     assert np.abs(dst.values[between] - src.values[between]).max() > 1.0  # filled, not copied
