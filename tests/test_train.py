@@ -6,6 +6,8 @@ import pytest
 import torch
 
 from model.train import data
+from model.net import export
+from model.net.network import SARConfig
 from model.train import trainer as T
 from model.tools.canonical import canonical_bvh
 from sar_addon.motion.bvh import format_bvh
@@ -71,6 +73,26 @@ def test_a_resume_can_change_the_budget(clips, capsys):
     state, log = run(clips, "--steps", "4", "--smooth-every", "1")
     assert state["step"] == 4 and state["config"]["train"]["smooth_every"] == 1
     assert "resuming with steps 2 -> 4, smooth_every 2 -> 1" in capsys.readouterr().out
+
+
+def test_a_fine_tune_starts_from_an_exported_model_file_as_from_its_run(clips, tmp_path):
+    base, _ = run(clips, "--steps", "2")
+    (T.RUNS / "tiny").rename(T.RUNS / "base")
+    model = T.make_model(SARConfig(**base["config"]["net"]), data.load_motion(clips).skeleton)
+    model.load_state_dict(base["model"])
+    model.version = "0.1.0+base.2"
+    export.script(model.eval()).save(str(tmp_path / "base.pt"))
+    from_run, _ = run(clips, "--steps", "3", "--init", "base", "--net-width", "8")
+    (T.RUNS / "tiny").rename(T.RUNS / "from-run")
+    from_file, _ = run(clips, "--steps", "3", "--init", str(tmp_path / "base.pt"))
+    assert from_file["config"]["net"] == from_run["config"]["net"] == base["config"]["net"]
+    assert from_file["config"]["init"] == {"run": str(tmp_path / "base.pt"), "step": 2, "elapsed": None}
+    for k, v in from_run["model"].items():
+        assert torch.equal(v, from_file["model"][k]), k
+    with pytest.raises(SystemExit, match="no such model file"):
+        run(clips, "--name", "other", "--init", str(tmp_path / "missing.pt"))
+    with pytest.raises(SystemExit, match="give a run under"):
+        run(clips, "--name", "other2", "--init", "no-such-run")
 
 
 def test_one_list_of_graph_kinds():

@@ -287,3 +287,18 @@ class Inbetween(nn.Module):
             aa = quat_to_aa(q)
         k = known[:, :, None]
         return torch.where(k[..., None], rotations, aa), torch.where(k, root, r)
+
+
+def config_of(scripted) -> SARConfig:
+    """The SARConfig of an exported (scripted) Inbetween, read back from its weights and blocks;
+    dropout, which leaves no trace there, takes its default."""
+    sd = scripted.state_dict()
+
+    def count(prefix):
+        return len({k[len(prefix):].split(".")[0] for k in sd if k.startswith(prefix)})
+
+    return SARConfig(n_joints=len(scripted.joint_names), joint_dim=sd["net.encoder.joint_in.weight"].shape[0],
+                     spatial_layers=count("net.encoder.blocks."),
+                     spatial_heads=int(getattr(scripted.net.encoder.blocks, "0").heads),
+                     width=sd["net.ln_f.weight"].shape[0], layers=count("net.blocks."),
+                     heads=int(getattr(scripted.net.blocks, "0").heads), max_frames=int(scripted.max_frames))

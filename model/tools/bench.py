@@ -93,21 +93,6 @@ def gap_flops(cfg, n, steps, passes, attention=True, windows=2):
 
 # ---- the model -----------------------------------------------------------------------------
 
-def config_of(scripted):
-    """The SARConfig of a scripted Inbetween, read back from its weights."""
-    from model.net.network import SARConfig
-    sd = scripted.state_dict()
-
-    def count(prefix):
-        return len({k[len(prefix):].split(".")[0] for k in sd if k.startswith(prefix)})
-
-    return SARConfig(n_joints=len(scripted.joint_names), joint_dim=sd["net.encoder.joint_in.weight"].shape[0],
-                     spatial_layers=count("net.encoder.blocks."),
-                     spatial_heads=int(getattr(scripted.net.encoder.blocks, "0").heads),
-                     width=sd["net.ln_f.weight"].shape[0], layers=count("net.blocks."),
-                     heads=int(getattr(scripted.net.blocks, "0").heads), max_frames=int(scripted.max_frames))
-
-
 def untrained_file(path, cfg=None):
     """A scripted untrained model of `cfg` (default: the shipped size) saved at `path`."""
     import torch
@@ -123,6 +108,7 @@ def untrained_file(path, cfg=None):
 def load(path, loads):
     """(scripted, eager twin with the same weights, figures): file size, torch.jit.load time
     (first and median), and the add-on's load_model time."""
+    from model.net.inbetween import config_of
     from model.tools.canonical import skeleton
     from model.train.trainer import make_model
     from sar_addon import sequence

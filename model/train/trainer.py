@@ -11,7 +11,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +20,7 @@ import torch.nn as nn
 
 from model.train import distributed
 from model.train.data import DEFAULT_DATA, gather_windows, load_motion, split_names
-from model.net.inbetween import Inbetween
+from model.net.inbetween import Inbetween, config_of
 from model.net.network import SARConfig
 from model.net.rotations import matrix_to_6d, quat_to_matrix, sixd_to_matrix
 from model.net import graph as G
@@ -266,6 +266,26 @@ def validate(model, val_q, val_r, known, kind):
     return out
 
 
+def read_init(name, dropout):
+    """What a fine-tune starts from: run NAME's checkpoint, or an exported model file (NAME ends
+    in .pt), whose weights and version are all that is left of a run once runs/ is gone (the
+    shipped models'). A file's network config is read from its weights, with `dropout` given."""
+    if name.endswith(".pt"):
+        if not Path(name).is_file():
+            raise SystemExit(f"train: --init {name}: no such model file; give an exported .pt "
+                             f"or a run under {RUNS}")
+        scripted = sequence.load_torchscript(name)
+        step = str(scripted.version).rpartition(".")[2]  # 0.1.0+sar-v12.800: run sar-v12, step 800
+        return {"model": scripted.state_dict(), "step": int(step) if step.isdigit() else 0,
+                "config": {"net": asdict(replace(config_of(scripted), dropout=dropout))},
+                "elapsed": None}
+    path = RUNS / name / "ckpt.pt"
+    if not path.is_file():
+        raise SystemExit(f"train: --init {name}: {path} does not exist; give a run under {RUNS} "
+                         f"or an exported model file (.pt)")
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     launch, argv = distributed.launch_options(argv)
@@ -281,8 +301,9 @@ def main(argv=None):
                    help="BVH folder or zip; give it once per library (default: the Bandai data)")
     p.add_argument("--cache", default=None, help="folder of the array cache (default cache/)")
     p.add_argument("--device", default="cpu", help="cpu, or cuda: one GPU per process")
-    p.add_argument("--init", metavar="RUN", default=None,
-                   help="start a new run from RUN's weights and network config (a fine-tune: "
+    p.add_argument("--init", metavar="RUN|MODEL.pt", default=None,
+                   help="start a new run from RUN's weights and network config, or from an "
+                        "exported model file's, such as sar_addon/sar_model.pt (a fine-tune: "
                         "fresh optimiser and schedule); ignored when resuming")
     distributed.add_launch_options(p)
     args = p.parse_args(argv)
@@ -313,7 +334,7 @@ def main(argv=None):
                 flush=True)
     init = None
     if state is None and args.init:
-        init = world.from_main(read(RUNS / args.init / "ckpt.pt") if world.main else None)
+        init = world.from_main(read_init(args.init, cfg.dropout) if world.main else None)
         cfg = SARConfig(**init["config"]["net"])
     tc = TrainConfig(**{**base, **given})
     part = world.part(tc.batch)
