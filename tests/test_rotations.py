@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from sar_addon.motion import rotations as rot
@@ -108,6 +108,7 @@ def test_slerp_endpoints_and_constant_speed(a, b):
 
 @FAST
 @given(quat, quat, unit_t)
+@example(np.array([0.0, 0, 0, 1]), np.array([0.0, 0, 1, 0]), 0.5)  # a tie: half turns about z, y
 def test_slerp_takes_the_short_path(a, b, t):
     np.testing.assert_allclose(rot.quat_to_matrix(rot.quat_slerp(a, -b, t)),
                                rot.quat_to_matrix(rot.quat_slerp(a, b, t)), atol=1e-9)

@@ -95,7 +95,10 @@ def quat_slerp(q0, q1, t):
     q1 = normalize(np.asarray(q1, dtype=np.float64))
     t = np.asarray(t, dtype=np.float64)[..., None]
     dot = np.sum(q0 * q1, axis=-1, keepdims=True)
-    q1 = np.where(dot < 0, -q1, q1)
+    # at a tie (a half turn apart) either way round is shortest: let q1's rotation choose, not
+    # its sign, by the sign whose first non-zero component is positive
+    lead = np.take_along_axis(q1, np.argmax(q1 != 0, axis=-1)[..., None], axis=-1)
+    q1 = np.where((dot < 0) | ((dot == 0) & (lead < 0)), -q1, q1)
     dot = np.abs(dot)
     theta = np.arccos(np.clip(dot, -1.0, 1.0))
     sin = np.sin(theta)
