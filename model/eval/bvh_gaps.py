@@ -35,10 +35,14 @@ def kept_and_filled(frames, every):
     return keep, np.setdiff1d(np.arange(keep[0], keep[-1] + 1), keep)
 
 
+def at_gaps(bvh, every):
+    """Joint positions (n, J, 3) on the filled frames alone."""
+    return positions(bvh)[kept_and_filled(len(bvh.values), every)[1]]
+
+
 def errors(source, filled, every):
     """Per filled frame and joint (n, J), the distance between a fill's joints and the source's."""
-    _, gaps = kept_and_filled(len(source.values), every)
-    return np.linalg.norm(positions(filled)[gaps] - positions(source)[gaps], axis=-1)
+    return np.linalg.norm(at_gaps(filled, every) - at_gaps(source, every), axis=-1)
 
 
 def fill(path, every, options, out):
@@ -55,15 +59,14 @@ def report(path, every, methods=METHODS):
     """Markdown tables of each method's errors on the clip at `path`."""
     source = read_bvh(path)
     keep, gaps = kept_and_filled(len(source.values), every)
-    rel = positions(source)[gaps]
-    rel = rel - rel[:, :1]
+    truth = at_gaps(source, every)
     err, local = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
         for i, (label, options) in enumerate(methods.items()):
-            out = fill(path, every, options, Path(tmp) / f"{i}.bvh")
-            err[label] = errors(source, out, every)
-            mine = positions(out)[gaps]
-            local[label] = np.linalg.norm((mine - mine[:, :1]) - rel, axis=-1).mean()
+            mine = at_gaps(fill(path, every, options, Path(tmp) / f"{i}.bvh"), every)
+            err[label] = np.linalg.norm(mine - truth, axis=-1)
+            local[label] = np.linalg.norm((mine - mine[:, :1]) - (truth - truth[:, :1]),
+                                          axis=-1).mean()
     labels = list(methods)
     lines = [f"`{Path(path).name}`, a key every {every} frames ({len(keep)} keys, {len(gaps)} "
              f"filled frames); distances in the file's units", "",

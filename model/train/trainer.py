@@ -283,6 +283,10 @@ def read_init(name, dropout):
     if not path.is_file():
         raise SystemExit(f"train: --init {name}: {path} does not exist; give a run under {RUNS} "
                          f"or an exported model file (.pt)")
+    return read_checkpoint(path)
+
+
+def read_checkpoint(path):
     return torch.load(path, map_location="cpu", weights_only=False)
 
 
@@ -322,8 +326,8 @@ def main(argv=None):
     lengths = np.diff(train.starts)
 
     ckpt_path = run / "ckpt.pt"
-    read = lambda path: torch.load(path, map_location="cpu", weights_only=False)
-    state = world.from_main(read(ckpt_path) if world.main and ckpt_path.exists() else None)
+    state = world.from_main(read_checkpoint(ckpt_path)
+                            if world.main and ckpt_path.exists() else None)
     base = asdict(TrainConfig())
     if state is not None:
         # a checkpoint older than a field takes its default
