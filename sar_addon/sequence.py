@@ -25,6 +25,7 @@ CONTEXT = 1    # known frames at the start of a window: 1 is the gap's key alone
 SPAN = 1       # gaps per window, centred on the one it fills (see above)
 OVERLAP = True  # each key between two gaps gets a window of both, faded in near it (see above)
 FADE = 7.0     # model frames from the key over which the key's window fades out
+AROUND = 0     # frames of the first fill known on either side of a gap in a second pass (see above)
 # A graph's pass over a key's window: SAR's smoothing stage over the gaps' fills, or the
 # BERT-like model's one pass; the other graphs have no pass that sees the whole window.
 KEY_PASS = {"pipeline": "smoothing", "parallel": "parallel"}
@@ -184,6 +185,22 @@ def _window(at, g, context, span, max_frames):
     return s, tuple(int(a - s) for a in at[lo:hi + 1]), (at[g] - s, at[g + 1] - s)
 
 
+def _around_window(at, g, around, max_frames):
+    """The second pass's window of gap g: (first frame, known rows from it, the gap's key rows),
+    with up to `around` frames of the first fill known on either side (fewer at the chain's ends
+    or where the window would exceed max_frames); None where not one fits."""
+    a, b = int(at[g]), int(at[g + 1])
+    lo, hi = max(0, a - around), min(int(at[-1]), b + around)
+    while hi - lo >= max_frames and (lo < a or hi > b):
+        if hi - b >= a - lo and hi > b:
+            hi -= 1
+        else:
+            lo += 1
+    if (lo, hi) == (a, b) or hi - lo >= max_frames:
+        return None
+    return lo, tuple(range(a - lo + 1)) + tuple(range(b - lo, hi - lo + 1)), (a - lo, b - lo)
+
+
 def _call(model, outs, members, rows, graph, spacing, mirrored=True):
     """One model call over windows (chain, first frame) that share known rows: the checked
     rotations (B, n, J, 3) and root (B, n, 3)."""
@@ -216,7 +233,7 @@ def _fade_in(out, s, rows, rotations, root, fade):
 
 
 def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, span=SPAN,
-                overlap=OVERLAP, progress=None):
+                overlap=OVERLAP, around=AROUND, progress=None):
     """Fill each chain's gaps; `chains` are (rotations (K, J, 3) axis-angle, root (K, 3), at (K,)
     model frames of the keys, from 0, increasing).
 
@@ -235,9 +252,9 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
         raise FillError(f"context must be at least the gap's own key (1), not {context}")
     if span < 1 or span % 2 == 0 or (span > 1 and context > 1):
         raise FillError(f"span must be an odd number of gaps, and 1 with context, not {span}")
-    if overlap and (span > 1 or context > 1):
-        raise FillError(f"overlap needs one gap per window without context, not span {span} "
-                        f"and context {context}")
+    if (overlap or around) and (span > 1 or context > 1):
+        raise FillError(f"overlap and around need one gap per window without context, not span "
+                        f"{span} and context {context}")
     outs = []
     for aa, root, at in chains:
         r = np.zeros((at[-1] + 1,) + aa.shape[1:], dtype=np.float32)
@@ -254,7 +271,12 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
                 a, k, b = at[g - 1], at[g], at[g + 1]
                 if k - a > 1 and b - k > 1 and b - a < model.max_frames:
                     keyed.setdefault((0, k - a, b - a), []).append((c, a))
-    total = len(gaps) + sum(len(m) for m in keyed.values())
+    again = {}  # the second pass: (known rows, gap's key rows) -> [(chain, window start)]
+    for c, g in gaps if around > 0 else ():
+        w = _around_window(chains[c][2], g, around, model.max_frames)
+        if w is not None:
+            again.setdefault(w[1:], []).append((c, w[0]))
+    total = len(gaps) + sum(len(m) for m in again.values()) + sum(len(m) for m in keyed.values())
     if context == 1:
         waves = [gaps]  # independent windows: all in one pass
     else:  # each gap waits for the one before it
@@ -279,6 +301,15 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
             done += len(members)
             if progress is not None:
                 progress(done / total)
+    first = [(r.copy(), t.copy()) for r, t in outs] if again else outs
+    for (rows, (a, b)), members in batches(again):
+        r_out, t_out = _call(model, first, members, rows, graph, spacing)
+        for j, (c, s) in enumerate(members):
+            outs[c][0][s + a + 1:s + b] = r_out[j, a + 1:b]
+            outs[c][1][s + a + 1:s + b] = t_out[j, a + 1:b]
+        done += len(members)
+        if progress is not None:
+            progress(done / total)
     fills = [(r.copy(), t.copy()) for r, t in outs] if keyed else outs
     for rows, members in batches(keyed):  # the fades of two keys never meet
         r_out, t_out = _call(model, fills, members, rows, key_pass, spacing, KEY_MIRRORED)

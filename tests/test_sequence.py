@@ -139,8 +139,35 @@ def test_each_key_between_two_gaps_gets_their_window_faded_in_near_it():
     model.max_frames = 20  # the two gaps around a key do not fit one window: no key windows
     sequence.fill_chains(model, [(aa, root, at)])
     assert len(model.calls) == 1
-    with pytest.raises(sequence.FillError, match="overlap needs one gap per window"):
+    with pytest.raises(sequence.FillError, match="overlap and around need one gap per window"):
         sequence.fill_chains(model, [(aa, root, at)], span=3)
+
+
+def test_a_second_pass_fills_each_gap_again_between_the_first_fills_frames():
+    model = Recorder()  # each call lifts its generated hips by its number
+    model.max_frames = 18
+    aa, root, at = chain([0, 10, 20, 30, 45])
+    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], overlap=False, around=3)
+    frames = np.arange(46)
+    lerp = np.stack([np.interp(frames, at, root[:, i]) for i in range(3)], -1)
+    lift = lambda *parts: np.where(np.isin(frames, at), 0.0, np.select(
+        [(frames > a) & (frames < b) for a, b, _ in parts], [n for *_, n in parts]))[:, None]
+    first = lerp + lift((0, 30, 1), (30, 45, 2))  # the 10-frame gaps in one call, then the 15-frame one
+    # each gap's second window, (first frame, known rows): 3 frames of the first fill on either
+    # side but none before frame 0 or past the last key, and 28..45, not 27..45, within 18 frames
+    windows = {3: [(0, (0, 10, 11, 12, 13))], 4: [(7, (0, 1, 2, 3, 13, 14, 15, 16)),
+                                                  (17, (0, 1, 2, 3, 13, 14, 15, 16))],
+               5: [(28, (0, 1, 2, 17))]}
+    assert len(model.calls) == 5
+    for call, members in windows.items():
+        _, t_in, known = model.calls[call - 1]
+        for j, (s, rows) in enumerate(members):
+            np.testing.assert_array_equal(np.flatnonzero(known[j]), rows)
+            np.testing.assert_allclose(t_in[j], first[s:s + rows[-1] + 1], atol=1e-5)
+    np.testing.assert_allclose(t, lerp + lift((0, 10, 3), (10, 30, 4), (30, 45, 5)), atol=1e-5)
+    np.testing.assert_array_equal(r[at], aa)
+    with pytest.raises(sequence.FillError, match="overlap and around need one gap per window"):
+        sequence.fill_chains(model, [(aa, root, at)], overlap=False, around=3, context=4)
 
 
 def test_neighbouring_keys_need_no_window():

@@ -41,12 +41,12 @@ def clip_keys(length, every):
 
 
 def sequence_fill(model, quats, roots, keys, graph, context=sequence.CONTEXT, span=sequence.SPAN,
-                  overlap=sequence.OVERLAP):
+                  overlap=sequence.OVERLAP, around=sequence.AROUND):
     """Each clip's frames 0..keys[-1] filled from its keys by the add-on's sequence code."""
     chains = [(quat_to_aa(q[k]).astype(np.float32), r[k].astype(np.float32), k)
               for q, r, k in zip(quats, roots, keys)]
     out = sequence.fill_chains(model, chains, graph=graph, context=context, span=span,
-                               overlap=overlap)
+                               overlap=overlap, around=around)
     return [(aa_to_quat(a), t) for a, t in out]
 
 

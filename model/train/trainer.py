@@ -53,6 +53,8 @@ class TrainConfig:
     dist_weight: float = 0.4     # weight of the mean joint distance (m), MPJPE itself: squared
                                  # errors alone chase the mean of ambiguous poses, MPJPE the median
     context_tasks: float = 0.3   # share of tasks with 2-10 context frames (the LaFAN1 setting)
+    after_context: float = 0.0   # share of those with 2-10 known frames after the gap as well:
+                                 # the add-on's second pass, which sees the neighbouring fills
     key_tasks: float = 0.25      # share with 2-4 gaps of similar length: the add-on's windows
     slow_share: float = 0.0      # share of windows played slower, at a pace drawn from
     slow_pace: float = 0.25      # [slow_pace, 1]: mocap is mostly brisk, keyed gaps often not
@@ -96,8 +98,8 @@ def fk(mats, root, parents, offsets, root_joint):
 
 
 def sample_task(rng, tc: TrainConfig, max_frames: int):
-    """A known-frame set shared by the batch: context + end key, keys at a near-regular spacing,
-    two keys, or several keys anywhere."""
+    """A known-frame set shared by the batch: context + end key (or + context after the gap),
+    keys at a near-regular spacing, two keys, or several keys anywhere."""
     u = rng.random()
     rest = tc.context_tasks + tc.key_tasks
     if tc.context_tasks <= u < rest:
@@ -117,9 +119,13 @@ def sample_task(rng, tc: TrainConfig, max_frames: int):
         known[rng.choice(np.arange(2, n - 2), size=int(rng.integers(1, 4)), replace=False)] = True
     else:
         c = int(rng.integers(2, tc.max_context + 1))
-        n = c + int(rng.integers(5, tc.max_gap + 1)) + 1
+        after = 1  # no draw without after_context: older runs resume with their draws
+        if tc.after_context > 0 and rng.random() < tc.after_context:
+            after = int(rng.integers(2, tc.max_context + 1))
+        n = c + int(rng.integers(5, tc.max_gap + 1)) + after
         known = np.zeros(n, bool)
         known[:c] = True
+        known[n - after:] = True
     known[0] = known[-1] = True
     return known
 
