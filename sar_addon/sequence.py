@@ -2,16 +2,17 @@
 `build.py eval` share, in numpy (torch is imported only to load a TorchScript model).
 
 Each gap between two keys is one model window, and every window of one length runs in one
-batch. Each key between two gaps then gets a window of its own, the two gaps around it with the
-three keys (`overlap`), where the graph's last pass, the one that sees every frame, runs again
-over the gaps' fills (KEY_PASS: SAR's smoothing stage); the result is faded into the fills near
-the key. There the motion comes from one pass through the key, not from two windows that meet
-at it, so the speed carries through. A window may instead take the frames just before its gap
-(the previous gap's fill) as known context (the gaps then run left to right), or hold the gaps
-on either side of its own (`span`). Measured on the long-sequence setting of `build.py eval`
-(docs/RESULTS.md), the shipped model is most accurate with each gap its own window (CONTEXT =
-SPAN = 1): it does not yet carry a context's speed on, and its accuracy falls with a gap's place
-in a longer window, which the fade keeps to the frames near the keys (docs/MODEL.md).
+batch. Then each gap is filled again (`around`) in a window that also holds AROUND frames of
+that first fill on either side of it, the neighbouring keys among them, as known frames: the
+model, trained on context after a gap as well as before it, takes the speed into and out of
+the gap from its neighbours, so the motion carries through each key and eases where the
+neighbouring keys say it should. The first pass of a gap that gets a second one runs once, not
+mirror-averaged: the second pass hides the difference (docs/MODEL.md). Older cuts stay as
+options with rows of their own in docs/RESULTS.md: each key between two gaps getting a window
+of both (`overlap`), where the graph's last pass, the one that sees every frame, runs again over
+the gaps' fills (KEY_PASS: SAR's smoothing stage) and is faded in near the key; the frames just
+before a gap (the previous gap's fill) as known context, the gaps then run left to right
+(`context`); or a window holding the gaps on either side of its own (`span`).
 """
 import warnings
 from pathlib import Path
@@ -23,9 +24,9 @@ from .motion import rotations as rot
 
 CONTEXT = 1    # known frames at the start of a window: 1 is the gap's key alone (see above)
 SPAN = 1       # gaps per window, centred on the one it fills (see above)
-OVERLAP = True  # each key between two gaps gets a window of both, faded in near it (see above)
+AROUND = 5     # frames of the first fill known on either side of a gap in its second pass
+OVERLAP = False  # each key between two gaps gets a window of both, faded in near it (see above)
 FADE = 7.0     # model frames from the key over which the key's window fades out
-AROUND = 0     # frames of the first fill known on either side of a gap in a second pass (see above)
 # A graph's pass over a key's window: SAR's smoothing stage over the gaps' fills, or the
 # BERT-like model's one pass; the other graphs have no pass that sees the whole window.
 KEY_PASS = {"pipeline": "smoothing", "parallel": "parallel"}
@@ -48,6 +49,8 @@ class TorchModel:
 
     def __init__(self, module, path=""):
         self.module, self.path = module, str(path)
+        schema = str(getattr(module.fill, "schema", ""))  # older files have no `mirrored`
+        self.unmirrored = "mirrored" in schema
         try:
             self.joint_names = tuple(module.joint_names)
             self.parents = tuple(int(p) for p in module.parent_list)
@@ -62,10 +65,10 @@ class TorchModel:
 
     def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
         """`mirrored` is the module's own default; a model file older than it takes no such
-        argument, and is only ever called with the default."""
+        argument and always runs mirror-averaged."""
         import torch
         args = [torch.from_numpy(rotations), torch.from_numpy(root), torch.from_numpy(known),
-                graph, spacing] + ([] if mirrored else [False])
+                graph, spacing] + ([] if mirrored or not self.unmirrored else [False])
         with torch.jit.optimized_execution(False):  # the profiling passes cost seconds per call
             out = self.module.fill(*args)
         return out[0].numpy(), out[1].numpy()
@@ -241,10 +244,12 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
     given. The window of a gap holds the `span` gaps centred on it with their keys (odd; the
     model sees the keys on both sides of the gap's own keys), of which only the gap itself is
     kept; or, with `context` > 1, the gap alone after up to `context` known frames ending at its
-    first key, the previous gaps' fill (gap after gap). With `overlap` (one gap per window only),
-    each key between two gaps that fit one window together gets their window, the graph's
-    KEY_PASS over their fills, faded in near the key (FADE); models without that pass (an older
-    model file) skip it. `progress` gets the share of windows done.
+    first key, the previous gaps' fill (gap after gap). With `around` (one gap per window only),
+    a second pass fills each gap again with up to `around` frames of the first pass's fill known
+    on either side (_around_window), every gap from the same first fill. With `overlap` (one gap
+    per window only), each key between two gaps that fit one window together gets their window,
+    the graph's KEY_PASS over their fills, faded in near the key (FADE); models without that pass
+    (an older model file) skip it. `progress` gets the share of windows done.
     """
     if graph not in GRAPHS + ("parallel",):
         raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
@@ -272,10 +277,12 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
                 if k - a > 1 and b - k > 1 and b - a < model.max_frames:
                     keyed.setdefault((0, k - a, b - a), []).append((c, a))
     again = {}  # the second pass: (known rows, gap's key rows) -> [(chain, window start)]
+    redone = set()  # the gaps it fills again, whose first pass runs once, not mirror-averaged
     for c, g in gaps if around > 0 else ():
         w = _around_window(chains[c][2], g, around, model.max_frames)
         if w is not None:
             again.setdefault(w[1:], []).append((c, w[0]))
+            redone.add((c, g))
     total = len(gaps) + sum(len(m) for m in again.values()) + sum(len(m) for m in keyed.values())
     if context == 1:
         waves = [gaps]  # independent windows: all in one pass
@@ -288,28 +295,25 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, 
         return [(key, members[i:i + BATCH]) for key, members in groups.items()
                 for i in range(0, len(members), BATCH)]
 
-    for wave in waves:
-        groups = {}  # (known rows, gap's key rows) -> [(chain, window start)]
-        for c, g in wave:
-            s, rows, keep = _window(chains[c][2], g, context, span, model.max_frames)
-            groups.setdefault((rows, keep), []).append((c, s))
+    def run(groups, source, mirrored):
+        nonlocal done
         for (rows, (a, b)), members in batches(groups):
-            r_out, t_out = _call(model, outs, members, rows, graph, spacing)
+            r_out, t_out = _call(model, source, members, rows, graph, spacing, mirrored)
             for j, (c, s) in enumerate(members):
                 outs[c][0][s + a + 1:s + b] = r_out[j, a + 1:b]
                 outs[c][1][s + a + 1:s + b] = t_out[j, a + 1:b]
             done += len(members)
             if progress is not None:
                 progress(done / total)
-    first = [(r.copy(), t.copy()) for r, t in outs] if again else outs
-    for (rows, (a, b)), members in batches(again):
-        r_out, t_out = _call(model, first, members, rows, graph, spacing)
-        for j, (c, s) in enumerate(members):
-            outs[c][0][s + a + 1:s + b] = r_out[j, a + 1:b]
-            outs[c][1][s + a + 1:s + b] = t_out[j, a + 1:b]
-        done += len(members)
-        if progress is not None:
-            progress(done / total)
+
+    for wave in waves:
+        groups = ({}, {})  # per mirroring, (known rows, gap's key rows) -> [(chain, window start)]
+        for c, g in wave:
+            s, rows, keep = _window(chains[c][2], g, context, span, model.max_frames)
+            groups[(c, g) not in redone].setdefault((rows, keep), []).append((c, s))
+        run(groups[True], outs, True)
+        run(groups[False], outs, False)
+    run(again, [(r.copy(), t.copy()) for r, t in outs] if again else outs, True)
     fills = [(r.copy(), t.copy()) for r, t in outs] if keyed else outs
     for rows, members in batches(keyed):  # the fades of two keys never meet
         r_out, t_out = _call(model, fills, members, rows, key_pass, spacing, KEY_MIRRORED)

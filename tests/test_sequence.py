@@ -1,6 +1,7 @@
-"""sar_addon.sequence: one window per gap, batched across gaps and sequences, with each key's
-window of the two gaps around it faded in, or with the gaps around it, or gap after gap with
-the frames before each as context; the model's output checked before it is used."""
+"""sar_addon.sequence: one window per gap, batched across gaps and sequences, then each gap again
+between the first fill's frames; or with each key's window of the two gaps around it faded in,
+or with the gaps around it, or gap after gap with the frames before each as context; the model's
+output checked before it is used."""
 import numpy as np
 import pytest
 
@@ -37,7 +38,7 @@ def chain(keys, seed=0, joints=3):
 def test_each_gap_sees_the_frames_before_it():
     model = Recorder()
     aa, root, at = chain([0, 5, 20, 22, 30])
-    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], context=4, overlap=False)
+    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], context=4, overlap=False, around=0)
     windows = [(0, 5), (2, 20), (17, 22), (19, 30)]  # (start, end): up to 4 known frames at the start
     assert [len(k[0]) for _, _, k in model.calls] == [e - s + 1 for s, e in windows]
     for (s, e), (_, t_in, known), g in zip(windows, model.calls, range(4)):
@@ -52,7 +53,7 @@ def test_each_gap_sees_the_frames_before_it():
 def test_context_one_fills_every_gap_on_its_own_and_batches_equal_gaps():
     model = Recorder()
     chains = [chain([0, 10, 20], seed=1), chain([0, 10, 20, 30], seed=2)]
-    out = sequence.fill_chains(model, chains, context=1, overlap=False)
+    out = sequence.fill_chains(model, chains, context=1, overlap=False, around=0)
     assert len(model.calls) == 1  # every gap of both chains in one call
     assert model.calls[0][2].shape == (5, 11)
     for (aa, root, at), (r, t) in zip(chains, out):
@@ -68,7 +69,7 @@ def test_span_windows_hold_the_gaps_around_each_gap_and_keep_only_it():
     model = Recorder()
     model.max_frames = 36
     aa, root, at = chain([0, 10, 20, 30, 40, 60])
-    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], span=3, overlap=False)
+    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], span=3, overlap=False, around=0)
     # (first frame, known rows) per gap: a gap on either side, one at the first gap; for gap
     # 30..40, 20..60 would be 41 frames, so the window loses its last gap
     want = [(0, (0, 10, 20)), (0, (0, 10, 20, 30)), (10, (0, 10, 20, 30)), (20, (0, 10, 20)),
@@ -88,7 +89,7 @@ def test_span_windows_hold_the_gaps_around_each_gap_and_keep_only_it():
         assert rot.quat_angle(rot.aa_to_quat(r[a + 1:b]), want_q).max() < 1e-4
     np.testing.assert_array_equal(t[at], root)
     with pytest.raises(sequence.FillError, match="span must be an odd number"):
-        sequence.fill_chains(model, [(aa, root, at)], span=2, overlap=False)
+        sequence.fill_chains(model, [(aa, root, at)], span=2, overlap=False, around=0)
 
 
 def faded_lift(at, reach):
@@ -105,7 +106,7 @@ def faded_lift(at, reach):
 
 def test_a_keys_window_fades_out_over_fade_frames_on_long_gaps():
     aa, root, at = chain([0, 30, 60])
-    [(r, t)] = sequence.fill_chains(Recorder(), [(aa, root, at)])
+    [(r, t)] = sequence.fill_chains(Recorder(), [(aa, root, at)], overlap=True, around=0)
     lerp = np.concatenate([root[g] + (root[g + 1] - root[g]) * np.arange(30)[:, None] / 30
                            for g in range(2)] + [root[2:]])
     lift = faded_lift(at, sequence.FADE)
@@ -116,7 +117,7 @@ def test_a_keys_window_fades_out_over_fade_frames_on_long_gaps():
 def test_each_key_between_two_gaps_gets_their_window_faded_in_near_it():
     model = Recorder()  # gaps' windows lift their hips by 1, the keys' windows by 2
     aa, root, at = chain([0, 10, 20, 30])
-    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)])
+    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], overlap=True, around=0)
     assert [c[2].shape for c in model.calls] == [(3, 11), (2, 21)]
     assert model.kinds == [("pipeline", True), ("smoothing", False)]  # the key pass, once
     for j, first in enumerate((0, 10)):  # the keys at 10 and 20: from the key before to the key after
@@ -137,10 +138,10 @@ def test_each_key_between_two_gaps_gets_their_window_faded_in_near_it():
         assert rot.quat_angle(q[at[g] + 1:at[g + 1]], want).max() < 1e-4
     model = Recorder()
     model.max_frames = 20  # the two gaps around a key do not fit one window: no key windows
-    sequence.fill_chains(model, [(aa, root, at)])
+    sequence.fill_chains(model, [(aa, root, at)], overlap=True, around=0)
     assert len(model.calls) == 1
     with pytest.raises(sequence.FillError, match="overlap and around need one gap per window"):
-        sequence.fill_chains(model, [(aa, root, at)], span=3)
+        sequence.fill_chains(model, [(aa, root, at)], span=3, overlap=True, around=0)
 
 
 def test_a_second_pass_fills_each_gap_again_between_the_first_fills_frames():
@@ -159,6 +160,8 @@ def test_a_second_pass_fills_each_gap_again_between_the_first_fills_frames():
                                                   (17, (0, 1, 2, 3, 13, 14, 15, 16))],
                5: [(28, (0, 1, 2, 17))]}
     assert len(model.calls) == 5
+    # the first pass runs once where a second one follows (here, every gap), which is mirrored
+    assert model.kinds == [("pipeline", False)] * 2 + [("pipeline", True)] * 3
     for call, members in windows.items():
         _, t_in, known = model.calls[call - 1]
         for j, (s, rows) in enumerate(members):
@@ -166,6 +169,9 @@ def test_a_second_pass_fills_each_gap_again_between_the_first_fills_frames():
             np.testing.assert_allclose(t_in[j], first[s:s + rows[-1] + 1], atol=1e-5)
     np.testing.assert_allclose(t, lerp + lift((0, 10, 3), (10, 30, 4), (30, 45, 5)), atol=1e-5)
     np.testing.assert_array_equal(r[at], aa)
+    model = Recorder()  # a lone gap has no second window: its one pass is mirror-averaged
+    sequence.fill_chains(model, [chain([0, 10])], overlap=False, around=3)
+    assert model.kinds == [("pipeline", True)]
     with pytest.raises(sequence.FillError, match="overlap and around need one gap per window"):
         sequence.fill_chains(model, [(aa, root, at)], overlap=False, around=3, context=4)
 
@@ -173,8 +179,11 @@ def test_a_second_pass_fills_each_gap_again_between_the_first_fills_frames():
 def test_neighbouring_keys_need_no_window():
     model = Recorder()
     aa, root, at = chain([0, 1, 9])
-    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)])
+    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], overlap=True, around=0)
     assert len(model.calls) == 1 and model.calls[0][2].shape == (1, 9)  # frames 1..9 only
+    model = Recorder()  # the second pass's window of gap 1..9 holds frame 0 too
+    sequence.fill_chains(model, [(aa, root, at)])
+    assert [c[2].shape for c in model.calls] == [(1, 9), (1, 10)]
 
 
 class Broken(sequence.SlerpModel):

@@ -23,6 +23,7 @@ import numpy as np
 from model.eval import figures
 from model.eval import metrics as M
 from model.eval.long_sequences import FIGURE_JOINTS, evaluate_long
+from sar_addon.sequence import AROUND
 from model.eval.baselines import BASELINES
 from model.train.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_motion, split_names, window_starts
 from model.train.trainer import hip_pair
@@ -404,9 +405,12 @@ def render_long(long):
     """The long-sequence section of RESULTS.md."""
     lines = ["", "## Long sequences: the animator's case", "",
              "Whole test clips with a key every K frames, filled the way the add-on fills a sequence "
-             "(`sar_addon/sequence.py`: one window per gap, and for each key between two gaps a "
-             "window of both, faded into their fills near the key). Three other cuts have rows of "
-             "their own: \"each gap alone, no key windows\" leaves the key windows out; "
+             f"(`sar_addon/sequence.py`: one window per gap, then each gap again with {AROUND} frames of "
+             "that fill known on either side, the neighbouring keys among them). Four other cuts "
+             "have rows of their own: \"each gap alone, no second pass\" leaves the second pass "
+             "out; \"key windows, no second pass\" is the cut before it (for each key between two "
+             "gaps a window of both, SAR's smoothing stage over their fills, faded in near the "
+             "key); "
              "\"the previous frames as context\" gives each window the 9 frames filled before its "
              "gap as known context, filling the gaps in order; \"3 gaps per window\" gives it the "
              "gaps on either side and keeps the middle one (with a key every 60 frames three gaps "

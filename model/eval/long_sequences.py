@@ -17,19 +17,21 @@ CHAINED_CONTEXT = 10  # the chained row: the key and the 9 generated frames befo
 FIGURE_KEY_EVERY = 30
 FIGURE_JOINTS = ("Hips", "Hand_L", "Toes_R")
 SPAN_ROW = 3  # gaps per window in the row that gives each window the gaps on either side
-# Row label -> (model kind, graph, context frames, gaps per window, key windows[, "foot lock"]);
-# None for Blender's own interpolation. Foot lock is the add-on's (sar_addon.footlock), on the
-# fill's canonical poses. The add-on's own windows: sequence.CONTEXT, SPAN and OVERLAP.
-ADDON = (sequence.CONTEXT, sequence.SPAN, sequence.OVERLAP)
+# Row label -> (model kind, graph, context frames, gaps per window, key windows, second pass's
+# frames around a gap[, "foot lock"]); None for Blender's own interpolation. Foot lock is the
+# add-on's (sar_addon.footlock), on the fill's canonical poses. The add-on's own windows:
+# sequence.CONTEXT, SPAN, OVERLAP and AROUND.
+ADDON = (sequence.CONTEXT, sequence.SPAN, sequence.OVERLAP, sequence.AROUND)
 METHODS = {
     "Blender default (auto-clamped Bezier)": None,
     "SLERP": ("slerp", "pipeline", *ADDON),
     "BERT-like (full attention)": ("bert", "parallel", *ADDON),
     "SAR (ours)": ("sar", "pipeline", *ADDON),
     "SAR + foot lock": ("sar", "pipeline", *ADDON, "foot lock"),
-    "SAR: each gap alone, no key windows": ("sar", "pipeline", 1, 1, False),
-    "SAR: the previous frames as context": ("sar", "pipeline", CHAINED_CONTEXT, 1, False),
-    f"SAR: {SPAN_ROW} gaps per window": ("sar", "pipeline", 1, SPAN_ROW, False),
+    "SAR: each gap alone, no second pass": ("sar", "pipeline", 1, 1, False, 0),
+    "SAR: key windows, no second pass": ("sar", "pipeline", 1, 1, True, 0),
+    "SAR: the previous frames as context": ("sar", "pipeline", CHAINED_CONTEXT, 1, False, 0),
+    f"SAR: {SPAN_ROW} gaps per window": ("sar", "pipeline", 1, SPAN_ROW, False, 0),
 }
 
 
@@ -145,10 +147,10 @@ def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print):
             if how is None:
                 filled = [blender[every][c] for c in clips]
             elif how[0] in wrapped:
-                if how[:5] not in fills:
-                    fills[how[:5]] = sequence_fill(wrapped[how[0]], quats, roots, keys, *how[1:5])
-                filled = fills[how[:5]]
-                if how[5:] == ("foot lock",):
+                if how[:6] not in fills:
+                    fills[how[:6]] = sequence_fill(wrapped[how[0]], quats, roots, keys, *how[1:6])
+                filled = fills[how[:6]]
+                if how[6:] == ("foot lock",):
                     filled = [locked(wrapped[how[0]], q, r, k) for (q, r), k in zip(filled, keys)]
             else:
                 continue
