@@ -39,3 +39,19 @@ def test_report_scores_each_method_as_its_own_fill_does(tmp_path):
     assert all(name in rows for name in src.names)  # a row per joint
     assert [g for g in rows if "-" in g and g[0].isdigit()] == ["0-10", "10-20", "20-30", "30-40"]
     assert float(rows["slerp"][0]) > 0  # a fill, not the capture
+
+
+def test_by_part_rows_take_that_part_from_bezier(tmp_path, capsys):
+    pytest.importorskip("torch")
+    synthetic_bvh(tmp_path / "clip.bvh", n_frames=41)
+    bvh_gaps.main([str(tmp_path / "clip.bvh"), "--key-every", "10", "--by-part"])
+    lines = capsys.readouterr().out.splitlines()
+    header = [line for line in lines if line.startswith("| joint |")][0].split(" | ")[1:]
+    header[-1] = header[-1].rstrip(" |")
+    hips = [line for line in lines if line.startswith("| Hips |")][0].rstrip(" |").split(" | ")[1:]
+    col = dict(zip(header, hips))
+    assert [h for h in header if "as Bezier" in h] == [
+        f"sar, no foot lock, {p} as Bezier" for p in bvh_gaps.PARTS]
+    assert col["sar, no foot lock, root as Bezier"] == col["bezier"]  # the hips are Bezier's
+    assert col["sar, no foot lock, arms as Bezier"] == col["sar, no foot lock"]  # and SAR's
+    assert col["sar, no foot lock"] != col["bezier"]

@@ -162,3 +162,27 @@ def test_slow_windows_leave_the_draws_of_a_run_without_them_alone(clips):
     assert all(torch.equal(x, y) for x, y in zip(a, b))
     speed = [np.linalg.norm(np.diff(x[1].numpy(), axis=1), axis=-1).mean() for x in (a, c)]
     assert speed[1] < 0.9 * speed[0]  # every window slowed, to a pace in [0.25, 1]
+
+
+def test_context_tasks_after_the_gap_too_and_no_draws_without_them():
+    tc = T.TrainConfig(context_tasks=1.0, key_tasks=0.0, after_context=0.5)
+    rng = np.random.default_rng(0)
+    after = []
+    for _ in range(400):
+        known = T.sample_task(rng, tc, 96)
+        before = int(np.argmin(known))  # known frames before the gap
+        gap = int(np.argmax(known[before:])) + before
+        tail = len(known) - gap
+        assert 2 <= before <= tc.max_context and 5 <= gap - before <= tc.max_gap
+        assert known[gap:].all() and len(known) <= 96  # one run of known frames after the gap
+        after.append(tail)
+    after = np.array(after)
+    assert 0.4 < np.mean(after > 1) < 0.6 and after.max() == tc.max_context  # half, 2..10 frames
+    assert set(after[after > 1]) == set(range(2, tc.max_context + 1))
+    plain = T.TrainConfig(context_tasks=1.0, key_tasks=0.0)  # without them: the draws of old runs
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    for _ in range(50):
+        k = T.sample_task(a, plain, 96)
+        assert k[-1] and not k[-2]  # the end key alone
+        b.random(), b.integers(2, plain.max_context + 1), b.integers(5, plain.max_gap + 1)
+    assert a.random() == b.random()

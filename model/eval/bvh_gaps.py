@@ -21,6 +21,9 @@ from sar_addon.motion.skeleton import Skeleton, forward_kinematics
 # label -> the batch command's options: its methods, and SAR without Foot Lock (on by default)
 METHODS = {"sar": ["--method", "sar"], "sar, no foot lock": ["--method", "sar", "--no-foot-lock"],
            "bezier": ["--method", "bezier"], "slerp": ["--method", "slerp"]}
+# --by-part: SAR without Foot Lock but with one part as Blender interpolates it (strength 0), to
+# show which part's fill wins or loses against Bezier
+PARTS = ("root", "spine", "arms", "legs")
 
 
 def positions(bvh):
@@ -87,8 +90,15 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("bvh")
     p.add_argument("--key-every", type=int, default=60)
+    p.add_argument("--by-part", action="store_true",
+                   help="add SAR without Foot Lock with each of " + ", ".join(PARTS)
+                        + " interpolated by Blender instead (--strength PART=0)")
     args = p.parse_args(argv)
-    print(report(args.bvh, args.key_every))
+    methods = dict(METHODS)
+    if args.by_part:
+        methods.update({f"sar, no foot lock, {part} as Bezier": [
+            "--method", "sar", "--no-foot-lock", "--strength", f"{part}=0"] for part in PARTS})
+    print(report(args.bvh, args.key_every, methods))
 
 
 if __name__ == "__main__":
