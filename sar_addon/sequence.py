@@ -5,14 +5,14 @@ Each gap between two keys is one model window, and every window of one length ru
 batch. Then each gap is filled again (`around`) in a window that also holds AROUND frames of
 that first fill on either side of it, the neighbouring keys among them, as known frames: the
 model, trained on context after a gap as well as before it, takes the speed into and out of
-the gap from its neighbours, so the motion carries through each key and eases where the
-neighbouring keys say it should. The first pass of a gap that gets a second one runs once, not
-mirror-averaged: the second pass hides the difference (docs/MODEL.md). Older cuts stay as
-options with rows of their own in docs/RESULTS.md: each key between two gaps getting a window
-of both (`overlap`), where the graph's last pass, the one that sees every frame, runs again over
-the gaps' fills (KEY_PASS: SAR's smoothing stage) and is faded in near the key; the frames just
-before a gap (the previous gap's fill) as known context, the gaps then run left to right
-(`context`); or a window holding the gaps on either side of its own (`span`).
+the gap from its neighbours, so the motion carries through each key. The first pass of a gap
+that gets a second one runs once, not mirror-averaged: the second pass hides the difference
+(docs/MODEL.md). Older cuts stay as options with rows of their own in docs/RESULTS.md: each
+key between two gaps getting a window of both (`overlap`), where the graph's last pass, the one
+that sees every frame, runs again over the gaps' fills (KEY_PASS: SAR's smoothing stage) and
+is faded in near the key; the frames just before a gap (the previous gap's fill) as known
+context, the gaps then run left to right (`context`); or a window holding the gaps on either
+side of its own (`span`).
 """
 import warnings
 from pathlib import Path
