@@ -249,3 +249,19 @@ def test_only_the_smoothing_kind_reads_the_unknown_frames_it_is_given():
         b, _ = model.fill(other, root, known, kind)
         assert torch.equal(a[known], rot[known]) and torch.equal(b[known], other[known])
         assert ((a - b).abs().max() > 1e-3) == reads, kind
+
+
+def test_torch_slerp_is_the_numpy_reference_ties_included():
+    from model.net.rotations import quat_slerp as t_slerp
+    from sar_addon.motion.rotations import quat_slerp
+    rng = np.random.default_rng(7)
+    a, b = rng.normal(size=(2, 200, 4))
+    a /= np.linalg.norm(a, axis=-1, keepdims=True)
+    b /= np.linalg.norm(b, axis=-1, keepdims=True)
+    t = rng.random(200)
+    tie_a = np.array([[0.0, 0, 0, 1]] * 2)  # half turns about z and y: a tie, either sign of b
+    tie_b = np.array([[0.0, 0, 1, 0], [0.0, 0, -1, 0]])
+    a, b, t = np.concatenate([a, tie_a]), np.concatenate([b, tie_b]), np.r_[t, 0.5, 0.5]
+    got = t_slerp(*(torch.from_numpy(x) for x in (a, b, t))).numpy()
+    np.testing.assert_allclose(got, quat_slerp(a, b, t), atol=1e-12)
+    np.testing.assert_allclose(got[-1], got[-2], atol=1e-12)  # b's sign does not matter

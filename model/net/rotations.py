@@ -79,7 +79,9 @@ def quat_slerp(q0: Tensor, q1: Tensor, t: Tensor) -> Tensor:
     """Shortest-path SLERP; t has q0's shape without the last axis."""
     t = t.unsqueeze(-1)
     dot = (q0 * q1).sum(-1, keepdim=True)
-    q1 = torch.where(dot < 0, -q1, q1)
+    # a tie (a half turn apart), as the numpy reference breaks it: by q1's rotation, not its sign
+    lead = torch.gather(q1, -1, (q1 != 0).to(torch.int64).argmax(-1, keepdim=True))
+    q1 = torch.where((dot < 0) | ((dot == 0) & (lead < 0)), -q1, q1)
     dot = dot.abs().clamp(max=1.0)
     theta = torch.acos(dot)
     sin = torch.sin(theta)
