@@ -171,6 +171,17 @@ def _checked(model, rotations, root, known_root, expect, where):
     return rotations, root
 
 
+def _trimmed(lo, hi, a, b, too_long):
+    """The span lo..hi around a..b shortened while `too_long(lo, hi)`, one step at a time from the
+    side that reaches further past a..b (the end at a tie), never into a..b itself."""
+    while too_long(lo, hi) and (lo < a or hi > b):
+        if hi - b >= a - lo and hi > b:
+            hi -= 1
+        else:
+            lo += 1
+    return lo, hi
+
+
 def _window(at, g, context, span, max_frames):
     """The window that fills gap g of a chain with keys `at`: (first frame, known rows from it,
     the gap's key rows). It holds the `span` gaps centred on g (fewer at the chain's ends or
@@ -178,12 +189,8 @@ def _window(at, g, context, span, max_frames):
     if context > 1:
         s = max(0, at[g] - (context - 1))
         return s, tuple(range(at[g] - s + 1)) + (at[g + 1] - s,), (at[g] - s, at[g + 1] - s)
-    lo, hi = max(0, g - span // 2), min(len(at) - 1, g + 1 + span // 2)
-    while at[hi] - at[lo] >= max_frames and (lo < g or hi > g + 1):
-        if hi - g - 1 >= g - lo and hi > g + 1:
-            hi -= 1
-        else:
-            lo += 1
+    lo, hi = _trimmed(max(0, g - span // 2), min(len(at) - 1, g + 1 + span // 2), g, g + 1,
+                      lambda lo, hi: at[hi] - at[lo] >= max_frames)
     s = at[lo]
     return s, tuple(int(a - s) for a in at[lo:hi + 1]), (at[g] - s, at[g + 1] - s)
 
@@ -193,12 +200,8 @@ def _around_window(at, g, around, max_frames):
     with up to `around` frames of the first fill known on either side (fewer at the chain's ends
     or where the window would exceed max_frames); None where not one fits."""
     a, b = int(at[g]), int(at[g + 1])
-    lo, hi = max(0, a - around), min(int(at[-1]), b + around)
-    while hi - lo >= max_frames and (lo < a or hi > b):
-        if hi - b >= a - lo and hi > b:
-            hi -= 1
-        else:
-            lo += 1
+    lo, hi = _trimmed(max(0, a - around), min(int(at[-1]), b + around), a, b,
+                      lambda lo, hi: hi - lo >= max_frames)
     if (lo, hi) == (a, b) or hi - lo >= max_frames:
         return None
     return lo, tuple(range(a - lo + 1)) + tuple(range(b - lo, hi - lo + 1)), (a - lo, b - lo)

@@ -23,13 +23,12 @@ import numpy as np
 from model.eval import figures
 from model.eval import metrics as M
 from model.eval.long_sequences import FIGURE_JOINTS, evaluate_long
-from sar_addon.sequence import AROUND
 from model.eval.baselines import BASELINES
 from model.train.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_motion, split_names, window_starts
 from model.train.trainer import hip_pair
 from sar_addon.motion.rotations import aa_to_quat, quat_to_aa
 from sar_addon.motion.skeleton import forward_kinematics
-from sar_addon.sequence import DEFAULT_MODEL, load_torchscript
+from sar_addon.sequence import AROUND, DEFAULT_MODEL, load_torchscript
 
 TABLE1_GAPS = (15, 29, 45)
 FIGURE_GAP = 29  # the setting the pictures show
