@@ -1,6 +1,8 @@
 """The SAR network and fill: FDAM causality through every layer, one-pass equals step-by-step,
 TorchScript parity, canonical-frame equivariance, and the interface's errors."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -9,7 +11,7 @@ from model.net import graph as G
 from model.eval.baselines import slerp
 from model.net.export import script
 from model.net.network import SARConfig
-from model.net.inbetween import _rotate
+from model.net.inbetween import _rotate, config_of
 from model.net.rotations import aa_to_quat as t_aa_to_quat
 from model.net.rotations import matrix_to_6d, quat_mul, quat_to_aa, quat_to_matrix
 from model.train.trainer import make_model
@@ -121,8 +123,10 @@ def test_one_parallel_pass_equals_step_by_step_generation(kind, context):
     assert not torch.allclose(gen6d, rot6d, atol=1e-3)  # the random model really generated
 
 
-def test_scripted_matches_eager_for_every_graph():
+@pytest.mark.parametrize("base", ["slerp", "spline"])
+def test_scripted_matches_eager_for_every_graph(base):
     model = random_model(3)
+    model.base_kind = base
     scripted = script(model)
     rot, root = motion(2, 33, seed=7)
     known = torch.zeros(2, 33, dtype=torch.bool)
@@ -132,6 +136,7 @@ def test_scripted_matches_eager_for_every_graph():
         a, b = model.fill(rot, root, known, kind), scripted.fill(rot, root, known, kind)
         assert (a[0] - b[0]).abs().max() < 1e-5 and (a[1] - b[1]).abs().max() < 1e-5
     assert scripted.joint_names == list(NAMES) and scripted.fps == 30.0
+    assert config_of(scripted) == replace(CFG, base=base)  # what a fine-tune (--init) reads back
 
 
 def test_known_frames_come_back_bit_for_bit_and_untrained_model_is_slerp():
@@ -265,3 +270,56 @@ def test_torch_slerp_is_the_numpy_reference_ties_included():
     got = t_slerp(*(torch.from_numpy(x) for x in (a, b, t))).numpy()
     np.testing.assert_allclose(got, quat_slerp(a, b, t), atol=1e-12)
     np.testing.assert_allclose(got[-1], got[-2], atol=1e-12)  # b's sign does not matter
+
+
+def _bases(rot, root, known):
+    """(SLERP, spline) bases of one motion: quaternions (B, N, J, 4) and root (B, N, 3)."""
+    sk = Skeleton(NAMES, PARENTS, OFFSETS, 1)
+    return [make_model(replace(CFG, base=b), sk).base(_quats(rot), root, known)
+            for b in ("slerp", "spline")]
+
+
+def test_spline_base_goes_through_the_keys_without_corners_or_overshoot():
+    n = 61
+    t = torch.arange(n, dtype=torch.float32)
+    angle = 0.8 * torch.sin(t / 6.0)  # one axis per joint: the angle is a channel to check
+    axis = torch.nn.functional.normalize(torch.randn(7, 3, generator=torch.Generator().manual_seed(2)), dim=-1)
+    rot = (angle[:, None, None] * axis)[None]  # (1, N, J, 3)
+    root = torch.stack([0.002 * t * t, 0.9 + 0.05 * torch.sin(t / 4.0), 0.03 * t], -1)[None]
+    known = torch.zeros(1, n, dtype=torch.bool)
+    keys = [0, 9, 17, 30, 41, 52, 60]  # uneven gaps, with the sine's extremes between keys
+    known[0, keys] = True
+    (sq, sr), (cq, cr) = _bases(rot, root, known)
+    assert torch.equal(cq[known], _quats(rot)[known]) and torch.equal(cr[known], root[known])
+    got = (quat_to_aa(cq) * axis).sum(-1)[0]  # (N, J): the spline's angle about each axis
+    assert (quat_to_aa(cq) - got[None, ..., None] * axis).abs().max() < 1e-5  # stays on the axis
+    for a, b in zip(keys, keys[1:]):  # a clamped cubic: within its keys' range in every gap
+        lo, hi = torch.minimum(angle[a], angle[b]), torch.maximum(angle[a], angle[b])
+        assert ((got[a:b + 1] >= lo - 1e-5) & (got[a:b + 1] <= hi + 1e-5)).all(), (a, b)
+    # a parabola's slopes are the quadratic's own: the forward (monotone) root comes back exactly
+    # on the inner gaps, which have a key on either side
+    assert (cr[0, 9:53, 0] - root[0, 9:53, 0]).abs().max() < 1e-4
+    assert (cr[0, 9:53, 2] - root[0, 9:53, 2]).abs().max() < 1e-5
+    # no corner at the inner keys: the one-frame change of velocity there is a fraction of SLERP's
+    def corner(x):
+        return torch.stack([(x[k + 1] - 2 * x[k] + x[k - 1]).abs().max() for k in keys[1:-1]])
+    assert (corner(cr[0]) < 0.2 * corner(sr[0])).all()
+    assert (corner(got) < 0.3 * corner((quat_to_aa(sq) * axis).sum(-1)[0])).all()
+    # with no key beyond a gap's ends it is the SLERP, as in the two-key validation windows
+    two = torch.zeros(1, n, dtype=torch.bool)
+    two[0, [0, n - 1]] = True
+    (sq, sr), (cq, cr) = _bases(rot, root, two)
+    assert (sq - cq).abs().max() < 1e-5 and (sr - cr).abs().max() < 1e-5
+
+
+def test_an_untrained_model_is_its_base():
+    model = make_model(replace(CFG, base="spline"), Skeleton(NAMES, PARENTS, OFFSETS, 1)).eval()
+    rot, root = motion(1, 40, seed=5)
+    known = torch.zeros(1, 40, dtype=torch.bool)
+    known[0, [0, 1, 2, 13, 26, 39]] = True
+    out_rot, out_root = model.fill(rot, root, known, "pipeline")
+    _, (bq, br) = _bases(rot, root, known)
+    assert quat_angle(aa_to_quat(out_rot.double().numpy()), bq.double().numpy()).max() < 1e-3
+    assert (out_root - br).abs().max() < 1e-5
+    with pytest.raises(ValueError, match="base must be slerp or spline"):
+        make_model(replace(CFG, base="bezier"), Skeleton(NAMES, PARENTS, OFFSETS, 1))

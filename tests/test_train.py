@@ -89,6 +89,11 @@ def test_a_fine_tune_starts_from_an_exported_model_file_as_from_its_run(clips, t
     assert from_file["config"]["init"] == {"run": str(tmp_path / "base.pt"), "step": 2, "elapsed": None}
     for k, v in from_run["model"].items():
         assert torch.equal(v, from_file["model"][k]), k
+    (T.RUNS / "tiny").rename(T.RUNS / "from-file")
+    # a fine-tune onto another base takes --net-base as given, the shapes from the file
+    rebased, _ = run(clips, "--steps", "3", "--init", str(tmp_path / "base.pt"), "--net-base",
+                     "spline", "--net-width", "8")
+    assert rebased["config"]["net"] == {**base["config"]["net"], "base": "spline"}
     with pytest.raises(SystemExit, match="no such model file"):
         run(clips, "--name", "other", "--init", str(tmp_path / "missing.pt"))
     with pytest.raises(SystemExit, match="give a run under"):

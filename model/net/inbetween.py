@@ -1,4 +1,4 @@
-"""The complete fill: canonical frame, SLERP base, SAR generation along the graph, smoothing.
+"""The complete fill: canonical frame, interpolated base, SAR generation along the graph, smoothing.
 
 `Inbetween.fill` is the TorchScript contract with the add-on (README, "Model interface"). Poses go
 in and out as the caller has them; the module moves them into its canonical frame (root of the first
@@ -34,6 +34,37 @@ def _neighbours(known: Tensor) -> Tuple[Tensor, Tensor]:
     return prev, nxt
 
 
+def _beyond(prev: Tensor, nxt: Tensor) -> Tuple[Tensor, Tensor]:
+    """The known frames one further out: before `prev` and after `nxt` (each itself if none)."""
+    n = prev.shape[1]
+    before = torch.gather(prev, 1, (prev - 1).clamp_min(0))
+    after = torch.gather(nxt, 1, (nxt + 1).clamp_max(n - 1))
+    return torch.minimum(before, prev), torch.maximum(after, nxt)
+
+
+def _slope(before: Tensor, after: Tensor, h0: Tensor, h1: Tensor) -> Tensor:
+    """A clamped cubic's slope at a key, per component, from the changes over the intervals
+    before and after it (lengths h0, h1 > 0, in frames): the parabola's through the three
+    keys (the nearer neighbour weighs more), zero where the key is an extreme (as Blender's
+    auto-clamped handles are), and at most three times the smaller secant, so that the
+    cubic cannot overshoot its keys (Fritsch and Carlson)."""
+    d0, d1 = before / h0, after / h1
+    m = (h1 * d0 + h0 * d1) / (h0 + h1)
+    cap = 3.0 * torch.minimum(d0.abs(), d1.abs())
+    return torch.where(d0 * d1 > 0, m.sign() * torch.minimum(m.abs(), cap), torch.zeros_like(m))
+
+
+def _tangents(chord: Tensor, inward: Tensor, outward: Tensor, h0: Tensor, span: Tensor,
+              h1: Tensor) -> Tuple[Tensor, Tensor]:
+    """Hermite tangents at a gap's two ends, in gap units (_slope times the gap's length), or
+    the chord where an end has no key beyond. `chord` is the change over the gap, `inward` the
+    one from the key before to the gap's start, `outward` from its end to the key after (..., 3);
+    h0, span and h1 their lengths in frames, shaped to broadcast."""
+    m0 = torch.where(h0 > 0, span * _slope(inward, chord, h0.clamp_min(1.0), span), chord)
+    m1 = torch.where(h1 > 0, span * _slope(chord, outward, span, h1.clamp_min(1.0)), chord)
+    return m0, m1
+
+
 class Inbetween(nn.Module):
     version: str
     fps: float
@@ -42,6 +73,7 @@ class Inbetween(nn.Module):
     parent_list: List[int]
     root_joint: int
     level_ratio: int
+    base_kind: str
     graph_kinds: List[str]
     mirror_pairs: Tensor
     mirror_sign: Tensor
@@ -61,6 +93,9 @@ class Inbetween(nn.Module):
         self.parent_list = list(parents)
         self.root_joint = root_joint
         self.level_ratio = 4
+        if cfg.base not in ("slerp", "spline"):
+            raise ValueError(f"base must be slerp or spline, not {cfg.base!r}")
+        self.base_kind = cfg.base
         # an attribute: TorchScript reads no globals. "smoothing" is stage three alone, over the
         # frames as given: the key windows of sar_addon.sequence
         self.graph_kinds = list(GRAPHS) + ["parallel", "smoothing"]
@@ -98,7 +133,11 @@ class Inbetween(nn.Module):
         return quats, _rotate(inv, root) + shift[:, None]
 
     def base(self, quats: Tensor, root: Tensor, known: Tensor) -> Tuple[Tensor, Tensor]:
-        """SLERP between the nearest known frames (rotations), linear root: the residual's base."""
+        """The residual's base. "slerp": SLERP between the nearest known frames (rotations),
+        linear root, which has a corner at every key. "spline": a cubic Hermite through the known
+        frames, in each gap's start pose's tangent space, whose slopes come from the known frames
+        beyond the gap as well, so that arms that swing through a key keep swinging; with no
+        known frame beyond either end it is the SLERP."""
         prev, nxt = _neighbours(known)
         n = known.shape[1]
         t = torch.arange(n, device=known.device).expand_as(prev)
@@ -108,8 +147,32 @@ class Inbetween(nn.Module):
         q1 = torch.gather(quats, 1, nxt[:, :, None, None].expand(quats.shape))
         r0 = torch.gather(root, 1, prev[:, :, None].expand(root.shape))
         r1 = torch.gather(root, 1, nxt[:, :, None].expand(root.shape))
-        q = quat_slerp(q0, q1, w[:, :, None].expand(q0.shape[:-1]))
-        return q, r0 + (r1 - r0) * w[:, :, None]
+        if self.base_kind != "spline":
+            q = quat_slerp(q0, q1, w[:, :, None].expand(q0.shape[:-1]))
+            return q, r0 + (r1 - r0) * w[:, :, None]
+        pp, nn_ = _beyond(prev, nxt)
+        qa = torch.gather(quats, 1, pp[:, :, None, None].expand(quats.shape))
+        qb = torch.gather(quats, 1, nn_[:, :, None, None].expand(quats.shape))
+        ra = torch.gather(root, 1, pp[:, :, None].expand(root.shape))
+        rb = torch.gather(root, 1, nn_[:, :, None].expand(root.shape))
+        h0 = (prev - pp).to(torch.float32)[:, :, None]  # (B, N, 1)
+        h1 = (nxt - nn_).neg().to(torch.float32)[:, :, None]
+        s = span.to(torch.float32)[:, :, None]
+        w1 = w[:, :, None]
+        # Hermite basis: the chord's weight, the start and end tangents'
+        hc = w1 * w1 * (3.0 - 2.0 * w1)
+        h10 = w1 * (1.0 - w1) * (1.0 - w1)
+        h11 = w1 * w1 * (w1 - 1.0)
+        rm0, rm1 = _tangents(r1 - r0, r0 - ra, rb - r1, h0, s, h1)
+        r = r0 + hc * (r1 - r0) + h10 * rm0 + h11 * rm1
+        chord = quat_to_aa(quat_mul(quat_conj(q0), q1))  # (B, N, J, 3): the gap, from its start
+        inward = quat_to_aa(quat_mul(quat_conj(qa), q0))  # its axis is the same in either frame
+        # into the chord's log coordinates: to first order, turned by half the chord (the
+        # inverse right Jacobian of the exponential map)
+        outward = _rotate(aa_to_quat(0.5 * chord), quat_to_aa(quat_mul(quat_conj(q1), qb)))
+        qm0, qm1 = _tangents(chord, inward, outward, h0[..., None], s[..., None], h1[..., None])
+        x = hc[..., None] * chord + h10[..., None] * qm0 + h11[..., None] * qm1
+        return quat_mul(q0, aa_to_quat(x)), r
 
     def mirror(self, quats: Tensor, root: Tensor) -> Tuple[Tensor, Tensor]:
         """The left/right mirror image of poses (B, N, J, 4) and root (B, N, 3)."""
@@ -173,7 +236,7 @@ class Inbetween(nn.Module):
     def smooth(self, rot6d: Tensor, root: Tensor, base6d: Tensor, base_root: Tensor,
                known: Tensor) -> Tuple[Tensor, Tensor]:
         """Stage three: every frame again, in parallel, conditioned on every frame. Like every
-        other output it is a residual over the SLERP base, not over its own noisy input: a
+        other output it is a residual over the base, not over its own noisy input: a
         correction of the input would have to reproduce each frame's noise to cancel it."""
         bsz, n = known.shape
         full = torch.ones(bsz, n, n, dtype=torch.bool, device=known.device)
@@ -184,7 +247,7 @@ class Inbetween(nn.Module):
 
     def prepare(self, quats: Tensor, root: Tensor, known: Tensor, given: bool = False
                 ) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """Canonical features of the input, with unknown frames set to the SLERP base (or, when
+        """Canonical features of the input, with unknown frames set to the base (or, when
         `given`, kept as they are)."""
         quats_c, root_c, qy, shift = self.canonical(quats, root, known)
         bq, br = self.base(quats_c, root_c, known)
@@ -301,4 +364,5 @@ def config_of(scripted) -> SARConfig:
                      spatial_layers=count("net.encoder.blocks."),
                      spatial_heads=int(getattr(scripted.net.encoder.blocks, "0").heads),
                      width=sd["net.ln_f.weight"].shape[0], layers=count("net.blocks."),
-                     heads=int(getattr(scripted.net.blocks, "0").heads), max_frames=int(scripted.max_frames))
+                     heads=int(getattr(scripted.net.blocks, "0").heads), max_frames=int(scripted.max_frames),
+                     base=str(getattr(scripted, "base_kind", "slerp")))  # files before 0.1.0+sar-v14

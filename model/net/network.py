@@ -29,6 +29,8 @@ class SARConfig:
     heads: int = 6            # (paper: 8)
     max_frames: int = 96      # longest window trained on; longer fills are split (docs/MODEL.md)
     dropout: float = 0.0
+    base: str = "slerp"       # what the residual is over: "slerp" gap by gap, or "spline", a cubic
+                              # through the known frames, smooth across keys (Inbetween.base)
 
 
 class Block(nn.Module):

@@ -11,7 +11,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +32,9 @@ RUNS = ROOT / "runs"
 # The graph kinds (sar_addon.sequence.GRAPHS) drawn per batch, with their shares; pipeline_nosmooth
 # is pipeline's graph without the smoothing pass, which training always has.
 GRAPH_SHARES = {"pipeline": 0.7, "binary": 0.15, "ar": 0.15}
+# the --net options that a fine-tune (--init) takes as given: they leave the weights' shapes
+# alone; the others come from the weights it starts from
+FINE_TUNE_NET = ("base", "dropout")
 
 
 @dataclass
@@ -272,10 +275,11 @@ def validate(model, val_q, val_r, known, kind):
     return out
 
 
-def read_init(name, dropout):
+def read_init(name):
     """What a fine-tune starts from: run NAME's checkpoint, or an exported model file (NAME ends
     in .pt), whose weights and version are all that is left of a run once runs/ is gone (the
-    shipped models'). A file's network config is read from its weights, with `dropout` given."""
+    shipped models'). A file's network config is read from its weights (config_of); the --net
+    options given override it."""
     if name.endswith(".pt"):
         if not Path(name).is_file():
             raise SystemExit(f"train: --init {name}: no such model file; give an exported .pt "
@@ -283,7 +287,7 @@ def read_init(name, dropout):
         scripted = sequence.load_torchscript(name)
         step = str(scripted.version).rpartition(".")[2]  # 0.1.0+sar-v12.800: run sar-v12, step 800
         return {"model": scripted.state_dict(), "step": int(step) if step.isdigit() else 0,
-                "config": {"net": asdict(replace(config_of(scripted), dropout=dropout))},
+                "config": {"net": asdict(config_of(scripted))},
                 "elapsed": None}
     path = RUNS / name / "ckpt.pt"
     if not path.is_file():
@@ -306,13 +310,15 @@ def main(argv=None):
     for f, v in asdict(TrainConfig()).items():  # given ones override a checkpoint's on resume
         p.add_argument(f"--{f.replace('_', '-')}", type=type(v), default=None, help=f"default {v}")
     for f, v in asdict(SARConfig()).items():
-        p.add_argument(f"--net-{f.replace('_', '-')}", type=type(v), default=v)
+        p.add_argument(f"--net-{f.replace('_', '-')}", type=type(v), default=None,
+                       help=f"default {v}")
     p.add_argument("--data", action="append", metavar="DIR_OR_ZIP",
                    help="BVH folder or zip; give it once per library (default: the Bandai data)")
     p.add_argument("--cache", default=None, help="folder of the array cache (default cache/)")
     p.add_argument("--device", default="cpu", help="cpu, or cuda: one GPU per process")
     p.add_argument("--init", metavar="RUN|MODEL.pt", default=None,
-                   help="start a new run from RUN's weights and network config, or from an "
+                   help="start a new run from RUN's weights and network config (but "
+                        + " and ".join(f"--net-{f}" for f in FINE_TUNE_NET) + ", as given), or from an "
                         "exported model file's, such as sar_addon/sar_model.pt (a fine-tune: "
                         "fresh optimiser and schedule); ignored when resuming")
     distributed.add_launch_options(p)
@@ -320,7 +326,9 @@ def main(argv=None):
     world = distributed.init(args.device)
     say = print if world.main else (lambda *a, **k: None)
     given = {f: getattr(args, f) for f in asdict(TrainConfig()) if getattr(args, f) is not None}
-    cfg = SARConfig(**{f: getattr(args, f"net_{f}") for f in asdict(SARConfig())})
+    net = {f: getattr(args, f"net_{f}") for f in asdict(SARConfig())
+           if getattr(args, f"net_{f}") is not None}
+    cfg = SARConfig(**net)
     run = RUNS / (args.name or given.get("mode", TrainConfig.mode))
     if world.main:
         run.mkdir(parents=True, exist_ok=True)
@@ -344,8 +352,9 @@ def main(argv=None):
                 flush=True)
     init = None
     if state is None and args.init:
-        init = world.from_main(read_init(args.init, cfg.dropout) if world.main else None)
-        cfg = SARConfig(**init["config"]["net"])
+        init = world.from_main(read_init(args.init) if world.main else None)
+        cfg = SARConfig(**{**init["config"]["net"],
+                           **{f: v for f, v in net.items() if f in FINE_TUNE_NET}})
     tc = TrainConfig(**{**base, **given})
     part = world.part(tc.batch)
     torch.set_num_threads(tc.threads)
