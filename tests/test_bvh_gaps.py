@@ -55,3 +55,22 @@ def test_by_part_rows_take_that_part_from_bezier(tmp_path, capsys):
     assert col["sar, no foot lock, root as Bezier"] == col["bezier"]  # the hips are Bezier's
     assert col["sar, no foot lock, arms as Bezier"] == col["sar, no foot lock"]  # and SAR's
     assert col["sar, no foot lock"] != col["bezier"]
+
+
+def test_model_rows_score_another_model_file(tmp_path, capsys):
+    """An untrained copy of the shipped model (decoder's last layer zeroed) fills as SLERP."""
+    torch = pytest.importorskip("torch")
+    from sar_addon.sequence import DEFAULT_MODEL, load_torchscript
+    model = load_torchscript(str(DEFAULT_MODEL))
+    last = getattr(model.net.decoder, "2")
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.zero_()
+    model.save(str(tmp_path / "untrained.pt"))
+    synthetic_bvh(tmp_path / "clip.bvh", n_frames=41)
+    bvh_gaps.main([str(tmp_path / "clip.bvh"), "--key-every", "10", "--model",
+                   str(tmp_path / "untrained.pt")])
+    rows = {line.split(" | ")[0][2:]: line.split(" | ")[1] for line in capsys.readouterr().out.splitlines()
+            if line.startswith("| ") and " | " in line}
+    assert rows["sar, no foot lock, untrained.pt"] == rows["slerp"] != rows["sar, no foot lock"]
+    assert "sar, untrained.pt" in rows

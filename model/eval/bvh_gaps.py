@@ -4,7 +4,7 @@ file's units, over the generated frames: in all, for the hips and relative to th
 per gap. A rig outside the training data (tests/fixtures/cmu) has no canonical ground truth to
 score in metres, so this is how docs/MODEL.md diagnoses CMU's slow walk.
 
-    python -m model.eval.bvh_gaps tests/fixtures/cmu/131_02.bvh --key-every 60
+    python -m model.eval.bvh_gaps tests/fixtures/cmu/131_02.bvh --key-every 60 [--model OTHER.pt]
 """
 import argparse
 import contextlib
@@ -93,8 +93,14 @@ def main(argv=None):
     p.add_argument("--by-part", action="store_true",
                    help="add SAR without Foot Lock with each of " + ", ".join(PARTS)
                         + " interpolated by Blender instead (--strength PART=0)")
+    p.add_argument("--model", action="append", default=[], metavar="FILE.pt",
+                   help="add SAR with and without Foot Lock from this model file too (repeatable)")
     args = p.parse_args(argv)
     methods = dict(METHODS)
+    for f in args.model:
+        methods[f"sar, {Path(f).name}"] = ["--method", "sar", "--model", f]
+        methods[f"sar, no foot lock, {Path(f).name}"] = ["--method", "sar", "--no-foot-lock",
+                                                         "--model", f]
     if args.by_part:
         methods.update({f"sar, no foot lock, {part} as Bezier": [
             "--method", "sar", "--no-foot-lock", "--strength", f"{part}=0"] for part in PARTS})
