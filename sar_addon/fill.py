@@ -29,19 +29,45 @@ def _bone_curves(rig):
     return [fc for fc in rig.cbag.fcurves if fc.data_path.startswith(prefixes)]
 
 
+def _key_times(fc):
+    co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+    fc.keyframe_points.foreach_get("co", co)
+    return co[0::2]
+
+
+def context_frames(keyed, keys, ratio, around=sequence.AROUND):
+    """The keyed frames outside the chosen `keys` that the model sees but the fill leaves alone,
+    so that a fill of a range or of one gap carries on the motion on either side rather than
+    meeting it with a break in speed: on each side, the keyed frames up to `around` model frames
+    beyond the outer key (thinned to one per model frame; `ratio` is model frames per scene
+    frame), or else the nearest key beyond when it is no further away than the longest chosen
+    gap (a fill of the whole action then gives that gap exactly what it gives here)."""
+    keyed, keys = np.unique(np.round(keyed)).astype(int), np.asarray(keys)
+    longest = np.diff(keys).max()
+    out = []
+    for edge, beyond in ((keys[0], keyed[keyed < keys[0]][::-1]), (keys[-1], keyed[keyed > keys[-1]])):
+        beyond = beyond[np.abs(beyond - edge) * ratio >= 1]  # not on the outer key's model frame
+        picked, last = [], edge
+        for f in beyond[np.abs(beyond - edge) * ratio <= around]:
+            if abs(last - f) * ratio >= 1:
+                picked.append(f)
+                last = f
+        if not picked and len(beyond) and abs(beyond[0] - edge) <= longest:
+            picked = [beyond[0]]
+        out += picked
+    return np.array(sorted(out), dtype=int)
+
+
 def key_frames(rig, *, keyframes="KEYED", frame_range=None, key_every=10, markers=()):
     """Sorted integer frames of the chosen key set inside `frame_range` (inclusive)."""
     if keyframes not in KEYFRAME_SETS:
         raise FillError(f"keyframes must be one of {', '.join(KEYFRAME_SETS)}, not {keyframes!r}")
     keyed, selected = [], []
     for fc in _bone_curves(rig):
-        n = len(fc.keyframe_points)
-        co = np.empty(2 * n, dtype=np.float32)
-        sel = np.empty(n, dtype=bool)
-        fc.keyframe_points.foreach_get("co", co)
+        sel = np.empty(len(fc.keyframe_points), dtype=bool)
         fc.keyframe_points.foreach_get("select_control_point", sel)
-        keyed.append((fc, co[0::2]))
-        selected.append(co[0::2][sel])
+        keyed.append((fc, _key_times(fc)))
+        selected.append(keyed[-1][1][sel])
     allkeys = np.concatenate([k for _, k in keyed]) if keyed else np.zeros(0)
     if not len(allkeys):
         raise FillError(f"no keys on the mapped bones of {rig.obj.name!r}; key at least two poses")
@@ -149,15 +175,20 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
                       markers=markers)
     if fps is None:
         fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
-    known_vals = rig.sample(keys.astype(np.float64))
-    quats, root = rig.to_canonical(known_vals, keys)
+    keyed = [_key_times(fc) for fc in _bone_curves(rig)]
+    seen = np.union1d(keys, context_frames(np.concatenate(keyed), keys, _ratio(model, fps)))
+    seen_vals = rig.sample(seen.astype(np.float64))
+    quats, root = rig.to_canonical(seen_vals, seen)
     spent = {"read": time.perf_counter() - start}
     start = time.perf_counter()
-    quats, root = generate(model, keys, quats, root, fps=fps, graph=graph, spacing=spacing,
+    quats, root = generate(model, seen, quats, root, fps=fps, graph=graph, spacing=spacing,
                            progress=progress)
     if foot_lock:
-        quats, root = lock_feet(quats, root, np.isin(np.arange(keys[0], keys[-1] + 1), keys),
+        quats, root = lock_feet(quats, root, np.isin(np.arange(seen[0], seen[-1] + 1), seen),
                                 model.parents, model.offsets, model.joint_names, fps)
+    span = slice(keys[0] - seen[0], keys[-1] - seen[0] + 1)  # back to the chosen keys' frames
+    quats, root = quats[span], root[span]
+    known_vals = [v[np.isin(seen, keys)] for v in seen_vals]
     spent["model"] = time.perf_counter() - start
     start = time.perf_counter()
     frames, values = to_channels(rig, keys, known_vals, quats, root)
@@ -174,11 +205,16 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
                       bones=len(rig.bones), generated_keys=generated)
 
 
+def _ratio(model, fps):
+    """Model frames per scene frame."""
+    return 1.0 if model.fps is None else model.fps / fps
+
+
 def generate(model, keys, quats, root, *, fps, graph, spacing, progress=None):
     """Canonical poses (quats (F, J, 4), root (F, 3)) of every frame from the first key to the
     last, from the keys' poses (K, J, 4), (K, 3): the model runs on its own time grid, one
     window per gap (sequence.fill_chains)."""
-    ratio = 1.0 if model.fps is None else model.fps / fps  # model frames per scene frame
+    ratio = _ratio(model, fps)
     at = sequence.model_grid(keys, ratio)
     aa = rot.quat_to_aa(quats).astype(np.float32)
     [(r_out, t_out)] = sequence.fill_chains(model, [(aa, root.astype(np.float32), at)],

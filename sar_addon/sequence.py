@@ -139,7 +139,8 @@ def model_grid(keys, ratio):
     """Each key's frame on the model's time grid (model frames since the first key), or an error
     naming the first two keys that would land on one model frame."""
     keys = np.asarray(keys)
-    at = np.round((keys - keys[0]) * ratio).astype(int)
+    # half up, not to even: keys a model frame apart or more never share one
+    at = np.floor((keys - keys[0]) * ratio + 0.5).astype(int)
     close = np.flatnonzero(np.diff(at) < 1)
     if len(close):
         a, b = keys[close[0]], keys[close[0] + 1]

@@ -32,15 +32,17 @@ def import_bvh(path, frame_start=1):
     return bpy.context.object
 
 
-def model_file(path, bvh):
-    """An untrained TorchScript model: it returns SLERP between the keys exactly."""
+def model_file(path, bvh, base="slerp"):
+    """An untrained TorchScript model: it returns its base exactly (SLERP between the keys, or
+    the spline through them, which reads the keys beyond each gap)."""
     import torch
     from model.net.export import script
     from model.net.network import SARConfig
     from model.train.trainer import make_model
     from sar_addon.motion.skeleton import Skeleton
     torch.manual_seed(0)
-    cfg = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2)
+    cfg = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2,
+                    base=base)
     script(make_model(cfg, Skeleton.from_bvh(bvh)).eval()).save(str(path))
     return path
 

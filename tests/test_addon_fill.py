@@ -224,3 +224,48 @@ def test_keys_closer_than_one_model_frame_are_refused(clip, arm):
     with pytest.raises(fill.FillError, match="closer than one model frame"):
         fill.fill_action(arm, model=clip[2])
     assert all(np.array_equal(before[k], v) for k, v in curves_co(arm).items())
+
+
+def test_context_frames_are_the_animation_beside_the_chosen_keys():
+    keyed = np.r_[1, 31, 61, 91, 200]
+    assert fill.context_frames(keyed, [31, 61], 1.0).tolist() == [1, 91]  # the keys beyond
+    assert fill.context_frames(keyed, [61, 91], 1.0).tolist() == [31]  # 200: further than 30
+    assert fill.context_frames(keyed, [1, 200], 1.0).tolist() == []
+    dense = np.arange(1, 400)  # filled before, a key on every frame
+    assert fill.context_frames(dense, [101, 131], 1.0).tolist() == [96, 97, 98, 99, 100,
+                                                                     132, 133, 134, 135, 136]
+    # at 120 fps, one per model frame, four scene frames apart, 5 model frames out
+    got = fill.context_frames(dense, [101, 221], 0.25)
+    assert got.tolist() == [81, 85, 89, 93, 97, 225, 229, 233, 237, 241]
+    seen = np.union1d(got, [101, 221])
+    assert len(set(fill.sequence.model_grid(seen, 0.25))) == len(seen)
+    assert fill.context_frames(np.r_[100, 101, 221], [101, 221], 0.25).tolist() == []
+
+
+def test_a_range_fill_sees_the_keys_beside_it_and_writes_only_inside(tmp_path):
+    """With a spline base (which reads the keys beyond each gap) the middle gap alone fills as
+    it does in a fill of the whole action, and the keys outside it are left as they were."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bvh = synthetic_bvh(tmp_path / "long.bvh", n_frames=91)
+    model = fill.load_model(model_file(tmp_path / "spline.pt", bvh, base="spline"))
+    keys = [1, 31, 61, 91]
+    arm = import_bvh(tmp_path / "long.bvh")
+    thin(arm, keys)
+    fill.fill_action(arm, model=model)
+    whole = canonical(arm, model, np.arange(32, 61))
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    arm = import_bvh(tmp_path / "long.bvh")
+    thin(arm, keys)
+    before = curves_co(arm)
+    result = fill.fill_action(arm, model=model, frame_range=(31, 61))
+    assert result.keys == [31, 61] and result.written == 29
+    q, r = canonical(arm, model, np.arange(32, 61))
+    assert rot.quat_angle(q, whole[0]).max() < 1e-4
+    np.testing.assert_allclose(r, whole[1], atol=1e-5)
+    # not SLERP between the two keys alone, which is what the gap gets without its neighbours
+    rq, _ = slerp_reference(bvh.rotations, bvh.positions[:, 1] * 0.01, [30, 60])
+    assert rot.quat_angle(q, rq[31:60]).max() > 1e-2
+    for key, co in curves_co(arm).items():
+        outside = (co[:, 0] < 31) | (co[:, 0] > 61)
+        old = before[key]
+        np.testing.assert_array_equal(co[outside], old[(old[:, 0] < 31) | (old[:, 0] > 61)])
