@@ -45,7 +45,8 @@ def context_frames(keyed, keys, ratio, around=sequence.AROUND):
     keyed, keys = np.unique(np.round(keyed)).astype(int), np.asarray(keys)
     longest = np.diff(keys).max()
     out = []
-    for edge, beyond in ((keys[0], keyed[keyed < keys[0]][::-1]), (keys[-1], keyed[keyed > keys[-1]])):
+    sides = ((keys[0], keyed[keyed < keys[0]][::-1]), (keys[-1], keyed[keyed > keys[-1]]))
+    for edge, beyond in sides:  # nearest first
         beyond = beyond[np.abs(beyond - edge) * ratio >= 1]  # not on the outer key's model frame
         picked, last = [], edge
         for f in beyond[np.abs(beyond - edge) * ratio <= around]:

@@ -4,13 +4,15 @@ frames and pin it there with analytic two-bone IK on the leg, blended in and out
 A foot is planted where its toe joint (the ball of the foot) is near its own floor and slow. Over
 each such contact the toe is held on one spot: where the keys inside the contact put it (the
 animator's own contacts are the anchors; between two keys it moves linearly from one to the
-other), else where it is on average. A pin lets go near every key that it does not hold, so a
-contact that begins beside a key, or fades in across one, cannot pop there; where the fades of
-two contacts meet, their pulls are averaged by weight. The foot is moved by the toe's slide and
-keeps its world rotation; hip, knee and ankle are solved again with the knee in the plane of the
-hip, the new ankle and the old knee, so the leg bends the way the fill bent it. The shift fades
-in and out over BLEND frames around each contact, and keys are never moved. Being on the
-canonical skeleton, it works on every rig the add-on maps.
+other), else where it is on average. A contact over which the pin would move the toe further than
+STRAY is left to the fill: there the fill took a step that stays low and slow (a shuffle), and
+dragging the foot to one spot would skip it. A pin lets go near every key that it does not
+hold, so a contact that begins beside a key, or fades in across one, cannot pop there; where the
+fades of two contacts meet, their pulls are averaged by weight. The foot is moved by the toe's
+slide and keeps its world rotation; hip, knee and ankle are solved again with the knee in the
+plane of the hip, the new ankle and the old knee, so the leg bends the way the fill bent it. The
+shift fades in and out over BLEND frames around each contact, and keys are never moved. Being
+on the canonical skeleton, it works on every rig the add-on maps.
 """
 import numpy as np
 
@@ -27,6 +29,11 @@ CONTACT_SPEED = 1.0    # m/s horizontal: a fill's skating stance foot is slower,
 RATE = 30.0
 MIN_CONTACT = 6        # frames: a shorter contact is a foot brushing the floor, not planted
 MERGE = 2              # frames: contacts this close are one (a flicker is no lift)
+# On 150 validation clips with a key every 60 frames, the contacts whose pin moved the toe more
+# than 10 cm lost accuracy when locked (-1.4 mm on their frames; the capture's toe was down on
+# 79 % of them, against 98 % in all); every 30 frames they gained (+3.5 mm, 98 %). CMU's shuffle
+# (131_02) has five, at 14 to 24 cm (scratch measurements, docs/MODEL.md).
+STRAY = 0.15           # metres: a contact whose pin would move the toe further is a step
 BLEND = 4              # frames to fade the lock in before a contact and out after it
 REACH = 0.995          # of the leg's length: a lock gives way before it straightens the knee
 SOFT = 0.97            # of the leg's length: past it a lock's pull eases toward REACH (soft IK)
@@ -53,7 +60,8 @@ def _runs(mask, min_len, merge=MERGE):
     return [(s, e) for s, e in runs if e - s >= min_len]
 
 
-def toe_shift(toe, known, fps, blend=BLEND, height=CONTACT_HEIGHT, speed=CONTACT_SPEED):
+def toe_shift(toe, known, fps, blend=BLEND, height=CONTACT_HEIGHT, speed=CONTACT_SPEED,
+              stray=STRAY):
     """(F, 3) horizontal shift of the toe that pins it over each contact, faded in and out, zero
     on every known frame; `blend` counts frames at RATE."""
     F = len(toe)
@@ -69,6 +77,8 @@ def toe_shift(toe, known, fps, blend=BLEND, height=CONTACT_HEIGHT, speed=CONTACT
             anchor = np.stack([np.interp(frames, inside, toe[inside, i]) for i in (0, 2)], -1)
         else:
             anchor = np.repeat(toe[s:e, ::2].mean(axis=0, keepdims=True), e - s, axis=0)
+        if np.linalg.norm(anchor - toe[s:e, ::2], axis=-1).max() > stray:
+            continue
         f = np.r_[s - ends[::-1], frames, e - 1 + ends]
         a = np.r_[np.repeat(anchor[:1], blend, 0), anchor, np.repeat(anchor[-1:], blend, 0)]
         w = np.r_[fade[::-1], np.ones(e - s), fade]

@@ -50,16 +50,7 @@ def test_cmu_clip_fills_with_sar(clip, filled):
     assert np.abs(dst.values[between] - src.values[between]).max() > 1.0  # filled, not copied
 
 
-@pytest.mark.parametrize("clip", [
-    pytest.param("131_02", marks=pytest.mark.xfail(strict=True, reason=(
-        "a slow walk (0.29 m/s), facing away from its path, arms held back: far from the "
-        "training data, the model is no better than interpolation there (0.1.0+sar-v13.800 "
-        "with the default Foot Lock and second pass: SAR 0.604 against Bezier 0.578; its legs "
-        "and hips beat Bezier's, its arms do not; 0.1.0+sar-v12.800 with key windows: 0.604; "
-        "0.1.0+sar-v11.800: 0.605; 0.1.0+sar-v10.800: 0.609 (0.615 before Foot Lock's fix at "
-        "keys); 0.1.0+sar-v7.800: 0.626; 0.1.0+sar-v5.800: 0.633; 0.1.0+sar-v3.1000: 0.624; "
-        "0.1.0+sar-v2.1200 without Foot Lock: 0.599; 0.1.0+sar.4000: 0.720)"))),
-    "131_03"])
+@pytest.mark.parametrize("clip", CLIPS)
 def test_sar_beats_bezier(clip, filled):
     sar, bezier = mpjpe(clip, "sar", filled), mpjpe(clip, "bezier", filled)
     print(f"{clip}: MPJPE SAR {sar:.4f}, Bezier {bezier:.4f} (file units)")

@@ -115,8 +115,9 @@ def skating_toe(down):
 
 def shift_steps(toe, known):
     """The largest frame-to-frame step of Foot Lock's toe shift, the largest shift, and the
-    shift on the keys."""
-    shift = footlock.toe_shift(toe, known, 30)
+    shift on the keys. The pulls here are long, to make a pop measurable: STRAY is lifted, as
+    the fades do not depend on it."""
+    shift = footlock.toe_shift(toe, known, 30, stray=np.inf)
     return np.linalg.norm(np.diff(shift, axis=0), axis=-1).max(), np.abs(shift).max(), shift[known]
 
 
@@ -135,11 +136,26 @@ def test_the_fades_of_two_nearby_contacts_blend_without_a_jump():
     the way (an even share is 20 %), where taking the stronger pin alone jumped by 65 %."""
     f = np.arange(60)
     toe = skating_toe((f < 25) | (f >= 29))
-    pinned = toe + footlock.toe_shift(toe, np.isin(f, [0, 59]), 30)
+    pinned = toe + footlock.toe_shift(toe, np.isin(f, [0, 59]), 30, stray=np.inf)
     np.testing.assert_allclose(pinned[f < 25, 0], 0.0, atol=1e-12)
     np.testing.assert_allclose(pinned[f >= 29, 0], 0.59, atol=1e-12)
     step = np.diff(pinned[:, 0])
     assert np.all(step >= 0) and step.max() < 0.4 * 0.59
+
+
+@pytest.mark.parametrize("speed, pinned", [(0.1, True), (0.3, False)])
+def test_a_contact_the_pin_would_drag_further_than_a_step_is_left_alone(speed, pinned):
+    """Down on frames 10-49 with a key at 30: at 0.1 m/s the toe strays at most 6.7 cm from the
+    key's spot, a skate to pin; at 0.3 m/s 20 cm (more than STRAY), a step the fill made."""
+    f = np.arange(60)
+    toe = np.stack([speed / 30 * f, np.where((f >= 10) & (f < 50), 0.0, 0.1), 0 * f], -1)
+    shift = footlock.toe_shift(toe, np.isin(f, [0, 30, 59]), 30)
+    reach = np.abs(toe[10:50, 0] - toe[30, 0]).max()
+    assert (reach < footlock.STRAY) == pinned
+    if pinned:
+        np.testing.assert_allclose((toe + shift)[10:50, 0], toe[30, 0], atol=1e-12)
+    else:
+        assert not shift.any()
 
 
 def test_swing_feet_are_left_alone():
