@@ -58,7 +58,8 @@ def test_by_part_rows_take_that_part_from_bezier(tmp_path, capsys):
 
 
 def test_model_rows_score_another_model_file(tmp_path, capsys):
-    """An untrained copy of the shipped model (decoder's last layer zeroed) fills as SLERP."""
+    """An untrained copy of the shipped model (decoder's last layer zeroed, on the SLERP base)
+    fills as SLERP."""
     torch = pytest.importorskip("torch")
     from sar_addon.sequence import DEFAULT_MODEL, load_torchscript
     model = load_torchscript(str(DEFAULT_MODEL))
@@ -66,6 +67,7 @@ def test_model_rows_score_another_model_file(tmp_path, capsys):
     with torch.no_grad():
         last.weight.zero_()
         last.bias.zero_()
+    model.base_kind = "slerp"
     model.save(str(tmp_path / "untrained.pt"))
     synthetic_bvh(tmp_path / "clip.bvh", n_frames=41)
     bvh_gaps.main([str(tmp_path / "clip.bvh"), "--key-every", "10", "--model",
