@@ -1,20 +1,22 @@
 """SAR Inbetween: fill the frames between key poses with a learned model.
 
-The motion code in `sar_addon.motion` is plain numpy so that `model/` can share it without bpy.
+Three layers, each importing only those below it: `core` (numpy, no Blender; `model/` shares it),
+`blender` (rigs, F-curves, the fill, BVH in and out) and `ui` (operators, panels, menus,
+preferences); `batch` is the command line on top of `blender`.
 """
 
 
 def register():
-    from . import menus, operators, preferences, ui  # bpy only once Blender loads the add-on
+    from .ui import menus, operators, panels, preferences  # bpy only once Blender loads it
     preferences.register()
     operators.register()
-    ui.register()
+    panels.register()
     menus.register()
 
 
 def unregister():
-    from . import menus, operators, preferences, ui
+    from .ui import menus, operators, panels, preferences
     menus.unregister()
-    ui.unregister()
+    panels.unregister()
     operators.unregister()
     preferences.unregister()

@@ -32,9 +32,11 @@ if __name__ == "__main__" and not __package__:  # run as a file by `blender --py
 import bpy
 import numpy as np
 
-from . import bvh_in, bvh_out, fill, keyreduce, mapping, rig as rigging, strength
-from .motion.bvh import BVHError, parse_bvh, read_text
-from .operators import _KEY_STATE, DEFAULT_MODEL
+from .blender import bvh_in, bvh_out, fill, keyreduce, rig as rigging, strength
+from .blender.fcurves import KEY_FIELDS
+from .core import mapping
+from .core.bvh import BVHError, parse_bvh, read_text
+from .core.sequence import DEFAULT_MODEL
 
 _KEY = bpy.types.Keyframe.bl_rna.properties
 _BEZIER = _KEY["interpolation"].enum_items["BEZIER"].value
@@ -293,7 +295,7 @@ def thin(rig, keep):
     for fc in fill._bone_curves(rig):
         kp = fc.keyframe_points
         state = {}
-        for name, width, dtype in _KEY_STATE:
+        for name, width, dtype in KEY_FIELDS:
             values = np.empty(len(kp) * width, dtype=dtype)
             kp.foreach_get(name, values)
             state[name] = values.reshape(len(kp), width)

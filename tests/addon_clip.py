@@ -5,8 +5,8 @@ import io
 import numpy as np
 
 from model.tools.canonical import OFFSETS, canonical_bvh
-from sar_addon.motion import rotations as rot
-from sar_addon.motion.bvh import write_bvh
+from sar_addon.core import rotations as rot
+from sar_addon.core.bvh import write_bvh
 
 
 def synthetic_bvh(path, n_frames=61, seed=0):
@@ -39,7 +39,7 @@ def model_file(path, bvh, base="slerp"):
     from model.net.export import script
     from model.net.network import SARConfig
     from model.train.trainer import make_model
-    from sar_addon.motion.skeleton import Skeleton
+    from sar_addon.core.skeleton import Skeleton
     torch.manual_seed(0)
     cfg = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2,
                     base=base)
@@ -49,7 +49,7 @@ def model_file(path, bvh, base="slerp"):
 
 def curves_co(obj):
     """{(data_path, index): (K, 2) float32 keys} of obj's action."""
-    from sar_addon.fill import channelbag
+    from sar_addon.blender.fill import channelbag
     out = {}
     for fc in channelbag(obj).fcurves:
         co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
@@ -60,7 +60,7 @@ def curves_co(obj):
 
 def thin(obj, keep):
     """Keep only the keys at frames `keep`."""
-    from sar_addon.fill import channelbag
+    from sar_addon.blender.fill import channelbag
     for fc in channelbag(obj).fcurves:
         kp = fc.keyframe_points
         for i in reversed(range(len(kp))):

@@ -86,7 +86,7 @@ def key_random_poses(obj, frames, seed=0, amount=0.5, travel=0.4):
     """Key every bone at `frames` with random rotations of up to `amount` radians, in each bone's
     own rotation mode, and move the root bone by up to `travel` metres."""
     import bpy
-    from sar_addon.motion import rotations as rot
+    from sar_addon.core import rotations as rot
     rng = np.random.default_rng(seed)
     obj.animation_data_create()
     scale = obj.matrix_world.to_scale()[0]

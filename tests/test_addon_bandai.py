@@ -19,9 +19,10 @@ from model.eval.blender_baseline import blender_default_fill, extracted  # noqa:
 from model.train.data import split_names  # noqa: E402
 from model.eval.evaluate import clip_sources, load_model as eval_model  # noqa: E402
 from model.eval.long_sequences import locked, sequence_fill  # noqa: E402
-from sar_addon import fill, sequence  # noqa: E402
-from sar_addon.motion.bvh import read_bvh, write_bvh  # noqa: E402
-from sar_addon.motion.skeleton import Skeleton, forward_kinematics  # noqa: E402
+from sar_addon.blender import fill  # noqa: E402
+from sar_addon.core import sequence  # noqa: E402
+from sar_addon.core.bvh import read_bvh, write_bvh  # noqa: E402
+from sar_addon.core.skeleton import Skeleton, forward_kinematics  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "sar_addon" / "sar_model.pt"

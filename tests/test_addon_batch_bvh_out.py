@@ -9,9 +9,10 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon_clip import import_bvh, model_file, slerp_reference, synthetic_bvh  # noqa: E402
-from sar_addon import batch, bvh_out  # noqa: E402
-from sar_addon.motion import rotations as rot  # noqa: E402
-from sar_addon.motion.bvh import format_bvh, parse_bvh, read_bvh, split_lines  # noqa: E402
+from sar_addon import batch  # noqa: E402
+from sar_addon.blender import bvh_out  # noqa: E402
+from sar_addon.core import rotations as rot  # noqa: E402
+from sar_addon.core.bvh import format_bvh, parse_bvh, read_bvh, split_lines  # noqa: E402
 from test_bvh import SMALL  # noqa: E402
 
 CMU = Path(__file__).resolve().parents[2] / "shared" / "data" / "cmu"
@@ -120,8 +121,8 @@ def test_bandai_clip_round_trip(bandai_dir, tmp_path):
 @pytest.mark.parametrize("which", ["synthetic", "small"])
 def test_bulk_import_matches_blenders_importer(clip, tmp_path, which):
     from addon_clip import curves_co
-    from sar_addon import bvh_in
-    from sar_addon.motion.bvh import read_text
+    from sar_addon.blender import bvh_in
+    from sar_addon.core.bvh import read_text
     path = clip[0] if which == "synthetic" else tmp_path / "small.bvh"
     bvh = read_bvh(path) if which == "synthetic" else small_clip(path)
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -142,5 +143,5 @@ def test_bulk_import_matches_blenders_importer(clip, tmp_path, which):
 
 
 def fill_channelbag(obj):
-    from sar_addon.fill import channelbag
+    from sar_addon.blender.fill import channelbag
     return channelbag(obj)

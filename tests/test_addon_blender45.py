@@ -8,7 +8,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, synthetic_bvh, thin  # noqa: E402
-from sar_addon import fill  # noqa: E402
+from sar_addon.blender import fill  # noqa: E402
 
 HEAD_Y = ('pose.bones["Head"].rotation_euler', 1)
 

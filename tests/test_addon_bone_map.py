@@ -8,7 +8,10 @@ bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, synthetic_bvh, thin  # noqa: E402
 import sar_addon  # noqa: E402
-from sar_addon import batch, fill, mapping, rig, ui  # noqa: E402
+from sar_addon import batch  # noqa: E402
+from sar_addon.blender import fill, rig  # noqa: E402
+from sar_addon.core import mapping  # noqa: E402
+from sar_addon.ui import panels as ui  # noqa: E402
 
 KEYS = [1, 31, 61]
 
@@ -130,7 +133,7 @@ def renamed_bvh(tmp_path):
     bvh = synthetic_bvh(tmp_path / "clip.bvh")
     names = {n: f"Bone.{i:03d}" for i, n in enumerate(bvh.names)}
     bvh.names = [names[n] for n in bvh.names]
-    from sar_addon.motion.bvh import write_bvh
+    from sar_addon.core.bvh import write_bvh
     write_bvh(tmp_path / "renamed.bvh", bvh)
     return tmp_path / "renamed.bvh", names
 
@@ -144,7 +147,7 @@ def test_map_file_drives_the_batch_command(tmp_path, capsys):
     (tmp_path / "map.json").write_text(json.dumps({j: names[j] for j in mapping.CANONICAL}))
     assert batch.main([str(src), "--keys", "1,31,61", "--method", "slerp", "--map",
                        str(tmp_path / "map.json"), "--output", str(out)]) == 0
-    from sar_addon.motion.bvh import read_bvh
+    from sar_addon.core.bvh import read_bvh
     got, want = read_bvh(out), read_bvh(src)
     assert got.names == want.names
     np.testing.assert_allclose(got.values[[0, 30, 60]], want.values[[0, 30, 60]], atol=1e-4)

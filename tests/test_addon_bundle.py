@@ -18,8 +18,8 @@ bpy = pytest.importorskip("bpy")
 import build  # noqa: E402
 from addon_clip import model_file, slerp_reference, synthetic_bvh  # noqa: E402
 from addon_install import install_and_fill  # noqa: E402
-from sar_addon import preferences  # noqa: E402
-from sar_addon.motion import rotations as rot  # noqa: E402
+from sar_addon.ui import preferences  # noqa: E402
+from sar_addon.core import rotations as rot  # noqa: E402
 
 TORCH_CPU = f"torch-{build.pinned('torch')}+cpu-cp311-cp311-manylinux_2_28_x86_64.whl"
 

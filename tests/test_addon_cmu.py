@@ -12,7 +12,7 @@ pytest.importorskip("torch")
 
 from model.eval.bvh_gaps import errors, kept_and_filled  # noqa: E402
 from sar_addon import batch  # noqa: E402
-from sar_addon.motion.bvh import read_bvh  # noqa: E402
+from sar_addon.core.bvh import read_bvh  # noqa: E402
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures" / "cmu"
 CLIPS = ("131_02", "131_03")

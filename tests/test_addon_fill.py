@@ -4,8 +4,8 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, model_file, slerp_reference, synthetic_bvh, thin  # noqa: E402
-from sar_addon import fill  # noqa: E402
-from sar_addon.motion import rotations as rot  # noqa: E402
+from sar_addon.blender import fill  # noqa: E402
+from sar_addon.core import rotations as rot  # noqa: E402
 
 KEYS = [1, 31, 61]  # Blender frames; the clip's frame 0 is frame 1
 

@@ -10,10 +10,11 @@ bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, thin  # noqa: E402
 import sar_addon  # noqa: E402
-from sar_addon import batch, fill, footlock, operators  # noqa: E402
-from sar_addon.mapping import CANONICAL  # noqa: E402
-from sar_addon.motion import rotations as rot  # noqa: E402
-from sar_addon.motion.skeleton import forward_kinematics  # noqa: E402
+from sar_addon import batch  # noqa: E402
+from sar_addon.blender import fcurves, fill  # noqa: E402
+from sar_addon.core import footlock, rotations as rot  # noqa: E402
+from sar_addon.core.mapping import CANONICAL  # noqa: E402
+from sar_addon.core.skeleton import forward_kinematics  # noqa: E402
 
 CLIP = "data/dataset-1_walk_normal_001.bvh"  # a held-out walk
 KEYS = [1, 31, 61, 91]
@@ -42,12 +43,12 @@ def test_fill_locks_feet_in_canonical_space(walk):
     arm = import_bvh(path)
     thin(arm, KEYS)
     cbag = fill.channelbag(arm)
-    saved, before = operators.snapshot(cbag), curves_co(arm)
+    saved, before = fcurves.snapshot(cbag), curves_co(arm)
     frames = np.arange(KEYS[0], KEYS[-1] + 1, dtype=np.float64)
     known = np.isin(frames, KEYS)
     fill.fill_action(arm, model=model)
     q0, r0 = fill.Rig(arm, model).pose(frames)
-    operators.restore(cbag, saved)
+    fcurves.restore(cbag, saved)
     fill.fill_action(arm, model=model, foot_lock=True)
     q1, r1 = fill.Rig(arm, model).pose(frames)
     ref_q, ref_r = footlock.lock_feet(q0, r0, known, model.parents, model.offsets, CANONICAL, 30)
@@ -88,7 +89,7 @@ def test_operator_reads_foot_lock_from_the_scene(walk):
 
 
 def test_batch_foot_lock(walk, tmp_path, capsys):
-    from sar_addon.motion.bvh import read_bvh
+    from sar_addon.core.bvh import read_bvh
     path, model = walk
     outs = {}
     for flag in ("--foot-lock", "--no-foot-lock", None):  # None: the default, on with sar

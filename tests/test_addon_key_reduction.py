@@ -8,7 +8,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, model_file, synthetic_bvh, thin  # noqa: E402
-from sar_addon import fill, keyreduce, operators, strength  # noqa: E402
+from sar_addon.blender import fcurves, fill, keyreduce, strength  # noqa: E402
 
 KEYS = [1, 31, 61, 91, 121]
 TOL = (0.5, 2.0)
@@ -43,7 +43,7 @@ def dense_and_reduced(path, model, keys, tol=TOL, **kwargs):
     arm = import_bvh(path)
     thin(arm, keys)
     cbag = fill.channelbag(arm)
-    saved, user = operators.snapshot(cbag), key_state(arm)
+    saved, user = fcurves.snapshot(cbag), key_state(arm)
     fill.fill_action(arm, model=model, **kwargs)
     filled = [f for f in range(keys[0], keys[-1] + 1) if f not in keys]
     dense = {}
@@ -52,7 +52,7 @@ def dense_and_reduced(path, model, keys, tol=TOL, **kwargs):
         inside = np.isin(co[:, 0], filled)
         if inside.any():
             dense[fc.data_path, fc.array_index] = co[inside].T
-    operators.restore(cbag, saved)
+    fcurves.restore(cbag, saved)
     result = fill.fill_action(arm, model=model, tolerance=tol, **kwargs)
     return dense, arm, result, user
 
@@ -154,7 +154,7 @@ def test_tolerance_per_channel():
 
 def test_batch_tolerance(clip, tmp_path, capsys):
     from sar_addon import batch
-    from sar_addon.motion.bvh import read_bvh
+    from sar_addon.core.bvh import read_bvh
     path = clip[0]
     runs = {}
     for name, extra in (("dense", []), ("reduced", ["--tolerance", "1,5"])):
@@ -164,7 +164,7 @@ def test_batch_tolerance(clip, tmp_path, capsys):
                                "--output", str(out)]) == 0
             runs[name, suffix] = out
     dense, reduced = read_bvh(runs["dense", ".bvh"]), read_bvh(runs["reduced", ".bvh"])
-    from sar_addon.motion import rotations as rot
+    from sar_addon.core import rotations as rot
     angle = np.degrees(rot.quat_angle(dense.rotations, reduced.rotations))
     assert 0 < angle.max() <= 3 * 1.0 + 1e-3  # each of three Euler channels within 1 degree
     hips = np.abs(dense.positions[:, 1] - reduced.positions[:, 1])

@@ -1,6 +1,6 @@
 import pytest
 
-from sar_addon.mapping import CANONICAL, CORE, check_core, coverage, map_bones, missing_core
+from sar_addon.core.mapping import CANONICAL, CORE, check_core, coverage, map_bones, missing_core
 
 MIXAMO = ["mixamorig:" + n for n in (
     "Hips Spine Spine1 Spine2 Neck Head HeadTop_End LeftShoulder LeftArm LeftForeArm LeftHand "

@@ -7,7 +7,7 @@ bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, model_file, synthetic_bvh, thin  # noqa: E402
 import sar_addon  # noqa: E402
-from sar_addon import menus, ui  # noqa: E402
+from sar_addon.ui import menus, panels as ui  # noqa: E402
 
 KEYS = [1, 31, 61, 91]
 HEAD = 'pose.bones["Head"].rotation_euler', 0
@@ -89,7 +89,7 @@ def test_menus_come_and_go_with_the_add_on(arm):
 
 
 def select(obj, frames):
-    from sar_addon import fill
+    from sar_addon.blender import fill
     for fc in fill.channelbag(obj).fcurves:
         for k in fc.keyframe_points:
             k.select_control_point = round(k.co[0]) in frames
@@ -109,7 +109,7 @@ def test_selected_gap_refuses_other_selections(arm, frames, message):
 
 
 def test_selected_gap_of_neighbours(arm):
-    from sar_addon import fill
+    from sar_addon.blender import fill
     fc = fill.channelbag(arm).fcurves.find(HEAD[0], index=HEAD[1])
     fc.keyframe_points.insert(32, 0.1)
     select(arm, [31, 32])

@@ -8,9 +8,10 @@ bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, model_file, slerp_reference, synthetic_bvh, thin  # noqa: E402
 import sar_addon  # noqa: E402
-from sar_addon import batch, fill  # noqa: E402
-from sar_addon.motion import rotations as rot  # noqa: E402
-from sar_addon.motion.bvh import read_bvh  # noqa: E402
+from sar_addon import batch  # noqa: E402
+from sar_addon.blender import fill  # noqa: E402
+from sar_addon.core import rotations as rot  # noqa: E402
+from sar_addon.core.bvh import read_bvh  # noqa: E402
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 
@@ -41,7 +42,7 @@ def test_register_unregister_twice():
 
 
 def test_init_imports_no_bpy():
-    code = "import sys, sar_addon, sar_addon.mapping; assert 'bpy' not in sys.modules and 'torch' not in sys.modules"
+    code = "import sys, sar_addon, sar_addon.core.mapping; assert 'bpy' not in sys.modules and 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True)
 
 
@@ -93,7 +94,7 @@ def test_batch_bvh_to_bvh(clip, tmp_path, method):
     got = read_bvh(out)
     assert got.names == bvh.names and len(got.rotations) == 61
     keys = [0, 30, 60]
-    src = bvh.rotations  # BVH out keeps the input's own axes (sar_addon.bvh_out)
+    src = bvh.rotations  # BVH out keeps the input's own axes (sar_addon.blender.bvh_out)
     assert rot.quat_angle(got.rotations[keys], src[keys]).max() < 1e-4  # kept keys
     rq, _ = slerp_reference(src, bvh.positions[:, 1], keys)
     err = rot.quat_angle(got.rotations, rq).max()

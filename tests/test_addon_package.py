@@ -13,7 +13,7 @@ pytest.importorskip("bpy")  # build.py runs the extension tool bundled in the bp
 import build  # noqa: E402
 from addon_clip import model_file, slerp_reference, synthetic_bvh  # noqa: E402
 from addon_install import install_and_fill  # noqa: E402
-from sar_addon.motion import rotations as rot  # noqa: E402
+from sar_addon.core import rotations as rot  # noqa: E402
 
 
 @pytest.fixture(scope="module")

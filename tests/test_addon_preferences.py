@@ -7,7 +7,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 import sar_addon  # noqa: E402
-from sar_addon import preferences  # noqa: E402
+from sar_addon.ui import preferences  # noqa: E402
 
 
 def test_refuses_without_online_access(tmp_path):

@@ -9,8 +9,8 @@ bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, synthetic_bvh  # noqa: E402
 from addon_rigs import _MIXAMO, key_random_poses, mixamo_armature, rigify_metarig  # noqa: E402
-from sar_addon import fill, retarget, rig as rigging  # noqa: E402
-from sar_addon.motion import rotations as rot  # noqa: E402
+from sar_addon.blender import fill, rig as rigging  # noqa: E402
+from sar_addon.core import retarget, rotations as rot  # noqa: E402
 
 MODEL = Path(__file__).resolve().parents[1] / "sar_addon" / "sar_model.pt"
 CMU_CLIP = Path(__file__).resolve().parent / "fixtures" / "cmu" / "131_02.bvh"

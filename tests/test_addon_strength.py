@@ -6,8 +6,8 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, synthetic_bvh, thin  # noqa: E402
-from sar_addon import fill, operators, strength  # noqa: E402
-from sar_addon.motion import rotations as rot  # noqa: E402
+from sar_addon.blender import fcurves, fill, strength  # noqa: E402
+from sar_addon.core import rotations as rot  # noqa: E402
 
 KEYS = [1, 31, 61]
 FRAMES = range(1, 62)
@@ -40,10 +40,10 @@ def poses(obj):
 
 def plain_fill(obj):
     cbag = fill.channelbag(obj)
-    saved = operators.snapshot(cbag)
+    saved = fcurves.snapshot(cbag)
     fill.fill_action(obj, model=fill.SlerpModel())
     filled = poses(obj)
-    operators.restore(cbag, saved)
+    fcurves.restore(cbag, saved)
     return filled
 
 
@@ -123,7 +123,7 @@ def test_parse(text, message):
 
 def test_batch_strength_zero_is_blenders_default(path, tmp_path, capsys):
     from sar_addon import batch
-    from sar_addon.motion.bvh import read_bvh
+    from sar_addon.core.bvh import read_bvh
     outs = {}
     for name, extra in (("zero", ["--method", "slerp", "--strength", "all=0"]),
                         ("bezier", ["--method", "bezier"]), ("slerp", ["--method", "slerp"]),

@@ -9,7 +9,8 @@ bpy = pytest.importorskip("bpy")
 
 from addon_clip import import_bvh, synthetic_bvh  # noqa: E402
 from addon_rigs import armature, mixamo_armature, rigify_metarig  # noqa: E402
-from sar_addon import mapping, rig  # noqa: E402
+from sar_addon.core import mapping  # noqa: E402
+from sar_addon.blender import rig  # noqa: E402
 
 CMU_CLIP = Path(__file__).resolve().parent / "fixtures" / "cmu" / "131_02.bvh"
 

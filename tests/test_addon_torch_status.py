@@ -7,7 +7,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from sar_addon import preferences  # noqa: E402
+from sar_addon.ui import preferences  # noqa: E402
 
 
 @pytest.fixture

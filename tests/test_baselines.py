@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from model.eval.baselines import BASELINES, linear, slerp, zero_velocity
-from sar_addon.motion.rotations import aa_to_quat, quat_to_aa
+from sar_addon.core.rotations import aa_to_quat, quat_to_aa
 
 
 def same_rotation(a, b, atol=1e-12):

@@ -8,7 +8,7 @@ torch = pytest.importorskip("torch")
 
 from model.tools import bench, bench_report  # noqa: E402
 from model.net.network import SARConfig  # noqa: E402
-from sar_addon.sequence import GRAPHS  # noqa: E402
+from sar_addon.core.sequence import GRAPHS  # noqa: E402
 
 TINY = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2)
 

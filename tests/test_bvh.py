@@ -3,8 +3,8 @@ import zipfile
 import numpy as np
 import pytest
 
-from sar_addon.motion import rotations as rot
-from sar_addon.motion.bvh import BVHError, format_bvh, parse_bvh, read_bvh, write_bvh
+from sar_addon.core import rotations as rot
+from sar_addon.core.bvh import BVHError, format_bvh, parse_bvh, read_bvh, write_bvh
 
 SMALL = """HIERARCHY
 ROOT Hips

@@ -5,7 +5,7 @@ import re
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from sar_addon.motion.bvh import BVHError, parse_bvh
+from sar_addon.core.bvh import BVHError, parse_bvh
 from test_bvh import SMALL
 
 NASTY = ["nan", "inf", "-inf", "1e39", "-", "", "{", "}", "JOINT", "ROOT", "End", "Site", "OFFSET",

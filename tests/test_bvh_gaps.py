@@ -9,8 +9,8 @@ bpy = pytest.importorskip("bpy")
 
 from addon_clip import synthetic_bvh  # noqa: E402
 from model.eval import bvh_gaps  # noqa: E402
-from sar_addon.motion.bvh import read_bvh  # noqa: E402
-from sar_addon.motion.skeleton import Skeleton  # noqa: E402
+from sar_addon.core.bvh import read_bvh  # noqa: E402
+from sar_addon.core.skeleton import Skeleton  # noqa: E402
 
 
 def test_errors_are_zero_on_the_source_and_the_shift_of_shifted_hips(tmp_path):
@@ -61,7 +61,7 @@ def test_model_rows_score_another_model_file(tmp_path, capsys):
     """An untrained copy of the shipped model (decoder's last layer zeroed, on the SLERP base)
     fills as SLERP."""
     torch = pytest.importorskip("torch")
-    from sar_addon.sequence import DEFAULT_MODEL, load_torchscript
+    from sar_addon.core.sequence import DEFAULT_MODEL, load_torchscript
     model = load_torchscript(str(DEFAULT_MODEL))
     last = getattr(model.net.decoder, "2")
     with torch.no_grad():

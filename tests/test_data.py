@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from model.train import data
-from sar_addon.motion.bvh import BVH, format_bvh
-from sar_addon.motion.rotations import aa_to_quat, quat_angle
+from sar_addon.core.bvh import BVH, format_bvh
+from sar_addon.core.rotations import aa_to_quat, quat_angle
 
 
 def small_clip(frames, seed, frame_time=1 / 30):

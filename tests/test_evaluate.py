@@ -9,7 +9,7 @@ from model.eval import evaluate as E  # noqa: E402
 from model.eval.baselines import slerp  # noqa: E402
 from model.train.data import gather_windows, load_motion, split_names, window_starts  # noqa: E402
 from model.eval.metrics import mpjpe  # noqa: E402
-from sar_addon.motion.skeleton import forward_kinematics  # noqa: E402
+from sar_addon.core.skeleton import forward_kinematics  # noqa: E402
 
 GAP = 15
 

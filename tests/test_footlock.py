@@ -4,11 +4,10 @@ import numpy as np
 import pytest
 
 from model.tools.canonical import skeleton
-from sar_addon import footlock
-from sar_addon.mapping import CANONICAL
-from sar_addon.motion import rotations as rot
-from sar_addon.motion.skeleton import forward_kinematics
-from sar_addon.retarget import STANDING
+from sar_addon.core import footlock, rotations as rot
+from sar_addon.core.mapping import CANONICAL
+from sar_addon.core.skeleton import forward_kinematics
+from sar_addon.core.retarget import STANDING
 
 SK = skeleton()
 TOE, FOOT = CANONICAL.index("Toes_L"), CANONICAL.index("Foot_L")

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from model.eval import metrics as M
-from sar_addon.motion.rotations import aa_to_quat, quat_identity
+from sar_addon.core.rotations import aa_to_quat, quat_identity
 
 
 def rot(axis, angle):

@@ -15,8 +15,8 @@ from model.net.inbetween import _rotate, config_of
 from model.net.rotations import aa_to_quat as t_aa_to_quat
 from model.net.rotations import matrix_to_6d, quat_mul, quat_to_aa, quat_to_matrix
 from model.train.trainer import make_model
-from sar_addon.motion.rotations import aa_to_quat, quat_angle
-from sar_addon.motion.skeleton import Skeleton, mirror
+from sar_addon.core.rotations import aa_to_quat, quat_angle
+from sar_addon.core.skeleton import Skeleton, mirror
 
 NAMES = ("Root", "Hips", "Spine", "UpperLeg_L", "LowerLeg_L", "UpperLeg_R", "LowerLeg_R")
 PARENTS = np.array([-1, 0, 1, 1, 3, 1, 5])
@@ -242,7 +242,7 @@ def test_gaps_longer_than_the_window_get_a_coarse_keyframe_level():
 
 def test_only_the_smoothing_kind_reads_the_unknown_frames_it_is_given():
     """Every graph fills from the known frames alone, but "smoothing" (the key windows' pass in
-    sar_addon.sequence) refines the frames it is given."""
+    sar_addon.core.sequence) refines the frames it is given."""
     model = random_model(8)
     rot, root = motion(1, 20, seed=14)
     known = torch.zeros(1, 20, dtype=torch.bool)
@@ -258,7 +258,7 @@ def test_only_the_smoothing_kind_reads_the_unknown_frames_it_is_given():
 
 def test_torch_slerp_is_the_numpy_reference_ties_included():
     from model.net.rotations import quat_slerp as t_slerp
-    from sar_addon.motion.rotations import quat_slerp
+    from sar_addon.core.rotations import quat_slerp
     rng = np.random.default_rng(7)
     a, b = rng.normal(size=(2, 200, 4))
     a /= np.linalg.norm(a, axis=-1, keepdims=True)

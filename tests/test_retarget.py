@@ -3,8 +3,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from model.tools.canonical import OFFSETS
-from sar_addon import mapping, retarget
-from sar_addon.motion import rotations as rot
+from sar_addon.core import mapping, retarget, rotations as rot
 
 NAMES, PARENTS = mapping.CANONICAL, mapping.CANONICAL_PARENTS
 

@@ -3,7 +3,7 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from sar_addon.motion import rotations as rot
+from sar_addon.core import rotations as rot
 
 FAST = settings(max_examples=60, deadline=None)
 

@@ -1,12 +1,11 @@
-"""sar_addon.sequence: one window per gap, batched across gaps and sequences, then each gap again
+"""sar_addon.core.sequence: one window per gap, batched across gaps and sequences, then each gap again
 between the first fill's frames; or with each key's window of the two gaps around it faded in,
 or with the gaps around it, or gap after gap with the frames before each as context; the model's
 output checked before it is used."""
 import numpy as np
 import pytest
 
-from sar_addon import sequence
-from sar_addon.motion import rotations as rot
+from sar_addon.core import rotations as rot, sequence
 
 
 class Recorder(sequence.SlerpModel):

@@ -3,9 +3,9 @@ import zipfile
 import numpy as np
 import pytest
 
-from sar_addon.motion import rotations as rot
-from sar_addon.motion.bvh import parse_bvh
-from sar_addon.motion.skeleton import Skeleton, forward_kinematics, mirror
+from sar_addon.core import rotations as rot
+from sar_addon.core.bvh import parse_bvh
+from sar_addon.core.skeleton import Skeleton, forward_kinematics, mirror
 
 
 def _chain():

@@ -4,8 +4,8 @@ import pytest
 
 from model.eval import slow_motion as S
 from model.tools.canonical import skeleton
-from sar_addon import sequence
-from sar_addon.motion.rotations import aa_to_quat, quat_slerp
+from sar_addon.core import sequence
+from sar_addon.core.rotations import aa_to_quat, quat_slerp
 
 SK = skeleton()
 

@@ -10,8 +10,8 @@ from model.net import export
 from model.net.network import SARConfig
 from model.train import trainer as T
 from model.tools.canonical import canonical_bvh
-from sar_addon.motion.bvh import format_bvh
-from sar_addon.motion.rotations import aa_to_quat
+from sar_addon.core.bvh import format_bvh
+from sar_addon.core.rotations import aa_to_quat
 
 TINY = ["--net-joint-dim", "4", "--net-spatial-layers", "1", "--net-spatial-heads", "1",
         "--net-width", "16", "--net-layers", "1", "--net-heads", "2", "--batch", "4",
@@ -106,7 +106,7 @@ def test_one_list_of_graph_kinds():
     from model.net import graph as G
     from model.net.network import SARConfig
     from model.tools.canonical import skeleton
-    from sar_addon.sequence import GRAPHS
+    from sar_addon.core.sequence import GRAPHS
     assert set(T.GRAPH_SHARES) | {"pipeline_nosmooth"} == set(GRAPHS)
     assert abs(sum(T.GRAPH_SHARES.values()) - 1) < 1e-12 and G.KINDS is GRAPHS
     with pytest.raises(ValueError, match="; use one of " + ", ".join(GRAPHS) + "$"):

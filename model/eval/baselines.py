@@ -7,7 +7,7 @@ hold the nearest known one.
 """
 import numpy as np
 
-from sar_addon.motion.rotations import aa_to_quat, quat_slerp, quat_to_aa
+from sar_addon.core.rotations import aa_to_quat, quat_slerp, quat_to_aa
 
 
 def _check(quats, root, known):

@@ -3,7 +3,7 @@
 A clip goes through Blender's own BVH importer (Euler channels in the file's order, default axes,
 scale 1), keys are set only at the known frames with Blender's default interpolation (Bezier with
 auto-clamped handles) and bpy's F-curves fill the rest. The result is mapped back into the space of
-sar_addon.motion.bvh.read_bvh, so that it is scored exactly like the model's output.
+sar_addon.core.bvh.read_bvh, so that it is scored exactly like the model's output.
 """
 import contextlib
 import io
@@ -16,8 +16,8 @@ import addon_utils  # importable only once bpy has put Blender's scripts on the 
 import numpy as np
 from bpy_extras.io_utils import axis_conversion
 
-from sar_addon.fill import channelbag
-from sar_addon.motion.rotations import euler_to_matrix, matrix_to_quat
+from sar_addon.blender.fill import channelbag
+from sar_addon.core.rotations import euler_to_matrix, matrix_to_quat
 
 # The importer's defaults, spelled out: they fix the inverse mapping below.
 _AXIS_FORWARD, _AXIS_UP = "-Z", "Y"

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from sar_addon import batch
-from sar_addon.motion.bvh import read_bvh
-from sar_addon.motion.skeleton import Skeleton, forward_kinematics
+from sar_addon.core.bvh import read_bvh
+from sar_addon.core.skeleton import Skeleton, forward_kinematics
 
 # label -> the batch command's options: its methods, and SAR without Foot Lock (on by default)
 METHODS = {"sar": ["--method", "sar"], "sar, no foot lock": ["--method", "sar", "--no-foot-lock"],

@@ -26,9 +26,9 @@ from model.eval.long_sequences import FIGURE_JOINTS, evaluate_long
 from model.eval.baselines import BASELINES
 from model.train.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_motion, split_names, window_starts
 from model.train.trainer import hip_pair
-from sar_addon.motion.rotations import aa_to_quat, quat_to_aa
-from sar_addon.motion.skeleton import forward_kinematics
-from sar_addon.sequence import AROUND, DEFAULT_MODEL, load_torchscript
+from sar_addon.core.rotations import aa_to_quat, quat_to_aa
+from sar_addon.core.skeleton import forward_kinematics
+from sar_addon.core.sequence import AROUND, DEFAULT_MODEL, load_torchscript
 
 TABLE1_GAPS = (15, 29, 45)
 FIGURE_GAP = 29  # the setting the pictures show
@@ -404,7 +404,7 @@ def render_long(long):
     """The long-sequence section of RESULTS.md."""
     lines = ["", "## Long sequences: the animator's case", "",
              "Whole test clips with a key every K frames, filled the way the add-on fills a sequence "
-             f"(`sar_addon/sequence.py`: one window per gap, then each gap again with {AROUND} frames of "
+             f"(`sar_addon/core/sequence.py`: one window per gap, then each gap again with {AROUND} frames of "
              "that fill known on either side, the neighbouring keys among them). Four other cuts "
              "have rows of their own: \"each gap alone, no second pass\" leaves the second pass "
              "out; \"key windows, no second pass\" is the cut before it (for each key between two "

@@ -5,7 +5,7 @@ to the right and Y up.
 """
 import numpy as np
 
-from sar_addon.mapping import CANONICAL
+from sar_addon.core.mapping import CANONICAL
 
 CHAINS = (("Hips", "Spine", "Chest", "Neck", "Head"),
           ("Chest", "Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L"),

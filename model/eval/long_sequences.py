@@ -7,10 +7,10 @@ import contextlib
 import numpy as np
 
 from model.eval import metrics as M
-from sar_addon import sequence
-from sar_addon.footlock import lock_feet
-from sar_addon.motion.rotations import aa_to_quat, quat_to_aa
-from sar_addon.motion.skeleton import forward_kinematics
+from sar_addon.core import sequence
+from sar_addon.core.footlock import lock_feet
+from sar_addon.core.rotations import aa_to_quat, quat_to_aa
+from sar_addon.core.skeleton import forward_kinematics
 
 KEY_EVERY = (15, 30, 60)
 CHAINED_CONTEXT = 10  # the chained row: the key and the 9 generated frames before it
@@ -19,7 +19,7 @@ FIGURE_JOINTS = ("Hips", "Hand_L", "Toes_R")
 SPAN_ROW = 3  # gaps per window in the row that gives each window the gaps on either side
 # Row label -> (model kind, graph, context frames, gaps per window, key windows, second pass's
 # frames around a gap[, "foot lock"]); None for Blender's own interpolation. Foot lock is the
-# add-on's (sar_addon.footlock), on the fill's canonical poses. The add-on's own windows:
+# add-on's (sar_addon.core.footlock), on the fill's canonical poses. The add-on's own windows:
 # sequence.CONTEXT, SPAN, OVERLAP and AROUND.
 ADDON = (sequence.CONTEXT, sequence.SPAN, sequence.OVERLAP, sequence.AROUND)
 METHODS = {

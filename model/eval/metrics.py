@@ -9,7 +9,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from sar_addon.motion.rotations import quat_angle, quat_continuity
+from sar_addon.core.rotations import quat_angle, quat_continuity
 
 FPS = 30
 # Foot contact: within 5 cm of the joint's lowest point in the window and slower than 0.3 m/s

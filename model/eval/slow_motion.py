@@ -12,8 +12,8 @@ from model.eval import metrics as M
 from model.eval.evaluate import DEFAULT_BERT, load_model
 from model.eval.long_sequences import clip_keys, padded, padded_known, sequence_fill
 from model.train.data import DEFAULT_DATA, load_motion, split_names
-from sar_addon import sequence
-from sar_addon.motion.skeleton import forward_kinematics
+from sar_addon.core import sequence
+from sar_addon.core.skeleton import forward_kinematics
 
 PACES = (1.0, 0.5, 0.3)  # times the capture's speed
 EVERY = 15               # frames between keys, at the slowed pace

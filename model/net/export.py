@@ -15,7 +15,7 @@ from model.train.data import gather_windows, load_motion
 from model.net.network import SARConfig
 from model.net.rotations import quat_to_aa
 from model.train.trainer import RUNS, make_model
-from sar_addon.sequence import DEFAULT_MODEL, GRAPHS
+from sar_addon.core.sequence import DEFAULT_MODEL, GRAPHS
 
 VERSION = "0.1.0"
 

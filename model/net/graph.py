@@ -12,7 +12,7 @@ from typing import List, Optional, Tuple
 import torch
 from torch import Tensor
 
-from sar_addon.sequence import GRAPHS
+from sar_addon.core.sequence import GRAPHS
 
 KINDS = GRAPHS  # the built-in kinds; build_graph's error repeats them (TorchScript reads no globals)
 

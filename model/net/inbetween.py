@@ -14,7 +14,7 @@ from model.net import graph as G
 from model.net.network import SARConfig, SARNet
 from model.net.rotations import (aa_to_quat, matrix_to_6d, matrix_to_quat, quat_conj, quat_mul,
                                    quat_slerp, quat_to_aa, quat_to_matrix, sixd_to_matrix)
-from sar_addon.sequence import GRAPHS
+from sar_addon.core.sequence import GRAPHS
 
 
 def _rotate(q: Tensor, v: Tensor) -> Tensor:
@@ -97,13 +97,13 @@ class Inbetween(nn.Module):
             raise ValueError(f"base must be slerp or spline, not {cfg.base!r}")
         self.base_kind = cfg.base
         # an attribute: TorchScript reads no globals. "smoothing" is stage three alone, over the
-        # frames as given: the key windows of sar_addon.sequence
+        # frames as given: the key windows of sar_addon.core.sequence
         self.graph_kinds = list(GRAPHS) + ["parallel", "smoothing"]
         self.register_buffer("parents", torch.tensor(parents, dtype=torch.long))
         self.register_buffer("offsets", offsets.to(torch.float32))
         # left minus right hip offset, in the root joint's frame: gives the facing direction
         self.register_buffer("across", (offsets[hips[0]] - offsets[hips[1]]).to(torch.float32))
-        # the skeleton's left/right mirror (sar_addon.motion.skeleton.mirror_map): plain
+        # the skeleton's left/right mirror (sar_addon.core.skeleton.mirror_map): plain
         # attributes, not state, so that checkpoints and state dicts hold weights alone
         self.mirror_pairs, self.mirror_sign, self.mirror_turn, self.mirror_factor = mirror
 

@@ -1,6 +1,6 @@
 """The few rotation ops the network needs, in TorchScript-able torch.
 
-Same conventions as sar_addon/motion/rotations.py (the numpy reference these are tested against):
+Same conventions as sar_addon/core/rotations.py (the numpy reference these are tested against):
 quaternions (w, x, y, z), matrices rotate column vectors, 6D = the first two matrix columns.
 """
 import torch

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from model.tools import bench_report
-from sar_addon.sequence import DEFAULT_MODEL, GRAPHS, load_torchscript
+from sar_addon.core.sequence import DEFAULT_MODEL, GRAPHS, load_torchscript
 
 ROOT = Path(__file__).resolve().parents[2]
 GAP = 30                     # frames to fill between two keys: N = 32
@@ -111,7 +111,7 @@ def load(path, loads):
     from model.net.inbetween import config_of
     from model.tools.canonical import skeleton
     from model.train.trainer import make_model
-    from sar_addon import sequence
+    from sar_addon.core import sequence
     times = []
     for _ in range(max(loads, 1)):
         t = time.perf_counter()
@@ -135,7 +135,7 @@ def gap_inputs(batch, gap=GAP):
     as the two keys of a `gap`-frame gap."""
     import torch
     from model.tools.demo import key_poses
-    from sar_addon.motion import rotations as rot
+    from sar_addon.core import rotations as rot
     q, r = key_poses()
     n = gap + 2
     aa = np.zeros((batch, n, q.shape[1], 3), np.float32)
@@ -270,8 +270,8 @@ def demo_rig(n_keys, every):
     import bpy
     from model.tools.canonical import canonical_bvh
     from model.tools.demo import key_poses
-    from sar_addon.fill import channelbag
-    from sar_addon.motion.bvh import write_bvh
+    from sar_addon.blender.fill import channelbag
+    from sar_addon.core.bvh import write_bvh
     q, r = key_poses()
     idx = np.arange(n_keys) % len(q)
     root = r[idx] + np.outer(np.arange(n_keys) // len(q), [0.0, 0.0, r[-1, 2] - r[0, 2] + 0.3])
@@ -298,7 +298,7 @@ def fill_times(model, frames, every=GAP + 1):
     of every - 1 frames) and the panel's defaults (Foot Lock on): total and the read / model /
     convert / write split, seconds; then the same fill with Key Reduction at its default
     tolerance: its total and the keys it writes against a key on every frame."""
-    from sar_addon import fill, keyreduce
+    from sar_addon.blender import fill, keyreduce
     out = {}
     for tolerance in (None, (keyreduce.DEGREES, keyreduce.MILLIMETRES)):
         obj = demo_rig(frames // (every - 1) + 1, every)
@@ -330,7 +330,7 @@ def empty_copy(obj, name):
 
 def curve_values(obj, n_frames, seed=0):
     """Per mapped bone: (rotation property, has location, values (F, C)) of a smooth motion."""
-    from sar_addon import fill
+    from sar_addon.blender import fill
     rig = fill.Rig(obj, fill.SlerpModel())
     t = np.arange(n_frames)[:, None] / 30.0
     rng = np.random.default_rng(seed)
@@ -349,7 +349,7 @@ def curve_values(obj, n_frames, seed=0):
 def write_bulk(obj, frames, bones):
     """The add-on's write: new F-curves, keyframe_points.add + foreach_set("co") + update()."""
     from bpy_extras.anim_utils import action_ensure_channelbag_for_slot
-    from sar_addon import fill
+    from sar_addon.blender import fill
     cbag = action_ensure_channelbag_for_slot(obj.animation_data.action, obj.animation_data.action_slot)
     for name, _, _, curves, vals in bones:
         for c, (path, i) in enumerate(curves):
@@ -371,7 +371,7 @@ def write_naive(obj, frames, bones):
 
 def curve_state(obj):
     """{(data_path, index): (group, co, left handles, right handles, interpolations)}."""
-    from sar_addon.fill import channelbag
+    from sar_addon.blender.fill import channelbag
     out = {}
     for fc in channelbag(obj).fcurves:
         kp, n = fc.keyframe_points, len(fc.keyframe_points)
@@ -417,7 +417,7 @@ def run_all(model_path, size, rss_bpy, model_source, name=None, addon_threads=No
     """Every figure, measured in one run; `name` is the model as the user gave it and
     `addon_threads` torch's own thread count (the add-on's), also timed when it differs."""
     import torch
-    from sar_addon import fill
+    from sar_addon.blender import fill
     sz = SIZES[size]
     fig = {"size": size, "model": str(name or model_path), "model_source": model_source,
            "rss_bpy_mib": rss_bpy, "gap": GAP}

@@ -1,9 +1,9 @@
 """The canonical skeleton (the Bandai-Namco hierarchy) as code, for demos and tests without data."""
 import numpy as np
 
-from sar_addon.mapping import CANONICAL, CANONICAL_PARENTS
-from sar_addon.motion.bvh import BVH
-from sar_addon.motion.skeleton import Skeleton
+from sar_addon.core.mapping import CANONICAL, CANONICAL_PARENTS
+from sar_addon.core.bvh import BVH
+from sar_addon.core.skeleton import Skeleton
 
 # OFFSETs (cm) of data/dataset-1_bow_active_001.bvh, the hierarchy all Bandai clips share
 OFFSETS = np.array([

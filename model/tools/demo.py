@@ -19,10 +19,10 @@ import numpy as np
 
 from model.tools.canonical import canonical_bvh, skeleton
 from model.eval.figures import pyplot, save, stick_strip
-from sar_addon.mapping import CANONICAL
-from sar_addon.motion import rotations as rot
-from sar_addon.motion.bvh import write_bvh
-from sar_addon.motion.skeleton import forward_kinematics
+from sar_addon.core.mapping import CANONICAL
+from sar_addon.core import rotations as rot
+from sar_addon.core.bvh import write_bvh
+from sar_addon.core.skeleton import forward_kinematics
 
 FPS = 30
 KEY_FRAMES = (1, 31, 61, 91)
@@ -91,7 +91,7 @@ def build_armature(quats, root):
     the one a Bandai clip gets), with the poses keyed at KEY_FRAMES as auto-clamped Bezier keys."""
     import addon_utils
     import bpy
-    from sar_addon.fill import channelbag
+    from sar_addon.blender.fill import channelbag
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "keys.bvh"
         write_bvh(path, canonical_bvh(quats, root * 100.0, 1 / FPS))
@@ -117,7 +117,7 @@ def _name(obj, name, x):
 def make_scene(quats, root, model):
     """Returns (SAR armature, Blender-default armature); the first is filled by `model`."""
     import bpy
-    from sar_addon.fill import fill_action
+    from sar_addon.blender.fill import fill_action
     bpy.ops.wm.read_factory_settings(use_empty=True)
     sar = build_armature(quats, root)
     default = sar.copy()
@@ -138,7 +138,7 @@ def make_scene(quats, root, model):
 
 def sample_motion(obj, model):
     """Canonical (quats (F, J, 4), root (F, 3) metres) of obj at every frame of the keys' range."""
-    from sar_addon.fill import Rig
+    from sar_addon.blender.fill import Rig
     rig = Rig(obj, model)
     frames = np.arange(KEY_FRAMES[0], KEY_FRAMES[-1] + 1, dtype=np.float64)
     return rig.pose(frames)
@@ -187,7 +187,7 @@ def save_curves(path, roots, positions):
 # ---- command line --------------------------------------------------------------------------
 
 def parse_args(argv):
-    from sar_addon.sequence import DEFAULT_MODEL
+    from sar_addon.core.sequence import DEFAULT_MODEL
     p = argparse.ArgumentParser(prog="python -m model.tools.demo", description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out/)")
     p.add_argument("--model", type=Path, default=DEFAULT_MODEL,
@@ -197,7 +197,7 @@ def parse_args(argv):
 
 def main(argv=None):
     import bpy
-    from sar_addon.fill import FillError, load_model
+    from sar_addon.blender.fill import FillError, load_model
     args = parse_args(sys.argv[1:] if argv is None else argv)
     if not args.model.is_file():
         print(f"model.tools.demo: no model at {args.model}; make one with `python3 build.py export` "

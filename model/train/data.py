@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sar_addon.motion.bvh import parse_bvh
-from sar_addon.motion.skeleton import Skeleton
+from sar_addon.core.bvh import parse_bvh
+from sar_addon.core.skeleton import Skeleton
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_DATA = ROOT.parent / "shared" / "data" / "bandai-namco"

@@ -24,8 +24,8 @@ from model.net.inbetween import Inbetween, config_of
 from model.net.network import SARConfig
 from model.net.rotations import matrix_to_6d, quat_to_matrix, sixd_to_matrix
 from model.net import graph as G
-from sar_addon import sequence
-from sar_addon.motion.skeleton import mirror, mirror_map
+from sar_addon.core import sequence
+from sar_addon.core.skeleton import mirror, mirror_map
 
 ROOT = Path(__file__).resolve().parents[2]
 RUNS = ROOT / "runs"

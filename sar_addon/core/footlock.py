@@ -16,8 +16,8 @@ on the canonical skeleton, it works on every rig the add-on maps.
 """
 import numpy as np
 
-from .motion import rotations as rot
-from .motion.skeleton import Skeleton, forward_kinematics
+from . import rotations as rot
+from .skeleton import Skeleton, forward_kinematics
 
 # Chosen with 0.1.0+sar-v2.1200, a key every 30 frames, gaps filled on their own: on the first 40
 # held-out clips skating on the fill's own contacts 2.8 -> 1.45 x the capture's, MPJPE -2.3 %,

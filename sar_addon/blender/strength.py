@@ -8,9 +8,10 @@ exactly the keys the curve will keep, so the user's curves are never touched to 
 import bpy
 import numpy as np
 
+from ..core import rotations as rot
+from ..core.sequence import FillError
 from . import rig as rigging
-from .motion import rotations as rot
-from .sequence import FillError
+from .fcurves import KEY_FIELDS
 
 # Part -> canonical joints. The root is the hips' whole transform (trajectory and turn).
 PARTS = {
@@ -81,7 +82,6 @@ def _mix(bone, keys, known, frames, base, fill, s):
 def interpolated(bone, keys, known, frames):
     """(F, C): the bone's channels at `frames` as Blender evaluates copies of its curves holding
     the keys the fill keeps (none at `frames`, one on every key of `keys`, as write_keys does)."""
-    from .operators import _KEY_STATE
     action = bpy.data.actions.new("SAR scratch")
     try:
         cbag = new_channelbag(action)
@@ -89,7 +89,7 @@ def interpolated(bone, keys, known, frames):
         for c, (_, _, fc, default) in enumerate(bone.curves):
             n = len(fc.keyframe_points) if fc is not None else 0
             state = {}
-            for name, width, dtype in _KEY_STATE:
+            for name, width, dtype in KEY_FIELDS:
                 v = np.empty(n * width, dtype=dtype)
                 if n:
                     fc.keyframe_points.foreach_get(name, v)

@@ -11,12 +11,13 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from . import keyreduce, sequence
-from .footlock import lock_feet
+from ..core import rotations as rot, sequence
+from ..core.footlock import lock_feet
+from ..core.sequence import GRAPHS, FillError, SlerpModel, TorchModel, load_model  # noqa: F401 (API)
+from . import keyreduce
+from .fcurves import channelbag, new_curve  # noqa: F401 (channelbag: API)
+from .rig import Rig
 from .strength import blend as blend_strength
-from .motion import rotations as rot
-from .rig import Rig, channelbag, new_curve  # noqa: F401 (channelbag: API)
-from .sequence import GRAPHS, FillError, SlerpModel, TorchModel, load_model  # noqa: F401 (API)
 
 MAX_RANGE = 100_000          # frames; beyond this a fill is surely a typo
 KEYFRAME_SETS = ("KEYED", "SELECTED", "MARKERS", "EVERY")

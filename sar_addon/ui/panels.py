@@ -5,7 +5,9 @@ import os
 import bpy
 from bpy.props import CollectionProperty, PointerProperty, StringProperty
 
-from . import fill, mapping, operators, preferences, rig
+from ..blender import fill, rig
+from ..core import mapping
+from . import operators, preferences
 
 
 class SARSettings(bpy.types.PropertyGroup):

@@ -13,44 +13,15 @@ from pathlib import Path
 
 import bpy
 import numpy as np
-from bpy_extras import anim_utils
 from bpy_extras.io_utils import axis_conversion
 
-from . import mapping, retarget
-from .motion import rotations as rot
-from .sequence import FillError
+from ..core import mapping, retarget, rotations as rot
+from ..core.sequence import FillError
+from .fcurves import channelbag
 
 _G = np.array(axis_conversion(from_forward="-Z", from_up="Y"), dtype=np.float64)  # canonical -> Blender
 LEGS = (("UpperLeg_L", "LowerLeg_L", "Foot_L"), ("UpperLeg_R", "LowerLeg_R", "Foot_R"))
 
-
-
-def channelbag(obj):
-    """The F-curve container of obj's action: a 5.0 channelbag, or a 4.5 legacy action."""
-    adt = obj.animation_data
-    action = adt.action if adt else None
-    if action is None:
-        raise FillError(f"armature {obj.name!r} has no action; key at least two poses first")
-    if action.library is not None:
-        raise FillError(f"action {action.name!r} is linked from {action.library.filepath}; "
-                        f"make it local (Object > Relations > Make Local) before filling")
-    if getattr(action, "is_action_legacy", False):
-        return action
-    cbag = anim_utils.action_get_channelbag_for_slot(action, adt.action_slot)  # in 4.5 too
-    if cbag is None:
-        raise FillError(f"action {action.name!r} has no channels for {obj.name!r}'s slot; "
-                        f"key at least two poses first")
-    return cbag
-
-
-def new_curve(cbag, path, index, group):
-    try:
-        return cbag.fcurves.new(path, index=index, group_name=group)
-    except TypeError:  # Blender 4.5 channelbags and legacy actions: no group_name
-        fc = cbag.fcurves.new(path, index=index)
-        grp = cbag.groups.get(group) or cbag.groups.new(group)
-        fc.group = grp
-        return fc
 
 
 def armature_bones(obj):

@@ -4,8 +4,8 @@ pose mode, each with "Fill with SAR" and "Fill Selected Gap"."""
 import bpy
 import numpy as np
 
-from . import rig
-from .sequence import FillError
+from ..blender import rig
+from ..core.sequence import FillError
 
 FILL = "anim.sar_fill"
 MENUS = ("DOPESHEET_MT_key", "GRAPH_MT_key", "DOPESHEET_MT_context_menu", "GRAPH_MT_context_menu",

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from . import mapping
-from .motion import rotations as rot
+from . import rotations as rot
 
 CONTEXT = 1    # known frames at the start of a window: 1 is the gap's key alone (see above)
 SPAN = 1       # gaps per window, centred on the one it fills (see above)
@@ -35,7 +35,7 @@ KEY_PASS = {"pipeline": "smoothing", "parallel": "parallel"}
 KEY_MIRRORED = False
 BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at once cost 0.4 GB more
 GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")  # the SAR graph kinds, everywhere
-DEFAULT_MODEL = Path(__file__).resolve().parent / "sar_model.pt"  # the model the extension ships
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "sar_model.pt"  # the model the extension ships
 ANGLE_LIMIT = 4 * np.pi  # radians of axis-angle; the model's own output stays within pi
 ROOT_REACH = 10.0        # metres a filled hip may stray beyond its window's known hips
 

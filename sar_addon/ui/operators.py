@@ -4,9 +4,11 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from . import fill, keyreduce, mapping, rig
+from ..blender import fill, keyreduce, rig
+from ..blender.fcurves import restore, snapshot
+from ..core import mapping
+from ..core.sequence import DEFAULT_MODEL
 from .menus import selected_gap
-from .sequence import DEFAULT_MODEL
 
 KEYFRAME_ITEMS = (
     ("KEYED", "Keyed Frames", "Every frame with a key on a mapped bone"),
@@ -36,49 +38,6 @@ def frame_range(scene, kind, start, end):
     if kind == "CUSTOM":
         return start, end
     return None
-
-
-# Every stored property of a key, (name, values per key, dtype): what a failed fill puts back.
-_KEY_STATE = (("co", 2, np.float32), ("handle_left", 2, np.float32), ("handle_right", 2, np.float32),
-              ("interpolation", 1, np.int32), ("handle_left_type", 1, np.int32),
-              ("handle_right_type", 1, np.int32), ("easing", 1, np.int32), ("type", 1, np.int32),
-              ("back", 1, np.float32), ("amplitude", 1, np.float32), ("period", 1, np.float32),
-              ("select_control_point", 1, bool), ("select_left_handle", 1, bool),
-              ("select_right_handle", 1, bool))
-
-
-def snapshot(cbag):
-    """The action's curves and groups, key by key, as `restore` needs them."""
-    curves = {}
-    for fc in cbag.fcurves:
-        n = len(fc.keyframe_points)
-        state = []
-        for name, width, dtype in _KEY_STATE:
-            values = np.empty(n * width, dtype=dtype)
-            fc.keyframe_points.foreach_get(name, values)
-            state.append((name, values))
-        curves[fc.data_path, fc.array_index] = (n, state)
-    return curves, {g.name for g in cbag.groups}
-
-
-def restore(cbag, saved):
-    """Put the action back exactly as `snapshot` saw it: a fill that fails, at any point, leaves
-    no trace (curves it created are removed, keys it added, moved or changed are reset)."""
-    curves, groups = saved
-    for fc in list(cbag.fcurves):
-        if (fc.data_path, fc.array_index) not in curves:
-            cbag.fcurves.remove(fc)
-            continue
-        n, state = curves[fc.data_path, fc.array_index]
-        kp = fc.keyframe_points
-        for i in reversed(range(n, len(kp))):
-            kp.remove(kp[i], fast=True)
-        kp.add(n - len(kp))
-        for name, values in state:
-            kp.foreach_set(name, values)
-        fc.update()
-    for g in [g for g in cbag.groups if g.name not in groups]:
-        cbag.groups.remove(g)
 
 
 def armature_poll(cls, context, message):

@@ -16,9 +16,10 @@ import bpy
 import numpy as np
 
 from . import bvh_out
-from .motion import rotations as rot
-from .motion.bvh import split_lines
-from .rig import FillError, channelbag
+from ..core import rotations as rot
+from ..core.bvh import split_lines
+from ..core.sequence import FillError
+from .fcurves import channelbag
 
 _POS = ("Xposition", "Yposition", "Zposition")
 

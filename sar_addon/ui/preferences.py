@@ -35,8 +35,8 @@ def torch_dir():
 
 @functools.cache
 def bundled():
-    """True in the zips that carry torch's wheel (in wheels/, beside this file)."""
-    return any((Path(__file__).parent / "wheels").glob("torch-*.whl"))
+    """True in the zips that carry torch's wheel (in wheels/ at the extension's root)."""
+    return any((Path(__file__).resolve().parents[1] / "wheels").glob("torch-*.whl"))
 
 
 class TorchFound(NamedTuple):

@@ -23,7 +23,7 @@ the smaller turns is used.
 """
 import numpy as np
 
-from .motion import rotations as rot
+from . import rotations as rot
 
 _EPS = 1e-9
 _MIN_SINE = 0.1  # about 6 degrees: closer to parallel, a frame's side axis is mostly noise

@@ -15,9 +15,10 @@ import bpy
 import numpy as np
 from bpy_extras.io_utils import axis_conversion
 
-from .motion import rotations as rot
-from .motion.bvh import split_lines
-from .rig import FillError
+from ..core import rotations as rot
+from ..core.bvh import split_lines
+from ..core.sequence import FillError
+from .fcurves import channelbag
 
 _G = np.array(axis_conversion(from_forward="-Z", from_up="Y"), dtype=np.float64)  # file -> Blender
 _POS = ("Xposition", "Yposition", "Zposition")
@@ -48,7 +49,6 @@ def channel_values(obj, bvh, frames, reference):
     """(len(frames), C) the file's channel values of obj's animation at Blender `frames` (the file's
     frame f is Blender frame f + 1), with Euler triples chosen nearest `reference` (F, C): the
     file's own values there, so unchanged poses give back the file's numbers."""
-    from .rig import channelbag
     cbag = channelbag(obj)
     frames = np.asarray(frames, dtype=int)
     out = np.array(reference, dtype=np.float64, copy=True)

@@ -1,0 +1,1 @@
+"""The interface: operators, panels, menus and preferences, over `blender` and `core`."""
