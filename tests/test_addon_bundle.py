@@ -55,7 +55,7 @@ def test_zip_declares_its_platform_and_wheels_and_no_network(bundle):
         manifest = tomllib.loads(z.read("blender_manifest.toml").decode())
     wheels = {w.removeprefix("./") for w in manifest["wheels"]}
     assert {f"wheels/{TORCH_CPU}", *(n for n in names if n.startswith("wheels/typing_extensions-"))} == wheels
-    assert wheels <= names and {"sar_model.pt", "__init__.py", "preferences.py"} <= names
+    assert wheels <= names and {"sar_model.pt", "__init__.py", "ui/preferences.py"} <= names
     assert manifest["platforms"] == ["linux-x64"] == manifest["build"]["generated"]["platforms"]
     assert manifest["permissions"] == {"files": "Read the model file"}  # no network: no pip
     source = tomllib.loads(build.MANIFEST.read_text())

@@ -131,12 +131,13 @@ def test_the_distance_term_is_the_mean_joint_distance_on_generated_frames():
     gt_root = torch.from_numpy(rng.normal(size=(2, 12, 3)).astype(np.float32))
     valid = torch.zeros(2, 12, dtype=torch.bool)
     valid[:, 3:9] = True
+    known = (~valid)[..., None].expand(2, 12, 23)
     shift = torch.tensor([0.03, -0.04, 0.0])  # every joint of the valid frames 5 cm off
     losses = {}
     for w in (0.0, 1.0):
         tr = T.Trainer(T.make_model(cfg, skeleton()), T.TrainConfig(dist_weight=w))
-        assert tr.loss(gt6d, gt_root, gt6d, gt_root, valid).item() == 0.0
-        losses[w] = tr.loss(gt6d, gt_root + shift, gt6d, gt_root, valid).item()
+        assert tr.loss(gt6d, gt_root, gt6d, gt_root, known).item() == 0.0
+        losses[w] = tr.loss(gt6d, gt_root + shift, gt6d, gt_root, known).item()
     moved = 21 / 22  # every joint but joint_Root, the Hips' parent, which the root does not move
     assert losses[1.0] - losses[0.0] == pytest.approx(0.05 * moved, rel=1e-5)
 

@@ -11,7 +11,7 @@ import torch.nn as nn
 from torch import Tensor
 
 from model.net import graph as G
-from model.net.network import SARConfig, SARNet
+from model.net.network import SARConfig, SARNet, per_joint
 from model.net.rotations import (aa_to_quat, matrix_to_6d, matrix_to_quat, quat_conj, quat_mul,
                                    quat_slerp, quat_to_aa, quat_to_matrix, sixd_to_matrix)
 from sar_addon.core.sequence import GRAPHS
@@ -24,9 +24,11 @@ def _rotate(q: Tensor, v: Tensor) -> Tensor:
 
 
 def _neighbours(known: Tensor) -> Tuple[Tensor, Tensor]:
-    """Index of the nearest known frame at or before / at or after each frame: (B, N) each."""
+    """Index of the nearest known frame at or before / at or after each frame, along dim 1 of
+    known (B, N, ...): shaped as known, each."""
     n = known.shape[1]
-    ar = torch.arange(n, device=known.device).expand_as(known)
+    shape = [1, n] + [1] * (known.dim() - 2)
+    ar = torch.arange(n, device=known.device).view(shape).expand_as(known)
     prev = torch.where(known, ar, torch.full_like(ar, -1)).cummax(1)[0]
     nxt = torch.where(known, ar, torch.full_like(ar, n)).flip(1).cummin(1)[0].flip(1)
     prev = torch.where(prev < 0, nxt, prev)
@@ -109,9 +111,16 @@ class Inbetween(nn.Module):
 
     # ---- frames and features -------------------------------------------------------------
 
+    def per_joint(self, known: Tensor) -> Tensor:
+        """known (B, N), one flag a frame, or (B, N, J + 1), one a joint and the root's position
+        last, as (B, N, J + 1)."""
+        return per_joint(known, len(self.joint_names))
+
     def canonical(self, quats: Tensor, root: Tensor, known: Tensor) -> Tuple[Tensor, Tensor, Tensor, Tensor]:
-        """Move (B, N, J, 4), (B, N, 3) into the canonical frame; returns the yaw and the shift."""
-        first = known.long().argmax(1)  # (B,)
+        """Move (B, N, J, 4), (B, N, 3) into the canonical frame of the first wholly known frame
+        (known (B, N, J + 1)); returns the yaw and the shift."""
+        known = self.per_joint(known)
+        first = known.all(-1).long().argmax(1)  # (B,)
         b = torch.arange(quats.shape[0], device=quats.device)
         q_ref = quats[b, first, self.root_joint]  # (B, 4)
         a = _rotate(q_ref, self.across.expand(q_ref.shape[0], 3))
@@ -133,45 +142,48 @@ class Inbetween(nn.Module):
         return quats, _rotate(inv, root) + shift[:, None]
 
     def base(self, quats: Tensor, root: Tensor, known: Tensor) -> Tuple[Tensor, Tensor]:
-        """The residual's base. "slerp": SLERP between the nearest known frames (rotations),
-        linear root, which has a corner at every key. "spline": a cubic Hermite through the known
-        frames, in each gap's start pose's tangent space, whose slopes come from the known frames
-        beyond the gap as well, so that arms that swing through a key keep swinging; with no
-        known frame beyond either end it is the SLERP."""
-        prev, nxt = _neighbours(known)
+        """The residual's base, joint by joint through that joint's own known frames (known
+        (B, N, J + 1)). "slerp": SLERP between the nearest known frames (rotations), linear
+        root, which has a corner at every key. "spline": a cubic Hermite through the known
+        frames, in each gap's start pose's tangent space, whose slopes come from the known
+        frames beyond the gap as well, so that arms that swing through a key keep swinging;
+        with no known frame beyond either end it is the SLERP."""
+        known = self.per_joint(known)
+        prev, nxt = _neighbours(known)  # (B, N, J + 1)
         n = known.shape[1]
-        t = torch.arange(n, device=known.device).expand_as(prev)
+        t = torch.arange(n, device=known.device).view(1, n, 1).expand_as(prev)
         span = (nxt - prev).clamp_min(1)
-        w = ((t - prev).to(torch.float32) / span.to(torch.float32))  # (B, N)
-        q0 = torch.gather(quats, 1, prev[:, :, None, None].expand(quats.shape))
-        q1 = torch.gather(quats, 1, nxt[:, :, None, None].expand(quats.shape))
-        r0 = torch.gather(root, 1, prev[:, :, None].expand(root.shape))
-        r1 = torch.gather(root, 1, nxt[:, :, None].expand(root.shape))
+        w = (t - prev).to(torch.float32) / span.to(torch.float32)  # (B, N, J + 1)
+        pj, pr, nj, nr = prev[..., :-1], prev[..., -1:], nxt[..., :-1], nxt[..., -1:]
+        q0 = torch.gather(quats, 1, pj[..., None].expand(quats.shape))
+        q1 = torch.gather(quats, 1, nj[..., None].expand(quats.shape))
+        r0 = torch.gather(root, 1, pr.expand(root.shape))
+        r1 = torch.gather(root, 1, nr.expand(root.shape))
+        wj, wr = w[..., :-1], w[..., -1:]
         if self.base_kind != "spline":
-            q = quat_slerp(q0, q1, w[:, :, None].expand(q0.shape[:-1]))
-            return q, r0 + (r1 - r0) * w[:, :, None]
+            return quat_slerp(q0, q1, wj), r0 + (r1 - r0) * wr
         pp, nn_ = _beyond(prev, nxt)
-        qa = torch.gather(quats, 1, pp[:, :, None, None].expand(quats.shape))
-        qb = torch.gather(quats, 1, nn_[:, :, None, None].expand(quats.shape))
-        ra = torch.gather(root, 1, pp[:, :, None].expand(root.shape))
-        rb = torch.gather(root, 1, nn_[:, :, None].expand(root.shape))
-        h0 = (prev - pp).to(torch.float32)[:, :, None]  # (B, N, 1)
-        h1 = (nxt - nn_).neg().to(torch.float32)[:, :, None]
-        s = span.to(torch.float32)[:, :, None]
-        w1 = w[:, :, None]
+        qa = torch.gather(quats, 1, pp[..., :-1, None].expand(quats.shape))
+        qb = torch.gather(quats, 1, nn_[..., :-1, None].expand(quats.shape))
+        ra = torch.gather(root, 1, pp[..., -1:].expand(root.shape))
+        rb = torch.gather(root, 1, nn_[..., -1:].expand(root.shape))
+        h0 = (prev - pp).to(torch.float32)[..., None]  # (B, N, J + 1, 1)
+        h1 = (nn_ - nxt).to(torch.float32)[..., None]
+        s = span.to(torch.float32)[..., None]
+        w1 = w[..., None]
         # Hermite basis: the chord's weight, the start and end tangents'
         hc = w1 * w1 * (3.0 - 2.0 * w1)
         h10 = w1 * (1.0 - w1) * (1.0 - w1)
         h11 = w1 * w1 * (w1 - 1.0)
-        rm0, rm1 = _tangents(r1 - r0, r0 - ra, rb - r1, h0, s, h1)
-        r = r0 + hc * (r1 - r0) + h10 * rm0 + h11 * rm1
+        rm0, rm1 = _tangents(r1 - r0, r0 - ra, rb - r1, h0[:, :, -1], s[:, :, -1], h1[:, :, -1])
+        r = r0 + hc[:, :, -1] * (r1 - r0) + h10[:, :, -1] * rm0 + h11[:, :, -1] * rm1
         chord = quat_to_aa(quat_mul(quat_conj(q0), q1))  # (B, N, J, 3): the gap, from its start
         inward = quat_to_aa(quat_mul(quat_conj(qa), q0))  # its axis is the same in either frame
         # into the chord's log coordinates: to first order, turned by half the chord (the
         # inverse right Jacobian of the exponential map)
         outward = _rotate(aa_to_quat(0.5 * chord), quat_to_aa(quat_mul(quat_conj(q1), qb)))
-        qm0, qm1 = _tangents(chord, inward, outward, h0[..., None], s[..., None], h1[..., None])
-        x = hc[..., None] * chord + h10[..., None] * qm0 + h11[..., None] * qm1
+        qm0, qm1 = _tangents(chord, inward, outward, h0[:, :, :-1], s[:, :, :-1], h1[:, :, :-1])
+        x = hc[:, :, :-1] * chord + h10[:, :, :-1] * qm0 + h11[:, :, :-1] * qm1
         return quat_mul(q0, aa_to_quat(x)), r
 
     def mirror(self, quats: Tensor, root: Tensor) -> Tuple[Tensor, Tensor]:
@@ -181,10 +193,16 @@ class Inbetween(nn.Module):
                      self.mirror_turn.to(dev))
         return q, root * self.mirror_factor.to(dev)
 
+    def mirror_known(self, known: Tensor) -> Tensor:
+        """known (B, N, J + 1) of the mirror image: each joint's flag goes to its counterpart."""
+        pairs = self.mirror_pairs.to(known.device)
+        return torch.cat([known[:, :, :-1][:, :, pairs], known[:, :, -1:]], dim=2)
+
     # ---- SAR ------------------------------------------------------------------------------
 
     def graphs(self, known: Tensor, kind: str, spacing: int) -> Tuple[Tensor, Tensor, Tensor]:
-        """Order (B, N), FDAM (B, N, N) and targets (B, N) for each window's known set."""
+        """Order (B, N), FDAM (B, N, N) and targets (B, N) for each window's wholly known
+        frames (known (B, N)): a partly known frame is generated, conditioned on what is known."""
         orders: List[Tensor] = []
         masks: List[Tensor] = []
         targets: List[Tensor] = []
@@ -207,30 +225,37 @@ class Inbetween(nn.Module):
 
     def generate(self, rot6d: Tensor, root: Tensor, base6d: Tensor, base_root: Tensor,
                  known: Tensor, order: Tensor, mask: Tensor, target: Tensor) -> Tuple[Tensor, Tensor]:
-        """Stages one and two, one frame per step along `order`, with cached keys and values.
-        The known frames lead every order, so the rows before the last known one, which predict
-        only known frames, go through in one call (a prefill, as a language model reads its
-        prompt): a window with ten context frames saves ten sequential steps."""
-        bsz, n = known.shape
+        """Stages one and two, one frame per step along `order`, with cached keys and values
+        (known (B, N, J + 1); a generated frame keeps its known joints). The wholly known
+        frames lead every order, so the rows before the last of them, which predict only known
+        frames, go through in one call (a prefill, as a language model reads its prompt): a
+        window with ten context frames saves ten sequential steps."""
+        known = self.per_joint(known)
+        bsz, n = known.shape[:2]
         b = torch.arange(bsz, device=known.device)
         caches = self.net.new_caches(bsz, n, known.device)
         rot6d = rot6d.clone()
         root = root.clone()
-        first = int(known.sum(1).min()) - 1  # rows order[:first] predict known frames in every window
+        whole = known.all(-1)
+        first = int(whole.sum(1).min()) - 1  # rows order[:first] predict known frames in every window
         if first > 0:
             rows = order[:, :first]
             bb = b.unsqueeze(1)
+            tgt = target[bb, rows]
+            cond = self.net.condition(rot6d[bb, tgt], root[bb, tgt], known[bb, tgt])
             self.net.step(rot6d[bb, rows], root[bb, rows], known[bb, rows], rows,
-                          target[bb, rows], mask[bb, rows], caches)
+                          tgt, mask[bb, rows], cond, caches)
         for s in range(max(first, 0), n - 1):
             rows = order[:, s]
             tgt = target[b, rows]
+            keep = known[b, tgt]  # (B, J + 1)
+            cond = self.net.condition(rot6d[b, tgt].unsqueeze(1), root[b, tgt].unsqueeze(1),
+                                      keep.unsqueeze(1))
             d6, dr = self.net.step(rot6d[b, rows].unsqueeze(1), root[b, rows].unsqueeze(1),
                                    known[b, rows].unsqueeze(1), rows.unsqueeze(1), tgt.unsqueeze(1),
-                                   mask[b, rows].unsqueeze(1), caches)
-            keep = known[b, tgt]
-            rot6d[b, tgt] = torch.where(keep[:, None, None], rot6d[b, tgt], base6d[b, tgt] + d6[:, 0])
-            root[b, tgt] = torch.where(keep[:, None], root[b, tgt], base_root[b, tgt] + dr[:, 0])
+                                   mask[b, rows].unsqueeze(1), cond, caches)
+            rot6d[b, tgt] = torch.where(keep[:, :-1, None], rot6d[b, tgt], base6d[b, tgt] + d6[:, 0])
+            root[b, tgt] = torch.where(keep[:, -1:], root[b, tgt], base_root[b, tgt] + dr[:, 0])
         return rot6d, root
 
     def smooth(self, rot6d: Tensor, root: Tensor, base6d: Tensor, base_root: Tensor,
@@ -238,34 +263,37 @@ class Inbetween(nn.Module):
         """Stage three: every frame again, in parallel, conditioned on every frame. Like every
         other output it is a residual over the base, not over its own noisy input: a
         correction of the input would have to reproduce each frame's noise to cancel it."""
-        bsz, n = known.shape
+        known = self.per_joint(known)
+        bsz, n = known.shape[:2]
         full = torch.ones(bsz, n, n, dtype=torch.bool, device=known.device)
         tgt = torch.arange(n, device=known.device).expand(bsz, n)
         d6, dr = self.net(rot6d, root, known, tgt, 1, full)
-        k = known[:, :, None, None]
-        return torch.where(k, rot6d, base6d + d6), torch.where(k[..., 0], root, base_root + dr)
+        return (torch.where(known[..., :-1, None], rot6d, base6d + d6),
+                torch.where(known[..., -1:], root, base_root + dr))
 
     def prepare(self, quats: Tensor, root: Tensor, known: Tensor, given: bool = False
                 ) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """Canonical features of the input, with unknown frames set to the base (or, when
-        `given`, kept as they are)."""
+        """Canonical features of the input (known (B, N, J + 1)), with unknown joints set to the
+        base (or, when `given`, kept as they are)."""
+        known = self.per_joint(known)
         quats_c, root_c, qy, shift = self.canonical(quats, root, known)
         bq, br = self.base(quats_c, root_c, known)
         base6d = matrix_to_6d(quat_to_matrix(bq))
         rot6d, root_in = matrix_to_6d(quat_to_matrix(quats_c)), root_c
         if not given:
-            k = known[:, :, None, None]
-            rot6d = torch.where(k, rot6d, base6d)
-            root_in = torch.where(k[..., 0], root_in, br)
+            rot6d = torch.where(known[..., :-1, None], rot6d, base6d)
+            root_in = torch.where(known[..., -1:], root_in, br)
         return rot6d, root_in, base6d, br, qy, shift
 
     def fill_quats(self, quats: Tensor, root: Tensor, known: Tensor, kind: str,
                    spacing: int = 8) -> Tuple[Tensor, Tensor]:
-        """`kind` "smoothing" is stage three alone, over the unknown frames as given."""
+        """known (B, N) or (B, N, J + 1); `kind` "smoothing" is stage three alone, over the
+        unknown frames as given."""
+        known = self.per_joint(known)
         rot6d, root_c, base6d, base_root, qy, shift = self.prepare(quats, root, known,
                                                                    kind == "smoothing")
         if kind != "parallel" and kind != "smoothing":
-            order, mask, target = self.graphs(known, kind, spacing)
+            order, mask, target = self.graphs(known.all(-1), kind, spacing)
             rot6d, root_c = self.generate(rot6d, root_c, base6d, base_root, known, order, mask,
                                           target)
         if G.smooths(kind) or kind == "parallel" or kind == "smoothing":
@@ -283,8 +311,9 @@ class Inbetween(nn.Module):
             return self.fill_quats(quats, root, known, kind, spacing)
         b = quats.shape[0]
         mq, mr = self.mirror(quats, root)
+        known = self.per_joint(known)
         q, r = self.fill_quats(torch.cat([quats, mq]), torch.cat([root, mr]),
-                               torch.cat([known, known]), kind, spacing)
+                               torch.cat([known, self.mirror_known(known)]), kind, spacing)
         back, back_r = self.mirror(q[b:], r[b:])
         back = torch.where((q[:b] * back).sum(-1, keepdim=True) < 0, -back, back)
         q = q[:b] + back
@@ -294,26 +323,25 @@ class Inbetween(nn.Module):
                   spacing: int, mirrored: bool) -> Tuple[Tensor, Tensor]:
         """Sequences longer than max_frames, one at a time. A gap too long for one window first
         gets coarse keyframes from a pass over a time-downsampled window (an extra keyframe level);
-        then the sequence is cut at known frames into windows of at most max_frames frames."""
+        then the sequence is cut at wholly known frames into windows of at most max_frames frames
+        (known (B, N, J + 1))."""
         w = self.max_frames
         out_q: List[Tensor] = []
         out_r: List[Tensor] = []
         for b in range(quats.shape[0]):
             q, r, k = quats[b:b + 1].clone(), root[b:b + 1].clone(), known[b:b + 1].clone()
-            keys: List[int] = torch.nonzero(k[0]).flatten().tolist()
+            keys: List[int] = torch.nonzero(k[0].all(-1)).flatten().tolist()
             for i in range(len(keys) - 1):
                 a, e = keys[i], keys[i + 1]
                 if e - a > w - 1:
                     step = (e - a + w - 2) // (w - 1)
                     m = (e - a + step - 1) // step
                     idx = torch.tensor([a + (j * (e - a) + m // 2) // m for j in range(m + 1)])
-                    ck = torch.zeros(1, m + 1, dtype=torch.bool)
-                    ck[0, 0] = True
-                    ck[0, m] = True
+                    ck = k[:, idx].clone()
                     cq, cr = self.fill_both(q[:, idx], r[:, idx], ck, kind, spacing, mirrored)
                     q[:, idx], r[:, idx] = cq, cr
                     k[0, idx] = True
-            cuts: List[int] = torch.nonzero(k[0]).flatten().tolist()
+            cuts: List[int] = torch.nonzero(k[0].all(-1)).flatten().tolist()
             s, i = 0, 0
             while s < cuts[-1]:
                 while i + 1 < len(cuts) and cuts[i + 1] - s <= w - 1:
@@ -330,7 +358,8 @@ class Inbetween(nn.Module):
     @torch.jit.export
     def fill(self, rotations: Tensor, root: Tensor, known: Tensor, graph: str = "pipeline",
              spacing: int = 8, mirrored: bool = True) -> Tuple[Tensor, Tensor]:
-        """rotations (B, N, J, 3) axis-angle, root (B, N, 3) metres, known (B, N) bool;
+        """rotations (B, N, J, 3) axis-angle, root (B, N, 3) metres, known (B, N) bool, or
+        (B, N, J + 1) for knowledge per joint (the root's position last);
         `spacing` is the pipeline's stage-one keyframe spacing in frames; `mirrored` averages
         the fill with its mirror image's (fill_both). Every graph reads only the known frames
         but "smoothing", which refines the unknown frames as given."""
@@ -338,18 +367,35 @@ class Inbetween(nn.Module):
             raise ValueError("graph must be one of " + ", ".join(self.graph_kinds))
         if rotations.dim() != 4 or rotations.shape[2] != len(self.joint_names) or rotations.shape[3] != 3:
             raise ValueError("rotations must be (B, N, J, 3) axis-angle for the model's J joints")
-        if root.shape != rotations.shape[:2] + (3,) or known.shape != rotations.shape[:2]:
-            raise ValueError("root must be (B, N, 3) and known (B, N), matching rotations")
+        frames = rotations.shape[:2]
+        if root.shape != frames + (3,) or not (
+                known.shape == frames or known.shape == frames + (len(self.joint_names) + 1,)):
+            raise ValueError("root must be (B, N, 3) and known (B, N) or (B, N, J + 1), matching "
+                             "rotations")
+        known = self.per_joint(known)
         if not bool(known[:, 0].all()) or not bool(known[:, -1].all()):
-            raise ValueError("the first and last frames of every window must be known")
+            raise ValueError("the first and last frames of every window must be wholly known")
         with torch.no_grad():
             if rotations.shape[1] > self.max_frames:
                 q, r = self.fill_long(aa_to_quat(rotations), root, known, graph, spacing, mirrored)
             else:
                 q, r = self.fill_both(aa_to_quat(rotations), root, known, graph, spacing, mirrored)
             aa = quat_to_aa(q)
-        k = known[:, :, None]
-        return torch.where(k[..., None], rotations, aa), torch.where(k, root, r)
+        return (torch.where(known[..., :-1, None], rotations, aa),
+                torch.where(known[..., -1:], root, r))
+
+
+# weights that models from before per-joint knowledge lack; they start at zero (network.py)
+PER_JOINT_WEIGHTS = ("net.encoder.joint_known", "net.cond.weight")
+
+
+def load_weights(model: Inbetween, state: dict) -> None:
+    """Load `state` into `model`, which may be newer than the weights by the per-joint terms
+    alone (they then stay at zero and the model fills as the weights' own model did)."""
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    wrong = [k for k in missing if k not in PER_JOINT_WEIGHTS] + list(unexpected)
+    if wrong:
+        raise KeyError(f"weights do not fit the model: {', '.join(wrong[:5])}")
 
 
 def config_of(scripted) -> SARConfig:

@@ -1,12 +1,16 @@
 """The SAR regressor (paper section 3.2): spatial pose encoder, GPT-2 temporal decoder driven by
 the FDAM, MLP spatial pose decoder.
 
-Two additions to the paper, both functions of the graph and never of the data:
+Additions to the paper:
 - every input token also carries the position of the frame its output predicts (`target`), because
   with a shuffled order the next frame is no longer "the one to the right";
 - a stage embedding tells the generation passes (row predicts `target`) from the smoothing pass
-  (row refines its own frame).
-The decoder's last layer starts at zero, so an untrained model returns its input interpolation.
+  (row refines its own frame);
+- knowledge per joint: each joint token carries whether that joint is known, and the row that
+  generates a frame also sees that frame's known joints (`cond`), so that a partly known frame is
+  generated like any other, conditioned on what is known of it (docs/MODEL.md, "Per-joint keys").
+The decoder's last layer and both per-joint terms start at zero, so an untrained model returns its
+input interpolation, and a model trained before the per-joint terms existed loads unchanged.
 """
 import math
 from dataclasses import dataclass
@@ -92,17 +96,28 @@ class SpatialEncoder(nn.Module):
         self.joint_in = nn.Linear(6, d)
         self.root_in = nn.Linear(3, d)
         self.joint_emb = nn.Parameter(torch.randn(cfg.n_joints + 1, d) * 0.02)
+        self.joint_known = nn.Parameter(torch.zeros(cfg.n_joints + 1, d))  # added where known
         self.blocks = nn.ModuleList([Block(d, cfg.spatial_heads, cfg.dropout)
                                      for _ in range(cfg.spatial_layers)])
         self.out = nn.Linear((cfg.n_joints + 1) * d, cfg.width)
 
-    def forward(self, rot6d: Tensor, root: Tensor) -> Tensor:
-        b, t, j, _ = rot6d.shape  # (B, T, J, 6), root (B, T, 3)
+    def forward(self, rot6d: Tensor, root: Tensor, known: Tensor) -> Tensor:
+        """rot6d (B, T, J, 6), root (B, T, 3), known (B, T, J + 1): per joint, the root last."""
+        b, t, j, _ = rot6d.shape
         x = torch.cat([self.joint_in(rot6d), self.root_in(root).unsqueeze(2)], dim=2)
-        x = (x + self.joint_emb).reshape(b * t, j + 1, -1)
+        x = x + self.joint_emb + known.unsqueeze(-1).to(x.dtype) * self.joint_known
+        x = x.reshape(b * t, j + 1, -1)
         for blk in self.blocks:
             x = blk(x, None)
         return self.out(x.reshape(b, t, -1))  # (B, T, C)
+
+
+def per_joint(known: Tensor, joints: int) -> Tensor:
+    """known (B, T), one flag a frame, as (B, T, J + 1), one a joint and the root; (B, T, J + 1)
+    as it is."""
+    if known.dim() == 2:
+        return known.unsqueeze(-1).expand(known.shape[0], known.shape[1], joints + 1)
+    return known
 
 
 def sinusoid(pos: Tensor, width: int) -> Tensor:
@@ -122,6 +137,9 @@ class SARNet(nn.Module):
         self.target_proj = nn.Linear(cfg.width, cfg.width)
         self.stage_emb = nn.Embedding(2, cfg.width)
         self.known_emb = nn.Embedding(2, cfg.width)
+        # the known joints of the frame a row generates (6D and root, masked, with the mask)
+        self.cond = nn.Linear(cfg.n_joints * 7 + 4, cfg.width, bias=False)
+        nn.init.zeros_(self.cond.weight)
         self.blocks = nn.ModuleList([Block(cfg.width, cfg.heads, cfg.dropout)
                                      for _ in range(cfg.layers)])
         self.ln_f = nn.LayerNorm(cfg.width)
@@ -130,12 +148,21 @@ class SARNet(nn.Module):
         nn.init.zeros_(self.decoder[2].weight)
         nn.init.zeros_(self.decoder[2].bias)
 
+    def condition(self, rot6d: Tensor, root: Tensor, known: Tensor) -> Tensor:
+        """What a row sees of the frame it generates: its known joints (rot6d (B, T, J, 6), root
+        (B, T, 3), known (B, T, J + 1)); zero for a frame with nothing known."""
+        k = known.to(rot6d.dtype)
+        kj, kr = k[..., :-1, None], k[..., -1:]
+        x = torch.cat([(rot6d * kj).flatten(2), kj.flatten(2), root * kr, kr], dim=-1)
+        return self.cond(x)
+
     def embed(self, rot6d: Tensor, root: Tensor, known: Tensor, pos: Tensor, target: Tensor,
-              stage: int) -> Tensor:
-        """Tokens (B, T, C) for frames at positions `pos` whose outputs predict `target`."""
-        x = self.encoder(rot6d, root)
+              stage: int, cond: Tensor) -> Tensor:
+        """Tokens (B, T, C) for frames at positions `pos` (known per joint: (B, T, J + 1)) whose
+        outputs predict `target`; `cond` (B, T, C) is `condition` of the target frames."""
+        x = self.encoder(rot6d, root, known)
         x = x + sinusoid(pos, self.width) + self.target_proj(sinusoid(target, self.width))
-        return x + self.known_emb(known.long()) + self.stage_emb.weight[stage]
+        return x + self.known_emb(known.all(-1).long()) + self.stage_emb.weight[stage] + cond
 
     def decode(self, h: Tensor) -> Tuple[Tensor, Tensor]:
         out = self.decoder(self.ln_f(h))
@@ -144,11 +171,17 @@ class SARNet(nn.Module):
 
     def forward(self, rot6d: Tensor, root: Tensor, known: Tensor, target: Tensor, stage: int,
                 mask: Tensor) -> Tuple[Tensor, Tensor]:
-        """All rows at once: rot6d (B, N, J, 6), root (B, N, 3), known (B, N), target (B, N),
-        mask (B, N, N). Returns the deltas (B, N, J, 6), (B, N, 3) that row i predicts for
-        frame target[i]."""
-        pos = torch.arange(rot6d.shape[1], device=rot6d.device).expand(rot6d.shape[0], -1)
-        x = self.embed(rot6d, root, known, pos, target, stage)
+        """All rows at once: rot6d (B, N, J, 6), root (B, N, 3), known (B, N, J + 1), target
+        (B, N), mask (B, N, N). Returns the deltas (B, N, J, 6), (B, N, 3) that row i predicts
+        for frame target[i]."""
+        b, n = target.shape
+        known = per_joint(known, self.n_joints)
+        pos = torch.arange(n, device=rot6d.device).expand(b, -1)
+        at = target[:, :, None]
+        cond = self.condition(rot6d.gather(1, at[..., None].expand(rot6d.shape)),
+                              root.gather(1, at.expand(root.shape)),
+                              known.gather(1, at.expand(known.shape)))
+        x = self.embed(rot6d, root, known, pos, target, stage, cond)
         for blk in self.blocks:
             x = blk(x, mask)
         return self.decode(x)
@@ -159,10 +192,11 @@ class SARNet(nn.Module):
         return [torch.zeros(shape, device=device) for _ in range(2 * len(self.blocks))]
 
     def step(self, rot6d: Tensor, root: Tensor, known: Tensor, rows: Tensor, target: Tensor,
-             mask_row: Tensor, caches: List[Tensor]) -> Tuple[Tensor, Tensor]:
+             mask_row: Tensor, cond: Tensor, caches: List[Tensor]) -> Tuple[Tensor, Tensor]:
         """T rows per batch element (the frames at `rows`, predicting `target`): rot6d (B, T, J, 6),
-        root (B, T, 3), known (B, T), rows/target (B, T), mask_row (B, T, N)."""
-        x = self.embed(rot6d, root, known, rows, target, 0)
+        root (B, T, 3), known (B, T, J + 1), rows/target (B, T), mask_row (B, T, N), cond
+        (B, T, C) (`condition` of the target frames)."""
+        x = self.embed(rot6d, root, per_joint(known, self.n_joints), rows, target, 0, cond)
         i = 0
         for blk in self.blocks:
             x = blk.step(x, rows, mask_row, caches[2 * i], caches[2 * i + 1])

@@ -108,7 +108,7 @@ def untrained_file(path, cfg=None):
 def load(path, loads):
     """(scripted, eager twin with the same weights, figures): file size, torch.jit.load time
     (first and median), and the add-on's load_model time."""
-    from model.net.inbetween import config_of
+    from model.net.inbetween import config_of, load_weights
     from model.tools.canonical import skeleton
     from model.train.trainer import make_model
     from sar_addon.core import sequence
@@ -123,7 +123,7 @@ def load(path, loads):
     addon_s = time.perf_counter() - t
     cfg = config_of(scripted)
     eager = make_model(cfg, skeleton()).eval()
-    eager.load_state_dict(scripted.state_dict())
+    load_weights(eager, scripted.state_dict())
     params = sum(p.numel() for p in eager.parameters())
     return scripted, eager, cfg, {"size_mib": Path(path).stat().st_size / 2**20, "load_first_s": times[0],
                                   "load_median_s": statistics.median(times), "addon_load_s": addon_s,

@@ -19,12 +19,14 @@ import torch
 import torch.nn as nn
 
 from model.train import distributed
-from model.train.data import DEFAULT_DATA, gather_windows, load_motion, split_names
-from model.net.inbetween import Inbetween, config_of
+from model.train.data import (DATA_HELP, gather_windows, library_shares, load_motion,
+                              parse_sources, split_names)
+from model.net.inbetween import Inbetween, config_of, load_weights
 from model.net.network import SARConfig
 from model.net.rotations import matrix_to_6d, quat_to_matrix, sixd_to_matrix
 from model.net import graph as G
 from sar_addon.core import sequence
+from sar_addon.core.mapping import PARTS
 from sar_addon.core.skeleton import mirror, mirror_map
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -61,6 +63,10 @@ class TrainConfig:
     key_tasks: float = 0.25      # share with 2-4 gaps of similar length: the add-on's windows
     slow_share: float = 0.0      # share of windows played slower, at a pace drawn from
     slow_pace: float = 0.25      # [slow_pace, 1]: mocap is mostly brisk, keyed gaps often not
+    hold_share: float = 0.0      # share of windows played at a pace in [0, hold_pace]: 0 is a
+    hold_pace: float = 0.05      # held pose (two identical keys), near 0 a "moving hold"
+    partial_share: float = 0.0   # share of windows with a body part known apart from the keys
+                                 # (sample_parts): staggered keys, pins, parts kept as they are
     seed: int = 0
     threads: int = 2
     val_every: int = 250
@@ -72,6 +78,15 @@ def hip_pair(skeleton):
     left = [j for j in kids if pairs[j] != j and ("L" in skeleton.names[j].split("_")[-1]
                                                   or "Left" in skeleton.names[j])]
     return left[0], int(pairs[left[0]])
+
+
+def joint_parts(skeleton):
+    """The joint indices of each body part (mapping.PARTS), the root's position (index J) with
+    the root part's rotations."""
+    index = {n: j for j, n in enumerate(skeleton.names)}
+    out = [[index[n] for n in names if n in index] for names in PARTS.values()]
+    out[list(PARTS).index("root")].append(len(skeleton.names))
+    return out
 
 
 def make_model(cfg: SARConfig, skeleton) -> Inbetween:
@@ -133,17 +148,48 @@ def sample_task(rng, tc: TrainConfig, max_frames: int):
     return known
 
 
-def sample_batch(rng, motion, lengths, n, batch, skeleton, part=slice(None), slow=(0.0, 1.0)):
+def sample_parts(rng, known, batch, joint_parts, share):
+    """Per-joint knowledge (batch, N, J + 1) on top of the batch's known frames (N,): in a
+    `share` of the windows one body part (`joint_parts`: the joint indices of each part, the
+    root's position J with the root part's) is known apart from the rest of the pose, in one of
+    three ways an animator keys: on 1 to 3 extra frames in each gap (staggered keys), on one frame
+    inside a gap (a pin), or on every frame (a part kept as it is, the rest filled)."""
+    n, width = len(known), 1 + max(max(p) for p in joint_parts)
+    out = np.repeat(known[None, :, None], batch, 0).repeat(width, 2)
+    keys = np.flatnonzero(known)
+    gaps = [np.arange(a + 1, b) for a, b in zip(keys[:-1], keys[1:]) if b - a > 1]
+    if not gaps:
+        return out
+    for i in np.flatnonzero(rng.random(batch) < share):
+        joints = joint_parts[int(rng.integers(len(joint_parts)))]
+        way = int(rng.integers(3))
+        if way == 0:
+            frames = np.concatenate([rng.choice(g, size=min(len(g), int(rng.integers(1, 4))),
+                                                replace=False) for g in gaps])
+        elif way == 1:
+            g = gaps[int(rng.integers(len(gaps)))]
+            frames = g[int(rng.integers(len(g)))][None]
+        else:
+            frames = np.arange(n)
+        out[i, frames[:, None], np.asarray(joints)[None]] = True
+    return out
+
+
+def sample_batch(rng, motion, lengths, n, batch, skeleton, part=slice(None), slow=(0.0, 1.0),
+                 hold=(0.0, 0.0)):
     """Windows of n frames: a global batch of `batch` drawn from `rng`, of which the rows of
     `part` (this process's share) are read; a share slow[0] of them slowed to a pace drawn from
-    [slow[1], 1] (`slowed`)."""
+    [slow[1], 1] (`slowed`), and a share hold[0] of the others to a pace in [0, hold[1]]."""
     ok = np.flatnonzero(lengths >= n)
-    clips = rng.choice(ok, size=batch, p=lengths[ok] / lengths[ok].sum())
+    draw = lengths[ok] * motion.weight[ok]  # frames times the library's weight (--data PATH@W)
+    clips = rng.choice(ok, size=batch, p=draw / draw.sum())
     starts = (rng.random(batch) * (lengths[clips] - n + 1)).astype(np.int64)
     flip = rng.random(batch) < 0.5
     pace = np.ones(batch)
     if slow[0] > 0:  # no draws otherwise: runs from before the option resume unchanged
         pace = np.where(rng.random(batch) < slow[0], rng.uniform(slow[1], 1.0, batch), 1.0)
+    if hold[0] > 0:
+        pace = np.where(rng.random(batch) < hold[0], rng.uniform(0.0, hold[1], batch), pace)
     clips, starts, flip, pace = clips[part], starts[part], flip[part], pace[part]
     q, r = gather_windows(motion, np.stack([clips, starts], 1), n)
     if (pace < 1).any():
@@ -188,15 +234,17 @@ class Trainer(nn.Module):
             loss = loss + parts["smooth"]
         return loss, parts
 
-    def loss(self, pred6d, pred_root, gt6d, gt_root, valid):
+    def loss(self, pred6d, pred_root, gt6d, gt_root, known):
         """MSE on 6D rotations and root, plus FK joint positions and their first and second
-        differences in time, on the `valid` (B, N) frames of whole sequences (the others are taken
-        from the ground truth). Per-frame errors alone let every frame miss independently, which
-        is jitter; the difference terms see it, and the speed across the keys."""
+        differences in time, on the frames not wholly `known` (B, N, J + 1) of whole sequences
+        (known joints are taken from the ground truth). Per-frame errors alone let every frame
+        miss independently, which is jitter; the difference terms see it, and the speed across
+        the keys."""
         tc = self.tc
-        k = ~valid
-        pred6d = torch.where(k[:, :, None, None], gt6d, pred6d)
-        pred_root = torch.where(k[:, :, None], gt_root, pred_root)
+        k = known.all(-1)
+        valid = ~k
+        pred6d = torch.where(known[..., :-1, None], gt6d, pred6d)
+        pred_root = torch.where(known[..., -1:], gt_root, pred_root)
         rot = _masked_mean(((pred6d - gt6d) ** 2).mean((-1, -2)), valid)
         root = _masked_mean(((pred_root - gt_root) ** 2).mean(-1), valid)
         m = self.model
@@ -224,17 +272,16 @@ class Trainer(nn.Module):
         """One masked pass on the ground truth; `source[f]` is the row that predicts frame f, so
         the predictions line up as a sequence in time for the loss's difference terms."""
         d6, dr = self.model.net(gt6d, gt_root, known, target, 0, mask)
-        return self.loss(base6d + d6[:, source], base_root + dr[:, source], gt6d, gt_root, ~known)
+        return self.loss(base6d + d6[:, source], base_root + dr[:, source], gt6d, gt_root, known)
 
     def smoothing(self, gt6d, gt_root, base6d, base_root, known, graph):
-        k = known[:, :, None, None]
-        x6d = torch.where(k, gt6d, base6d)
-        xr = torch.where(k[..., 0], gt_root, base_root)
+        x6d = torch.where(known[..., :-1, None], gt6d, base6d)
+        xr = torch.where(known[..., -1:], gt_root, base_root)
         if graph is not None:
             with torch.no_grad():
                 x6d, xr = self.model.generate(x6d, xr, base6d, base_root, known, *graph)
         s6d, sr = self.model.smooth(x6d, xr, base6d, base_root, known)
-        return self.loss(s6d, sr, gt6d, gt_root, ~known)
+        return self.loss(s6d, sr, gt6d, gt_root, known)
 
 
 def _masked_mean(x, m):
@@ -264,7 +311,7 @@ def validate(model, val_q, val_r, known, kind):
     model.eval()
     kn = known.expand(val_q.shape[0], -1)
     q, r = model.fill_quats(val_q, val_r, kn, kind)
-    bq, br = model.base(val_q, val_r, kn)
+    bq, br = model.base(val_q, val_r, model.per_joint(kn))
     args = (model.parent_list, model.offsets, model.root_joint)
     g = fk(quat_to_matrix(val_q), val_r, *args)
     p = fk(quat_to_matrix(q), r, *args)
@@ -312,8 +359,7 @@ def main(argv=None):
     for f, v in asdict(SARConfig()).items():
         p.add_argument(f"--net-{f.replace('_', '-')}", type=type(v), default=None,
                        help=f"default {v}")
-    p.add_argument("--data", action="append", metavar="DIR_OR_ZIP",
-                   help="BVH folder or zip; give it once per library (default: the Bandai data)")
+    p.add_argument("--data", action="append", metavar="DIR_OR_ZIP[@W]", help=DATA_HELP)
     p.add_argument("--cache", default=None, help="folder of the array cache (default cache/)")
     p.add_argument("--device", default="cpu", help="cpu, or cuda: one GPU per process")
     p.add_argument("--init", metavar="RUN|MODEL.pt", default=None,
@@ -333,9 +379,17 @@ def main(argv=None):
     if world.main:
         run.mkdir(parents=True, exist_ok=True)
 
-    motion = load_motion(args.data or DEFAULT_DATA, cache_dir=args.cache)
+    sources, weights = parse_sources(args.data)
+    motion = load_motion(sources, cache_dir=args.cache)
     split = split_names(motion.names)
-    train, val = motion.subset(split["train"]), motion.subset(split["val"])
+    train = motion.subset(split["train"])
+    train.weight = weights[train.library]
+    first = set(np.array(motion.names)[motion.library == 0])  # validation on the first library:
+    val = motion.subset([n for n in split["val"] if n in first])  # comparable with older runs
+    if len(sources) > 1:
+        say("training draws per library: " + ", ".join(
+            f"{s} {w:.1%}" for s, w in zip(sources, library_shares(motion, weights, split["train"]))),
+            flush=True)
     sk = motion.skeleton
     lengths = np.diff(train.starts)
 
@@ -362,7 +416,7 @@ def main(argv=None):
     model = make_model(cfg, sk).to(world.device)
     origin = state["config"].get("init") if state is not None else None
     if init is not None:
-        model.load_state_dict(init["model"])
+        load_weights(model, init["model"])
         origin = {"run": args.init, "step": init["step"], "elapsed": init["elapsed"]}
         say(f"{run.name}: starting from {args.init} at step {init['step']}", flush=True)
     opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=0.01)
@@ -391,6 +445,7 @@ def main(argv=None):
     vknown[0, [0, 30]] = True
     vkind = "pipeline" if tc.mode == "sar" else "parallel"
 
+    parts = joint_parts(sk)
     trainer = world.wrap(Trainer(model, tc))
     log = open(run / "log.jsonl", "a") if world.main else None
     t_last = time.time()
@@ -401,9 +456,13 @@ def main(argv=None):
         known_np = sample_task(rng, tc, cfg.max_frames)
         n = len(known_np)
         q, r = sample_batch(rng, train, lengths, n, tc.batch, sk, part,
-                            (tc.slow_share, tc.slow_pace))
+                            (tc.slow_share, tc.slow_pace), (tc.hold_share, tc.hold_pace))
         b = len(q)
-        known = torch.from_numpy(known_np).to(dev).expand(b, n)
+        if tc.partial_share > 0:  # no draw otherwise: older runs resume with their draws
+            known = torch.from_numpy(sample_parts(rng, known_np, tc.batch, parts,
+                                                  tc.partial_share)[part]).to(dev)
+        else:
+            known = model.per_joint(torch.from_numpy(known_np).to(dev).expand(b, n))
         graph, source, smooth = None, None, False
         if tc.mode != "parallel":
             kind = rng.choice(list(GRAPH_SHARES), p=list(GRAPH_SHARES.values()))

@@ -9,19 +9,11 @@ import bpy
 import numpy as np
 
 from ..core import rotations as rot
+from ..core.mapping import PARTS
 from ..core.sequence import FillError
 from . import rig as rigging
 from .fcurves import KEY_FIELDS
 
-# Part -> canonical joints. The root is the hips' whole transform (trajectory and turn).
-PARTS = {
-    "root": ("joint_Root", "Hips"),
-    "spine": ("Spine", "Chest", "Neck", "Head"),
-    "arm_l": ("Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L"),
-    "arm_r": ("Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R"),
-    "leg_l": ("UpperLeg_L", "LowerLeg_L", "Foot_L", "Toes_L"),
-    "leg_r": ("UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R"),
-}
 GROUPS = {"arms": ("arm_l", "arm_r"), "legs": ("leg_l", "leg_r"), "all": tuple(PARTS)}
 
 

@@ -19,6 +19,16 @@ CANONICAL = ("joint_Root", "Hips", "Spine", "Chest", "Neck", "Head",
              "UpperLeg_L", "LowerLeg_L", "Foot_L", "Toes_L",
              "UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R")
 CANONICAL_PARENTS = (-1, 0, 1, 2, 3, 4, 3, 6, 7, 8, 3, 10, 11, 12, 1, 14, 15, 16, 1, 18, 19, 20)
+# Body part -> canonical joints: strength per part, and the parts the model is trained to take
+# known apart from the rest of the pose. The root is the hips' whole transform (trajectory and turn).
+PARTS = {
+    "root": ("joint_Root", "Hips"),
+    "spine": ("Spine", "Chest", "Neck", "Head"),
+    "arm_l": ("Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L"),
+    "arm_r": ("Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R"),
+    "leg_l": ("UpperLeg_L", "LowerLeg_L", "Foot_L", "Toes_L"),
+    "leg_r": ("UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R"),
+}
 CORE = ("Hips", "Spine", "UpperLeg_L", "LowerLeg_L", "Foot_L", "UpperLeg_R", "LowerLeg_R", "Foot_R",
         "UpperArm_L", "LowerArm_L", "UpperArm_R", "LowerArm_R")
 
