@@ -34,8 +34,8 @@ def test_zip_is_the_addon_package_with_the_model(built):
     assert "network" in manifest["permissions"]  # for the Install PyTorch button
     assert "wheels" not in manifest and "platforms" not in manifest
     assert not [n for n in names if n.endswith(".whl")]
-    assert {"blender_manifest.toml", "__init__.py", "fill.py", "operators.py", "ui.py",
-            "motion/rotations.py", "motion/bvh.py"} <= names
+    assert {"blender_manifest.toml", "__init__.py", "blender/fill.py", "ui/operators.py",
+            "ui/panels.py", "core/rotations.py", "core/bvh.py"} <= names
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
 
 
