@@ -5,14 +5,18 @@ Features are stored in world space as the files give them: local joint rotations
 origin on the ground plane, facing +Z at the first known frame) is applied by the network itself, so
 that callers and baselines never need it; see docs/MODEL.md.
 
-Any number of BVH folders and zips make one dataset (`--data` once per library); each is cached
-in its own folder of shards, read where a batch needs them (docs/MODEL.md, "Large libraries").
-`python3 build.py cache [--data DIR ...]` builds the cache and prints its time and size.
+Any number of BVH folders and zips make one dataset (`--data` once per library, `PATH@W` to
+weigh its draws); each is cached in its own folder of shards, read where a batch needs them
+(docs/MODEL.md, "Large libraries"). The first library sets the canonical skeleton; clips of a later
+one on another skeleton are carried onto it as the add-on carries a user's rig
+(model/train/libraries.py). `python3 build.py cache [--data DIR ...]` builds the cache and prints
+its time and size.
 """
 import argparse
 import hashlib
 import json
 import os
+import re
 import shutil
 import time
 import zipfile
@@ -21,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from model.train import libraries
 from sar_addon.core.bvh import parse_bvh
 from sar_addon.core.skeleton import Skeleton
 
@@ -32,6 +37,9 @@ FPS = 30.0
 SPLITS = {"train": 0.7, "val": 0.1, "test": 0.2}
 SPLIT_SEED = "sar-inbetween-split-v1"
 SHARD_FRAMES = 1 << 18  # frames per cache shard: 92 MiB of quaternions, 2.4 hours at 30 fps
+RETARGET_VERSION = 1    # in the cache key of retargeted libraries: bump when their clips change
+# CMU's salsa clips come in partner pairs, salsa_NN and salsa_(NN+15): one take, one split
+PARTNERS = (re.compile(r"^(?P<head>(?:.*/)?salsa_)(?P<n>\d+)(?P<tail>\.bvh)$"), 15)
 
 
 class Frames:
@@ -94,6 +102,14 @@ class MotionSet:
     quats: np.ndarray     # (F, J, 4) float32 local rotations (an array or Frames)
     root: np.ndarray      # (F, 3) float32 hip translation, metres (an array or Frames)
     skeleton: Skeleton
+    library: np.ndarray = None  # (C,) int: the index of each clip's source in load_motion's list
+    weight: np.ndarray = None   # (C,) float: how often a clip is drawn per frame (its --data @W)
+
+    def __post_init__(self):
+        if self.library is None:
+            self.library = np.zeros(len(self.names), dtype=np.int64)
+        if self.weight is None:
+            self.weight = np.ones(len(self.names))
 
     def clip(self, i):
         s, e = self.starts[i], self.starts[i + 1]
@@ -109,7 +125,8 @@ class MotionSet:
         first, end = self.starts[idx], self.starts[idx + 1]
         starts = np.concatenate([[0], np.cumsum(end - first)])
         return MotionSet(list(names), starts, as_frames(self.quats).take(first, end),
-                         as_frames(self.root).take(first, end), self.skeleton)
+                         as_frames(self.root).take(first, end), self.skeleton, self.library[idx],
+                         self.weight[idx])
 
 
 def iter_bvh(source):
@@ -129,29 +146,35 @@ def iter_bvh(source):
             yield f.relative_to(source).as_posix(), f.read_text(encoding="utf-8", errors="replace")
 
 
-def _clips(source):
-    """(name, quats (F, J, 4), root (F, 3), skeleton) of every clip of `source`, one at a time."""
-    skeleton, first = None, None
+def _clips(source, canonical=None):
+    """(name, quats (F, J, 4), root (F, 3), skeleton) of every clip of `source` at FPS, one at a
+    time. Clips on the canonical hierarchy are read as they are; others are retargeted onto
+    `canonical` (a Skeleton: the first library's), which they then share."""
+    skeleton, found = None, False
     for name, text in iter_bvh(source):
-        bvh = parse_bvh(text, source=name)
-        if abs(bvh.frame_time * FPS - 1.0) > 1e-3:
-            raise ValueError(f"{name}: frame time {bvh.frame_time:.5f} s is not 1/{FPS:g} s; "
-                             f"resample the clip to {FPS:g} fps")
+        bvh, found = parse_bvh(text, source=name), True
+        if not libraries.is_canonical(bvh):
+            if canonical is None:
+                raise ValueError(f"{name}: its {len(bvh.names)} joints are not the canonical "
+                                 f"skeleton's; give a library on the canonical skeleton (the "
+                                 f"Bandai data) first, with --data, and this one after it")
+            q, r = libraries.Retarget(bvh, canonical, name)(bvh)
+            q, r = libraries.to_rate(q, r, bvh.frame_time, FPS)
+            r = libraries.on_floor(q, r, canonical)
+            yield name, q.astype(np.float32), r.astype(np.float32), canonical
+            continue
         if skeleton is None:
-            skeleton, first = Skeleton.from_bvh(bvh), name
-        elif tuple(bvh.names) != skeleton.names or not np.array_equal(bvh.parents,
-                                                                     skeleton.parents):
-            raise ValueError(f"{name}: hierarchy differs from the canonical skeleton of "
-                             f"{first}; every clip must use the same {len(skeleton.names)} joints")
-        yield (name, bvh.rotations.astype(np.float32),
-               (bvh.positions[:, skeleton.root] * 0.01).astype(np.float32), skeleton)
-    if skeleton is None:
+            skeleton = Skeleton.from_bvh(bvh)
+        q, r = libraries.to_rate(bvh.rotations, bvh.positions[:, skeleton.root] * 0.01,
+                                 bvh.frame_time, FPS)
+        yield name, q.astype(np.float32), r.astype(np.float32), skeleton
+    if not found:
         raise FileNotFoundError(f"no .bvh files found in {source}")
 
 
-def _parse_all(source):
+def _parse_all(source, canonical=None):
     names, quats, roots, skeleton = [], [], [], None
-    for name, q, r, skeleton in _clips(source):
+    for name, q, r, skeleton in _clips(source, canonical):
         names.append(name)
         quats.append(q)
         roots.append(r)
@@ -159,17 +182,21 @@ def _parse_all(source):
     return MotionSet(names, starts, np.concatenate(quats), np.concatenate(roots), skeleton)
 
 
-def _cache_path(source, cache_dir=None):
-    """The cache folder of one source, named by a hash of its files' paths, sizes and times."""
+def _cache_path(source, cache_dir=None, canonical=None):
+    """The cache folder of one source, named by a hash of its files' paths, sizes and times, and
+    for a library after the first, of the canonical skeleton its clips may be retargeted onto."""
     source = Path(source).resolve()
     files = sorted(p for p in ([source] if source.is_file() else source.rglob("*"))
                    if p.suffix.lower() in (".zip", ".bvh"))
-    key = hashlib.sha1("\n".join(f"{p}:{p.stat().st_size}:{p.stat().st_mtime_ns}"
-                                 for p in files).encode()).hexdigest()[:12]
+    text = "\n".join(f"{p}:{p.stat().st_size}:{p.stat().st_mtime_ns}" for p in files)
+    if canonical is not None:
+        text += f"\nretarget {RETARGET_VERSION} {FPS} " + ",".join(canonical.names) + \
+                np.asarray(canonical.offsets, dtype=np.float64).tobytes().hex()
+    key = hashlib.sha1(text.encode()).hexdigest()[:12]
     return Path(cache_dir or CACHE_DIR) / f"motion-{key}"
 
 
-def _write_cache(source, path):
+def _write_cache(source, path, canonical=None):
     """Parse `source` into `path`: shards of at most SHARD_FRAMES frames (quats-NNN.npy,
     root-NNN.npy, whole clips each) and index.npz, holding one shard's clips at a time. The
     folder appears complete or not at all."""
@@ -188,7 +215,7 @@ def _write_cache(source, path):
 
     try:
         held = 0  # frames of the shard being gathered
-        for name, q, r, skeleton in _clips(source):
+        for name, q, r, skeleton in _clips(source, canonical):
             if quats and held + len(q) > SHARD_FRAMES:
                 flush()
                 held = 0
@@ -244,22 +271,29 @@ def _joined(sets, sources):
 
     offsets = np.cumsum([0] + [m.starts[-1] for m in sets])
     starts = np.concatenate([m.starts[:-1] + o for m, o in zip(sets, offsets)] + [offsets[-1:]])
-    return MotionSet([n for m in sets for n in m.names], starts, chain(quats), chain(roots), first)
+    library = np.concatenate([np.full(len(m.names), i, dtype=np.int64) for i, m in enumerate(sets)])
+    return MotionSet([n for m in sets for n in m.names], starts, chain(quats), chain(roots), first,
+                     library)
 
 
-def load_motion(source=DEFAULT_DATA, use_cache=True, verbose=False, cache_dir=None):
-    """Every clip of `source`: a BVH folder or zip, or a list of them, the sources in turn;
-    through the memory-mapped cache (one folder per source) when allowed."""
+def load_motion(source=DEFAULT_DATA, use_cache=True, verbose=False, cache_dir=None, fresh=False):
+    """Every clip of `source`: a BVH folder or zip, or a list of them, the sources in turn (each
+    clip's `library` is its source's index); through the memory-mapped cache (one folder per
+    source) when allowed. The first source's skeleton is the canonical one the others' clips on
+    other skeletons are retargeted onto. `fresh` rebuilds each source's cache."""
     sources = [source] if isinstance(source, (str, os.PathLike)) else list(source)
     sets = []
     for src in sources:
+        canonical = sets[0].skeleton if sets else None
         if not use_cache:
-            sets.append(_parse_all(src))
+            sets.append(_parse_all(src, canonical))
             continue
-        path = _cache_path(src, cache_dir)
+        path = _cache_path(src, cache_dir, canonical)
+        if fresh:
+            shutil.rmtree(path, ignore_errors=True)
         if not (path / "index.npz").exists():
             t0 = time.perf_counter()
-            _write_cache(src, path)
+            _write_cache(src, path, canonical)
             if verbose:
                 size = sum(f.stat().st_size for f in path.iterdir())
                 shards = len(list(path.glob("quats-*")))
@@ -269,9 +303,20 @@ def load_motion(source=DEFAULT_DATA, use_cache=True, verbose=False, cache_dir=No
     return _joined(sets, sources)
 
 
+def take_of(name):
+    """The name of the take a clip belongs to: its own, but for a salsa partner (PARTNERS) the
+    name of the first dancer's clip."""
+    pattern, apart = PARTNERS
+    m = pattern.match(name)
+    if m and int(m.group("n")) > apart:
+        return f"{m.group('head')}{int(m.group('n')) - apart:0{len(m.group('n'))}d}{m.group('tail')}"
+    return name
+
+
 def split_of(name):
-    """Train, val or test by a seeded hash of the file name: stable when clips are added."""
-    h = int(hashlib.sha256(f"{SPLIT_SEED}:{name}".encode()).hexdigest()[:8], 16) / 2**32
+    """Train, val or test by a seeded hash of the file name (of its take: partners stay
+    together): stable when clips are added."""
+    h = int(hashlib.sha256(f"{SPLIT_SEED}:{take_of(name)}".encode()).hexdigest()[:8], 16) / 2**32
     edge = 0.0
     for split, frac in SPLITS.items():
         edge += frac
@@ -310,20 +355,54 @@ def gather_windows(motion, windows, length):
     return motion.quats[idx], motion.root[idx]
 
 
+DATA_HELP = ("BVH folder or zip, once per library (default: the Bandai data); PATH@W weighs the "
+             "library's draws by W (default 1: clips drawn by their frames, W times as often). "
+             "The first library sets the canonical skeleton; a later one on another skeleton "
+             "(e.g. ../shared/data/cmu-dance/cmu-dance.zip) is retargeted onto it")
+
+
+def parse_sources(given):
+    """([paths], weights (L,)) of --data arguments PATH or PATH@W (None: the Bandai data)."""
+    paths, weights = [], []
+    for arg in given or [str(DEFAULT_DATA)]:
+        path, at, w = str(arg).rpartition("@")
+        try:
+            weight = float(w) if at else 1.0
+        except ValueError:
+            path, weight = str(arg), 1.0  # an @ that is part of the path
+        if not (weight > 0 and np.isfinite(weight)):
+            raise SystemExit(f"--data {arg}: the weight after @ must be a positive number")
+        paths.append(path or str(arg))
+        weights.append(weight)
+    return paths, np.array(weights)
+
+
+def library_shares(motion, weights, names=None):
+    """The share of drawn windows each library gets: its frames (among `names`) times its
+    weight, as trainer.sample_batch draws them."""
+    lengths = np.diff(motion.starts)
+    keep = np.ones(len(lengths), bool) if names is None else np.isin(motion.names, names)
+    frames = np.bincount(motion.library[keep], lengths[keep], minlength=len(weights))
+    return frames * weights / (frames * weights).sum()
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description="Build the motion array cache and the split list.")
-    p.add_argument("--data", action="append", metavar="DIR_OR_ZIP",
-                   help="BVH folder or zip; give it once per library (default: the Bandai data)")
+    p.add_argument("--data", action="append", metavar="DIR_OR_ZIP[@W]", help=DATA_HELP)
     p.add_argument("--cache", default=None, help="folder of the cache (default cache/)")
     args = p.parse_args(argv)
-    sources = args.data or [DEFAULT_DATA]
-    for src in sources:
-        shutil.rmtree(_cache_path(src, args.cache), ignore_errors=True)
-    motion = load_motion(sources, verbose=True, cache_dir=args.cache)
+    sources, weights = parse_sources(args.data)
+    motion = load_motion(sources, verbose=True, cache_dir=args.cache, fresh=True)
     split = write_split(motion.names)
     frames = dict(zip(motion.names, np.diff(motion.starts)))
-    counts = {k: (len(v), int(sum(frames[n] for n in v))) for k, v in split.items()}
-    print("split (clips, frames):", counts, f"-> {SPLIT_FILE.relative_to(ROOT)}")
+    for i, src in enumerate(sources):
+        mine = set(np.array(motion.names)[motion.library == i])
+        counts = {k: (len(v), int(sum(frames[n] for n in v))) for k, v in split.items()
+                  for v in [[n for n in v if n in mine]]}
+        print(f"{src}: split (clips, frames) {counts}")
+    shares = library_shares(motion, weights, split["train"])
+    print("training draws per library:", ", ".join(f"{s:.1%}" for s in shares),
+          f"-> {SPLIT_FILE.relative_to(ROOT)}")
 
 
 if __name__ == "__main__":
