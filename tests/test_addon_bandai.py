@@ -75,7 +75,7 @@ def eval_path(path, bvh):
     known = np.zeros((1, FRAMES), bool)
     known[0, [k - 1 for k in KEYS]] = True
     model = sequence.TorchModel(eval_model(MODEL))
-    [sar] = sequence_fill(model, q, r, [np.array(KEYS) - 1], "pipeline", sequence.CONTEXT)
+    [sar] = sequence_fill(model, q, r, [np.array(KEYS) - 1], "pipeline")
     return {"sar": locked(model, *sar, np.array(KEYS) - 1), "slerp": tuple(a[0] for a in slerp(q, r, known)),
             "bezier": tuple(a[0] for a in blender_default_fill(path, [(0, known[0])]))}
 

@@ -91,9 +91,9 @@ def test_model_fills_windows_and_leaves_the_rest(clip, tmp_path):
     result = fill.fill_action(arm, model=model, frame_range=(1, 41), step=2, graph="pipeline",
                               progress=shares.append)
     assert result.windows == 4 and result.keys == [1, 11, 21, 26, 41]
-    # one model call per gap length, 10 (twice), 5 and 15, then one per gap's second window
-    # (each holds other frames around its gap): eight windows in all
-    assert shares == pytest.approx([2 / 8, 3 / 8, 4 / 8, 5 / 8, 6 / 8, 7 / 8, 1.0])
+    # one model call per window length: the gaps of 5, 10 (twice) and 15 frames, then their
+    # second windows, 16 frames (gaps 1..11 and 21..26) and 21 (11..21, 26..41): eight in all
+    assert shares == pytest.approx([1 / 8, 3 / 8, 4 / 8, 6 / 8, 1.0])
     after = curves_co(arm)
     for key, co in before.items():
         frames = after[key][:, 0]

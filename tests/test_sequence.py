@@ -1,58 +1,17 @@
 """sar_addon.core.sequence: one window per gap, batched across gaps and sequences, then each gap again
-between the first fill's frames; or with each key's window of the two gaps around it faded in,
-or with the gaps around it, or gap after gap with the frames before each as context; the model's
-output checked before it is used."""
+between the first fill's frames; some gaps alone as a fill of all gives them; the model's output
+checked before it is used."""
 import numpy as np
 import pytest
 
+from recorder import Recorder, chain
 from sar_addon.core import rotations as rot, sequence
 
 
-class Recorder(sequence.SlerpModel):
-    """SLERP, with every call's inputs kept and the generated hips lifted by the call's number,
-    so that a later window's context shows which call made it."""
-
-    graph_kinds = ("smoothing",)  # a key's pass: SLERP again, lifted by its call's number
-
-    def __init__(self):
-        super().__init__()
-        self.calls, self.kinds = [], []
-
-    def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
-        self.calls.append((rotations.copy(), root.copy(), known.copy()))
-        self.kinds.append((graph, mirrored))
-        r, t = super().fill(rotations, root, known, graph, spacing)
-        t = t.copy()
-        t[~known] += np.float32(len(self.calls))
-        return r, t
-
-
-def chain(keys, seed=0, joints=3):
-    rng = np.random.default_rng(seed)
-    keys = np.asarray(keys)
-    aa = rng.normal(0, 0.4, (len(keys), joints, 3)).astype(np.float32)
-    return aa, rng.normal(0, 1, (len(keys), 3)).astype(np.float32), keys
-
-
-def test_each_gap_sees_the_frames_before_it():
-    model = Recorder()
-    aa, root, at = chain([0, 5, 20, 22, 30])
-    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], context=4, overlap=False, around=0)
-    windows = [(0, 5), (2, 20), (17, 22), (19, 30)]  # (start, end): up to 4 known frames at the start
-    assert [len(k[0]) for _, _, k in model.calls] == [e - s + 1 for s, e in windows]
-    for (s, e), (_, t_in, known), g in zip(windows, model.calls, range(4)):
-        a = at[g]
-        np.testing.assert_array_equal(known[0], np.isin(np.arange(s, e + 1), list(range(s, a + 1)) + [e]))
-        np.testing.assert_array_equal(t_in[0, :a - s + 1], t[s:a + 1])  # context = the fill so far
-    np.testing.assert_array_equal(r[at], aa)  # keys come back as given
-    np.testing.assert_array_equal(t[at], root)
-    np.testing.assert_allclose(t[21], (t[20] + t[22]) / 2 + 3, atol=1e-5)  # the third call's
-
-
-def test_context_one_fills_every_gap_on_its_own_and_batches_equal_gaps():
+def test_without_a_second_pass_every_gap_is_filled_on_its_own_and_equal_gaps_batched():
     model = Recorder()
     chains = [chain([0, 10, 20], seed=1), chain([0, 10, 20, 30], seed=2)]
-    out = sequence.fill_chains(model, chains, context=1, overlap=False, around=0)
+    out = sequence.fill_chains(model, chains, around=0)
     assert len(model.calls) == 1  # every gap of both chains in one call
     assert model.calls[0][2].shape == (5, 11)
     for (aa, root, at), (r, t) in zip(chains, out):
@@ -64,90 +23,11 @@ def test_context_one_fills_every_gap_on_its_own_and_batches_equal_gaps():
             assert rot.quat_angle(q[a + 1:b], want).max() < 1e-4
 
 
-def test_span_windows_hold_the_gaps_around_each_gap_and_keep_only_it():
-    model = Recorder()
-    model.max_frames = 36
-    aa, root, at = chain([0, 10, 20, 30, 40, 60])
-    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], span=3, overlap=False, around=0)
-    # (first frame, known rows) per gap: a gap on either side, one at the first gap; for gap
-    # 30..40, 20..60 would be 41 frames, so the window loses its last gap
-    want = [(0, (0, 10, 20)), (0, (0, 10, 20, 30)), (10, (0, 10, 20, 30)), (20, (0, 10, 20)),
-            (30, (0, 10, 30))]
-    got = []
-    for _, t_in, known in model.calls:
-        for j in range(len(known)):
-            rows = tuple(int(i) for i in np.flatnonzero(known[j]))
-            first = [k for k in at if np.array_equal(t_in[j, 0], root[list(at).index(k)])][0]
-            np.testing.assert_array_equal(t_in[j, list(rows)], root[np.searchsorted(at, first + np.array(rows))])
-            got.append((int(first), rows))
-    assert sorted(got) == sorted(want)
-    for a, b in zip(at[:-1], at[1:]):  # each gap is SLERP between its own keys
-        ka, kb = list(at).index(a), list(at).index(b)
-        w = (np.arange(a + 1, b) - a) / (b - a)
-        want_q = rot.quat_slerp(rot.aa_to_quat(aa[ka]), rot.aa_to_quat(aa[kb]), w[:, None])
-        assert rot.quat_angle(rot.aa_to_quat(r[a + 1:b]), want_q).max() < 1e-4
-    np.testing.assert_array_equal(t[at], root)
-    with pytest.raises(sequence.FillError, match="span must be an odd number"):
-        sequence.fill_chains(model, [(aa, root, at)], span=2, overlap=False, around=0)
-
-
-def faded_lift(at, reach):
-    """The Recorder's hips lift over frames 0..at[-1]: 1 from the gaps' windows, up to 2 near the
-    interior keys, cos^2 down to 1 at `reach` frames from them; 0 on the keys."""
-    w = lambda d: np.cos(0.5 * np.pi * min(d / reach, 1.0)) ** 2
-    lift = np.ones(at[-1] + 1)
-    for key in at[1:-1]:
-        for d in range(1, int(np.ceil(reach))):
-            lift[key - d] = lift[key + d] = 1 + w(d)
-    lift[at] = 0
-    return lift
-
-
-def test_a_keys_window_fades_out_over_fade_frames_on_long_gaps():
-    aa, root, at = chain([0, 30, 60])
-    [(r, t)] = sequence.fill_chains(Recorder(), [(aa, root, at)], overlap=True, around=0)
-    lerp = np.concatenate([root[g] + (root[g + 1] - root[g]) * np.arange(30)[:, None] / 30
-                           for g in range(2)] + [root[2:]])
-    lift = faded_lift(at, sequence.FADE)
-    np.testing.assert_allclose(t, lerp + lift[:, None], atol=1e-5)
-    assert lift[30 - int(sequence.FADE)] == lift[30 + int(sequence.FADE)] == 1 < lift[29]
-
-
-def test_each_key_between_two_gaps_gets_their_window_faded_in_near_it():
-    model = Recorder()  # gaps' windows lift their hips by 1, the keys' windows by 2
-    aa, root, at = chain([0, 10, 20, 30])
-    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], overlap=True, around=0)
-    assert [c[2].shape for c in model.calls] == [(3, 11), (2, 21)]
-    assert model.kinds == [("pipeline", True), ("smoothing", False)]  # the key pass, once
-    for j, first in enumerate((0, 10)):  # the keys at 10 and 20: from the key before to the key after
-        np.testing.assert_array_equal(np.flatnonzero(model.calls[1][2][j]), [0, 10, 20])
-        np.testing.assert_array_equal(model.calls[1][1][j, [0, 10, 20]], root[[first // 10, first // 10 + 1, first // 10 + 2]])
-        # the key's pass reads the gaps' own fills (SLERP lifted by 1), not the other key's fade
-        lerp2 = [root[first // 10 + g] + (root[first // 10 + g + 1] - root[first // 10 + g]) * np.arange(1, 10)[:, None] / 10
-                 for g in (0, 1)]
-        np.testing.assert_allclose(model.calls[1][1][j, 1:10], lerp2[0] + 1, atol=1e-5)
-        np.testing.assert_allclose(model.calls[1][1][j, 11:20], lerp2[1] + 1, atol=1e-5)
-    lerp = np.concatenate([root[g] + (root[g + 1] - root[g]) * np.arange(10)[:, None] / 10
-                           for g in range(3)] + [root[3:]])
-    np.testing.assert_allclose(t, lerp + faded_lift(at, min(10 / 2, sequence.FADE))[:, None], atol=1e-5)
-    assert sequence.FADE >= 5  # a 10-frame gap's fade: half of it, to the fill's own at frame 15
-    q = rot.aa_to_quat(r)  # SLERP's key windows are its gaps' own fills
-    for g in range(3):
-        want = rot.quat_slerp(rot.aa_to_quat(aa[g]), rot.aa_to_quat(aa[g + 1]), (np.arange(1, 10) / 10)[:, None])
-        assert rot.quat_angle(q[at[g] + 1:at[g + 1]], want).max() < 1e-4
-    model = Recorder()
-    model.max_frames = 20  # the two gaps around a key do not fit one window: no key windows
-    sequence.fill_chains(model, [(aa, root, at)], overlap=True, around=0)
-    assert len(model.calls) == 1
-    with pytest.raises(sequence.FillError, match="overlap and around need one gap per window"):
-        sequence.fill_chains(model, [(aa, root, at)], span=3, overlap=True, around=0)
-
-
 def test_a_second_pass_fills_each_gap_again_between_the_first_fills_frames():
     model = Recorder()  # each call lifts its generated hips by its number
     model.max_frames = 18
     aa, root, at = chain([0, 10, 20, 30, 45])
-    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], overlap=False, around=3)
+    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], around=3)
     frames = np.arange(46)
     lerp = np.stack([np.interp(frames, at, root[:, i]) for i in range(3)], -1)
     lift = lambda *parts: np.where(np.isin(frames, at), 0.0, np.select(
@@ -169,20 +49,57 @@ def test_a_second_pass_fills_each_gap_again_between_the_first_fills_frames():
     np.testing.assert_allclose(t, lerp + lift((0, 10, 3), (10, 30, 4), (30, 45, 5)), atol=1e-5)
     np.testing.assert_array_equal(r[at], aa)
     model = Recorder()  # a lone gap has no second window: its one pass is mirror-averaged
-    sequence.fill_chains(model, [chain([0, 10])], overlap=False, around=3)
+    sequence.fill_chains(model, [chain([0, 10])], around=3)
     assert model.kinds == [("pipeline", True)]
-    with pytest.raises(sequence.FillError, match="overlap and around need one gap per window"):
-        sequence.fill_chains(model, [(aa, root, at)], overlap=False, around=3, context=4)
 
 
 def test_neighbouring_keys_need_no_window():
     model = Recorder()
     aa, root, at = chain([0, 1, 9])
-    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], overlap=True, around=0)
+    [(r, t)] = sequence.fill_chains(model, [(aa, root, at)], around=0)
     assert len(model.calls) == 1 and model.calls[0][2].shape == (1, 9)  # frames 1..9 only
     model = Recorder()  # the second pass's window of gap 1..9 holds frame 0 too
     sequence.fill_chains(model, [(aa, root, at)])
     assert [c[2].shape for c in model.calls] == [(1, 9), (1, 10)]
+
+
+def test_windows_of_one_length_share_a_call_whatever_their_known_rows():
+    model = Recorder()
+    sequence.fill_chains(model, [chain([0, 10, 20, 23, 33, 43])], around=3)
+    # the first pass, shortest windows first; then the second: 20..23 within 17..26, the two
+    # end gaps (14 frames each, 3 known frames on one side only) together, 10..20 and 23..33
+    assert [c[2].shape for c in model.calls] == [(1, 4), (4, 11), (1, 10), (2, 14), (2, 17)]
+    assert {tuple(np.flatnonzero(k)) for k in model.calls[3][2]} == {(0, 10, 11, 12, 13),
+                                                                       (0, 1, 2, 3, 13)}
+
+
+class Context(sequence.SlerpModel):
+    """SLERP with the generated hips raised by a tenth of the window's mean known hips, so that
+    a fill depends on the frames known around its gap; every window counted."""
+
+    def __init__(self):
+        super().__init__()
+        self.windows = 0
+
+    def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
+        self.windows += len(known)
+        r, t = super().fill(rotations, root, known, graph, spacing)
+        lift = np.stack([root[b][known[b]].mean(0) for b in range(len(known))])[:, None]
+        return r, np.where(known[..., None], t, t + np.float32(0.1) * lift)
+
+
+def test_some_gaps_alone_get_what_a_fill_of_every_gap_gives_them():
+    chains = [chain([0, 10, 20, 30, 45, 52, 60], seed=3), chain([0, 12, 24], seed=4)]
+    full = sequence.fill_chains(Context(), chains, around=3)
+    model = Context()
+    part = sequence.fill_chains(model, chains, around=3, only=[[2, 3], []])
+    for i in (0, 1):  # gaps 20..30 and 30..45, bit for bit
+        np.testing.assert_array_equal(part[0][i][20:46], full[0][i][20:46])
+    assert not np.array_equal(part[0][1][11:20], full[0][1][11:20])  # gap 1: its first pass only
+    # the first passes of gaps 1 to 4 (each second window reads 3 frames into its neighbours),
+    # the second passes of gaps 2 and 3; nothing of the other chain
+    assert model.windows == 4 + 2
+    assert not part[1][1][np.r_[1:12, 13:24]].any()
 
 
 class Broken(sequence.SlerpModel):

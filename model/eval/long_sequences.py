@@ -1,12 +1,13 @@
 """The animator's case: whole test clips with a key every K frames, filled the way the add-on
-fills a sequence (sar_addon.sequence.fill_chains, the same calls) and scored on accuracy and
-smoothness. Part of `build.py eval`; see docs/METRICS.md for the metrics.
+fills a sequence (sar_addon.core.sequence.fill_chains, the same calls), beside the windowings
+that lost to it (model/eval/ablation_windows.py), and scored on accuracy and smoothness. Part of `build.py eval`; see docs/METRICS.md for the metrics.
 """
 import contextlib
 
 import numpy as np
 
 from model.eval import metrics as M
+from model.eval.ablation_windows import fill_ablation
 from sar_addon.core import sequence
 from sar_addon.core.footlock import lock_feet
 from sar_addon.core.rotations import aa_to_quat, quat_to_aa
@@ -20,8 +21,8 @@ SPAN_ROW = 3  # gaps per window in the row that gives each window the gaps on ei
 # Row label -> (model kind, graph, context frames, gaps per window, key windows, second pass's
 # frames around a gap[, "foot lock"]); None for Blender's own interpolation. Foot lock is the
 # add-on's (sar_addon.core.footlock), on the fill's canonical poses. The add-on's own windows:
-# sequence.CONTEXT, SPAN, OVERLAP and AROUND.
-ADDON = (sequence.CONTEXT, sequence.SPAN, sequence.OVERLAP, sequence.AROUND)
+# one gap each, then the second pass over sequence.AROUND frames.
+ADDON = (1, 1, False, sequence.AROUND)
 METHODS = {
     "Blender default (auto-clamped Bezier)": None,
     "SLERP": ("slerp", "pipeline", *ADDON),
@@ -42,13 +43,17 @@ def clip_keys(length, every):
     return keys if len(keys) >= 2 else None
 
 
-def sequence_fill(model, quats, roots, keys, graph, context=sequence.CONTEXT, span=sequence.SPAN,
-                  overlap=sequence.OVERLAP, around=sequence.AROUND):
-    """Each clip's frames 0..keys[-1] filled from its keys by the add-on's sequence code."""
+def sequence_fill(model, quats, roots, keys, graph, context=1, span=1, overlap=False,
+                  around=sequence.AROUND):
+    """Each clip's frames 0..keys[-1] filled from its keys by the add-on's sequence code, or,
+    with `context`, `span` or `overlap`, by a windowing that lost to it (ablation_windows)."""
     chains = [(quat_to_aa(q[k]).astype(np.float32), r[k].astype(np.float32), k)
               for q, r, k in zip(quats, roots, keys)]
-    out = sequence.fill_chains(model, chains, graph=graph, context=context, span=span,
-                               overlap=overlap, around=around)
+    if context > 1 or span > 1 or overlap:
+        out = fill_ablation(model, chains, graph=graph, context=context, span=span,
+                            overlap=overlap)
+    else:
+        out = sequence.fill_chains(model, chains, graph=graph, around=around)
     return [(aa_to_quat(a), t) for a, t in out]
 
 

@@ -7,12 +7,12 @@ that first fill on either side of it, the neighbouring keys among them, as known
 model, trained on context after a gap as well as before it, takes the speed into and out of
 the gap from its neighbours, so the motion carries through each key. The first pass of a gap
 that gets a second one runs once, not mirror-averaged: the second pass hides the difference
-(docs/MODEL.md). Older cuts stay as options with rows of their own in docs/RESULTS.md: each
-key between two gaps getting a window of both (`overlap`), where the graph's last pass, the one
-that sees every frame, runs again over the gaps' fills (KEY_PASS: SAR's smoothing stage) and
-is faded in near the key; the frames just before a gap (the previous gap's fill) as known
-context, the gaps then run left to right (`context`); or a window holding the gaps on either
-side of its own (`span`).
+(docs/MODEL.md). The cuts that lost to it (key windows, span windows, chained context) live in
+model/eval/ablation_windows.py, for their rows in docs/RESULTS.md.
+
+A fill can be asked for some gaps only (`only`): their second pass and the first passes it
+reads run, nothing else, and give those gaps what a fill of every gap gives them (a refill
+after a key edit, `needed_gaps`).
 """
 import warnings
 from pathlib import Path
@@ -22,17 +22,7 @@ import numpy as np
 from . import mapping
 from . import rotations as rot
 
-CONTEXT = 1    # known frames at the start of a window: 1 is the gap's key alone (see above)
-SPAN = 1       # gaps per window, centred on the one it fills (see above)
 AROUND = 5     # frames of the first fill known on either side of a gap in its second pass
-OVERLAP = False  # each key between two gaps gets a window of both, faded in near it (see above)
-FADE = 7.0     # model frames from the key over which the key's window fades out
-# A graph's pass over a key's window: SAR's smoothing stage over the gaps' fills, or the
-# BERT-like model's one pass; the other graphs have no pass that sees the whole window.
-KEY_PASS = {"pipeline": "smoothing", "parallel": "parallel"}
-# The key pass runs once, not also on its mirror image (the gaps' windows do both): on a long
-# fill the mirror image's second pass cost more than the 2-second target allows (docs/BENCH.md).
-KEY_MIRRORED = False
 BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at once cost 0.4 GB more
 GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")  # the SAR graph kinds, everywhere
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "sar_model.pt"  # the model the extension ships
@@ -149,10 +139,10 @@ def model_grid(keys, ratio):
     return at
 
 
-def _checked(model, rotations, root, known_root, expect, where):
+def _checked(model, rotations, root, root_in, known, expect, where):
     """The model's output as float64, or an error that names the model file as the cause:
-    the shape asked for, finite, angles within ANGLE_LIMIT and hips within ROOT_REACH of the
-    known hips (B, K, 3)."""
+    the shape asked for (`expect`, (B, n, J)), finite, angles within ANGLE_LIMIT and hips
+    within ROOT_REACH of each window's known hips (root_in (B, n, 3) where known (B, n))."""
     rotations, root = np.asarray(rotations), np.asarray(root)
     name = f"model file {model.path}" if model.path else "the model"
     if rotations.shape != expect + (3,) or root.shape != expect[:2] + (3,):
@@ -163,7 +153,9 @@ def _checked(model, rotations, root, known_root, expect, where):
         if not np.isfinite(x).all():
             raise FillError(f"{name} returned NaN or infinite {what} for {where}; re-export it")
     angle = np.linalg.norm(rotations, axis=-1).max()
-    lo, hi = known_root.min(axis=1, keepdims=True), known_root.max(axis=1, keepdims=True)
+    k = known[..., None]
+    lo = np.where(k, root_in, np.inf).min(axis=1, keepdims=True)
+    hi = np.where(k, root_in, -np.inf).max(axis=1, keepdims=True)
     stray = np.maximum(lo - root, root - hi).max()
     if angle > ANGLE_LIMIT or stray > ROOT_REACH:
         what = f"a rotation of {angle:.3g} rad" if angle > ANGLE_LIMIT else \
@@ -183,19 +175,6 @@ def _trimmed(lo, hi, a, b, too_long):
     return lo, hi
 
 
-def _window(at, g, context, span, max_frames):
-    """The window that fills gap g of a chain with keys `at`: (first frame, known rows from it,
-    the gap's key rows). It holds the `span` gaps centred on g (fewer at the chain's ends or
-    where they would exceed max_frames), or gap g after `context` known frames."""
-    if context > 1:
-        s = max(0, at[g] - (context - 1))
-        return s, tuple(range(at[g] - s + 1)) + (at[g + 1] - s,), (at[g] - s, at[g + 1] - s)
-    lo, hi = _trimmed(max(0, g - span // 2), min(len(at) - 1, g + 1 + span // 2), g, g + 1,
-                      lambda lo, hi: at[hi] - at[lo] >= max_frames)
-    s = at[lo]
-    return s, tuple(int(a - s) for a in at[lo:hi + 1]), (at[g] - s, at[g + 1] - s)
-
-
 def _around_window(at, g, around, max_frames):
     """The second pass's window of gap g: (first frame, known rows from it, the gap's key rows),
     with up to `around` frames of the first fill known on either side (fewer at the chain's ends
@@ -208,124 +187,105 @@ def _around_window(at, g, around, max_frames):
     return lo, tuple(range(a - lo + 1)) + tuple(range(b - lo, hi - lo + 1)), (a - lo, b - lo)
 
 
-def _call(model, outs, members, rows, graph, spacing, mirrored=True):
-    """One model call over windows (chain, first frame) that share known rows: the checked
-    rotations (B, n, J, 3) and root (B, n, 3)."""
-    n = rows[-1] + 1
+def call(model, source, members, graph, spacing, mirrored=True):
+    """One model call over windows of one length (chain, first frame, known rows from it): the
+    checked rotations (B, n, J, 3) and root (B, n, 3). `source` holds each chain's frames."""
+    n = members[0][2][-1] + 1
     known = np.zeros((len(members), n), dtype=bool)
-    known[:, list(rows)] = True
-    r_in = np.stack([outs[c][0][s:s + n] for c, s in members])
-    t_in = np.stack([outs[c][1][s:s + n] for c, s in members])
+    for j, (_, _, rows) in enumerate(members):
+        known[j, list(rows)] = True
+    r_in = np.stack([source[c][0][s:s + n] for c, s, _ in members])
+    t_in = np.stack([source[c][1][s:s + n] for c, s, _ in members])
     where = f"a window of {n} frames"
     try:
         r_out, t_out = model.fill(r_in, t_in, known, graph, spacing, mirrored)
     except Exception as e:
         raise FillError(f"the model failed on {where}: {e}") from None
-    return _checked(model, r_out, t_out, t_in[known].reshape(len(members), -1, 3),
-                    r_in.shape[:3], where)
+    return _checked(model, r_out, t_out, t_in, known, r_in.shape[:3], where)
 
 
-def _fade_in(out, s, rows, rotations, root, fade):
-    """Fade a key's window (first frame s, known rows (0, key, end)) into the chain's fill `out`:
-    its own at the key, cos^2 down to the fill `fade` frames from the key, or half the gap where
-    that is shorter. A fade in frames, not in shares of the gap, is as gentle on short gaps."""
-    f = np.arange(1, rows[2])
-    f = f[f != rows[1]]
-    reach = np.minimum(np.where(f < rows[1], rows[1], rows[2] - rows[1]) / 2, fade)
-    w = np.cos(0.5 * np.pi * np.minimum(np.abs(f - rows[1]) / reach, 1.0)) ** 2
-    f, w = f[w > 0], w[w > 0]
-    q = rot.quat_slerp(rot.aa_to_quat(out[0][s + f]), rot.aa_to_quat(rotations[f]), w[:, None])
-    out[0][s + f] = rot.quat_to_aa(q)
-    out[1][s + f] = (1 - w[:, None]) * out[1][s + f] + w[:, None] * root[f]
+def batches(windows):
+    """Model calls for `windows` [(chain, first frame, known rows, gap's key rows)]: one per
+    window length (a call holds windows of different known rows), at most BATCH windows each,
+    windows with the same known rows side by side (the model builds each graph once)."""
+    by_length = {}
+    for w in sorted(windows, key=lambda w: (w[2][-1], w[2], w[0], w[1])):
+        by_length.setdefault(w[2][-1], []).append(w)
+    return [ws[i:i + BATCH] for ws in by_length.values() for i in range(0, len(ws), BATCH)]
 
 
-def fill_chains(model, chains, *, graph="pipeline", spacing=8, context=CONTEXT, span=SPAN,
-                overlap=OVERLAP, around=AROUND, progress=None):
+def second_windows(chains, around=AROUND, max_frames=None):
+    """{(chain, gap): second-pass window (first frame, known rows, gap's key rows)} of every gap
+    that gets one."""
+    out = {}
+    for c, (_, _, at) in enumerate(chains):
+        for g in range(len(at) - 1):
+            if at[g + 1] - at[g] > 1 and around > 0:
+                w = _around_window(at, g, around, max_frames)
+                if w is not None:
+                    out[c, g] = w
+    return out
+
+
+def needed_gaps(at, g, window):
+    """The gaps of a chain (keys `at`) whose first fill the window (first frame, known rows, _) of
+    gap g reads: g and every gap it reaches into."""
+    if window is None:
+        return [g]
+    lo, hi = window[0], window[0] + window[1][-1]
+    return [h for h in range(len(at) - 1) if at[h + 1] > lo and at[h] < hi]
+
+
+def fill_chains(model, chains, *, graph="pipeline", spacing=8, around=AROUND, only=None,
+                progress=None):
     """Fill each chain's gaps; `chains` are (rotations (K, J, 3) axis-angle, root (K, 3), at (K,)
     model frames of the keys, from 0, increasing).
 
     Returns per chain the rotations (M, J, 3) and root (M, 3) of model frames 0..at[-1], keys as
-    given. The window of a gap holds the `span` gaps centred on it with their keys (odd; the
-    model sees the keys on both sides of the gap's own keys), of which only the gap itself is
-    kept; or, with `context` > 1, the gap alone after up to `context` known frames ending at its
-    first key, the previous gaps' fill (gap after gap). With `around` (one gap per window only),
-    a second pass fills each gap again with up to `around` frames of the first pass's fill known
-    on either side (_around_window), every gap from the same first fill. With `overlap` (one gap
-    per window only), each key between two gaps that fit one window together gets their window,
-    the graph's KEY_PASS over their fills, faded in near the key (FADE); models without that pass
-    (an older model file) skip it. `progress` gets the share of windows done.
+    given. Each gap is a window of its own; with `around`, a second pass fills each gap again
+    with up to `around` frames of the first pass's fill known on either side (_around_window),
+    every gap from the same first fill. `only` (per chain, gap indices g: at[g]..at[g + 1]) fills
+    those gaps alone, and the frames of the other gaps are left undefined. `progress` gets the
+    share of windows done.
     """
     if graph not in GRAPHS + ("parallel",):
         raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
-    if context < 1:
-        raise FillError(f"context must be at least the gap's own key (1), not {context}")
-    if span < 1 or span % 2 == 0 or (span > 1 and context > 1):
-        raise FillError(f"span must be an odd number of gaps, and 1 with context, not {span}")
-    if (overlap or around) and (span > 1 or context > 1):
-        raise FillError(f"overlap and around need one gap per window without context, not span "
-                        f"{span} and context {context}")
     outs = []
     for aa, root, at in chains:
         r = np.zeros((at[-1] + 1,) + aa.shape[1:], dtype=np.float32)
         t = np.zeros((at[-1] + 1, 3), dtype=np.float32)
         r[at], t[at] = aa, root
         outs.append((r, t))
-    gaps = [(c, g) for c, (_, _, at) in enumerate(chains) for g in range(len(at) - 1)
-            if at[g + 1] - at[g] > 1]  # keys on neighbouring frames leave no gap
-    key_pass = KEY_PASS.get(graph) if overlap else None
-    keyed = {}  # a key's window: (0, key, end) rows -> [(chain, window start)]
-    if key_pass in getattr(model, "graph_kinds", ()):
-        for c, (_, _, at) in enumerate(chains):
-            for g in range(1, len(at) - 1):
-                a, k, b = at[g - 1], at[g], at[g + 1]
-                if k - a > 1 and b - k > 1 and b - a < model.max_frames:
-                    keyed.setdefault((0, k - a, b - a), []).append((c, a))
-    again = {}  # the second pass: (known rows, gap's key rows) -> [(chain, window start)]
-    redone = set()  # the gaps it fills again, whose first pass runs once, not mirror-averaged
-    for c, g in gaps if around > 0 else ():
-        w = _around_window(chains[c][2], g, around, model.max_frames)
-        if w is not None:
-            again.setdefault(w[1:], []).append((c, w[0]))
-            redone.add((c, g))
-    total = len(gaps) + sum(len(m) for m in again.values()) + sum(len(m) for m in keyed.values())
-    if context == 1:
-        waves = [gaps]  # independent windows: all in one pass
-    else:  # each gap waits for the one before it
-        depth = max((g for _, g in gaps), default=-1) + 1
-        waves = [[(c, g) for c, g in gaps if g == w] for w in range(depth)]
-    done = 0
+    gaps = {(c, g) for c, (_, _, at) in enumerate(chains) for g in range(len(at) - 1)
+            if at[g + 1] - at[g] > 1}  # keys on neighbouring frames leave no gap
+    want = gaps if only is None else gaps & {(c, g) for c, gs in enumerate(only) for g in gs}
+    again = second_windows(chains, around, model.max_frames)
+    first = {(c, h) for c, g in want
+             for h in needed_gaps(chains[c][2], g, again.get((c, g)))} & gaps
+    redone = set(again)  # every gap's, as in a fill of all gaps: a needed neighbour's too
+    again = {cg: w for cg, w in again.items() if cg in want}
+    total, done = len(first) + len(again), 0
 
-    def batches(groups):
-        return [(key, members[i:i + BATCH]) for key, members in groups.items()
-                for i in range(0, len(members), BATCH)]
-
-    def run(groups, source, mirrored):
+    def run(windows, source, mirrored):
         nonlocal done
-        for (rows, (a, b)), members in batches(groups):
-            r_out, t_out = _call(model, source, members, rows, graph, spacing, mirrored)
-            for j, (c, s) in enumerate(members):
+        for members in batches(windows):
+            r_out, t_out = call(model, source, [m[:3] for m in members], graph, spacing, mirrored)
+            for j, (c, s, _, (a, b)) in enumerate(members):
                 outs[c][0][s + a + 1:s + b] = r_out[j, a + 1:b]
                 outs[c][1][s + a + 1:s + b] = t_out[j, a + 1:b]
             done += len(members)
             if progress is not None:
                 progress(done / total)
 
-    for wave in waves:
-        groups = ({}, {})  # per mirroring, (known rows, gap's key rows) -> [(chain, window start)]
-        for c, g in wave:
-            s, rows, keep = _window(chains[c][2], g, context, span, model.max_frames)
-            groups[(c, g) not in redone].setdefault((rows, keep), []).append((c, s))
-        run(groups[True], outs, True)
-        run(groups[False], outs, False)
-    run(again, [(r.copy(), t.copy()) for r, t in outs] if again else outs, True)
-    fills = [(r.copy(), t.copy()) for r, t in outs] if keyed else outs
-    for rows, members in batches(keyed):  # the fades of two keys never meet
-        r_out, t_out = _call(model, fills, members, rows, key_pass, spacing, KEY_MIRRORED)
-        for j, (c, s) in enumerate(members):
-            _fade_in(outs[c], s, rows, r_out[j], t_out[j], FADE)
-        done += len(members)
-        if progress is not None:
-            progress(done / total)
+    for mirrored in (True, False):  # a gap filled again runs its first pass once (see above)
+        windows = []
+        for c, g in first:
+            if ((c, g) not in redone) == mirrored:
+                a, b = int(chains[c][2][g]), int(chains[c][2][g + 1])
+                windows.append((c, a, (0, b - a), (0, b - a)))
+        run(windows, outs, mirrored)
+    run([(c, *w) for (c, _), w in again.items()],
+        [(r.copy(), t.copy()) for r, t in outs] if again else outs, True)
     return [(r.astype(np.float64), t.astype(np.float64)) for r, t in outs]
 
 
