@@ -56,12 +56,16 @@ def test_folder_and_zip_clips_are_all_read_and_cached(source):
     assert np.array_equal(cached.skeleton.offsets, motion.skeleton.offsets)
 
 
-def test_other_frame_rates_and_skeletons_are_refused_with_the_file_named(tmp_path, monkeypatch):
+def test_other_frame_rates_are_resampled_and_other_skeletons_refused(tmp_path, monkeypatch):
     monkeypatch.setattr(data, "CACHE_DIR", tmp_path / "cache")
     (tmp_path / "a.bvh").write_text(format_bvh(small_clip(10, 0)))
     (tmp_path / "b.bvh").write_text(format_bvh(small_clip(10, 1, frame_time=1 / 24)))
-    with pytest.raises(ValueError, match=r"b\.bvh: frame time 0\.04167 s is not 1/30 s"):
-        data.load_motion(tmp_path, use_cache=False)
+    motion = data.load_motion(tmp_path, use_cache=False)
+    assert list(np.diff(motion.starts)) == [10, 12]  # 0.375 s at 24 fps: 12 frames at 30
+    q, r = motion.clip(1)
+    clip = small_clip(10, 1)
+    assert quat_angle(q[[0, 5, 10]], clip.rotations[[0, 4, 8]]).max() < 1e-4  # 0, 1/6, 1/3 s
+    assert np.abs(r[5] - clip.positions[4, 1] * 0.01).max() < 1e-6
     other = small_clip(10, 2)
     other.names[2] = "Chest"
     (tmp_path / "b.bvh").write_text(format_bvh(other))
@@ -96,7 +100,8 @@ def test_split_is_by_file_deterministic_and_roughly_70_10_20():
 def test_written_split_matches_the_hash_and_has_no_file_twice(bandai_dir):
     written = json.loads(data.SPLIT_FILE.read_text())
     every = written["train"] + written["val"] + written["test"]
-    assert len(every) == len(set(every)) == 2760
+    assert len(every) == len(set(every))  # with other libraries' clips when cached with them
+    assert len([n for n in every if n.startswith("dataset-")]) == 2760
     for k in ("train", "val", "test"):
         assert all(data.split_of(n) == k for n in written[k])
 
@@ -151,7 +156,8 @@ def test_libraries_must_agree_on_skeleton_and_names(source, tmp_path):
     other.names[2] = "Chest"
     (twin / "c.bvh").unlink()
     (twin / "f.bvh").write_text(format_bvh(other))
-    with pytest.raises(ValueError, match=r"twin: hierarchy differs from the skeleton of .*bvh"):
+    with pytest.raises(ValueError, match=r"f\.bvh: its joints differ from the first library's, "
+                                         r"which is not on the canonical skeleton"):
         data.load_motion([source, twin])
     assert sorted(p.name for p in data.CACHE_DIR.iterdir() if ".tmp-" in p.name) == []
 

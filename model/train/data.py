@@ -37,7 +37,7 @@ FPS = 30.0
 SPLITS = {"train": 0.7, "val": 0.1, "test": 0.2}
 SPLIT_SEED = "sar-inbetween-split-v1"
 SHARD_FRAMES = 1 << 18  # frames per cache shard: 92 MiB of quaternions, 2.4 hours at 30 fps
-RETARGET_VERSION = 1    # in the cache key of retargeted libraries: bump when their clips change
+RETARGET_VERSION = 2    # in the cache key of retargeted libraries: bump when their clips change
 # CMU's salsa clips come in partner pairs, salsa_NN and salsa_(NN+15): one take, one split
 PARTNERS = (re.compile(r"^(?P<head>(?:.*/)?salsa_)(?P<n>\d+)(?P<tail>\.bvh)$"), 15)
 
@@ -148,28 +148,33 @@ def iter_bvh(source):
 
 def _clips(source, canonical=None):
     """(name, quats (F, J, 4), root (F, 3), skeleton) of every clip of `source` at FPS, one at a
-    time. Clips on the canonical hierarchy are read as they are; others are retargeted onto
-    `canonical` (a Skeleton: the first library's), which they then share."""
-    skeleton, found = None, False
+    time. Clips on the hierarchy of `canonical` (the first library's Skeleton), or all of the
+    first library's, are read as they are; a later library's clips on another skeleton are
+    retargeted onto `canonical`, which they then share."""
+    skeleton, first, found = None, None, False
     for name, text in iter_bvh(source):
         bvh, found = parse_bvh(text, source=name), True
-        if not libraries.is_canonical(bvh):
-            if canonical is None:
-                raise ValueError(f"{name}: its {len(bvh.names)} joints are not the canonical "
-                                 f"skeleton's; give a library on the canonical skeleton (the "
-                                 f"Bandai data) first, with --data, and this one after it")
+        if canonical is not None and not _same_hierarchy(bvh, canonical):
             q, r = libraries.Retarget(bvh, canonical, name)(bvh)
             q, r = libraries.to_rate(q, r, bvh.frame_time, FPS)
             r = libraries.on_floor(q, r, canonical)
             yield name, q.astype(np.float32), r.astype(np.float32), canonical
             continue
         if skeleton is None:
-            skeleton = Skeleton.from_bvh(bvh)
+            skeleton, first = Skeleton.from_bvh(bvh), name
+        elif not _same_hierarchy(bvh, skeleton):
+            raise ValueError(f"{name}: hierarchy differs from the canonical skeleton of "
+                             f"{first}; every clip must use the same {len(skeleton.names)} joints")
         q, r = libraries.to_rate(bvh.rotations, bvh.positions[:, skeleton.root] * 0.01,
                                  bvh.frame_time, FPS)
         yield name, q.astype(np.float32), r.astype(np.float32), skeleton
     if not found:
         raise FileNotFoundError(f"no .bvh files found in {source}")
+
+
+def _same_hierarchy(bvh, skeleton):
+    return tuple(bvh.names) == tuple(skeleton.names) and np.array_equal(bvh.parents,
+                                                                        skeleton.parents)
 
 
 def _parse_all(source, canonical=None):

@@ -35,12 +35,6 @@ LEAD_IN = 0.05  # seconds: 6 frames at 120 fps, where the ramp takes 4 to 5
 LEGS = (("UpperLeg_L", "LowerLeg_L", "Foot_L"), ("UpperLeg_R", "LowerLeg_R", "Foot_R"))
 
 
-def is_canonical(bvh):
-    """Whether the file is on the canonical skeleton's hierarchy (joint names and parents)."""
-    return (tuple(bvh.names) == mapping.CANONICAL
-            and tuple(int(p) for p in bvh.parents) == mapping.CANONICAL_PARENTS)
-
-
 def with_end_sites(bvh):
     """A copy of `bvh` whose End Sites are joints named JOINT.end (no channels, no rotation), after
     the file's joints."""
@@ -90,6 +84,11 @@ class Retarget:
     """The map of one file skeleton (hierarchy and offsets) onto `canonical` (a Skeleton)."""
 
     def __init__(self, bvh, canonical, source="<bvh>"):
+        if tuple(canonical.names) != mapping.CANONICAL:
+            raise ValueError(f"{source}: its joints differ from the first library's, which is not "
+                             f"on the canonical skeleton ({len(mapping.CANONICAL)} joints "
+                             f"{mapping.CANONICAL[0]}, {mapping.CANONICAL[1]}, ...) to retarget "
+                             f"onto; give a library on it (the Bandai data) first, with --data")
         bvh = with_end_sites(bvh)
         found, _ = mapping.auto_map(bones(bvh))
         try:
@@ -147,8 +146,8 @@ def to_rate(quats, root, frame_time, fps):
     step = fps * frame_time
     if abs(step - 1.0) < 1e-3:
         return quats, root
-    u = np.arange(0.0, len(root) - 1 + 1e-9, 1.0 / step)
-    return resample_quats(quats, root, u)
+    n = int(np.floor((len(root) - 1) * step + 1e-3)) + 1  # 1e-3: 0.00833333 s is 1/120 s
+    return resample_quats(quats, root, np.arange(n) / step)
 
 
 def on_floor(quats, root, skeleton, toe_floor=TOE_FLOOR):
