@@ -21,7 +21,19 @@ CONTACT_SPEED = 0.3
 # (a swing toe clears the floor by 2 to 10 cm; at 5 cm the capture's own swing would weigh in).
 SKATE_HEIGHT = 0.02
 
+# The floor the keys stand on: the capture's lower toe joint's 5th percentile height over a clip
+# (where a flat foot's toe joint sits: 0.0425 m on Bandai), one fixed reference for the capture and
+# every fill of it. Toes within 2.5 cm of it are down; more than 1 cm below it is a fault; a lift
+# is a toe 3 cm above it, and a fill has the capture's lift when it lifts that toe within 4 frames.
+FLOOR_PERCENTILE = 5.0
+FLOOR_HEIGHT = 0.025
+BELOW_MARGIN = 0.01
+LIFT_HEIGHT = 0.03
+STEP_WINDOW = 4
+
 FootSkating = namedtuple("FootSkating", "pred gt count")
+BelowFloor = namedtuple("BelowFloor", "depth share")
+Steps = namedtuple("Steps", "share matched count")
 
 
 def _check(pred, gt, known, last):
@@ -168,6 +180,72 @@ def foot_skating_own(pos, known, feet, fps=FPS, height=SKATE_HEIGHT):
     ok = ~known[:, 1:, None] & np.isfinite(speed) & np.isfinite(w)
     total = w[ok].sum()
     return float((w[ok] * speed[ok]).sum() / total) if total > 0 else float("nan")
+
+
+def capture_floor(gt_pos, toes, q=FLOOR_PERCENTILE):
+    """(B,) the floor of each window (a whole clip, NaN-padded) of the capture: its lower toe's
+    `q`th percentile height over the frames. Every motion of that window is measured against it."""
+    gt_pos = np.asarray(gt_pos, dtype=np.float64)
+    low = gt_pos[:, :, list(toes), 1].min(axis=-1)  # (B, N)
+    return np.nanpercentile(low, q, axis=1)
+
+
+def _heights(pos, toes, floor):
+    return pos[:, :, list(toes), 1] - np.asarray(floor, dtype=np.float64)[:, None, None]
+
+
+def floor_skating(pos, known, toes, floor, fps=FPS, height=FLOOR_HEIGHT):
+    """Toe skating against a fixed floor, m/s: the toes' mean horizontal speed |xz[n] - xz[n-1]| *
+    fps over generated frames n where the toe is down (less than `height` above `floor` (B,), or
+    below it) at both n - 1 and n. Unlike foot_skating_own, a toe that dips below the floor does
+    not lift every other contact out of the count. NaN when no toe is down."""
+    pos, _, known = _check(pos, pos, known, 3)
+    p = pos[:, :, list(toes)]
+    speed = np.linalg.norm(p[:, 1:, :, ::2] - p[:, :-1, :, ::2], axis=-1) * fps  # (B, N-1, T)
+    down = _heights(pos, toes, floor) < height
+    contact = down[:, 1:] & down[:, :-1] & ~known[:, 1:, None] & np.isfinite(speed)
+    return float(speed[contact].mean()) if contact.any() else float("nan")
+
+
+def below_floor(pos, known, toes, floor, margin=BELOW_MARGIN):
+    """Toes below the floor (B,), a fault of their own: BelowFloor(depth, share), the deepest any
+    toe goes below it on a generated frame (metres, 0 if none) and the share of generated frames
+    with a toe more than `margin` below it."""
+    pos, _, known = _check(pos, pos, known, 3)
+    depth = -_heights(pos, toes, floor).min(axis=-1)  # (B, N) the lowest toe's depth
+    ok = ~known & np.isfinite(depth)
+    return BelowFloor(float(max(depth[ok].max(), 0.0)), float((depth[ok] > margin).mean()))
+
+
+def _lifts(h, lift):
+    """[(first, end, peak)] of the runs of frames where h (N,) is above `lift`."""
+    up = np.concatenate([[False], h > lift, [False]])
+    edges = np.flatnonzero(up[1:] != up[:-1]).reshape(-1, 2)
+    return [(a, b, a + int(np.argmax(h[a:b]))) for a, b in edges]
+
+
+def step_share(pred_pos, gt_pos, known, toes, floor, lift=LIFT_HEIGHT, window=STEP_WINDOW):
+    """The share of the capture's toe lifts that the fill also has: Steps(share, matched, count).
+    A lift is a run of frames with the toe more than `lift` above `floor` (B,); the capture's
+    count where their highest frame is generated, and each is matched to at most one lift of the
+    same toe in the fill (keys taken from the capture) whose highest frame is within `window`
+    frames of it, in time order. share is NaN when the capture lifts no toe."""
+    pred_pos, gt_pos, known = _check(pred_pos, gt_pos, known, 3)
+    hp = _heights(_with_known(pred_pos, gt_pos, known), toes, floor)
+    hg = _heights(gt_pos, toes, floor)
+    matched = count = 0
+    for b in range(known.shape[0]):
+        for t in range(hg.shape[2]):
+            theirs = [pk for _, _, pk in _lifts(np.nan_to_num(hp[b, :, t], nan=-1.0), lift)]
+            for _, _, peak in _lifts(np.nan_to_num(hg[b, :, t], nan=-1.0), lift):
+                if known[b, peak]:
+                    continue
+                count += 1
+                near = [i for i, pk in enumerate(theirs) if abs(pk - peak) <= window]
+                if near:
+                    matched += 1
+                    theirs.pop(near[0])
+    return Steps(matched / count if count else float("nan"), matched, count)
 
 
 def align_quats(pred_gq, gt_gq):
