@@ -155,9 +155,7 @@ def _clips(source, canonical=None):
     for name, text in iter_bvh(source):
         bvh, found = parse_bvh(text, source=name), True
         if canonical is not None and not _same_hierarchy(bvh, canonical):
-            q, r = libraries.Retarget(bvh, canonical, name)(bvh)
-            q, r = libraries.to_rate(q, r, bvh.frame_time, FPS)
-            r = libraries.on_floor(q, r, canonical)
+            q, r, _ = libraries.carry(bvh, canonical, FPS, name)
             yield name, q.astype(np.float32), r.astype(np.float32), canonical
             continue
         if skeleton is None:

@@ -18,7 +18,7 @@ into the capture there (the ankles 25 cm below the floor in the first frame of m
 
 What the map leaves apart is the floor: the canonical body's ankles sit higher over its soles than
 a Daz rig's (6.5 cm against 1.6), and the dance files' floors are not all at zero, so each clip is
-raised or lowered to stand as the Bandai clips stand (`on_floor`).
+raised or lowered to stand as the Bandai clips stand (`floor_lift`).
 """
 import numpy as np
 
@@ -150,11 +150,34 @@ def to_rate(quats, root, frame_time, fps):
     return resample_quats(quats, root, np.arange(n) / step)
 
 
-def on_floor(quats, root, skeleton, toe_floor=TOE_FLOOR):
-    """`root` moved up or down so that the motion's lower toe stands `toe_floor` over y = 0 as
-    often as the Bandai clips' toes do (its 5th percentile)."""
-    g, p = forward_kinematics(quats, root, skeleton)
+def floor_lift(quats, root, skeleton, toe_floor=TOE_FLOOR):
+    """How far (metres, up) a motion must rise for its lower toe to stand `toe_floor` over y = 0
+    as often as the Bandai clips' toes do (its 5th percentile)."""
+    _, p = forward_kinematics(quats, root, skeleton)
     toes = [skeleton.names.index(t) for t in TOES]
-    lift = np.array([0.0, toe_floor - np.percentile(p[:, toes, 1].min(axis=1), 5), 0.0])
+    return float(toe_floor - np.percentile(p[:, toes, 1].min(axis=1), 5))
+
+
+def raised(quats, root, skeleton, lift):
+    """`root` (F, 3) with the body moved `lift` metres up."""
     parent = skeleton.parents[skeleton.root]  # the root moves in its parent's frame
-    return root + (rot.quat_rotate(rot.quat_conj(g[:, parent]), lift) if parent >= 0 else lift)
+    up = np.array([0.0, lift, 0.0])
+    if parent < 0:
+        return root + up
+    g, _ = forward_kinematics(quats, root, skeleton)
+    return root + rot.quat_rotate(rot.quat_conj(g[:, parent]), up)
+
+
+def on_floor(quats, root, skeleton):
+    """`root` moved up or down so that the motion stands on the Bandai clips' floor."""
+    return raised(quats, root, skeleton, floor_lift(quats, root, skeleton))
+
+
+def carry(bvh, canonical, fps, source="<bvh>", lift=None):
+    """(quats, root, lift): a clip on another skeleton carried onto `canonical` (Retarget), at
+    `fps`, on the floor (raised by `lift`, by default its own floor_lift: pass a capture's to
+    carry a fill of it the same way)."""
+    q, r = Retarget(bvh, canonical, source)(bvh)
+    q, r = to_rate(q, r, bvh.frame_time, fps)
+    lift = floor_lift(q, r, canonical) if lift is None else lift
+    return q, raised(q, r, canonical, lift), lift
