@@ -13,10 +13,12 @@ import numpy as np
 
 from ..core import rotations as rot, sequence
 from ..core.footlock import lock_feet
+from ..core.holds import limit_holds
 from ..core.sequence import GRAPHS, FillError, SlerpModel, TorchModel, load_model  # noqa: F401 (API)
 from . import keyreduce
 from .fcurves import channelbag, new_curve  # noqa: F401 (channelbag: API)
-from .rig import Rig
+from .controls import open_rig
+from .rig import Rig  # noqa: F401 (API)
 from .strength import blend as blend_strength
 
 MAX_RANGE = 100_000          # frames; beyond this a fill is surely a typo
@@ -145,7 +147,8 @@ class FillResult:
 
 def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10, step=1,
                 graph="pipeline", spacing=8, markers=(), fps=None, bones_map=None, timings=None,
-                progress=None, tolerance=None, strength=None, foot_lock=False):
+                progress=None, tolerance=None, strength=None, foot_lock=False,
+                bake=False):
     """Generate the frames between the chosen keys of obj's action and key them in place.
 
     Nothing changes unless everything checks out: inputs are validated, the model runs on every
@@ -157,6 +160,8 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     `tolerance` (degrees, millimetres) turns on Key Reduction (sparse Bezier keys; `step` unused).
     `strength` ({part: 0..1}, strength.PARTS) blends parts toward Blender's interpolation.
     `foot_lock` pins planted feet in the generated frames (footlock; needs the model's skeleton).
+    A rig with a control table (Rigify's) is read from its deform bones and keyed on its controls
+    (controls.ControlRig); `bake` keys the mapped deform bones even where constraints move them.
 
     Other frame rates than the model's (`fps`, default the scene's) are resampled: the sequence
     runs on the model's time grid with every key on the nearest model frame (at most half a model
@@ -172,7 +177,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     if foot_lock and model.offsets is None:
         raise FillError("Foot Lock needs the SAR model's skeleton; turn it off to fill by SLERP")
     start = time.perf_counter()
-    rig = Rig(obj, model, bones_map)
+    rig = open_rig(obj, model, bones_map, bake)
     keys = key_frames(rig, keyframes=keyframes, frame_range=frame_range, key_every=key_every,
                       markers=markers)
     if fps is None:
@@ -185,9 +190,13 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     start = time.perf_counter()
     quats, root = generate(model, seen, quats, root, fps=fps, graph=graph, spacing=spacing,
                            progress=progress)
+    known = np.isin(np.arange(seen[0], seen[-1] + 1), seen)
     if foot_lock:
-        quats, root = lock_feet(quats, root, np.isin(np.arange(seen[0], seen[-1] + 1), seen),
-                                model.parents, model.offsets, model.joint_names, fps)
+        quats, root = lock_feet(quats, root, known, model.parents, model.offsets,
+                                model.joint_names, fps)
+    if model.offsets is not None:
+        quats, root = limit_holds(quats, root, known, model.parents, model.offsets,
+                                  model.joint_names)
     span = slice(keys[0] - seen[0], keys[-1] - seen[0] + 1)  # back to the chosen keys' frames
     quats, root = quats[span], root[span]
     known_vals = [v[np.isin(seen, keys)] for v in seen_vals]
