@@ -9,6 +9,7 @@ in N processes under torchrun (model/train/distributed.py), `--device cuda` on G
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -30,7 +31,8 @@ from sar_addon.core.mapping import PARTS
 from sar_addon.core.skeleton import mirror, mirror_map
 
 ROOT = Path(__file__).resolve().parents[2]
-RUNS = ROOT / "runs"
+# runs/ by default; SAR_RUNS puts them elsewhere, e.g. outside a work tree that is laid anew
+RUNS = Path(os.environ.get("SAR_RUNS", ROOT / "runs"))
 # The graph kinds (sar_addon.sequence.GRAPHS) drawn per batch, with their shares; pipeline_nosmooth
 # is pipeline's graph without the smoothing pass, which training always has.
 GRAPH_SHARES = {"pipeline": 0.7, "binary": 0.15, "ar": 0.15}
@@ -445,7 +447,7 @@ def main(argv=None):
     vknown[0, [0, 30]] = True
     vkind = "pipeline" if tc.mode == "sar" else "parallel"
 
-    parts = joint_parts(sk)
+    body_parts = joint_parts(sk)
     trainer = world.wrap(Trainer(model, tc))
     log = open(run / "log.jsonl", "a") if world.main else None
     t_last = time.time()
@@ -459,7 +461,7 @@ def main(argv=None):
                             (tc.slow_share, tc.slow_pace), (tc.hold_share, tc.hold_pace))
         b = len(q)
         if tc.partial_share > 0:  # no draw otherwise: older runs resume with their draws
-            known = torch.from_numpy(sample_parts(rng, known_np, tc.batch, parts,
+            known = torch.from_numpy(sample_parts(rng, known_np, tc.batch, body_parts,
                                                   tc.partial_share)[part]).to(dev)
         else:
             known = model.per_joint(torch.from_numpy(known_np).to(dev).expand(b, n))
