@@ -236,24 +236,22 @@ class Inbetween(nn.Module):
         caches = self.net.new_caches(bsz, n, known.device)
         rot6d = rot6d.clone()
         root = root.clone()
-        whole = known.all(-1)
-        first = int(whole.sum(1).min()) - 1  # rows order[:first] predict known frames in every window
+        # a row's token but its frame's pose, for all rows in two calls, not two per step
+        terms = self.net.row_terms(rot6d, root, known, target, 0)  # (B, N, C)
+        joint_terms = self.net.encoder.joint_terms(known)  # (B, N, J + 1, d)
+        first = int(known.all(-1).sum(1).min()) - 1  # rows order[:first] predict known frames in every window
         if first > 0:
             rows = order[:, :first]
             bb = b.unsqueeze(1)
-            tgt = target[bb, rows]
-            cond = self.net.condition(rot6d[bb, tgt], root[bb, tgt], known[bb, tgt])
-            self.net.step(rot6d[bb, rows], root[bb, rows], known[bb, rows], rows,
-                          tgt, mask[bb, rows], cond, caches)
+            self.net.step(rot6d[bb, rows], root[bb, rows], joint_terms[bb, rows], terms[bb, rows],
+                          rows, mask[bb, rows], caches)
         for s in range(max(first, 0), n - 1):
             rows = order[:, s]
             tgt = target[b, rows]
             keep = known[b, tgt]  # (B, J + 1)
-            cond = self.net.condition(rot6d[b, tgt].unsqueeze(1), root[b, tgt].unsqueeze(1),
-                                      keep.unsqueeze(1))
             d6, dr = self.net.step(rot6d[b, rows].unsqueeze(1), root[b, rows].unsqueeze(1),
-                                   known[b, rows].unsqueeze(1), rows.unsqueeze(1), tgt.unsqueeze(1),
-                                   mask[b, rows].unsqueeze(1), cond, caches)
+                                   joint_terms[b, rows].unsqueeze(1), terms[b, rows].unsqueeze(1),
+                                   rows.unsqueeze(1), mask[b, rows].unsqueeze(1), caches)
             rot6d[b, tgt] = torch.where(keep[:, :-1, None], rot6d[b, tgt], base6d[b, tgt] + d6[:, 0])
             root[b, tgt] = torch.where(keep[:, -1:], root[b, tgt], base_root[b, tgt] + dr[:, 0])
         return rot6d, root

@@ -103,9 +103,17 @@ class SpatialEncoder(nn.Module):
 
     def forward(self, rot6d: Tensor, root: Tensor, known: Tensor) -> Tensor:
         """rot6d (B, T, J, 6), root (B, T, 3), known (B, T, J + 1): per joint, the root last."""
+        return self.encode(rot6d, root, self.joint_terms(known))
+
+    def joint_terms(self, known: Tensor) -> Tensor:
+        """What each joint token adds to its pose's features (B, T, J + 1, d): which joint it is
+        and whether it is known; fixed through a generation, so computed once for every row."""
+        return self.joint_emb + known.unsqueeze(-1).to(self.joint_emb.dtype) * self.joint_known
+
+    def encode(self, rot6d: Tensor, root: Tensor, terms: Tensor) -> Tensor:
+        """`forward` with the joint terms given (B, T, J + 1, d)."""
         b, t, j, _ = rot6d.shape
-        x = torch.cat([self.joint_in(rot6d), self.root_in(root).unsqueeze(2)], dim=2)
-        x = x + self.joint_emb + known.unsqueeze(-1).to(x.dtype) * self.joint_known
+        x = torch.cat([self.joint_in(rot6d), self.root_in(root).unsqueeze(2)], dim=2) + terms
         x = x.reshape(b * t, j + 1, -1)
         for blk in self.blocks:
             x = blk(x, None)
@@ -156,12 +164,20 @@ class SARNet(nn.Module):
         x = torch.cat([(rot6d * kj).flatten(2), kj.flatten(2), root * kr, kr], dim=-1)
         return self.cond(x)
 
-    def embed(self, rot6d: Tensor, root: Tensor, known: Tensor, pos: Tensor, target: Tensor,
-              stage: int, cond: Tensor) -> Tensor:
-        """Tokens (B, T, C) for frames at positions `pos` (known per joint: (B, T, J + 1)) whose
-        outputs predict `target`; `cond` (B, T, C) is `condition` of the target frames."""
-        x = self.encoder(rot6d, root, known)
-        x = x + sinusoid(pos, self.width) + self.target_proj(sinusoid(target, self.width))
+    def row_terms(self, rot6d: Tensor, root: Tensor, known: Tensor, target: Tensor,
+                  stage: int) -> Tensor:
+        """What row i's token adds to its frame's encoded pose, for every row i of the window at
+        once (B, N, C): its position, the frame it predicts (`target` (B, N)), whether it is
+        known (known (B, N, J + 1)), the stage, and the known joints of its target (`condition`).
+        None of it changes while a generation fills the unknown joints, so the steps of
+        `Inbetween.generate` read it from here rather than each computing its own."""
+        b, n = target.shape
+        pos = torch.arange(n, device=rot6d.device).expand(b, -1)
+        at = target[:, :, None]
+        cond = self.condition(rot6d.gather(1, at[..., None].expand(rot6d.shape)),
+                              root.gather(1, at.expand(root.shape)),
+                              known.gather(1, at.expand(known.shape)))
+        x = sinusoid(pos, self.width) + self.target_proj(sinusoid(target, self.width))
         return x + self.known_emb(known.all(-1).long()) + self.stage_emb.weight[stage] + cond
 
     def decode(self, h: Tensor) -> Tuple[Tensor, Tensor]:
@@ -174,14 +190,8 @@ class SARNet(nn.Module):
         """All rows at once: rot6d (B, N, J, 6), root (B, N, 3), known (B, N, J + 1), target
         (B, N), mask (B, N, N). Returns the deltas (B, N, J, 6), (B, N, 3) that row i predicts
         for frame target[i]."""
-        b, n = target.shape
         known = per_joint(known, self.n_joints)
-        pos = torch.arange(n, device=rot6d.device).expand(b, -1)
-        at = target[:, :, None]
-        cond = self.condition(rot6d.gather(1, at[..., None].expand(rot6d.shape)),
-                              root.gather(1, at.expand(root.shape)),
-                              known.gather(1, at.expand(known.shape)))
-        x = self.embed(rot6d, root, known, pos, target, stage, cond)
+        x = self.encoder(rot6d, root, known) + self.row_terms(rot6d, root, known, target, stage)
         for blk in self.blocks:
             x = blk(x, mask)
         return self.decode(x)
@@ -191,12 +201,12 @@ class SARNet(nn.Module):
         shape = (batch, heads, frames, self.width // heads)
         return [torch.zeros(shape, device=device) for _ in range(2 * len(self.blocks))]
 
-    def step(self, rot6d: Tensor, root: Tensor, known: Tensor, rows: Tensor, target: Tensor,
-             mask_row: Tensor, cond: Tensor, caches: List[Tensor]) -> Tuple[Tensor, Tensor]:
-        """T rows per batch element (the frames at `rows`, predicting `target`): rot6d (B, T, J, 6),
-        root (B, T, 3), known (B, T, J + 1), rows/target (B, T), mask_row (B, T, N), cond
-        (B, T, C) (`condition` of the target frames)."""
-        x = self.embed(rot6d, root, per_joint(known, self.n_joints), rows, target, 0, cond)
+    def step(self, rot6d: Tensor, root: Tensor, joint_terms: Tensor, terms: Tensor, rows: Tensor,
+             mask_row: Tensor, caches: List[Tensor]) -> Tuple[Tensor, Tensor]:
+        """T rows per batch element, the frames at `rows` (B, T): rot6d (B, T, J, 6), root
+        (B, T, 3), their SpatialEncoder.joint_terms (B, T, J + 1, d) and row_terms (B, T, C),
+        mask_row (B, T, N). Returns the deltas each row predicts for its target frame."""
+        x = self.encoder.encode(rot6d, root, joint_terms) + terms
         i = 0
         for blk in self.blocks:
             x = blk.step(x, rows, mask_row, caches[2 * i], caches[2 * i + 1])
