@@ -32,7 +32,7 @@ if __name__ == "__main__" and not __package__:  # run as a file by `blender --py
 import bpy
 import numpy as np
 
-from .blender import bvh_in, bvh_out, fill, keyreduce, rig as rigging, strength
+from .blender import bvh_in, bvh_out, controls, fill, keyreduce, rig as rigging, strength
 from .blender.fcurves import KEY_FIELDS
 from .core import mapping
 from .core.bvh import BVHError, parse_bvh, read_text
@@ -354,7 +354,7 @@ def run(args):
     load_input(src, bvh_input)
     obj = find_armature(args.armature)
     bones_map = rigging.read_map_file(args.map, obj) if args.map else None
-    rig = fill.Rig(obj, model, bones_map)
+    rig = controls.open_rig(obj, model, bones_map)
     keep, note = kept_frames(rig, options)
     rig.sample(keep.astype(np.float64))  # every kept key finite, whatever the method
     filled = np.setdiff1d(np.arange(keep[0], keep[-1] + 1), keep)
@@ -384,7 +384,7 @@ def show_map(args):
         found = rigging.read_map_file(args.map, obj)
         rows = rigging.mapping_rows(obj, found, dict.fromkeys(found, f"--map {args.map}"))
     else:
-        rows = rigging.mapping_rows(obj)
+        rows = controls.mapping_rows(obj)
     have, total = mapping.coverage({j: b for j, b, _ in rows if b})
     missing = mapping.missing_core({j: b for j, b, _ in rows if b})
     print(f"bone mapping of {obj.name!r}: {have}/{total} joints mapped"

@@ -195,22 +195,9 @@ class Rig:
                 is_root=name == hips.name))
         self.bones = [b for b in self.chain if b.joint >= 0]
         self.hips = index[hips.name]
-        mapped = np.zeros(len(names), dtype=bool)
-        heads = np.zeros((len(names), 3))
-        for b in self.bones:
-            mapped[b.joint] = True
-            heads[b.joint] = self.axes @ np.array(bones[b.name].head_local, dtype=np.float64)
-        if model.offsets is None:  # SLERP: no canonical skeleton to align with
-            self.align, self.scale = np.repeat(np.eye(3)[None], len(names), axis=0), 1.0
-        else:
-            try:
-                self.align = retarget.alignments(names, model.parents, model.offsets, mapped, heads)
-            except ValueError as e:
-                joint = str(e).split(":")[0].split()[-1]
-                raise FillError(f"bone {self.map[joint]!r} cannot be aligned with the model's "
-                                f"skeleton ({e}); give its child bones length or map other "
-                                f"bones in the SAR panel's Bone Mapping") from None
-            self.scale = self._leg_scale(heads)
+        heads = {b.joint: self.axes @ np.array(bones[b.name].head_local, dtype=np.float64)
+                 for b in self.bones}
+        self.align, self.scale = fit_skeleton(model, heads, self.map)
 
     def _curves(self, name, chans):
         pb = self.obj.pose.bones[name]
@@ -219,20 +206,6 @@ class Rig:
             full = f'pose.bones["{bpy.utils.escape_identifier(name)}"].{p}'
             out.append((full, i, self.cbag.fcurves.find(full, index=i), getattr(pb, p)[i]))
         return out
-
-    def _leg_scale(self, heads):
-        """Metres per armature unit: the canonical legs' length over the rig's."""
-        names, off = self.model.joint_names, self.model.offsets
-        canon = rig = 0.0
-        for leg in LEGS:
-            for a, b in zip(leg[:-1], leg[1:]):
-                i, k = names.index(a), names.index(b)
-                canon += np.linalg.norm(off[k])
-                rig += np.linalg.norm(heads[k] - heads[i])
-        if rig < 1e-9:
-            raise FillError("the rig's legs have no length (the leg bones' heads coincide); "
-                            "check the bone mapping")
-        return canon / rig
 
     # ---- channels ------------------------------------------------------------------------
 
@@ -285,15 +258,21 @@ class Rig:
             M[i] = self._parent(b, M, F) @ self._basis(b, vals[:, :b.n_rot], loc)
             D = self.axes @ M[i][:, :3, :3] @ b.rest.T  # posed rotation away from rest, canonical axes
             G[:, b.joint] = D @ self.align[b.joint]
-        parents, mapped = self.model.parents, {b.joint for b in self.bones}
-        for j, p in enumerate(parents):  # unmapped joints turn with their parent
+        hips = self.scale * (M[self.hips][:, :3, 3] @ self.axes.T)  # (F, 3) metres, canonical axes
+        return self.canonical(G, {b.joint for b in self.bones}, hips, frames)
+
+    def canonical(self, G, mapped, hips, frames):
+        """(quats (F, J, 4), root (F, 3)) from the mapped joints' world rotations G (F, J, 3, 3)
+        and the hips' position (F, 3) in metres, canonical axes; unmapped joints turn with
+        their parent."""
+        parents = self.model.parents
+        for j, p in enumerate(parents):
             if j not in mapped:
                 G[:, j] = G[:, p] if p >= 0 else np.eye(3)
         local = G.copy()
         for j, p in enumerate(parents):
             if p >= 0:
                 local[:, j] = np.swapaxes(G[:, p], -1, -2) @ G[:, j]
-        hips = self.scale * (M[self.hips][:, :3, 3] @ self.axes.T)  # (F, 3) metres, canonical axes
         root = np.einsum("fji,fj->fi", G[:, 0], hips)  # the root is in the top joint's frame
         self._check_finite(local, root, frames)
         return rot.matrix_to_quat(local), root
@@ -325,7 +304,7 @@ class Rig:
             segment, previous = np.zeros(F, dtype=int), [np.asarray(p)[None] for p in previous]
         G = retarget.global_rotations(rot.quat_to_matrix(quats), self.model.parents)  # (F, J, 3, 3)
         head = (np.einsum("fij,fj->fi", G[:, 0], root) / self.scale) @ self.axes  # (F, 3) armature
-        M, out, euler = {}, [], []
+        M, out = {}, []
         prev = {id(b): p for b, p in zip(self.bones, previous)}
         for i, b in enumerate(self.chain):
             if b.joint < 0:
@@ -342,18 +321,53 @@ class Rig:
                 vals = np.concatenate([vals, loc], axis=1)
             else:
                 M[i] = T @ self._basis(b, vals, self._context(b, frames))
-            if b.mode not in ("QUATERNION", "AXIS_ANGLE"):
-                euler.append(len(out))
             out.append(vals)
-        if euler:  # continuity of every Euler bone at once, frame after frame, in each bone's
-            # own axis order (the flipped solution changes the middle angle)
-            idx = [["XYZ".index(a) for a in self.bones[i].mode[::-1]] for i in euler]
-            angles = np.stack([out[i][:, x] for i, x in zip(euler, idx)], axis=1)  # (F, E, 3)
-            refs = np.stack([previous[i][:, x] for i, x in zip(euler, idx)], axis=1)  # (S, E, 3)
-            angles = rot.euler_continuity_runs(angles, refs, segment)
-            for k, (i, x) in enumerate(zip(euler, idx)):
-                out[i][:, x] = angles[:, k]
+        euler_continuity(out, [b.mode for b in self.bones], previous, segment)
         return out
+
+def euler_continuity(out, modes, previous, segment):
+    """Make the Euler channels of `out` (per bone (F, C)) continuous in place, every Euler bone
+    at once, frame after frame from previous[bone][segment[f]] ((S, C)), each in its own axis
+    order (the flipped solution changes the middle angle)."""
+    euler = [i for i, m in enumerate(modes) if m not in ("QUATERNION", "AXIS_ANGLE")]
+    if not euler:
+        return
+    idx = [["XYZ".index(a) for a in modes[i][::-1]] for i in euler]
+    angles = np.stack([out[i][:, x] for i, x in zip(euler, idx)], axis=1)  # (F, E, 3)
+    refs = np.stack([previous[i][:, x] for i, x in zip(euler, idx)], axis=1)  # (S, E, 3)
+    angles = rot.euler_continuity_runs(angles, refs, segment)
+    for k, (i, x) in enumerate(zip(euler, idx)):
+        out[i][:, x] = angles[:, k]
+
+
+def fit_skeleton(model, heads, bone_of):
+    """(alignments (J, 3, 3), metres per armature unit) of a rig whose mapped joints have their
+    heads at `heads` ({joint index: (3,) canonical axes}); `bone_of` {joint name: bone} names
+    the bones in errors. SLERP has no canonical skeleton to align with: identities and 1."""
+    names = model.joint_names
+    if model.offsets is None:
+        return np.repeat(np.eye(3)[None], len(names), axis=0), 1.0
+    mapped = np.zeros(len(names), dtype=bool)
+    at = np.zeros((len(names), 3))
+    for j, h in heads.items():
+        mapped[j], at[j] = True, h
+    try:
+        align = retarget.alignments(names, model.parents, model.offsets, mapped, at)
+    except ValueError as e:
+        joint = str(e).split(":")[0].split()[-1]
+        raise FillError(f"bone {bone_of[joint]!r} cannot be aligned with the model's "
+                        f"skeleton ({e}); give its child bones length or map other "
+                        f"bones in the SAR panel's Bone Mapping") from None
+    canon = rig = 0.0  # the canonical legs' length over the rig's
+    for leg in LEGS:
+        for a, b in zip(leg[:-1], leg[1:]):
+            i, k = names.index(a), names.index(b)
+            canon += np.linalg.norm(model.offsets[k])
+            rig += np.linalg.norm(at[k] - at[i])
+    if rig < 1e-9:
+        raise FillError("the rig's legs have no length (the leg bones' heads coincide); "
+                        "check the bone mapping")
+    return align, canon / rig
 
 
 def _rigid(matrix):

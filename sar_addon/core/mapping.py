@@ -356,3 +356,16 @@ def check_core(mapping):
     if missing:
         raise ValueError(f"no bone found for the core joint(s) {', '.join(missing)}; rename the "
                          f"bones (e.g. thigh.L, LeftUpLeg, UpperLeg_L) so that they can be mapped")
+
+
+def twist_chain(bone, parent, taken=()):
+    """[bone, its twist segments]: the children named bone.001, bone.002, ..., each the child of
+    the one before and mapped to no joint of its own (`taken`), as Rigify splits DEF-thigh.L
+    into DEF-thigh.L and DEF-thigh.L.001. `parent` is {bone: parent bone or None}; a joint's
+    pose is its whole chain's, from the first segment's head to the last one's tail."""
+    chain = [bone]
+    while True:
+        segment = f"{bone}.{len(chain):03d}"
+        if segment in taken or parent.get(segment) != chain[-1]:
+            return chain
+        chain.append(segment)

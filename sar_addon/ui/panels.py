@@ -5,7 +5,7 @@ import os
 import bpy
 from bpy.props import CollectionProperty, PointerProperty, StringProperty
 
-from ..blender import fill, rig
+from ..blender import controls, fill, rig
 from ..core import mapping
 from . import operators, preferences
 
@@ -51,9 +51,13 @@ def status_lines(obj, model_path):
             lines.append(("ERROR", str(e)))
     if obj is not None and obj.type == 'ARMATURE':
         try:
-            found = rig.bone_map(obj)
+            table = controls.find_table(obj)
+            found = rig.bone_map(obj) if table is None else \
+                {j: b for j, b, _ in controls.mapping_rows(obj) if b}
         except fill.FillError as e:
             return lines + [("ERROR", str(e))]
+        if table is not None:
+            lines.append(("CON_ARMATURE", f"Controls keyed through {table[0].name}"))
         have, total = mapping.coverage(found)
         missing = mapping.missing_core(found)
         lines.append(("ERROR" if missing else "ARMATURE_DATA",
@@ -129,6 +133,14 @@ class VIEW3D_PT_sar_bones(bpy.types.Panel):
         layout = self.layout
         arm = context.active_object.data
         col = layout.column(align=True)
+        table = controls.find_table(context.active_object)
+        if table is not None:  # read from the deform chains, written on the controls
+            col.label(text=f"Control table {table[0].name}: deform bones read, controls written")
+            for joint, bone, writes in controls.mapping_rows(context.active_object):
+                box = col.box().column(align=True)
+                box.label(text=f"{joint}: {bone or '-'}")
+                box.label(text=writes)
+            return
         if not arm.sar_bone_map:
             col.label(text="Automatic, by bone names and structure:")
             for joint, bone, reason in rig.mapping_rows(context.active_object):

@@ -1,0 +1,145 @@
+"""Rigify's generated rig, keyed on its controls (FK, IK legs, IK on all four limbs, the rig's
+default IK stretch): between the keys its deform bones follow the fill the plain metarig gets
+from the same deform poses; keys stay, nothing is keyed on DEF-, ORG- or MCH- bones, one undo
+restores the action, and the batch command fills it in a .blend. A rig whose deform bones
+follow constraints the add-on does not know is refused before anything is written."""
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import addon_rigify as rigify  # noqa: E402
+from addon_rigs import key_random_poses, mixamo_armature  # noqa: E402
+import sar_addon  # noqa: E402
+from sar_addon import batch  # noqa: E402
+from sar_addon.blender import controls, fill  # noqa: E402
+from sar_addon.blender.fcurves import snapshot  # noqa: E402
+
+KEYS = [1, 9, 17]
+
+
+@pytest.fixture(scope="session")
+def rig_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rigify") / "rig.blend"
+    rigify.generate(path)
+    return path
+
+
+def _deform(rig):
+    table = controls.find_table(rig)[1]
+    joints = list(table["joints"])
+    return joints, [table["joints"][j]["deform"] for j in joints]
+
+
+def _curves(obj):
+    return [fc for fc in fill.channelbag(obj).fcurves]
+
+
+def _filled_against_metarig(rig_file, ik):
+    """(errors (frames between keys, joints) in metres, rig, keyed state before the fill)."""
+    rig, meta = rigify.open_rig(rig_file)
+    rigify.key_poses(rig, KEYS, ik=ik)
+    rigify.copy_to_metarig(rig, meta, KEYS)
+    joints, deform = _deform(rig)
+    frames = np.arange(KEYS[0], KEYS[-1] + 1)
+    before = rigify.heads(rig, deform, frames)
+    keyed = {(fc.data_path, fc.array_index): [fc.evaluate(k) for k in KEYS] for fc in _curves(rig)}
+    model = fill.SlerpModel()
+    fill.fill_action(meta, model=model)
+    result = fill.fill_action(rig, model=model)
+    assert result.keys == KEYS and result.written == KEYS[-1] - KEYS[0] + 1 - len(KEYS)
+    got = rigify.heads(rig, deform, frames)
+    want = rigify.heads(meta, [d[4:] for d in deform], frames)
+    gap = ~np.isin(frames, KEYS)
+    np.testing.assert_allclose(got[~gap], before[~gap], atol=1e-5)  # the keyed poses stay
+    for fc in _curves(rig):
+        assert not fc.data_path.startswith(('pose.bones["DEF-', 'pose.bones["ORG-',
+                                            'pose.bones["MCH-')), fc.data_path
+        if (fc.data_path, fc.array_index) in keyed:  # the keys' own values stay
+            np.testing.assert_allclose([fc.evaluate(k) for k in KEYS],
+                                       keyed[fc.data_path, fc.array_index], atol=1e-6)
+    return np.linalg.norm(got - want, axis=-1)[gap], rig
+
+
+def test_fk_limbs_follow_the_metarig(rig_file):
+    err, rig = _filled_against_metarig(rig_file, ik=())
+    assert err.mean() < 0.01 and err.max() < 0.03, (err.mean(), err.max())
+    written = {fc.data_path.split('"')[1] for fc in _curves(rig)}
+    assert {"thigh_fk.L", "hand_fk.R", "torso", "chest"} <= written
+    assert not written & {"foot_ik.L", "hand_ik.L", "thigh_ik.L"}
+
+
+def test_ik_legs_fk_arms_follow_the_metarig(rig_file):
+    err, rig = _filled_against_metarig(rig_file, ik=("leg_l", "leg_r"))
+    assert err.mean() < 0.02 and err.max() < 0.03, (err.mean(), err.max())
+    assert rig.pose.bones["thigh_parent.L"]["IK_Stretch"] == 1.0  # the rig's default stretch
+    written = {fc.data_path.split('"')[1] for fc in _curves(rig)}
+    assert {"foot_ik.L", "thigh_ik.R", "upper_arm_fk.L"} <= written
+    assert not written & {"thigh_fk.L", "shin_fk.R"}
+
+
+def test_ik_on_all_limbs_follows_the_metarig(rig_file):
+    err, rig = _filled_against_metarig(rig_file, ik=tuple(rigify.LIMBS))
+    assert err.mean() < 0.02 and err.max() < 0.03, (err.mean(), err.max())
+    written = {fc.data_path.split('"')[1] for fc in _curves(rig)}
+    assert {"hand_ik.L", "upper_arm_ik.R", "foot_ik.R"} <= written
+
+
+def test_operator_fills_the_controls_and_one_undo_restores(rig_file):
+    rig, _ = rigify.open_rig(rig_file)
+    sar_addon.register()
+    try:
+        rigify.key_poses(rig, KEYS)
+        bpy.ops.ed.undo_push(message="keys")
+        before = snapshot(fill.channelbag(rig))
+        assert bpy.ops.anim.sar_fill('EXEC_DEFAULT', True, use_foot_lock=False) == {'FINISHED'}
+        fc = fill.channelbag(rig).fcurves.find('pose.bones["thigh_fk.L"].rotation_quaternion')
+        assert len(fc.keyframe_points) == KEYS[-1] - KEYS[0] + 1
+        bpy.ops.ed.undo()
+        rig = bpy.data.objects["rig"]
+        after = snapshot(fill.channelbag(rig))
+        assert after[0].keys() == before[0].keys()
+        for key, (n, state) in before[0].items():
+            assert after[0][key][0] == n
+            for (name, a), (_, b) in zip(state, after[0][key][1]):
+                np.testing.assert_array_equal(a, b, err_msg=f"{key} {name}")
+    finally:
+        sar_addon.unregister()
+
+
+def test_batch_fills_the_rig_in_a_blend(rig_file, tmp_path, capsys):
+    rig, _ = rigify.open_rig(rig_file)
+    rigify.key_poses(rig, KEYS)
+    src, out = tmp_path / "keyed.blend", tmp_path / "filled.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(src), copy=True)
+    assert batch.main([str(src), "--armature", "rig", "--show-map"]) == 0
+    shown = capsys.readouterr().out
+    assert "DEF-thigh.L + DEF-thigh.L.001" in shown and "thigh_fk.L" in shown, shown
+    assert batch.main([str(src), "--armature", "rig", "--method", "slerp",
+                       "--output", str(out)]) == 0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    fc = fill.channelbag(bpy.data.objects["rig"]).fcurves.find(
+        'pose.bones["thigh_fk.L"].rotation_quaternion', index=0)
+    co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+    fc.keyframe_points.foreach_get("co", co)
+    assert co[0::2].tolist() == list(range(KEYS[0], KEYS[-1] + 1))
+
+
+def test_deform_bones_driven_by_unknown_constraints_are_refused(tmp_path):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    arm = mixamo_armature()
+    key_random_poses(arm, [1, 9], seed=2)
+    target = bpy.data.objects.new("target", None)
+    bpy.context.scene.collection.objects.link(target)
+    con = arm.pose.bones["mixamorig:LeftArm"].constraints.new("COPY_ROTATION")
+    con.target = target
+    before = snapshot(fill.channelbag(arm))
+    with pytest.raises(fill.FillError) as e:
+        fill.fill_action(arm, model=fill.SlerpModel())
+    msg = str(e.value)
+    assert "\n" not in msg and "UpperArm_L (mixamorig:LeftArm: copy rotation)" in msg, msg
+    assert "control table" in msg and "Bake to Deform Bones" in msg, msg
+    after = snapshot(fill.channelbag(arm))
+    assert {k: v[0] for k, v in after[0].items()} == {k: v[0] for k, v in before[0].items()}
+    result = fill.fill_action(arm, model=fill.SlerpModel(), bake=True)
+    assert result.written == 7
