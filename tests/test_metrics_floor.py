@@ -23,13 +23,16 @@ def keys(every=10, n=N):
     return known
 
 
-def test_the_floor_is_the_captures_lower_toe_at_its_5th_percentile():
+def test_the_floor_is_where_the_captures_toes_stand_on_the_keys():
     pos = np.zeros((2, 21, 2, 3))
-    pos[0, :, 0, 1] = np.linspace(0.04, 0.24, 21)  # 5th percentile of 0.04..0.24: 0.05
+    pos[0, :, 0, 1] = np.linspace(0.04, 0.24, 21)
     pos[0, :, 1, 1] = 1.0  # the other toe is higher: the lower one counts
     pos[1, :, :, 1] = 0.0425
-    pos[1, 15:] = np.nan  # padding is left out
-    assert M.capture_floor(pos, [0, 1]) == pytest.approx([0.05, 0.0425])
+    pos[1, 3, 1, 1] = 0.01  # a dip between the keys is not the floor
+    pos[1, 15:] = np.nan  # padding (known, as the long setting marks it) is left out
+    known = np.zeros((2, 21), dtype=bool)
+    known[:, [2, 10, 20]] = True
+    assert M.capture_floor(pos, known, [0, 1]) == pytest.approx([0.06, 0.0425])
 
 
 def test_a_toe_dipping_3_cm_below_the_floor_once_is_counted_as_such():

@@ -1,9 +1,10 @@
 """Score every method on held-out windows: docs/results.json and docs/RESULTS.md.
 
 `python3 build.py eval` writes the whole report: the paper's Table 1 layout (two keyframes, gaps
-15/29/45) and the LaFAN1 setting (10 context frames, transitions 5/15/30/45). `--gap G ...` and/or
-`--context C` score only those settings, in the Table 1 layout. Metrics are docs/METRICS.md's, on
-generated frames only.
+15/29/45), the LaFAN1 setting (10 context frames, transitions 5/15/30/45), long sequences, other
+libraries and rigs, and holds. `--gap G ...` and/or `--context C` score only those settings, in the
+Table 1 layout; `--section NAME` only the sections named (with `--limit N`, on N clips of each).
+Metrics are docs/METRICS.md's, on generated frames only.
 """
 import argparse
 import contextlib
@@ -22,7 +23,9 @@ import numpy as np
 
 from model.eval import figures
 from model.eval import metrics as M
+from model.eval.holds import DRIFT_LIMIT_MM, HOLD_EVERY, evaluate_holds
 from model.eval.long_sequences import FIGURE_JOINTS, evaluate_long
+from model.eval.other_libraries import LIBRARIES, evaluate_other, library_clips
 from model.eval.baselines import BASELINES
 from model.train.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_motion, split_names, window_starts
 from model.train.trainer import hip_pair
@@ -40,6 +43,8 @@ CHUNK = 256            # windows per model call
 STATS_WINDOWS = 4096   # training windows behind L2P's (mean, std)
 STATS_SEED = 0
 FOOT_NAMES = ("foot", "toe")
+SECTIONS = ("tables", "long", "other", "holds")  # --section: what a run scores
+BEZIER = "Blender default (auto-clamped Bezier)"
 
 # Row label -> (source, argument[, mirror-averaged]): a BASELINES key, Blender's importer, or a
 # TorchScript graph (the model's fill averages with its mirror image unless the third is False).
@@ -256,10 +261,11 @@ def evaluate(args, argv):
     train = set(splits["train"])
     train_clips = [i for i, n in enumerate(motion.names) if n in train] or list(range(len(motion.names)))
 
-    full = args.gap is None and args.context is None and not args.long
-    if args.long:
+    given = args.gap is not None or args.context is not None
+    sections = set(args.section or (["long"] if args.long else ["tables"] if given else SECTIONS))
+    if "tables" not in sections:
         settings = []
-    elif full:
+    elif not given:
         settings = [Setting(1, g, "table1") for g in TABLE1_GAPS] + \
                    [Setting(LAFAN_CONTEXT, t, "lafan") for t in LAFAN_TRANSITIONS]
     else:
@@ -331,12 +337,26 @@ def evaluate(args, argv):
                 strip[m] = canonical_positions(forward_kinematics(pq[w], pr[w], sk)[1], 0, sk.root,
                                                hip_pair(sk))[0]
     long_report, long_figure, long_s = None, None, 0.0
-    if full or args.long:
+    plain = {k: m for k, (m, _) in models.items()}
+    if "long" in sections:
         t0 = time.perf_counter()
-        long_report, long_figure = evaluate_long(test, clip_sources(data),
-                                                 {k: m for k, (m, _) in models.items()}, sk, feet,
+        long_report, long_figure = evaluate_long(test, clip_sources(data), plain, sk, feet,
                                                  sk.names[sk.root])
         long_s = time.perf_counter() - t0
+    other, other_s = None, 0.0
+    if "other" in sections:
+        t0 = time.perf_counter()
+        other = evaluate_other(data, clip_sources, plain, feet, args.limit)
+        other_s = time.perf_counter() - t0
+    holds, holds_s = None, 0.0
+    if "holds" in sections:
+        t0 = time.perf_counter()
+        holds = {f"{_show(data)}, {split} split": evaluate_holds(test, plain, sk)}
+        for label, (source, part, _) in LIBRARIES.items():
+            if Path(source).exists():
+                holds[label] = evaluate_holds(library_clips(data, source, part, args.limit),
+                                              plain, sk)
+        holds_s = time.perf_counter() - t0
     for t in timing.values():
         t["ms_per_window"] = 1000 * t["seconds"] / t["windows"] if t["windows"] else None
     timing = {m: t for m, t in timing.items() if t["windows"]}
@@ -350,9 +370,12 @@ def evaluate(args, argv):
                            "split": "train" if splits["train"] else "all"},
         "settings": [{"key": s.key, "table": s.table, "context": s.context, "gap": s.gap, "frames": s.n,
                       "windows": len(jobs[s]), "results": results[s]} for s in settings],
+        "sections": [x for x in SECTIONS if x in sections],
         "long": long_report and {str(k): v for k, v in long_report.items()},
+        "other": other, "holds": holds,
         "timings": {"total_s": time.perf_counter() - t_start, "position_stats_s": stats_s,
-                    "scoring_s": score_s, "long_s": long_s, "methods": timing},
+                    "scoring_s": score_s, "long_s": long_s, "other_s": other_s,
+                    "holds_s": holds_s, "methods": timing},
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -416,21 +439,107 @@ def render_long(long):
              "exceed the model's 96-frame window, so there it is the plain fill). "
              "Jerk ratio and key hitch are the fill's over the capture's (1 is the capture's own); "
              "the pop rate is the share of generated frames jerking more than the capture does on 99 % "
-             "of them (the capture's own: 1 %). Foot skating on the ground truth's contacts."]
+             "of them (the capture's own: 1 %). Foot skating on the ground truth's contacts; " + FEET]
     for k, v in long.items():
-        anyr = next(iter(v["results"].values()))
         lines += ["", f"### A key every {k} frames ({v['clips']} clips, {v['frames']} frames)", "",
                   "| Method | MPJPE (m) | NPSS | Jerk ratio | Pop rate | Key hitch | Foot skating (m/s) "
-                  "| Skating, own contacts (m/s) |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "| Skating, own contacts (m/s) | Skating on the floor (m/s) | Toes below the floor "
+                  "| Steps |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for m, r in v["results"].items():
             lines.append(f"| {m} | {_f(r['mpjpe'], '.4f')} | {_f(r['npss'], '.4f')} | "
                          f"{_f(r['jerk_ratio'], '.2f')} | {_f(r['pop_rate'] and 100 * r['pop_rate'], '.1f')} % | "
                          f"{_f(r['key_hitch'], '.2f')} | {_f(r['foot_skating'], '.3f')} | "
-                         f"{_f(r['skating_own'], '.3f')} |")
-        lines += ["", f"Motion capture's foot skating there: {_f(anyr['foot_skating_gt'], '.3f')} m/s "
-                      f"on its contacts, {_f(anyr['skating_own_gt'], '.3f')} m/s by the own-contact "
-                      "rule (docs/METRICS.md)."]
+                         f"{_f(r['skating_own'], '.3f')} | {_floor_cells(r)} |")
+        lines += ["", _capture_feet(v["results"])]
+    return lines
+
+
+FEET = ("skating on the floor is the toes' speed while within 2.5 cm of the floor the keys stand on "
+        "(the capture's, one reference for every row), toes below the floor the deepest dip under "
+        "it (cm) and the share of generated frames with a toe more than 1 cm under it; steps are "
+        "the share of the capture's toe lifts (over 3 cm) that the fill also has within 4 frames, "
+        "on the walks (docs/METRICS.md).")
+
+
+def _floor_cells(r):
+    """The cells: skating on the floor | toes below it | steps (of how many)."""
+    steps = "" if not r.get("steps_count") else \
+        f"{_f(r['steps'] and 100 * r['steps'], '.0f')} % of {r['steps_count']}"
+    return (f"{_f(r.get('skating_floor'), '.3f')} | {_f(r.get('below_depth') and 100 * r['below_depth'], '.1f')} cm, "
+            f"{_f(r.get('below_share') and 100 * r['below_share'], '.1f')} % | {steps}")
+
+
+def _capture_feet(rows):
+    r = next(iter(rows.values()))
+    return (f"Motion capture's own feet there: skating {_f(r['foot_skating_gt'], '.3f')} m/s on its "
+            f"contacts, {_f(r['skating_own_gt'], '.3f')} m/s by the own-contact rule, "
+            f"{_f(r.get('skating_floor_gt'), '.3f')} m/s on the floor; deepest toe "
+            f"{_f(r.get('below_depth_gt') and 100 * r['below_depth_gt'], '.1f')} cm below it, "
+            f"{_f(r.get('below_share_gt') and 100 * r['below_share_gt'], '.1f')} % of frames over 1 cm.")
+
+
+def _versus(rows, method, base=BEZIER):
+    """"0.93 x" (method's MPJPE over base's), or None without both."""
+    a, b = rows.get(method, {}).get("mpjpe"), rows.get(base, {}).get("mpjpe")
+    return None if a is None or not b else a / b
+
+
+def render_other(other):
+    """The other-libraries section of RESULTS.md, each table with a sentence on whether SAR is
+    ahead of Blender's default there."""
+    lines = ["", "## Other libraries and rigs", "",
+             "Whole clips of libraries the Bandai model was not trained on, with a key every K frames, "
+             "filled as in the long-sequence setting. The clips are carried to the canonical skeleton as "
+             "training carries them (`model/train/libraries.py`: the add-on's bone mapping and rest "
+             "alignment, 30 fps, the Bandai floor); Blender's default interpolates each file's own rig "
+             "and is carried the same way. x Bezier is the MPJPE over Blender default's. " + FEET]
+    for label, entry in other.items():
+        if "skipped" in entry:
+            lines += ["", f"### {label}", "", f"Skipped: {entry['skipped']}."]
+            continue
+        for k, v in ((k, v) for k, v in entry.items() if isinstance(v, dict)):
+            rows = v["results"]
+            lines += ["", f"### {label}: a key every {k} frames ({v['clips']} clips, {v['frames']} frames)",
+                      "", "| Method | MPJPE (m) | x Bezier | NPSS | Jerk ratio | Foot skating (m/s) | "
+                      "Skating on the floor (m/s) | Toes below the floor | Steps |",
+                      "|---|---|---|---|---|---|---|---|---|"]
+            for m, r in rows.items():
+                lines.append(f"| {m} | {_f(r['mpjpe'], '.4f')} | {_f(_versus(rows, m), '.2f')} | "
+                             f"{_f(r['npss'], '.4f')} | {_f(r['jerk_ratio'], '.2f')} | "
+                             f"{_f(r['foot_skating'], '.3f')} | {_floor_cells(r)} |")
+            lines += ["", _capture_feet(rows), "", _plainly(rows)]
+    return lines
+
+
+def _plainly(rows):
+    """One honest sentence on SAR against Bezier and the BERT-like baseline."""
+    sar, bert = _versus(rows, "SAR (ours)"), _versus(rows, "BERT-like (full attention)")
+    if sar is None:
+        return "SAR's rows are missing (no model file)."
+    word = "ahead of" if sar < 1 else "not ahead of"
+    out = f"SAR is {word} Blender's default here: its MPJPE is {sar:.2f} x Bezier's"
+    if bert is not None:
+        out += f" and {sar / bert:.2f} x the BERT-like baseline's"
+    lock = _versus(rows, "SAR + foot lock")
+    return out + (f"; with foot lock {lock:.2f} x." if lock is not None else ".")
+
+
+def render_holds(holds):
+    """The holds section of RESULTS.md."""
+    lines = ["", "## Holds", "",
+             f"In each clip with a key every {HOLD_EVERY} frames, the pose of the middle key is keyed "
+             f"again {HOLD_EVERY} frames later (a hold), the clip going on as captured after it. Drift "
+             "is the largest distance any joint moves from the held pose between the two keys (mm); "
+             f"a hold an animator trusts stays within {DRIFT_LIMIT_MM:g} mm. MPJPE is over the "
+             "frames outside the hold: the gaps beside it keep their motion."]
+    for label, v in holds.items():
+        lines += ["", f"### {label} ({v['clips']} clips, one hold each)", "",
+                  "| Method | Largest drift (mm) | Mean drift (mm) | Holds over "
+                  f"{DRIFT_LIMIT_MM:g} mm | MPJPE elsewhere (m) |", "|---|---|---|---|---|"]
+        for m, r in v["results"].items():
+            lines.append(f"| {m} | {r['drift_max_mm']:.1f} | {r['drift_mean_mm']:.1f} | "
+                         f"{100 * r['over_limit']:.0f} % | {r['mpjpe']:.4f} |")
     return lines
 
 
@@ -454,6 +563,10 @@ def render(report):
             lines += ["", f"Heights of the hips, the left hand and the right toes over "
                           f"{fig['clip']} ({fig['frames']} frames): motion capture, SAR and "
                           "Blender's default.", "", f"![Joint heights over a long clip]({fig['file']})"]
+    if report.get("other"):
+        lines += render_other(report["other"])
+    if report.get("holds"):
+        lines += render_holds(report["holds"])
     t1 = [s for s in report["settings"] if s["table"] == "table1"]
     if t1:
         lines += ["", "## Paper's Table 1 layout", "",
@@ -507,7 +620,8 @@ def render(report):
                   f"![Stick figures of one test window]({fig['strip']})"]
     t = report["timings"]
     lines += ["", "## Timings", "", f"Total {t['total_s']:.1f} s (L2P statistics {t['position_stats_s']:.1f} s, "
-              f"scoring {t['scoring_s']:.1f} s, long sequences {t['long_s']:.1f} s). Filling the windows, per method over all settings "
+              f"scoring {t['scoring_s']:.1f} s, long sequences {t['long_s']:.1f} s, other libraries "
+              f"{t.get('other_s', 0.0):.1f} s, holds {t.get('holds_s', 0.0):.1f} s). Filling the windows, per method over all settings "
               "(Blender's includes importing each clip once):", "",
               "| Method | Seconds | Windows | ms per window |", "|---|---|---|---|"]
     for m, v in t["methods"].items():
@@ -523,9 +637,13 @@ def main(argv=None):
     p.add_argument("--context", type=int, help="known frames at the start of each window (default 1)")
     p.add_argument("--split", choices=[*SPLITS, "all"],
                    help="clips to score (default: test for the default data, all otherwise)")
-    p.add_argument("--limit", type=int, help="only the first N clips of the split")
+    p.add_argument("--limit", type=int,
+                   help="only the first N clips of the split (and of each other library)")
     p.add_argument("--long", action="store_true",
                    help="only the long-sequence setting (whole clips, a key every 15/30/60 frames)")
+    p.add_argument("--section", action="append", choices=SECTIONS,
+                   help="score only this section (repeatable): tables (Table 1 and LaFAN1), long, "
+                        "other (other libraries and rigs), holds; default all")
     p.add_argument("--stride", type=int, default=20, help="frames between window starts")
     p.add_argument("--sar", default=str(DEFAULT_MODEL), help="SAR TorchScript file")
     p.add_argument("--bert", default=str(DEFAULT_BERT), help="BERT-like TorchScript file")

@@ -10,6 +10,7 @@ from model.eval import metrics as M
 from model.eval.ablation_windows import fill_ablation
 from sar_addon.core import sequence
 from sar_addon.core.footlock import lock_feet
+from sar_addon.core.holds import limit_holds
 from sar_addon.core.rotations import aa_to_quat, quat_to_aa
 from sar_addon.core.skeleton import forward_kinematics
 
@@ -21,7 +22,8 @@ SPAN_ROW = 3  # gaps per window in the row that gives each window the gaps on ei
 # Row label -> (model kind, graph, context frames, gaps per window, key windows, second pass's
 # frames around a gap[, "foot lock"]); None for Blender's own interpolation. Foot lock is the
 # add-on's (sar_addon.core.footlock), on the fill's canonical poses. The add-on's own windows:
-# one gap each, then the second pass over sequence.AROUND frames.
+# one gap each, then the second pass over sequence.AROUND frames, finished as fill_action
+# finishes them (`finished`: Foot Lock, then the limit on holds).
 ADDON = (1, 1, False, sequence.AROUND)
 METHODS = {
     "Blender default (auto-clamped Bezier)": None,
@@ -57,11 +59,16 @@ def sequence_fill(model, quats, roots, keys, graph, context=1, span=1, overlap=F
     return [(aa_to_quat(a), t) for a, t in out]
 
 
-def locked(model, quats, root, keys):
-    """A sequence fill with the add-on's foot lock, as fill_action applies it."""
+def finished(model, quats, root, keys, foot_lock=False):
+    """A sequence fill as fill_action finishes it: the add-on's Foot Lock when on, then its
+    limit on holds (a model with a skeleton)."""
     known = np.isin(np.arange(len(root)), keys)
-    return lock_feet(quats, root, known, model.parents, model.offsets, model.joint_names,
-                     M.FPS)
+    if foot_lock:
+        quats, root = lock_feet(quats, root, known, model.parents, model.offsets,
+                                model.joint_names, M.FPS)
+    if model.offsets is None:
+        return quats, root
+    return limit_holds(quats, root, known, model.parents, model.offsets, model.joint_names)
 
 
 def padded(seqs, n):
@@ -81,9 +88,10 @@ def padded_known(lengths, keys, n):
     return known
 
 
-def score(pred_pos, gt_pos, known, skeleton, feet, threshold, every):
+def score(pred_pos, gt_pos, known, skeleton, feet, threshold, every, walks=None):
     """One method's row: pred_pos/gt_pos (B, N, J, 3) NaN-padded, known (B, N) True on keys and
-    padding."""
+    padding; the feet against the floor each clip's keys stand on (metrics.capture_floor), the steps of
+    the clips marked in `walks` (B,) bool."""
     body = skeleton.body
     b, n = known.shape
     gaps = [(i, s) for i in range(b) for s in range(0, n - every, every)
@@ -91,6 +99,12 @@ def score(pred_pos, gt_pos, known, skeleton, feet, threshold, every):
     cut = lambda x: np.stack([x[i, s + 1:s + every] for i, s in gaps]).reshape(len(gaps), every - 1, -1)
     fs = M.foot_skating(pred_pos, gt_pos, known, feet)
     toes = [j for j in feet if "toe" in skeleton.names[j].lower()] or list(feet)
+    floor = M.capture_floor(gt_pos, known, toes)
+    low, low_gt = (M.below_floor(p, known, toes, floor) for p in (pred_pos, gt_pos))
+    steps = M.Steps(None, 0, 0)
+    if walks is not None and np.any(walks):
+        w = np.asarray(walks, dtype=bool)
+        steps = M.step_share(pred_pos[w], gt_pos[w], known[w], toes, floor[w])
     return {
         "mpjpe": M.mpjpe(pred_pos, gt_pos, known, body),
         "npss": M.npss(cut(pred_pos[:, :, body]), cut(gt_pos[:, :, body])),
@@ -100,17 +114,22 @@ def score(pred_pos, gt_pos, known, skeleton, feet, threshold, every):
         "foot_skating": fs.pred, "foot_skating_gt": fs.gt,
         "skating_own": M.foot_skating_own(pred_pos, known, toes),
         "skating_own_gt": M.foot_skating_own(gt_pos, known, toes),
+        "skating_floor": M.floor_skating(pred_pos, known, toes, floor),
+        "skating_floor_gt": M.floor_skating(gt_pos, known, toes, floor),
+        "below_depth": low.depth, "below_share": low.share,
+        "below_depth_gt": low_gt.depth, "below_share_gt": low_gt.share,
+        "steps": steps.share, "steps_count": steps.count,
     }
 
 
-def blender_fills(test, sources, root_joint):
+def blender_fills(test, sources, root_joint, key_every=KEY_EVERY):
     """Blender's default fill of every clip for every K, importing each clip once:
     {K: {clip: (quats, root)}} over frames 0..last key."""
     from model.eval.blender_baseline import blender_default_fill, extracted
     lengths = np.diff(test.starts)
-    out = {every: {} for every in KEY_EVERY}
+    out = {every: {} for every in key_every}
     for c, name in enumerate(test.names):
-        keys = {e: clip_keys(lengths[c], e) for e in KEY_EVERY}
+        keys = {e: clip_keys(lengths[c], e) for e in key_every}
         keys = {e: k for e, k in keys.items() if k is not None}
         if not keys:
             continue
@@ -126,17 +145,25 @@ def blender_fills(test, sources, root_joint):
     return out
 
 
-def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print):
+def is_walk(name):
+    """The clips whose steps are counted (docs/METRICS.md, "Steps"): Bandai's walks by name."""
+    return "walk" in name.lower()
+
+
+def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print,
+                  key_every=KEY_EVERY, methods=METHODS, blender=None, walks=is_walk):
     """{K: {"clips", "frames", "results": {method: row}}} and the figure's curves.
 
     `models` maps "sar"/"bert" to TorchScript modules (missing ones skip their rows); `sources`
-    maps clip names to BVH files for Blender's baseline (model.evaluate.clip_sources)."""
+    maps clip names to BVH files for Blender's baseline (model.evaluate.clip_sources), unless
+    `blender` gives its fills ({K: {clip: (quats, root)}}); `walks(name)` picks the clips whose
+    steps are counted."""
     lengths = np.diff(test.starts)
-    blender = blender_fills(test, sources, root_joint)
+    blender = blender or blender_fills(test, sources, root_joint, key_every)
     wrapped = {k: sequence.TorchModel(m) for k, m in models.items()}
     wrapped["slerp"] = sequence.SlerpModel()
     report, figure = {}, None
-    for every in KEY_EVERY:
+    for every in key_every:
         clips = [c for c in range(len(lengths)) if clip_keys(lengths[c], every) is not None]
         keys = [clip_keys(lengths[c], every) for c in clips]
         quats = [test.quats[test.starts[c]:test.starts[c] + k[-1] + 1] for c, k in zip(clips, keys)]
@@ -148,19 +175,21 @@ def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print):
         rows, curves, fills = {}, {}, {}  # fills: one model run per (kind, graph, windows)
         log(f"evaluate: long sequences, key every {every}: {len(clips)} clips, "
             f"{sum(len(q) for q in quats)} frames", flush=True)
-        for label, how in METHODS.items():
+        walking = np.array([walks(test.names[c]) for c in clips])
+        for label, how in methods.items():
             if how is None:
                 filled = [blender[every][c] for c in clips]
             elif how[0] in wrapped:
                 if how[:6] not in fills:
                     fills[how[:6]] = sequence_fill(wrapped[how[0]], quats, roots, keys, *how[1:6])
                 filled = fills[how[:6]]
-                if how[6:] == ("foot lock",):
-                    filled = [locked(wrapped[how[0]], q, r, k) for (q, r), k in zip(filled, keys)]
+                if how[2:6] == ADDON:  # the add-on's own windows: finished as it finishes them
+                    filled = [finished(wrapped[how[0]], q, r, k, how[6:] == ("foot lock",))
+                              for (q, r), k in zip(filled, keys)]
             else:
                 continue
             pos = padded([forward_kinematics(q, r, skeleton)[1] for q, r in filled], n)
-            rows[label] = score(pos, gt_pos, known, skeleton, feet, threshold, every)
+            rows[label] = score(pos, gt_pos, known, skeleton, feet, threshold, every, walking)
             curves[label] = pos
         report[every] = {"clips": len(clips), "frames": int(sum(len(q) for q in quats)),
                          "results": rows}

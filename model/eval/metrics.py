@@ -21,11 +21,10 @@ CONTACT_SPEED = 0.3
 # (a swing toe clears the floor by 2 to 10 cm; at 5 cm the capture's own swing would weigh in).
 SKATE_HEIGHT = 0.02
 
-# The floor the keys stand on: the capture's lower toe joint's 5th percentile height over a clip
-# (where a flat foot's toe joint sits: 0.0425 m on Bandai), one fixed reference for the capture and
-# every fill of it. Toes within 2.5 cm of it are down; more than 1 cm below it is a fault; a lift
-# is a toe 3 cm above it, and a fill has the capture's lift when it lifts that toe within 4 frames.
-FLOOR_PERCENTILE = 5.0
+# The floor the keys stand on: the lowest the capture's toe joints reach on the keys (on Bandai a
+# flat foot's toe joint sits 0.0425 m up), one fixed reference for the capture and every fill of
+# it. Toes within 2.5 cm of it are down; more than 1 cm below it is a fault; a lift is a toe 3 cm
+# above it, and a fill has the capture's lift when it lifts that toe within 4 frames.
 FLOOR_HEIGHT = 0.025
 BELOW_MARGIN = 0.01
 LIFT_HEIGHT = 0.03
@@ -182,12 +181,13 @@ def foot_skating_own(pos, known, feet, fps=FPS, height=SKATE_HEIGHT):
     return float((w[ok] * speed[ok]).sum() / total) if total > 0 else float("nan")
 
 
-def capture_floor(gt_pos, toes, q=FLOOR_PERCENTILE):
-    """(B,) the floor of each window (a whole clip, NaN-padded) of the capture: its lower toe's
-    `q`th percentile height over the frames. Every motion of that window is measured against it."""
+def capture_floor(gt_pos, known, toes):
+    """(B,) the floor the keys of each window (a whole clip, NaN-padded) stand on: the lowest
+    height of the capture's `toes` on its known frames, which every fill shares. Every motion of
+    that window is measured against it."""
     gt_pos = np.asarray(gt_pos, dtype=np.float64)
     low = gt_pos[:, :, list(toes), 1].min(axis=-1)  # (B, N)
-    return np.nanpercentile(low, q, axis=1)
+    return np.nanmin(np.where(np.asarray(known, dtype=bool), low, np.nan), axis=1)
 
 
 def _heights(pos, toes, floor):
