@@ -12,6 +12,8 @@ KEY_FIELDS = (("co", 2, np.float32), ("handle_left", 2, np.float32), ("handle_ri
               ("back", 1, np.float32), ("amplitude", 1, np.float32), ("period", 1, np.float32),
               ("select_control_point", 1, bool), ("select_left_handle", 1, bool),
               ("select_right_handle", 1, bool))
+KEY_TYPES = ("KEYFRAME", "BREAKDOWN", "MOVING_HOLD", "EXTREME", "JITTER", "GENERATED")
+GENERATED = KEY_TYPES.index("GENERATED")  # the type of the keys a fill writes (Blender's own)
 
 
 def snapshot(cbag):

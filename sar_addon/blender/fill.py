@@ -16,7 +16,7 @@ from ..core.footlock import lock_feet
 from ..core.holds import limit_holds
 from ..core.sequence import GRAPHS, FillError, SlerpModel, TorchModel, load_model  # noqa: F401 (API)
 from . import keyreduce
-from .fcurves import channelbag, new_curve  # noqa: F401 (channelbag: API)
+from .fcurves import GENERATED, channelbag, new_curve  # noqa: F401 (channelbag: API)
 from .controls import open_rig
 from .rig import Rig  # noqa: F401 (API)
 from .strength import blend as blend_strength
@@ -32,10 +32,18 @@ def _bone_curves(rig):
     return [fc for fc in rig.cbag.fcurves if fc.data_path.startswith(prefixes)]
 
 
-def _key_times(fc):
+def _key_times(fc, generated=False):
+    """The frames of fc's keys; those a fill wrote (type GENERATED) only with `generated`."""
     co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
     fc.keyframe_points.foreach_get("co", co)
-    return co[0::2]
+    return co[0::2] if generated else co[0::2][~_generated(fc)]
+
+
+def _generated(fc):
+    """(n,) True on the keys of fc that a fill wrote."""
+    types = np.empty(len(fc.keyframe_points), dtype=np.int32)
+    fc.keyframe_points.foreach_get("type", types)
+    return types == GENERATED
 
 
 def context_frames(keyed, keys, ratio, around=sequence.AROUND):
@@ -71,7 +79,7 @@ def key_frames(rig, *, keyframes="KEYED", frame_range=None, key_every=10, marker
         sel = np.empty(len(fc.keyframe_points), dtype=bool)
         fc.keyframe_points.foreach_get("select_control_point", sel)
         keyed.append((fc, _key_times(fc)))
-        selected.append(keyed[-1][1][sel])
+        selected.append(_key_times(fc, generated=True)[sel])
     allkeys = np.concatenate([k for _, k in keyed]) if keyed else np.zeros(0)
     if not len(allkeys):
         raise FillError(f"no keys on the mapped bones of {rig.obj.name!r}; key at least two poses")
@@ -110,9 +118,10 @@ def key_frames(rig, *, keyframes="KEYED", frame_range=None, key_every=10, marker
     return frames
 
 
-def _write_curve(fc, frames, values, drop):
+def _write_curve(fc, frames, values, drop, generated=()):
     """Set keys (frames (n,), values (n,)) in bulk; overwrite keys at those frames, remove keys at
-    `drop` frames; every other key keeps its exact values."""
+    `drop` frames; every other key keeps its exact values. The keys at `generated` frames are
+    typed GENERATED, so that the next fill can tell them from the animator's."""
     kp = fc.keyframe_points
     co = np.empty(2 * len(kp), dtype=np.float32)
     kp.foreach_get("co", co)
@@ -133,6 +142,11 @@ def _write_curve(fc, frames, values, drop):
     co = np.concatenate([co, np.asarray(new, dtype=np.float32).reshape(-1, 2)])
     kp.foreach_set("co", co.ravel())
     kp.foreach_set("select_control_point", np.concatenate([sel, np.zeros(len(new), bool)]))
+    if len(generated):
+        types = np.empty(len(kp), dtype=np.int32)
+        kp.foreach_get("type", types)
+        types[np.isin(np.round(co[:, 0]), np.asarray(generated))] = GENERATED
+        kp.foreach_set("type", types)
     fc.update()
 
 
@@ -264,7 +278,8 @@ def write_keys(rig, keys, known_vals, frames, values, *, step=1, tolerance=None)
             fc.keyframe_points.foreach_get("co", have)
             missing = np.flatnonzero(~np.isin(keys, np.round(have[0::2]).astype(int)))
             _write_curve(fc, np.concatenate([frames[keep], keys[missing]]),
-                         np.concatenate([vals[:, c], known_vals[b][missing, c]]), drop)
+                         np.concatenate([vals[:, c], known_vals[b][missing, c]]), drop,
+                         frames[keep])
             if tolerance is None:
                 written += int(keep.sum())
                 continue

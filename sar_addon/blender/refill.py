@@ -1,0 +1,192 @@
+"""Refill only what changed: what a fill leaves on its action so that the next fill of that action
+recomputes only the gaps whose inputs changed, and leaves every other gap's keys as they are.
+
+A fill stores, per gap it wrote (a custom property on the action, so it survives saving, and undo
+takes it back with the keys), a hash of everything that gap's fill reads: the options and the
+model, and the frames and channel values of the keys from the one before the gap to the one after
+it (the second pass reads the first fill of each neighbouring gap, which reads those keys), and a
+checksum of each frame's generated keys as written. A gap is filled again when its hash differs,
+or when its keys were changed since: a generated frame whose checksum differs holds a pose the
+animator set (Blender keeps a key's GENERATED type when a key is inserted over it), so it becomes
+a key; a generated key that is missing makes its gap be filled again.
+"""
+import hashlib
+import json
+import os
+import time
+
+import numpy as np
+
+from .fcurves import KEY_TYPES
+
+MEMORY = "sar_fill"  # the action's custom property
+REACH = 1  # keys on either side of a gap beyond its own that its fill reads (see above)
+
+
+def options_hash(model, **options):
+    """The model (file and its time) and the options a fill ran with, as one string."""
+    path = getattr(model, "path", "")
+    mtime = os.stat(path).st_mtime if path and os.path.isfile(path) else None
+    text = json.dumps([model.version, str(path), mtime, options], sort_keys=True, default=str)
+    return hashlib.sha1(text.encode()).hexdigest()
+
+
+def gap_hashes(seen, seen_vals, options):
+    """Per gap of the chain of `seen` frames (gap i: seen[i]..seen[i + 1]), the hash of what its
+    fill reads: `options` and the frames and values (per bone (F, C)) of seen[i - REACH] to
+    seen[i + 1 + REACH]."""
+    vals = np.ascontiguousarray(np.concatenate(seen_vals, axis=1), dtype=np.float64)
+    seen = np.asarray(seen, dtype=np.int64)
+    out = []
+    for i in range(len(seen) - 1):
+        lo, hi = max(0, i - REACH), min(len(seen), i + 2 + REACH)
+        h = hashlib.sha1(options.encode())
+        h.update(seen[lo:hi].tobytes())
+        h.update(vals[lo:hi].tobytes())
+        out.append(h.hexdigest())
+    return out
+
+
+def frame_sums(curves, frames):
+    """Per frame of `frames`, a checksum of the keys there over `curves` (each curve's keys as
+    (times, values) arrays), (F, 2): a sum of their values weighted by curve, and their count."""
+    frames = np.asarray(frames)
+    out = np.zeros((len(frames), 2))
+    for c, (times, values) in enumerate(curves):
+        if not len(times):
+            continue
+        i = np.clip(np.searchsorted(times, frames - 1e-3), 0, len(times) - 1)
+        hit = np.abs(times[i] - frames) < 1e-3
+        out[:, 0] += np.where(hit, values[i], 0.0) * (1.0 + 0.618034 * c)
+        out[:, 1] += hit
+    return out
+
+
+def recall(action):
+    """{(first key, last key): (hash, frames, checksums)} of the gaps the last fills wrote."""
+    stored = action.get(MEMORY) if action is not None else None
+    out = {}
+    for name, gap in (stored or {}).items():
+        a, b = (int(x) for x in name.split(":"))
+        out[a, b] = (str(gap["hash"]), np.asarray(gap["frames"], int),
+                     np.asarray(gap["sums"], dtype=np.float64).reshape(-1, 2))
+    return out
+
+
+def remember(action, gaps):
+    """Store `gaps` {(first key, last key): (hash, frames, checksums)}, dropping the stored gaps
+    that overlap one of them."""
+    stored = action.get(MEMORY)
+    keep = {k: v for k, v in recall(action).items()
+            if not any(k[0] < b and a < k[1] for a, b in gaps)} if stored else {}
+    keep.update(gaps)
+    action[MEMORY] = {f"{a}:{b}": {"hash": h, "frames": [int(f) for f in frames],
+                                   "sums": [float(s) for s in np.ravel(sums)]}
+                      for (a, b), (h, frames, sums) in sorted(keep.items())}
+
+
+def edited_frames(memory, curves):
+    """Generated frames whose keys the animator changed since they were written (a checksum that
+    differs where as many keys are there as were written): new key poses."""
+    out = []
+    for _, frames, sums in memory.values():
+        if len(frames):
+            now = frame_sums(curves, frames)
+            out.append(frames[(now[:, 1] == sums[:, 1]) & (now[:, 0] != sums[:, 0])])
+    return np.concatenate(out) if out else np.zeros(0, int)
+
+
+def dirty(memory, keys, hashes, curves):
+    """Indices of the gaps between `keys` (gap i: keys[i]..keys[i + 1], hashes[i]) to fill: those
+    not remembered, remembered with another hash, or whose generated keys changed."""
+    out = []
+    for i, (a, b) in enumerate(zip(keys[:-1], keys[1:])):
+        gap = memory.get((int(a), int(b)))
+        if gap is None or gap[0] != hashes[i] or not np.array_equal(
+                frame_sums(curves, gap[1]), gap[2]):
+            out.append(i)
+    return out
+
+
+def _curves(rig, fill):
+    """Every mapped F-curve's keys as (times, values), in one fixed order."""
+    out = []
+    for fc in sorted(fill._bone_curves(rig), key=lambda fc: (fc.data_path, fc.array_index)):
+        co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        out.append((co[0::2].astype(np.float64), co[1::2].astype(np.float64)))
+    return out
+
+
+def _promote(rig, fill, frames):
+    """Type the generated keys at `frames` as the animator's (KEYFRAME): poses they set."""
+    for fc in fill._bone_curves(rig):
+        times = fill._key_times(fc, generated=True)
+        mine = fill._generated(fc) & np.isin(np.round(times), frames)
+        if mine.any():
+            types = np.empty(len(times), dtype=np.int32)
+            fc.keyframe_points.foreach_get("type", types)
+            types[mine] = KEY_TYPES.index("KEYFRAME")
+            fc.keyframe_points.foreach_set("type", types)
+
+
+def _runs(gaps):
+    """[(first, last)] of the runs of consecutive gap indices in sorted `gaps`."""
+    runs = []
+    for g in gaps:
+        if runs and g == runs[-1][1] + 1:
+            runs[-1][1] = g
+        else:
+            runs.append([g, g])
+    return runs
+
+
+def refill_action(obj, *, model, fps=None, timings=None, **options):
+    """fill.fill_action of every gap between obj's keys (its keyed frames but the generated
+    ones), recomputing only the gaps whose inputs changed since the fills remembered on the
+    action (see above): each run of such gaps is filled as a range, which sees the keys beside
+    it, and the others keep their keys bit for bit. With Key Reduction, a Step other than 1 or
+    no memory every gap is filled (and remembered, where the keys are one a frame). Returns the
+    FillResult, `windows` counting the gaps filled; `timings` gets the seconds per phase."""
+    import bpy
+    from . import fill
+    if fps is None:
+        fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
+    spent = {"check": 0.0}
+    start = time.perf_counter()
+    rig = fill.open_rig(obj, model, options.get("bones_map"), options.get("bake", False))
+    action = obj.animation_data.action
+    incremental = options.get("tolerance") is None and options.get("step", 1) == 1
+    memory = recall(action) if incremental else {}
+    edited = edited_frames(memory, _curves(rig, fill)) if memory else ()
+    if len(edited):
+        _promote(rig, fill, edited)
+    keys = fill.key_frames(rig, keyframes="KEYED")
+    values = rig.sample(keys.astype(np.float64))
+    ohash = options_hash(model, fps=fps, **{k: v for k, v in options.items() if k != "progress"})
+    hashes = gap_hashes(keys, values, ohash)
+    todo = dirty(memory, keys, hashes, _curves(rig, fill)) if memory else list(range(len(keys) - 1))
+    spent["check"] = time.perf_counter() - start
+    result = fill.FillResult(keys=keys.tolist(), written=0, windows=len(todo), bones=len(rig.bones))
+    runs = _runs(todo)
+    whole = runs == [[0, len(keys) - 2]]
+    for g0, g1 in runs:
+        done = {}
+        res = fill.fill_action(obj, model=model, fps=fps, timings=done, keyframes="KEYED",
+                               frame_range=None if whole else (keys[g0], keys[g1 + 1]), **options)
+        result.written += res.written
+        result.generated_keys += res.generated_keys
+        for k, v in done.items():
+            spent[k] = spent.get(k, 0.0) + v
+    if incremental and todo:
+        start = time.perf_counter()
+        curves = _curves(rig, fill)
+        gaps = {}
+        for i in todo:
+            frames = np.arange(keys[i] + 1, keys[i + 1])
+            gaps[int(keys[i]), int(keys[i + 1])] = (hashes[i], frames, frame_sums(curves, frames))
+        remember(action, gaps)
+        spent["check"] += time.perf_counter() - start
+    if timings is not None:
+        timings.update(spent)
+    return result

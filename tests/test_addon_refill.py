@@ -1,0 +1,135 @@
+"""sar_addon.blender.refill: a fill remembers per gap what it read, and the next one recomputes only
+the gaps whose keys changed, leaving the others bit for bit, and fills them as a fill of the
+whole action would; the keys it writes are typed GENERATED, and a generated frame the animator
+re-posed becomes a key."""
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from addon_clip import curves_co, import_bvh, model_file, synthetic_bvh, thin  # noqa: E402
+from sar_addon.blender import fill, refill  # noqa: E402
+from sar_addon.blender.fcurves import GENERATED  # noqa: E402
+
+KEYS = [1, 11, 21, 31, 41, 51, 61]
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    d = tmp_path_factory.mktemp("refill")
+    bvh = synthetic_bvh(d / "clip.bvh")
+    # the spline base reads the keys beyond each gap: a gap's fill depends on its neighbours
+    return d / "clip.bvh", fill.load_model(model_file(d / "model.pt", bvh, base="spline"))
+
+
+def keyed(path):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    arm = import_bvh(path)
+    thin(arm, KEYS)
+    return arm
+
+
+def edit_key(arm, frame, delta=0.3):
+    """Change every rotation channel of the left upper arm at `frame`, as a drag would."""
+    for fc in fill.channelbag(arm).fcurves:
+        if "UpperArm_L" in fc.data_path and "rotation" in fc.data_path:
+            for k in fc.keyframe_points:
+                if round(k.co[0]) == frame:
+                    k.co[1] += delta
+            fc.update()
+
+
+def changed_frames(a, b):
+    return sorted({int(f) for key in a for f, y0, y1 in zip(a[key][:, 0], a[key][:, 1], b[key][:, 1])
+                   if y0 != y1})
+
+
+def test_a_refill_recomputes_only_the_gaps_that_read_the_edited_key(clip):
+    path, model = clip
+    arm = keyed(path)
+    first = refill.refill_action(arm, model=model)
+    assert first.windows == 6 and first.written == 54
+    before = curves_co(arm)
+    again = refill.refill_action(arm, model=model)  # nothing changed: nothing filled
+    assert again.windows == 0 and again.written == 0
+    assert all(np.array_equal(before[k], v) for k, v in curves_co(arm).items())
+    edit_key(arm, 31)
+    spent = {}
+    res = refill.refill_action(arm, model=model, timings=spent)
+    # the gaps beside the key and the next ones out, whose second pass reads those gaps' first
+    # fill: 11..21, 21..31, 31..41, 41..51
+    assert res.windows == 4 and res.written == 36 and set(spent) >= {"check", "model", "write"}
+    after = curves_co(arm)
+    moved = changed_frames(before, after)
+    assert set(moved) <= set(range(12, 51)) and {30, 32} <= set(moved)
+    # what a fill of the whole action gives, the same edit made before it
+    fresh = keyed(path)
+    edit_key(fresh, 31)
+    fill.fill_action(fresh, model=model)
+    whole = curves_co(fresh)
+    for key, co in after.items():
+        np.testing.assert_allclose(co, whole[key], atol=1e-5)
+
+
+def test_filled_keys_are_typed_generated_and_the_animators_stay_as_they_were(clip):
+    path, model = clip
+    arm = keyed(path)
+    user = {k: co.copy() for k, co in curves_co(arm).items()}
+    refill.refill_action(arm, model=model)
+    for fc in fill.channelbag(arm).fcurves:
+        co = curves_co(arm)[fc.data_path, fc.array_index]
+        gen = fill._generated(fc)
+        np.testing.assert_array_equal(np.round(co[~gen, 0]), KEYS)
+        np.testing.assert_array_equal(co[~gen], user[fc.data_path, fc.array_index])
+        assert all(k.type == 'GENERATED' for k, g in zip(fc.keyframe_points, gen) if g)
+    # a plain fill in Keyed Frames reads the animator's keys alone, not the generated ones
+    assert fill.fill_action(arm, model=model).keys == KEYS
+
+
+def test_a_generated_frame_posed_again_becomes_a_key(clip):
+    path, model = clip
+    arm = keyed(path)
+    refill.refill_action(arm, model=model)
+    pb = arm.pose.bones["UpperArm_L"]
+    bpy.context.scene.frame_set(26)
+    pb.rotation_quaternion = (0.9, 0.3, 0.2, 0.1) if pb.rotation_mode == 'QUATERNION' else pb.rotation_quaternion
+    pb.rotation_euler = (0.5, 0.2, -0.3)
+    pb.keyframe_insert("rotation_quaternion" if pb.rotation_mode == 'QUATERNION' else "rotation_euler",
+                       frame=26)
+    posed = {k: co[np.round(co[:, 0]) == 26] for k, co in curves_co(arm).items()}
+    fcs = [fc for fc in fill.channelbag(arm).fcurves if "UpperArm_L" in fc.data_path
+           and "rotation" in fc.data_path]
+    assert all(fc.keyframe_points[25].type == 'GENERATED' for fc in fcs)  # as Blender leaves it
+    res = refill.refill_action(arm, model=model)
+    assert res.keys == sorted(KEYS + [26]) and res.windows == 4  # 11..21 to 31..41, split at 26
+    for k, co in curves_co(arm).items():
+        np.testing.assert_array_equal(co[np.round(co[:, 0]) == 26], posed[k])
+    assert all(fc.keyframe_points[25].type == 'KEYFRAME' for fc in fcs)
+
+
+def test_the_memory_survives_saving_and_a_changed_option_fills_everything(clip, tmp_path):
+    path, model = clip
+    arm = keyed(path)
+    refill.refill_action(arm, model=model)
+    assert set(arm.animation_data.action[refill.MEMORY].keys()) == {
+        f"{a}:{b}" for a, b in zip(KEYS[:-1], KEYS[1:])}
+    name = arm.name
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "filled.blend"))
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "filled.blend"))
+    arm = bpy.data.objects[name]
+    assert refill.refill_action(arm, model=model).windows == 0
+    assert refill.refill_action(arm, model=model, spacing=4).windows == 6
+
+
+def test_a_missing_generated_key_fills_its_gap_again(clip):
+    path, model = clip
+    arm = keyed(path)
+    refill.refill_action(arm, model=model)
+    fc = next(fc for fc in fill.channelbag(arm).fcurves if "rotation" in fc.data_path)
+    kp = fc.keyframe_points
+    kp.remove(kp[45], fast=True)  # frame 46, in 41..51
+    fc.update()
+    res = refill.refill_action(arm, model=model)
+    assert res.windows == 1 and 46 in np.round(curves_co(arm)[fc.data_path, fc.array_index][:, 0])
+    assert fill._generated(fc).sum() == len(kp) - len(KEYS)
+    assert GENERATED == 5
