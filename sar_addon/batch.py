@@ -3,13 +3,15 @@
     python -m sar_addon.batch INPUT [--armature NAME] [--keys 1,31,61 | --key-every K]
         [--frames START:END] [--method sar|slerp|bezier] [--graph KIND] [--model PATH]
         [--map FILE.json] [--tolerance [DEG,MM]] [--strength PART=PCT,...] [--[no-]foot-lock]
-        --output OUT [--overwrite]
+        [--bake] --output OUT [--overwrite]
     python -m sar_addon.batch INPUT [--armature NAME] [--map FILE.json] --show-map
     blender --background --python sar_addon/batch.py -- INPUT ... --output OUT
 
 INPUT is a .blend or a .bvh. Frames are Blender frames: a BVH's first frame (frame 0 in the
 file) is frame 1. The bone mapping is --map's, else the one saved on the armature (the panel's
-Bone Mapping), else found by bone names and structure; --show-map prints it and exits.
+Bone Mapping), else found by bone names and structure; --show-map prints it and exits. A rig
+with a control table (Rigify's generated rig, sar_addon/rigs/) is read from its deform bones and
+keyed on its controls.
 Keys of mapped bones strictly between the first and last kept key that are not kept are
 removed, then the gaps are filled: by the model (sar), by SLERP (slerp) or by Blender's default
 Bezier interpolation (bezier). Everything is checked before anything is written, and nothing
@@ -44,8 +46,10 @@ _AUTO_CLAMPED = _KEY["handle_left_type"].enum_items["AUTO_CLAMPED"].value
 SUFFIXES = (".blend", ".bvh")
 EPILOG = """\
 The clip is the span of the mapped bones' keys (a BVH has a key on every frame, 1 to its frame
-count). Kept frames must lie inside it and hold a key on every mapped bone's channel (a .blend's
-hand keys: keep keyed frames, or key the whole pose there first); --frames is clipped to it.
+count). Kept frames (--keys, --key-every) must lie inside it and hold a key on every mapped bone's
+channel; --frames is clipped to it. Without them the keys are kept as they are, keys on some bones
+only among them (staggered keys, a limb keyed alone as a pin: the fill takes them per bone).
+--bones fills only those bones; every other bone stays as it is and the fill follows it.
 --key-every 1 keeps every frame and writes the motion unchanged. BVH in and BVH out: the output
 is the input file with only the filled frames' lines rewritten (same hierarchy, offsets, channel
 order, units and frame time). The output is never the input unless --overwrite is given; then the
@@ -83,6 +87,12 @@ def parse_args(argv):
     p.add_argument("--foot-lock", action=argparse.BooleanOptionalAction, default=None,
                    help="pin planted feet in the filled frames (sar only; default on with "
                         "--method sar)")
+    p.add_argument("--bones", metavar="NAME,...",
+                   help="fill only these bones (Fill Selected Bones); every other bone keeps its "
+                        "keys and curves, and the fill follows its motion on every frame")
+    p.add_argument("--bake", action="store_true",
+                   help="key the mapped deform bones even where constraints or drivers move them "
+                        "(a rig without a control table); the keys show once those are muted")
     p.add_argument("--output", help="required unless --show-map")
     p.add_argument("--overwrite", action="store_true",
                    help="allow --output to be the input; the input is kept as INPUT.bak")
@@ -205,7 +215,7 @@ def check_animator_options(args):
     """fill_action's keyword arguments for --tolerance, --strength and --foot-lock, or the
     one-line error."""
     lock = args.method == "sar" if args.foot_lock is None else args.foot_lock
-    out = {"strength": strength.parse(args.strength), "foot_lock": lock}
+    out = {"strength": strength.parse(args.strength), "foot_lock": lock, "bake": args.bake}
     if args.foot_lock and args.method != "sar":
         raise fill.FillError(f"--foot-lock needs --method sar (the model's skeleton), not "
                              f"{args.method}; drop --foot-lock")
@@ -354,21 +364,26 @@ def run(args):
     load_input(src, bvh_input)
     obj = find_armature(args.armature)
     bones_map = rigging.read_map_file(args.map, obj) if args.map else None
-    rig = controls.open_rig(obj, model, bones_map)
+    rig = controls.open_rig(obj, model, bones_map, animator["bake"])
     keep, note = kept_frames(rig, options)
     rig.sample(keep.astype(np.float64))  # every kept key finite, whatever the method
     filled = np.setdiff1d(np.arange(keep[0], keep[-1] + 1), keep)
+    as_keyed = options[0] is None and options[1] is None  # the keys as they are, per bone
+    only = set(args.bones.split(",")) if args.bones else None
     if len(filled):
-        thin(rig, keep)
+        if not as_keyed:
+            thin(rig, keep)
         if args.method != "bezier":
-            fill.fill_action(obj, model=model, keyframes="MARKERS", markers=keep.tolist(),
-                             frame_range=(int(keep[0]), int(keep[-1])), graph=args.graph,
-                             bones_map=bones_map, **animator)
+            fill.fill_action(obj, model=model, keyframes="KEYED" if as_keyed else "MARKERS",
+                             markers=keep.tolist(), frame_range=(int(keep[0]), int(keep[-1])),
+                             graph=args.graph, bones_map=bones_map, only=only, **animator)
     if out.exists() and os.path.samefile(src, out):
         shutil.copy2(src, backup_path(src))
     save_output(out, obj, filled, bvh_input)
     print(f"sar_addon.batch: kept {len(keep)} keys ({_frames(keep)}), filled {len(filled)} frames "
-          f"with {args.method}" + (f"; {note}" if note else "") + f"; wrote {out}")
+          f"with {args.method}" + (f"; {note}" if note else "")
+          + ("; keys baked on the deform bones show once their constraints are muted"
+             if args.bake else "") + f"; wrote {out}")
     return keep
 
 

@@ -66,9 +66,11 @@ def undoable(call):
 @pytest.mark.parametrize("menu", menus.MENUS)
 def test_each_menu_fills_and_one_undo_restores(arm, menu):
     before = curves_co(arm)
-    (fill_id, _, fill_props), (gap_id, gap_text, gap_props) = entries(menu)
-    assert fill_id == gap_id == "anim.sar_fill" and not fill_props
+    (fill_id, _, fill_props), (gap_id, gap_text, gap_props), (bones_id, bones_text, bones_props) \
+        = entries(menu)
+    assert fill_id == gap_id == bones_id == "anim.sar_fill" and not fill_props
     assert gap_text == "Fill Selected Gap" and gap_props == {"selected_gap": True}
+    assert bones_text == "Fill Selected Bones" and bones_props == {"selected_bones": True}
     after, undone = undoable(lambda: bpy.ops.anim.sar_fill('EXEC_DEFAULT', True, **fill_props))
     assert len(after[HEAD]) == 91
     assert all(np.array_equal(undone[k], before[k]) for k in before)
@@ -76,6 +78,14 @@ def test_each_menu_fills_and_one_undo_restores(arm, menu):
     before = curves_co(bpy.data.objects["clip"])
     after, undone = undoable(lambda: bpy.ops.anim.sar_fill('EXEC_DEFAULT', True, **gap_props))
     assert sorted(after[HEAD][:, 0]) == [1] + list(range(31, 62)) + [91]
+    assert all(np.array_equal(undone[k], before[k]) for k in before)
+    clip = bpy.data.objects["clip"]
+    for pb in clip.pose.bones:  # the head alone
+        (pb if hasattr(pb, "select") else pb.bone).select = pb.name == "Head"  # 5.0: the pose bone
+    before = curves_co(clip)
+    after, undone = undoable(lambda: bpy.ops.anim.sar_fill('EXEC_DEFAULT', True, **bones_props))
+    assert len(after[HEAD]) == 91
+    assert all(np.array_equal(after[k], before[k]) for k in before if '"Head"' not in k[0])
     assert all(np.array_equal(undone[k], before[k]) for k in before)
 
 

@@ -14,6 +14,9 @@ import numpy as np
 from ..core import rotations as rot, sequence
 from ..core.footlock import lock_feet
 from ..core.holds import limit_holds
+from ..core.mapping import PARTS
+from ..core.pins import LIMBS, meet_pins
+from ..core.skeleton import Skeleton, forward_kinematics
 from ..core.sequence import GRAPHS, FillError, SlerpModel, TorchModel, load_model  # noqa: F401 (API)
 from . import keyreduce
 from .fcurves import GENERATED, channelbag, new_curve  # noqa: F401 (channelbag: API)
@@ -118,6 +121,57 @@ def key_frames(rig, *, keyframes="KEYED", frame_range=None, key_every=10, marker
     return frames
 
 
+def bone_keys(rig, lo, hi):
+    """Per mapped bone (rig.bones' order), the sorted whole frames in lo..hi with a key on any of
+    its channels."""
+    out = []
+    for b in rig.bones:
+        t = [_key_times(fc) for _, _, fc, _ in b.curves if fc is not None]
+        t = np.concatenate(t) if t else np.zeros(0)
+        out.append(np.unique(np.round(t[(t >= lo) & (t <= hi)])).astype(int))
+    return out
+
+
+@dataclass
+class Knowledge:
+    """What a fill knows besides its whole-pose keys: the partly known frames between them and,
+    per frame, which joints (the root's position last); per bone, the frames it is not to write
+    (its own keys there), or None for a bone it leaves alone."""
+    keys: np.ndarray     # (K,) whole-pose keys: the windows' ends
+    frames: np.ndarray   # (P,) partly known frames
+    known: np.ndarray    # (P, J + 1)
+    own: list
+
+
+def knowledge(rig, keys, only=None, staggered=True):
+    """Per-bone keys (`staggered`: staggered keys, a limb keyed alone as a pin) and, with `only`
+    (bone names: Fill Selected Bones), every other mapped bone known on every frame. A frame is
+    a whole key where every bone that has keys in the range (of `only`'s, with `only`) has one,
+    and the range's first and last keys always are; the other keyed frames are partly known.
+    Without `staggered` (keys chosen by selection, markers or every N) every key is whole."""
+    J = len(rig.model.joint_names)
+    per = bone_keys(rig, keys[0], keys[-1])
+    filled = [only is None or b.name in only for b in rig.bones]
+    keyed = [k for k, f in zip(per, filled) if f and len(k)] if staggered else []
+    whole = np.unique([k for k in keys if all(k in ks for ks in keyed)] + [keys[0], keys[-1]])
+    if only is None:
+        frames = np.setdiff1d(keys, whole)
+    else:
+        frames = np.setdiff1d(np.arange(whole[0] + 1, whole[-1]), whole)
+    if not staggered:
+        per = [np.zeros(0, int)] * len(per)
+    known = np.zeros((len(frames), J + 1), dtype=bool)
+    mapped = set()
+    for b, ks, f in zip(rig.bones, per, filled):
+        cols = [b.joint] + ([J] if b.is_root else [])
+        mapped.add(b.joint)
+        known[:, cols] |= (np.isin(frames, ks) if f else np.ones(len(frames), bool))[:, None]
+    unmapped = [j for j in range(J) if j not in mapped]  # turn with their parents: as given
+    known[:, unmapped] = True
+    own = [np.intersect1d(ks, frames) if f else None for ks, f in zip(per, filled)]
+    return Knowledge(whole, frames, known, own)
+
+
 def _write_curve(fc, frames, values, drop, generated=()):
     """Set keys (frames (n,), values (n,)) in bulk; overwrite keys at those frames, remove keys at
     `drop` frames; every other key keeps its exact values. The keys at `generated` frames are
@@ -157,12 +211,13 @@ class FillResult:
     windows: int
     bones: int
     generated_keys: int = 0  # keys written over all channels (Key Reduction writes few)
+    partial: int = 0         # frames where only some bones are known
 
 
 def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10, step=1,
                 graph="pipeline", spacing=8, markers=(), fps=None, bones_map=None, timings=None,
                 progress=None, tolerance=None, strength=None, foot_lock=False,
-                bake=False):
+                bake=False, only=None):
     """Generate the frames between the chosen keys of obj's action and key them in place.
 
     Nothing changes unless everything checks out: inputs are validated, the model runs on every
@@ -176,6 +231,9 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     `foot_lock` pins planted feet in the generated frames (footlock; needs the model's skeleton).
     A rig with a control table (Rigify's) is read from its deform bones and keyed on its controls
     (controls.ControlRig); `bake` keys the mapped deform bones even where constraints move them.
+    Keys on some bones only are known per joint (`knowledge`): staggered keys, a limb keyed alone
+    between whole keys (a pin, `pins.meet_pins`), and with `only` (bone names) Fill Selected
+    Bones, every other bone as it is on every frame.
 
     Other frame rates than the model's (`fps`, default the scene's) are resampled: the sequence
     runs on the model's time grid with every key on the nearest model frame (at most half a model
@@ -194,23 +252,41 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     rig = open_rig(obj, model, bones_map, bake)
     keys = key_frames(rig, keyframes=keyframes, frame_range=frame_range, key_every=key_every,
                       markers=markers)
+    if only is not None:
+        unknown = sorted(set(only) - {b.name for b in rig.bones})
+        if unknown:
+            raise FillError(f"bone(s) {', '.join(unknown[:4])} are not mapped bones of "
+                            f"{obj.name!r}; select mapped bones (the SAR panel's Bone Mapping)")
+    kn = knowledge(rig, keys, only, staggered=keyframes == "KEYED")
+    keys = kn.keys
     if fps is None:
         fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
     keyed = [_key_times(fc) for fc in _bone_curves(rig)]
     seen = np.union1d(keys, context_frames(np.concatenate(keyed), keys, _ratio(model, fps)))
     seen_vals = rig.sample(seen.astype(np.float64))
     quats, root = rig.to_canonical(seen_vals, seen)
+    partial = None
+    if len(kn.frames):
+        pq, pr = rig.pose(kn.frames.astype(np.float64))  # as Blender shows them now
+        partial = (kn.frames, pq, pr, kn.known)
     spent = {"read": time.perf_counter() - start}
     start = time.perf_counter()
     quats, root = generate(model, seen, quats, root, fps=fps, graph=graph, spacing=spacing,
-                           progress=progress)
-    known = np.isin(np.arange(seen[0], seen[-1] + 1), seen)
+                           progress=progress, partial=partial)
+    frame = np.arange(seen[0], seen[-1] + 1)
+    known = np.isin(frame, seen)
+    if partial is not None and only is None and model.offsets is not None:
+        quats, root = meet_pins(quats, root, np.flatnonzero(known),
+                                pin_targets(model, kn, partial, seen[0]), model.parents,
+                                model.offsets, model.joint_names)
     if foot_lock:
-        quats, root = lock_feet(quats, root, known, model.parents, model.offsets,
+        legs = [model.joint_names.index(j) for p in ("leg_l", "leg_r") for j in PARTS[p]]
+        held = np.isin(frame, kn.frames[kn.known[:, legs].any(1)])  # a keyed leg stays put
+        quats, root = lock_feet(quats, root, known | held, model.parents, model.offsets,
                                 model.joint_names, fps)
     if model.offsets is not None:
-        quats, root = limit_holds(quats, root, known, model.parents, model.offsets,
-                                  model.joint_names)
+        quats, root = limit_holds(quats, root, known | np.isin(frame, kn.frames), model.parents,
+                                  model.offsets, model.joint_names)
     span = slice(keys[0] - seen[0], keys[-1] - seen[0] + 1)  # back to the chosen keys' frames
     quats, root = quats[span], root[span]
     known_vals = [v[np.isin(seen, keys)] for v in seen_vals]
@@ -222,12 +298,30 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     spent["convert"] = time.perf_counter() - start
     start = time.perf_counter()
     written, generated = write_keys(rig, keys, known_vals, frames, values, step=step,
-                                    tolerance=tolerance)
+                                    tolerance=tolerance, own=kn.own)
     spent["write"] = time.perf_counter() - start
     if timings is not None:
         timings.update(spent)
     return FillResult(keys=keys.tolist(), written=written, windows=len(keys) - 1,
-                      bones=len(rig.bones), generated_keys=generated)
+                      bones=len(rig.bones), generated_keys=generated, partial=len(kn.frames))
+
+
+def pin_targets(model, kn, partial, first):
+    """[(frame from `first`, end joint, target)] of every limb (pins.LIMBS) keyed on a partly
+    known frame whose hips' place is not: the limb's end where the pose shown then puts it."""
+    frames, pq, pr, known = partial
+    names = list(model.joint_names)
+    sk = Skeleton(names=tuple(names), parents=np.asarray(model.parents),
+                  offsets=np.asarray(model.offsets), root=names.index("Hips"))
+    pos = forward_kinematics(pq, pr, sk)[1]
+    out = []
+    for i, f in enumerate(frames):
+        if known[i, -1]:
+            continue
+        for end, limb in LIMBS.items():
+            if known[i, [names.index(j) for j in limb]].all() and not known[i, :-1].all():
+                out.append((int(f - first), end, pos[i, names.index(end)]))
+    return out
 
 
 def _ratio(model, fps):
@@ -235,15 +329,23 @@ def _ratio(model, fps):
     return 1.0 if model.fps is None else model.fps / fps
 
 
-def generate(model, keys, quats, root, *, fps, graph, spacing, progress=None):
+def generate(model, keys, quats, root, *, fps, graph, spacing, progress=None, partial=None):
     """Canonical poses (quats (F, J, 4), root (F, 3)) of every frame from the first key to the
     last, from the keys' poses (K, J, 4), (K, 3): the model runs on its own time grid, one
-    window per gap (sequence.fill_chains)."""
+    window per gap (sequence.fill_chains). `partial` (frames (P,), quats (P, J, 4), root (P, 3),
+    known (P, J + 1)) are the partly known frames between the keys."""
     ratio = _ratio(model, fps)
-    at = sequence.model_grid(keys, ratio)
-    aa = rot.quat_to_aa(quats).astype(np.float32)
-    [(r_out, t_out)] = sequence.fill_chains(model, [(aa, root.astype(np.float32), at)],
-                                            graph=graph, spacing=spacing, progress=progress)
+    chain = [rot.quat_to_aa(quats).astype(np.float32), root.astype(np.float32)]
+    if partial is not None and len(partial[0]):
+        pf, pq, pr, pk = partial
+        both = np.union1d(keys, pf)
+        grid = sequence.model_grid(both, ratio)  # no two frames on one model frame
+        at, pat = grid[np.isin(both, keys)], grid[np.isin(both, pf)]
+        chain += [at, (pat, rot.quat_to_aa(pq).astype(np.float32), pr.astype(np.float32), pk)]
+    else:
+        chain.append(sequence.model_grid(keys, ratio))
+    [(r_out, t_out)] = sequence.fill_chains(model, [tuple(chain)], graph=graph, spacing=spacing,
+                                            progress=progress)
     return sequence.resample(r_out, t_out, np.arange(keys[-1] - keys[0] + 1) * ratio)
 
 
@@ -258,18 +360,24 @@ def to_channels(rig, keys, known_vals, quats, root):
     return frames, values
 
 
-def write_keys(rig, keys, known_vals, frames, values, *, step=1, tolerance=None):
+def write_keys(rig, keys, known_vals, frames, values, *, step=1, tolerance=None, own=None):
     """Key every `step`th generated frame (counted from the first key) in bulk; keys of mapped
     bones at the dropped generated frames are removed, and a channel without a key on one of
     `keys` gets one there. With `tolerance` (degrees, millimetres), Key Reduction: each channel
-    gets as few Bezier keys as keep it within the tolerance (keyreduce). Returns (frames keyed,
-    generated keys written over all channels)."""
-    keep = (frames - keys[0]) % step == 0 if tolerance is None else np.zeros(len(frames), bool)
-    drop = set(frames[~keep].tolist())
+    gets as few Bezier keys as keep it within the tolerance (keyreduce). `own` (per bone, the
+    frames of its own keys among `frames`, or None: a bone not filled) leaves those alone.
+    Returns (frames keyed, generated keys written over all channels)."""
+    every = (frames - keys[0]) % step == 0 if tolerance is None else np.zeros(len(frames), bool)
     written = 0
     # metres per armature unit: the rig's legs against the model's, else the scene's Unit Scale
     metres = rig.scale if rig.model.offsets is not None else bpy.context.scene.unit_settings.scale_length
     for b, bone in enumerate(rig.bones):
+        mine = np.ones(len(frames), bool) if own is None else ~np.isin(frames, own[b]) \
+            if own[b] is not None else np.zeros(len(frames), bool)
+        if not mine.any():
+            continue
+        keep = every & mine
+        drop = set(frames[mine & ~keep].tolist())
         vals = values[b][keep]
         for c, (path, i, fc, _) in enumerate(bone.curves):
             if fc is None:
@@ -284,5 +392,5 @@ def write_keys(rig, keys, known_vals, frames, values, *, step=1, tolerance=None)
                 written += int(keep.sum())
                 continue
             tol = keyreduce.channel_tolerance(path, *tolerance, metres)
-            written += len(keyreduce.reduce_curve(fc, frames, values[b][:, c], tol))
-    return (int(keep.sum()) if tolerance is None else len(frames)), written
+            written += len(keyreduce.reduce_curve(fc, frames[mine], values[b][mine, c], tol))
+    return (int(every.sum()) if tolerance is None else len(frames)), written

@@ -74,17 +74,30 @@ class SlerpModel:
         self.max_frames = max_frames
 
     def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
+        """known (B, N), or (B, N, J + 1) per joint and the root last: each joint between its
+        own known frames."""
         quats = rot.aa_to_quat(rotations)  # (B, N, J, 4)
         out_q, out_r = quats.copy(), np.array(root, dtype=np.float64)
-        for b in range(len(known)):
-            keys = np.flatnonzero(known[b])
+        joints = rotations.shape[2]
+        known = per_joint(known, joints)
+        for b, j in np.ndindex(len(known), joints + 1):
+            keys = np.flatnonzero(known[b, :, j])
             for k0, k1 in zip(keys[:-1], keys[1:]):
                 t = (np.arange(k0 + 1, k1) - k0) / (k1 - k0)  # (n,)
-                out_q[b, k0 + 1:k1] = rot.quat_slerp(quats[b, k0], quats[b, k1], t[:, None])
-                out_r[b, k0 + 1:k1] = root[b, k0] + (root[b, k1] - root[b, k0]) * t[:, None]
+                if j < joints:
+                    out_q[b, k0 + 1:k1, j] = rot.quat_slerp(quats[b, k0, j], quats[b, k1, j], t)
+                else:
+                    out_r[b, k0 + 1:k1] = root[b, k0] + (root[b, k1] - root[b, k0]) * t[:, None]
         aa = rot.quat_to_aa(out_q).astype(np.float32)
-        k = known[..., None]
-        return np.where(k[..., None], rotations, aa), np.where(k, root, out_r.astype(np.float32))
+        return (np.where(known[..., :-1, None], rotations, aa),
+                np.where(known[..., -1:], root, out_r.astype(np.float32)))
+
+
+def per_joint(known, joints):
+    """known (B, N), one flag a frame, as (B, N, J + 1), one a joint and the root's position
+    last; (B, N, J + 1) as it is (the model's own rule, model/net/network.py)."""
+    known = np.asarray(known, dtype=bool)
+    return np.repeat(known[..., None], joints + 1, -1) if known.ndim == 2 else known
 
 
 _MODELS = {}  # path -> (mtime, TorchModel)
@@ -149,6 +162,7 @@ def _checked(model, rotations, root, root_in, known, expect, where):
         raise FillError(f"{name} returned shapes {rotations.shape} and {root.shape} for {where}, "
                         f"not {expect + (3,)} and {expect[:2] + (3,)}; re-export it")
     rotations, root = rotations.astype(np.float64), root.astype(np.float64)
+    known = known if known.ndim == 2 else known[..., -1]  # where the hips' position is known
     for what, x in (("rotations", rotations), ("hip positions", root)):
         if not np.isfinite(x).all():
             raise FillError(f"{name} returned NaN or infinite {what} for {where}; re-export it")
@@ -187,13 +201,20 @@ def _around_window(at, g, around, max_frames):
     return lo, tuple(range(a - lo + 1)) + tuple(range(b - lo, hi - lo + 1)), (a - lo, b - lo)
 
 
-def call(model, source, members, graph, spacing, mirrored=True):
+def call(model, source, members, graph, spacing, mirrored=True, joints=None):
     """One model call over windows of one length (chain, first frame, known rows from it): the
-    checked rotations (B, n, J, 3) and root (B, n, 3). `source` holds each chain's frames."""
+    checked rotations (B, n, J, 3) and root (B, n, 3). `source` holds each chain's frames;
+    `joints`, where given, each chain's knowledge per joint (M, J + 1) besides the known rows
+    (partly known frames), or None for a chain without."""
     n = members[0][2][-1] + 1
     known = np.zeros((len(members), n), dtype=bool)
     for j, (_, _, rows) in enumerate(members):
         known[j, list(rows)] = True
+    if joints is not None and any(joints[c] is not None for c, _, _ in members):
+        known = per_joint(known, source[members[0][0]][0].shape[1])
+        for j, (c, s, _) in enumerate(members):
+            if joints[c] is not None:
+                known[j] |= joints[c][s:s + n]
     r_in = np.stack([source[c][0][s:s + n] for c, s, _ in members])
     t_in = np.stack([source[c][1][s:s + n] for c, s, _ in members])
     where = f"a window of {n} frames"
@@ -239,7 +260,10 @@ def needed_gaps(at, g, window):
 def fill_chains(model, chains, *, graph="pipeline", spacing=8, around=AROUND, only=None,
                 progress=None):
     """Fill each chain's gaps; `chains` are (rotations (K, J, 3) axis-angle, root (K, 3), at (K,)
-    model frames of the keys, from 0, increasing).
+    model frames of the keys, from 0, increasing), and optionally a fourth item, the chain's
+    partly known frames between its keys: (at (P,), rotations (P, J, 3), root (P, 3), known
+    (P, J + 1)), which the model generates around their known joints (docs/MODEL.md, "Per-joint
+    keys").
 
     Returns per chain the rotations (M, J, 3) and root (M, 3) of model frames 0..at[-1], keys as
     given. Each gap is a window of its own; with `around`, a second pass fills each gap again
@@ -250,12 +274,20 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, around=AROUND, on
     """
     if graph not in GRAPHS + ("parallel",):
         raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
-    outs = []
-    for aa, root, at in chains:
+    outs, joints = [], []
+    for aa, root, at, *partial in chains:
         r = np.zeros((at[-1] + 1,) + aa.shape[1:], dtype=np.float32)
         t = np.zeros((at[-1] + 1, 3), dtype=np.float32)
         r[at], t[at] = aa, root
+        k = None
+        if partial:
+            (pat, paa, proot, pknown), = partial
+            r[pat], t[pat] = paa, proot
+            k = np.zeros((at[-1] + 1, aa.shape[1] + 1), dtype=bool)
+            k[pat] = pknown
         outs.append((r, t))
+        joints.append(k)
+    chains = [c[:3] for c in chains]
     gaps = {(c, g) for c, (_, _, at) in enumerate(chains) for g in range(len(at) - 1)
             if at[g + 1] - at[g] > 1}  # keys on neighbouring frames leave no gap
     want = gaps if only is None else gaps & {(c, g) for c, gs in enumerate(only) for g in gs}
@@ -269,7 +301,8 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, around=AROUND, on
     def run(windows, source, mirrored):
         nonlocal done
         for members in batches(windows):
-            r_out, t_out = call(model, source, [m[:3] for m in members], graph, spacing, mirrored)
+            r_out, t_out = call(model, source, [m[:3] for m in members], graph, spacing, mirrored,
+                                joints)
             for j, (c, s, _, (a, b)) in enumerate(members):
                 outs[c][0][s + a + 1:s + b] = r_out[j, a + 1:b]
                 outs[c][1][s + a + 1:s + b] = t_out[j, a + 1:b]

@@ -1,6 +1,6 @@
 """The fill where animators pick keys: the Key menus of the Dope Sheet and the Graph Editor, the
 right-click menus of the Dope Sheet (and so the Timeline, one of its modes), the Graph Editor and
-pose mode, each with "Fill with SAR" and "Fill Selected Gap"."""
+pose mode, each with "Fill with SAR", "Fill Selected Gap" and "Fill Selected Bones"."""
 import bpy
 import numpy as np
 
@@ -37,11 +37,22 @@ def selected_gap(obj):
     return frames[0], frames[1]
 
 
+def selected_bones(obj):
+    """Names of the armature's selected bones (Fill Selected Bones), or the one-line error."""
+    names = {pb.name for pb in obj.pose.bones
+             if (pb.select if hasattr(pb, "select") else pb.bone.select)}  # 5.0: on the pose bone
+    if not names:
+        raise FillError("Fill Selected Bones needs bones selected in pose mode; select the bones "
+                        "to fill")
+    return names
+
+
 def draw_fill(self, context):
     layout = self.layout
     layout.separator()
     layout.operator(FILL, icon='IPO_EASE_IN_OUT')
     layout.operator(FILL, text="Fill Selected Gap").selected_gap = True
+    layout.operator(FILL, text="Fill Selected Bones").selected_bones = True
 
 
 def register():

@@ -4,11 +4,11 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from ..blender import fill, keyreduce, rig
+from ..blender import fill, keyreduce, refill, rig
 from ..blender.fcurves import restore, snapshot
 from ..core import mapping
 from ..core.sequence import DEFAULT_MODEL
-from .menus import selected_gap
+from .menus import selected_bones, selected_gap
 
 KEYFRAME_ITEMS = (
     ("KEYED", "Keyed Frames", "Every frame with a key on a mapped bone"),
@@ -90,6 +90,10 @@ def options(flags=frozenset()):
             name="Foot Lock", description="Pin planted feet in the filled frames with two-bone IK "
             "on the legs, blended in and out; the keys' own contacts are the anchors",
             default=True, **f),
+        "use_bake": BoolProperty(
+            name="Bake to Deform Bones", description="Key the mapped deform bones even where "
+            "constraints or drivers move them (a rig without a control table); the keys show "
+            "once those constraints are muted", default=False, **f),
         **{f"strength_{part}": FloatProperty(
             name=label, description=f"How much of the fill the {label.lower()} take: 0% leaves "
             "them as Blender interpolates their keys", **percent)
@@ -106,7 +110,7 @@ def fill_kwargs(o):
     return {"keyframes": o.keyframes, "key_every": o.key_every, "step": o.step,
             "graph": graph_name(o.graph, o.smooth), "spacing": o.spacing,
             "tolerance": (o.tolerance_degrees, o.tolerance_mm) if o.use_key_reduction else None,
-            "foot_lock": o.use_foot_lock,
+            "foot_lock": o.use_foot_lock, "bake": o.use_bake,
             "strength": {p: getattr(o, f"strength_{p}") / 100.0 for p in STRENGTH_LABELS}}
 
 
@@ -130,6 +134,10 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
         **options({'SKIP_SAVE'}),
         "selected_gap": BoolProperty(name="Selected Gap", description="Fill only between the two "
                                      "selected keys", default=False, options={'SKIP_SAVE'}),
+        "selected_bones": BoolProperty(
+            name="Selected Bones", description="Fill only the selected bones; every other bone "
+            "keeps its keys and curves, and the fill follows its motion", default=False,
+            options={'SKIP_SAVE'}),
     }
 
     @classmethod
@@ -154,9 +162,17 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
             span = frame_range(scene, o.range, o.frame_start, o.frame_end)
             if self.selected_gap:
                 kwargs["keyframes"], span = "SELECTED", selected_gap(context.active_object)
-            result = fill.fill_action(context.active_object, model=model, frame_range=span,
-                                      progress=wm.progress_update,
-                                      markers=[m.frame for m in scene.timeline_markers], **kwargs)
+            if self.selected_bones:
+                kwargs["only"] = selected_bones(context.active_object)
+            if span is None and kwargs["keyframes"] == "KEYED":  # the whole action: what changed
+                del kwargs["keyframes"]
+                result = refill.refill_action(context.active_object, model=model,
+                                              progress=wm.progress_update, **kwargs)
+            else:
+                result = fill.fill_action(context.active_object, model=model, frame_range=span,
+                                          progress=wm.progress_update,
+                                          markers=[m.frame for m in scene.timeline_markers],
+                                          **kwargs)
         except Exception as e:  # a FillError is expected; anything else is a bug, still undone
             restore(cbag, saved)
             self.report({'ERROR'}, str(e) if isinstance(e, fill.FillError) else
@@ -165,8 +181,10 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
             return {'CANCELLED'}
         finally:
             wm.progress_end()
+        baked = "; keys baked on the deform bones show once their constraints are muted" \
+            if kwargs["bake"] else ""
         self.report({'INFO'}, f"Filled {result.written} frames between {len(result.keys)} keys "
-                              f"on {result.bones} bones")
+                              f"on {result.bones} bones{baked}")
         return {'FINISHED'}
 
 
