@@ -101,5 +101,8 @@ def test_steps_are_matched_within_the_window_once_each():
     assert low.matched == 3  # a 3.5 cm lift (its top frame alone above 3 cm) is a step
     tiny = M.step_share(toes(bumps([8, 20, 31], height=0.025)), gt, known, [0], [0.04])
     assert tiny.matched == 0  # 2.5 cm is not
+    waver = bumps([8, 20, 31])
+    waver[21:24] = 0.04 + np.array([0.029, 0.031, 0.029])  # about 3 cm after the second lift
+    assert M.step_share(gt, toes(waver), known, [0], [0.04]).count == 3  # still one lift
     known[0, 20] = True  # a lift whose highest frame is a key is the animator's, not counted
     assert M.step_share(gt, gt, known, [0], [0.04]).count == 2

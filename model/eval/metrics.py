@@ -218,16 +218,24 @@ def below_floor(pos, known, toes, floor, margin=BELOW_MARGIN):
 
 
 def _lifts(h, lift):
-    """[(first, end, peak)] of the runs of frames where h (N,) is above `lift`."""
-    up = np.concatenate([[False], h > lift, [False]])
-    edges = np.flatnonzero(up[1:] != up[:-1]).reshape(-1, 2)
-    return [(a, b, a + int(np.argmax(h[a:b]))) for a, b in edges]
+    """[(first, end, peak)] of the lifts of heights h (N,): from a frame above `lift` to the next
+    below lift / 2, so that a toe wavering about `lift` lifts once."""
+    out, first = [], None
+    for n, x in enumerate(h):
+        if first is None and x > lift:
+            first = n
+        elif first is not None and x < lift / 2:
+            out.append((first, n, first + int(np.argmax(h[first:n]))))
+            first = None
+    if first is not None:
+        out.append((first, len(h), first + int(np.argmax(h[first:]))))
+    return out
 
 
 def step_share(pred_pos, gt_pos, known, toes, floor, lift=LIFT_HEIGHT, window=STEP_WINDOW):
     """The share of the capture's toe lifts that the fill also has: Steps(share, matched, count).
-    A lift is a run of frames with the toe more than `lift` above `floor` (B,); the capture's
-    count where their highest frame is generated, and each is matched to at most one lift of the
+    A lift runs from a frame with the toe more than `lift` above `floor` (B,) to the next less
+    than lift / 2 above it; the capture's count where their highest frame is generated, and each is matched to at most one lift of the
     same toe in the fill (keys taken from the capture) whose highest frame is within `window`
     frames of it, in time order. share is NaN when the capture lifts no toe."""
     pred_pos, gt_pos, known = _check(pred_pos, gt_pos, known, 3)
