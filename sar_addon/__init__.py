@@ -7,15 +7,17 @@ preferences); `batch` is the command line on top of `blender`.
 
 
 def register():
-    from .ui import menus, operators, panels, preferences  # bpy only once Blender loads it
+    from .ui import live, menus, operators, panels, preferences  # bpy only once Blender loads it
     preferences.register()
     operators.register()
     panels.register()
     menus.register()
+    live.register()
 
 
 def unregister():
-    from .ui import menus, operators, panels, preferences
+    from .ui import live, menus, operators, panels, preferences
+    live.unregister()
     menus.unregister()
     panels.unregister()
     operators.unregister()

@@ -7,11 +7,12 @@ from bpy.props import CollectionProperty, PointerProperty, StringProperty
 
 from ..blender import controls, fill, rig
 from ..core import mapping
-from . import operators, preferences
+from . import live, operators, preferences
 
 
 class SARSettings(bpy.types.PropertyGroup):
-    __annotations__ = operators.options()  # the fill's options, which the operator reads
+    # the fill's options, which the operator reads, and Live Fill's
+    __annotations__ = {**operators.options(), **live.settings()}
 
 
 _STATUS = {}  # (what the lines depend on) -> lines: computed once per change, not per redraw
@@ -99,6 +100,9 @@ class VIEW3D_PT_sar(bpy.types.Panel):
             col.prop(s, f"strength_{part}", slider=True)
         layout.operator(operators.ANIM_OT_sar_fill.bl_idname, icon='IPO_EASE_IN_OUT')
         layout.operator(operators.ANIM_OT_sar_fill.bl_idname, text="Fill Selected Gap").selected_gap = True
+        layout.prop(s, "live_fill", icon='REC')
+        if s.live_message:
+            layout.label(text=s.live_message, icon='ERROR')
         col = layout.column(align=True)
         for icon, text in cached_status(context.active_object, s.model_path):
             col.label(text=text, icon=icon)
