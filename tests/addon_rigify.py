@@ -49,10 +49,11 @@ def _key_rotation(pb, q, frame):
         pb.keyframe_insert("rotation_euler", frame=frame)
 
 
-def key_poses(rig, keys, ik=(), seed=0, spine=0.12, limbs=0.3):
+def key_poses(rig, keys, ik=(), seed=0, spine=0.12, limbs=0.3, pole=False):
     """Key random poses on the controls at `keys`, each limb of `ik` in IK (its switch at 0), the
     rest in FK. An IK limb's pose is an FK pose snapped to its IK controls by the fill's own
-    solver (as an animator snaps with Rigify's IK/FK buttons), then keyed there."""
+    solver (as an animator snaps with Rigify's IK/FK buttons), then keyed there; with `pole`,
+    the IK limbs aim their knees and elbows at pole targets."""
     import bpy
     from sar_addon.blender import controls
     from sar_addon.core.sequence import SlerpModel
@@ -61,6 +62,7 @@ def key_poses(rig, keys, ik=(), seed=0, spine=0.12, limbs=0.3):
     rig.animation_data_create()
     for limb, bone in LIMBS.items():
         pose[bone]["IK_FK"] = 1.0
+        pose[bone]["pole_vector"] = bool(pole and limb in ik)
     for f in keys:
         scene.frame_set(f)
         for name in SPINE:
@@ -102,8 +104,8 @@ def key_poses(rig, keys, ik=(), seed=0, spine=0.12, limbs=0.3):
 
 
 def chain_heads(rig, keys):
-    """{metarig bone: (frames, 3, 3) chain rotation, (frames, 3) head} of the rig's deform
-    chains at `keys`, the rig's bones in between from their own deform bone."""
+    """{metarig bone: [(rotation away from rest (3, 3), head (3,)) per key]} of the rig's deform
+    chains at `keys` (armature axes), the rig's bones in between from their own deform bone."""
     import bpy
     from sar_addon.blender import controls
     from sar_addon.core.sequence import SlerpModel
@@ -113,18 +115,19 @@ def chain_heads(rig, keys):
         bpy.context.scene.frame_set(f)
         R, H = control._chains_now()
         for k, c in enumerate(control.chains):
-            out.setdefault(c.bones[0][4:], []).append((R[k], H[k]))
+            out.setdefault(c.bones[0][4:], []).append((R[k] @ c.rest.T, H[k]))
         for name in ("spine.002", "spine.005"):
             d = rig.pose.bones["DEF-" + name]
-            r = controls._aim(controls._orthonormal(np.array(d.matrix)[:3, :3]),
-                              np.array(d.tail) - np.array(d.head))
-            out.setdefault(name, []).append((r, np.array(d.head)))
+            r = controls._orthonormal(np.array(d.matrix)[:3, :3])
+            rest = np.array(d.bone.matrix_local)[:3, :3]
+            out.setdefault(name, []).append((r @ rest.T, np.array(d.head)))
     return out
 
 
 def copy_to_metarig(rig, meta, keys):
     """Key the metarig at `keys` with the rig's deform poses there, bone for bone, parents
-    first (each bone's rotation from its deform chain, the spine's head its location)."""
+    first: each bone turned from its rest as its deform chain is (the deform bones' rolls are
+    Rigify's own), the spine's head its location."""
     import bpy
     from mathutils import Matrix
     poses = chain_heads(rig, keys)
@@ -134,7 +137,9 @@ def copy_to_metarig(rig, meta, keys):
         bpy.context.scene.frame_set(f)
         for name in names:
             m = np.eye(4)
-            m[:3, :3], m[:3, 3] = poses[name][i]
+            turn, m[:3, 3] = poses[name][i]
+            rest = np.array(meta.pose.bones[name].bone.matrix_local)[:3, :3]
+            m[:3, :3] = turn @ rest
             meta.pose.bones[name].matrix = Matrix(m)
             bpy.context.view_layer.update()
         for name in names:

@@ -90,3 +90,16 @@ def test_missing_core_joints_are_named():
         check_core(got)
     with pytest.raises(ValueError, match=", ".join(CORE)):
         check_core(map_bones(["Bone", "Bone.001", "lowerback_ctrl"]))
+
+
+def test_twist_chain_takes_a_joints_twist_segments_only():
+    from sar_addon.core.mapping import twist_chain
+    parent = {"DEF-spine": None, "DEF-spine.001": "DEF-spine", "DEF-thigh.L": "DEF-spine",
+              "DEF-thigh.L.001": "DEF-thigh.L", "DEF-shin.L": "DEF-thigh.L.001",
+              "DEF-shin.L.001": "DEF-shin.L", "DEF-foot.L": "DEF-shin.L.001",
+              "DEF-foot.L.001": "DEF-spine"}  # a namesake elsewhere is no segment
+    taken = {"DEF-spine", "DEF-spine.001", "DEF-thigh.L", "DEF-shin.L", "DEF-foot.L"}
+    assert twist_chain("DEF-thigh.L", parent, taken) == ["DEF-thigh.L", "DEF-thigh.L.001"]
+    assert twist_chain("DEF-shin.L", parent, taken) == ["DEF-shin.L", "DEF-shin.L.001"]
+    assert twist_chain("DEF-spine", parent, taken) == ["DEF-spine"]  # .001 is a joint of its own
+    assert twist_chain("DEF-foot.L", parent, taken) == ["DEF-foot.L"]

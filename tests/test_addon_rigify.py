@@ -35,10 +35,11 @@ def _curves(obj):
     return [fc for fc in fill.channelbag(obj).fcurves]
 
 
-def _filled_against_metarig(rig_file, ik):
-    """(errors (frames between keys, joints) in metres, rig, keyed state before the fill)."""
+def _filled_against_metarig(rig_file, ik, pole=False):
+    """(errors (frames between keys, joints) in metres, rig), checking on the way that the
+    keyed poses and keys stay and that only controls are keyed."""
     rig, meta = rigify.open_rig(rig_file)
-    rigify.key_poses(rig, KEYS, ik=ik)
+    rigify.key_poses(rig, KEYS, ik=ik, pole=pole)
     rigify.copy_to_metarig(rig, meta, KEYS)
     joints, deform = _deform(rig)
     frames = np.arange(KEYS[0], KEYS[-1] + 1)
@@ -85,11 +86,36 @@ def test_ik_on_all_limbs_follows_the_metarig(rig_file):
     assert {"hand_ik.L", "upper_arm_ik.R", "foot_ik.R"} <= written
 
 
+def test_ik_legs_with_pole_targets_follow_the_metarig(rig_file):
+    err, rig = _filled_against_metarig(rig_file, ik=("leg_l", "leg_r"), pole=True)
+    assert err.mean() < 0.02 and err.max() < 0.03, (err.mean(), err.max())
+    written = {fc.data_path.split('"')[1] for fc in _curves(rig)}
+    assert {"thigh_ik_target.L", "foot_ik.R"} <= written and "thigh_ik.L" not in written
+
+
+def test_foot_lock_key_reduction_and_strength_work_on_the_controls(rig_file):
+    rig, _ = rigify.open_rig(rig_file)
+    rigify.key_poses(rig, KEYS, ik=("leg_l", "leg_r"))
+    joints, deform = _deform(rig)
+    before = rigify.heads(rig, deform, KEYS)
+    fill.fill_action(rig, model=fill.load_model(fill.sequence.DEFAULT_MODEL), foot_lock=True,
+                     tolerance=(0.5, 2.0), strength={"arm_l": 0.0})
+    np.testing.assert_allclose(rigify.heads(rig, deform, KEYS), before, atol=1e-5)
+    bag = fill.channelbag(rig).fcurves
+    foot = bag.find('pose.bones["foot_ik.L"].location', index=2)
+    assert 3 < len(foot.keyframe_points) < KEYS[-1] - KEYS[0] + 1  # Key Reduction: few keys
+    arm = bag.find('pose.bones["upper_arm_fk.L"].rotation_quaternion', index=1)
+    assert len(arm.keyframe_points) == len(KEYS)  # strength 0: the keys' own interpolation
+
+
 def test_operator_fills_the_controls_and_one_undo_restores(rig_file):
     rig, _ = rigify.open_rig(rig_file)
     sar_addon.register()
     try:
         rigify.key_poses(rig, KEYS)
+        from sar_addon.ui import panels
+        lines = [text for _, text in panels.status_lines(rig, "")]
+        assert "Controls keyed through rigify.json" in lines and "Bones mapped: 21/22" in lines
         bpy.ops.ed.undo_push(message="keys")
         before = snapshot(fill.channelbag(rig))
         assert bpy.ops.anim.sar_fill('EXEC_DEFAULT', True, use_foot_lock=False) == {'FINISHED'}

@@ -23,7 +23,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from ..core import mapping, rotations as rot
+from ..core import mapping, retarget, rotations as rot
 from ..core.sequence import FillError
 from . import rig as rigging
 from .fcurves import channelbag
@@ -189,7 +189,7 @@ class ControlRig(rigging.Rig):
     """A rig read from its deform chains and written on its controls, through a control table;
     it serves `fill` as `rig.Rig` does (sample, to_canonical, from_canonical, bones)."""
 
-    def __init__(self, obj, model, path, table):  # noqa: D107 (Rig's own set-up does not apply)
+    def __init__(self, obj, model, path, table):  # Rig's own set-up (bones, curves) does not apply
         self.obj, self.model, self.table_path, self.table = obj, model, path, table
         self.cbag = channelbag(obj)
         names, bones = model.joint_names, obj.data.bones
@@ -312,8 +312,7 @@ class ControlRig(rigging.Rig):
                 _goto(f)
                 R, H = self._chains_now()
                 for k, c in enumerate(self.chains):
-                    G[i, c.joint] = self.axes @ R[k] @ self.axes.T @ self.rest[k].T @ \
-                        self.align[c.joint]
+                    G[i, c.joint] = self.axes @ R[k] @ self.rest[k].T @ self.align[c.joint]
                 hips[i] = H[0]
         hips = self.scale * (hips @ self.axes.T)
         return self.canonical(G, {c.joint for c in self.chains}, hips, frames)
@@ -327,10 +326,9 @@ class ControlRig(rigging.Rig):
         F = len(frames)
         if segment is None:
             segment, previous = np.zeros(F, dtype=int), [np.asarray(p)[None] for p in previous]
-        from ..core import retarget
         Gw = retarget.global_rotations(rot.quat_to_matrix(quats), self.model.parents)
         A = self.axes
-        targets = np.stack([A.T @ Gw[:, c.joint] @ self.align[c.joint].T @ self.rest[k] @ A
+        targets = np.stack([A.T @ Gw[:, c.joint] @ self.align[c.joint].T @ self.rest[k]
                             for k, c in enumerate(self.chains)], axis=1)  # (F, C, 3, 3) armature
         hips = (np.einsum("fij,fj->fi", Gw[:, 0], root) / self.scale) @ A  # (F, 3) armature
         quat = np.empty((len(self.bones), F, 4))

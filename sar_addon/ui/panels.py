@@ -95,6 +95,7 @@ class VIEW3D_PT_sar(bpy.types.Panel):
         else:
             layout.prop(s, "step")
         layout.prop(s, "model_path")
+        layout.prop(s, "use_bake")
         col = layout.column(heading="Strength", align=True)
         for part in operators.STRENGTH_LABELS:
             col.prop(s, f"strength_{part}", slider=True)
