@@ -297,12 +297,15 @@ def kept_frames(rig, options):
     return keep, note
 
 
-def thin(rig, keep):
-    """Remove the mapped bones' keys strictly between the first and last kept frame that are not kept;
-    the kept keys become Bezier with auto-clamped handles, Blender's default for new keys. Each curve
-    is rebuilt in bulk (removing keys one by one costs minutes on a long clip)."""
+def thin(rig, keep, only=None):
+    """Remove the mapped bones' (or `only` those bones') keys strictly between the first and last
+    kept frame that are not kept; the kept keys become Bezier with auto-clamped handles, Blender's
+    default for new keys. Each curve is rebuilt in bulk (removing keys one by one costs minutes on
+    a long clip)."""
     lo, hi = keep[0], keep[-1]
     for fc in fill._bone_curves(rig):
+        if only is not None and fc.data_path.split('"')[1] not in only:
+            continue
         kp = fc.keyframe_points
         state = {}
         for name, width, dtype in KEY_FIELDS:
@@ -372,7 +375,7 @@ def run(args):
     only = set(args.bones.split(",")) if args.bones else None
     if len(filled):
         if not as_keyed:
-            thin(rig, keep)
+            thin(rig, keep, only)
         if args.method != "bezier":
             fill.fill_action(obj, model=model, keyframes="KEYED" if as_keyed else "MARKERS",
                              markers=keep.tolist(), frame_range=(int(keep[0]), int(keep[-1])),

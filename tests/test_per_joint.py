@@ -148,3 +148,14 @@ def test_the_loss_ignores_known_joints_of_generated_frames():
     assert tr.loss(off, gt_root, gt6d, gt_root, known).item() == 0.0
     off[:, 4, 3] += 0.5      # and where not
     assert tr.loss(off, gt_root, gt6d, gt_root, known).item() > 0.0
+
+
+def test_a_model_file_from_before_per_joint_keys_says_so_in_one_line():
+    from sar_addon.core import sequence
+    old = sequence.SlerpModel()
+    old.per_joint, old.path, old.version = False, "old.pt", "0.1.0+sar-v15.800"
+    aa = np.zeros((3, 22, 3), np.float32)
+    partial = (np.array([5]), np.zeros((1, 22, 3), np.float32), np.zeros((1, 3), np.float32),
+               np.eye(23, dtype=bool)[[14]])
+    with pytest.raises(sequence.FillError, match=r"takes whole-pose keys only.*re-export it"):
+        sequence.fill_chains(old, [(aa, np.zeros((3, 3), np.float32), np.array([0, 10, 20]), partial)])

@@ -1,7 +1,8 @@
 """Export a trained run to one TorchScript file: the contract between model/ and sar_addon/.
 
 `python3 build.py export [--run sar] [--out sar_addon/sar_model.pt]` scripts `Inbetween` with the
-run's weights, checks scripted against eager outputs, and saves it. The BERT-like baseline is
+run's weights, checks scripted against eager outputs, and saves it; `--file MODEL.pt` instead
+re-exports a file's own weights with the current code. The BERT-like baseline is
 exported the same way (`--run bert --out model/checkpoints/bert.pt`) for `build.py eval`.
 """
 import argparse
@@ -12,10 +13,11 @@ import numpy as np
 import torch
 
 from model.train.data import gather_windows, load_motion
+from model.net.inbetween import config_of, load_weights
 from model.net.network import SARConfig
 from model.net.rotations import quat_to_aa
 from model.train.trainer import RUNS, make_model
-from sar_addon.core.sequence import DEFAULT_MODEL, GRAPHS
+from sar_addon.core.sequence import DEFAULT_MODEL, GRAPHS, load_torchscript
 
 VERSION = "0.1.0"
 
@@ -26,6 +28,15 @@ def load_run(run: Path, skeleton):
     model.load_state_dict(state["model"])
     model.version = f"{VERSION}+{run.name}.{state['step']}"
     return model.eval(), state
+
+
+def load_file(path, skeleton):
+    """An eager Inbetween with an exported file's weights, network config and version."""
+    old = load_torchscript(path)
+    model = make_model(config_of(old), skeleton)
+    load_weights(model, old.state_dict())
+    model.version = str(old.version)
+    return model.eval()
 
 
 def script(model):
@@ -60,12 +71,19 @@ def parity(model, scripted, motion, kinds):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--run", default="sar", help="run folder under runs/")
+    p.add_argument("--file", metavar="MODEL.pt",
+                   help="re-export an exported model's weights and version with this code (its "
+                        "interface: a file from before per-joint keys gains them); not with --run")
     p.add_argument("--out", default=str(DEFAULT_MODEL))
     args = p.parse_args(argv)
     motion = load_motion()
-    model, state = load_run(RUNS / args.run, motion.skeleton)
+    if args.file:
+        model, kinds = load_file(args.file, motion.skeleton), list(GRAPHS) + ["smoothing", "parallel"]
+    else:
+        model, state = load_run(RUNS / args.run, motion.skeleton)
+        kinds = ["parallel"] if state["config"]["train"]["mode"] == "parallel" else \
+            list(GRAPHS) + ["smoothing"]
     scripted = script(model)
-    kinds = ["parallel"] if state["config"]["train"]["mode"] == "parallel" else list(GRAPHS) + ["smoothing"]
     diff = parity(model, scripted, motion, kinds)
     if diff > 1e-5:
         raise SystemExit(f"export: scripted and eager outputs differ by {diff:.2e} (> 1e-5)")

@@ -76,6 +76,7 @@ class Inbetween(nn.Module):
     root_joint: int
     level_ratio: int
     base_kind: str
+    known_per_joint: bool
     graph_kinds: List[str]
     mirror_pairs: Tensor
     mirror_sign: Tensor
@@ -98,6 +99,7 @@ class Inbetween(nn.Module):
         if cfg.base not in ("slerp", "spline"):
             raise ValueError(f"base must be slerp or spline, not {cfg.base!r}")
         self.base_kind = cfg.base
+        self.known_per_joint = True  # fill takes known (B, N, J + 1); files before it do not
         # an attribute: TorchScript reads no globals. "smoothing" is stage three alone, over the
         # frames as given: the key windows of sar_addon.core.sequence
         self.graph_kinds = list(GRAPHS) + ["parallel", "smoothing"]

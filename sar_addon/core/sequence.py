@@ -52,6 +52,7 @@ class TorchModel:
             raise FillError(f"model file {self.path} lacks the SAR interface ({e}); "
                             f"export it with `python3 build.py export`") from None
         self.graph_kinds = tuple(getattr(module, "graph_kinds", ()))  # older files lack it
+        self.per_joint = bool(getattr(module, "known_per_joint", False))  # and this
 
     def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
         """`mirrored` is the module's own default; a model file older than it takes no such
@@ -211,6 +212,10 @@ def call(model, source, members, graph, spacing, mirrored=True, joints=None):
     for j, (_, _, rows) in enumerate(members):
         known[j, list(rows)] = True
     if joints is not None and any(joints[c] is not None for c, _, _ in members):
+        if not getattr(model, "per_joint", True):
+            raise FillError(f"model file {model.path} ({model.version}) takes whole-pose keys "
+                            f"only, and some bones are keyed alone; re-export it (python3 "
+                            f"build.py export --file ...) or key whole poses")
         known = per_joint(known, source[members[0][0]][0].shape[1])
         for j, (c, s, _) in enumerate(members):
             if joints[c] is not None:
