@@ -32,6 +32,24 @@ def import_bvh(path, frame_start=1):
     return bpy.context.object
 
 
+@contextlib.contextmanager
+def operator_filled(path, keys, **props):
+    """The clip at `path` imported, thinned to `keys` and filled by the operator (keys as keyed,
+    `props` its other options), the add-on registered while the armature is in use."""
+    import bpy
+    import sar_addon
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    sar_addon.register()
+    try:
+        arm = import_bvh(path)
+        thin(arm, keys)
+        bpy.context.view_layer.objects.active = arm
+        assert bpy.ops.anim.sar_fill(keyframes="KEYED", range="KEYS", **props) == {"FINISHED"}
+        yield arm
+    finally:
+        sar_addon.unregister()
+
+
 def model_file(path, bvh, base="slerp"):
     """An untrained TorchScript model: it returns its base exactly (SLERP between the keys, or
     the spline through them, which reads the keys beyond each gap)."""

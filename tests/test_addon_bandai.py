@@ -12,7 +12,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from addon_clip import import_bvh, thin  # noqa: E402
+from addon_clip import operator_filled  # noqa: E402
 from model.eval import metrics  # noqa: E402
 from model.eval.baselines import slerp  # noqa: E402
 from model.eval.blender_baseline import blender_default_fill, extracted  # noqa: E402
@@ -82,17 +82,8 @@ def eval_path(path, bvh):
 
 
 def operator_fill(path):
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    import sar_addon
-    sar_addon.register()
-    try:
-        arm = import_bvh(path)
-        thin(arm, KEYS)
-        bpy.context.view_layer.objects.active = arm
-        assert bpy.ops.anim.sar_fill(keyframes="KEYED", range="KEYS") == {"FINISHED"}
+    with operator_filled(path, KEYS) as arm:
         return read_back(arm)
-    finally:
-        sar_addon.unregister()
 
 
 def test_sar_beats_blenders_default_through_the_operator(clips):

@@ -8,7 +8,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from addon_clip import import_bvh, thin  # noqa: E402
+from addon_clip import operator_filled  # noqa: E402
 from sar_addon import batch  # noqa: E402
 from sar_addon.core.bvh import format_bvh, read_bvh  # noqa: E402
 from sar_addon.core.skeleton import Skeleton, forward_kinematics  # noqa: E402
@@ -50,20 +50,10 @@ def test_the_batch_command_holds_two_identical_keys(held, lock, tmp_path):
 
 
 def test_the_operator_holds_two_identical_keys(held):
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    import sar_addon
-    sar_addon.register()
-    try:
-        arm = import_bvh(held)
-        thin(arm, KEYS)
-        bpy.context.view_layer.objects.active = arm
-        assert bpy.ops.anim.sar_fill(keyframes="KEYED", range="KEYS",
-                                     model_path=str(MODEL)) == {"FINISHED"}
+    with operator_filled(held, KEYS, model_path=str(MODEL)) as arm:
         scene, heads = bpy.context.scene, []
         for f in range(31, 62):
             scene.frame_set(f)
             heads.append([arm.matrix_world @ b.head for b in arm.pose.bones])
-        heads = np.array(heads)  # metres in Blender's axes, the imported armature's
-        assert np.linalg.norm(heads - heads[0], axis=-1).max() < 0.002
-    finally:
-        sar_addon.unregister()
+    heads = np.array(heads)  # metres in Blender's axes, the imported armature's
+    assert np.linalg.norm(heads - heads[0], axis=-1).max() < 0.002
