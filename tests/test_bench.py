@@ -35,11 +35,12 @@ def test_report_has_every_figure(figures, tmp_path):
                    "torch " + torch.__version__, "bpy " + bpy.app.version_string, "intra-op threads",
                    "untrained model", "| add-on executor |", "| default executor |", "p95",
                    "gaps / s", "frames filled", "keys/s", "identical F-curves", "after `import bpy`",
-                   "maxrss", "torch.jit.load", "MiB", "MFLOP", "GFLOP/s", "% of peak", "FLOPs/cycle"):
+                   "maxrss", "torch.jit.load", "MiB", "MFLOP", "GFLOP/s", "% of peak", "FLOPs/cycle",
+                   "Interactive fill", "refill after one key edit, 120 frames", "| refill | check |"):
         assert needle in text, needle
     for kind in bench.KINDS:
         assert f"| {kind} |" in text
-    assert text.count("MET") + text.count("MISSED") + text.count("not measured") == 4
+    assert text.count("MET") + text.count("MISSED") + text.count("not measured") == 4 + 6 + 6
     f, lat = figures["flops"], figures["latency"]["add-on executor"]
     peak, _ = bench_report.peak_gflops(figures["machine"])
     share = 100 * f["per_gap"] / (lat["median_ms"] / 1e3) / 1e9 / peak
@@ -68,15 +69,24 @@ def test_figures_are_consistent(figures):
         assert v["batch_vs_alone"] < 1e-5
     assert figures["eager_vs_scripted"] < 1e-5
     assert figures["write"]["identical"]
+    it = figures["interactive"]  # quick: this code alone, 60 and 120 frames, a 124-frame refill
+    assert "previous" not in it and it["refill_frames"] == 120
+    assert it["current"]["refill"]["gaps"] == 4  # the edited key's gaps and the next ones out
+    assert set(it["current"]["lone"]) == {"read", "model", "convert", "write", "total"}
+    assert it["current"]["peak_big_mib"] > 0 and {"fill_60", "fill_120"} <= set(it["current"])
 
 
 def test_flops_by_hand():
     cfg = SARConfig(n_joints=2, joint_dim=2, spatial_layers=1, spatial_heads=1, width=4, layers=1, heads=1)
     # encoder: inputs 2*15*2 = 60, block(3, 3, 2) = 24*3*4 + 4*3*3*2 = 360, flatten 2*3*2*4 = 48
-    # target 32, block(1, 5, 4) = 384 + 80, decoder 32 + 2*4*15 = 152
-    assert bench.flops_per_token(cfg, 5) == 60 + 360 + 48 + 32 + 464 + 152
-    assert bench.gap_flops(cfg, 5, 4, 1) == 2 * 9 * bench.flops_per_token(cfg, 5)  # and its mirror image
-    assert bench.gap_flops(cfg, 5, 4, 1, windows=1) == 9 * bench.flops_per_token(cfg, 5)
+    # row terms: target 32 + known joints of the target 2*18*4 = 144, block(1, 5, 4) = 384 + 80,
+    # decoder 32 + 2*4*15 = 152
+    assert bench.flops_per_token(cfg, 5) == 60 + 360 + 48 + 32 + 144 + 464 + 152
+    # 4 steps and a pass of 5 frames, and its mirror image; the generation's row terms for all
+    # 5 rows, one more than its steps
+    one = 9 * bench.flops_per_token(cfg, 5) + (32 + 144)
+    assert bench.gap_flops(cfg, 5, 4, 1) == 2 * one
+    assert bench.gap_flops(cfg, 5, 4, 1, windows=1) == one
 
 
 def test_bulk_write_and_keyframe_insert_give_identical_curves():

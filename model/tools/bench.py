@@ -7,6 +7,8 @@ model/tools/bench_report.py then renders the page (--out) from the JSON.
 
 Figures: model latency of one 30-frame gap, batched throughput, the split between the fill's
 stages with the network steps per gap, the add-on's fill in bpy (read / model / convert / write),
+the interactive figures beside the previous release's (bench_fill: a lone gap, a refill after
+one key edit, 3,000 and 30,000 frames with peak memory),
 bulk F-curve writes against a keyframe_insert loop, memory, model file size and load time, and
 the forward pass's FLOPs against the CPU's peak. `--quick` runs tiny sizes, for tests only.
 """
@@ -24,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from model.tools import bench_report
+from model.tools import bench_fill, bench_report
 from sar_addon.core.sequence import DEFAULT_MODEL, GRAPHS, load_torchscript
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -66,15 +68,21 @@ def machine():
             "load": os.getloadavg()}
 
 
+def row_flops(cfg):
+    """What a row adds to its encoded pose besides the sinusoids: the target's embedding 2w^2
+    and what it sees of the target's known joints, 2(7J + 4)w (SARNet.row_terms)."""
+    return 2 * cfg.width ** 2 + 2 * (7 * cfg.n_joints + 4) * cfg.width
+
+
 def flops_per_token(cfg, n, attention=True):
     """Multiply-adds x 2 of one token through the network attending over n frames.
 
     Transformer block of width w over t tokens attending to s columns: qkv 6tw^2, projection
     2tw^2, MLP 16tw^2, scores and weighted values 4tsw. Spatial encoder per frame (J joints and
     a root token, T = J + 1, width d): joint/root inputs 2(6J + 3)d, blocks at (t, s) = (T, T),
-    flatten 2Tdw. Temporal: target embedding 2w^2, blocks at (1, n) (a cached step attends to
-    all n columns, masked). Decoder: 2w^2 + 2w(6J + 3). LayerNorm, GELU, softmax are left out;
-    `attention=False` also leaves out the 4tsw terms (what FlopCounterMode sees on CPU)."""
+    flatten 2Tdw. Temporal: the row's terms (row_flops), blocks at (1, n) (a cached step attends
+    to all n columns, masked). Decoder: 2w^2 + 2w(6J + 3). LayerNorm, GELU, softmax are left
+    out; `attention=False` also leaves out the 4tsw terms (what FlopCounterMode sees on CPU)."""
     j, d, w = cfg.n_joints, cfg.joint_dim, cfg.width
     t = j + 1
 
@@ -82,13 +90,15 @@ def flops_per_token(cfg, n, attention=True):
         return 24 * tokens * width ** 2 + (4 * tokens * cols * width if attention else 0)
 
     enc = 2 * (6 * j + 3) * d + cfg.spatial_layers * block(t, t, d) + 2 * t * d * w
-    return enc + 2 * w * w + cfg.layers * block(1, n, w) + 2 * w * w + 2 * w * (6 * j + 3)
+    return enc + row_flops(cfg) + cfg.layers * block(1, n, w) + 2 * w * w + 2 * w * (6 * j + 3)
 
 
 def gap_flops(cfg, n, steps, passes, attention=True, windows=2):
     """FLOPs of one gap's fill: `windows` windows (the window and its mirror image, which the
-    fill averages) of `steps` one-token steps plus `passes` all-frame passes each."""
-    return windows * (steps + passes * n) * flops_per_token(cfg, n, attention)
+    fill averages) of `steps` one-token steps plus `passes` all-frame passes each; a generation
+    computes the row terms of all n rows at once, n - steps more than its steps use."""
+    extra = (n - steps) * row_flops(cfg) if steps else 0
+    return windows * ((steps + passes * n) * flops_per_token(cfg, n, attention) + extra)
 
 
 # ---- the model -----------------------------------------------------------------------------
@@ -447,6 +457,7 @@ def run_all(model_path, size, rss_bpy, model_source, name=None, addon_threads=No
     fill_times(model, GAP)  # warm-up: the first fill pays for bpy's and TorchScript's first calls
     fig["fill"] = {f: fill_times(model, f) for f in sz["fill_frames"]}
     fig["write"] = write_speed(sz["write_frames"])
+    fig["interactive"] = bench_fill.figures(model_path, size)
     fig["machine"] = machine()
     fig["memory"] = {"peak_mib": peak_rss_mib(), "now_mib": rss_mib()}
     fig["memory"]["above_bpy_mib"] = fig["memory"]["peak_mib"] - rss_bpy

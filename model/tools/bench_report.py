@@ -10,7 +10,10 @@ import json
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-TARGETS = {"gap_ms": 100.0, "fill3000_s": 2.0, "write_ratio": 20.0, "mem_mib": 1024.0}
+TARGETS = {"gap_ms": 30.0, "fill3000_s": 1.0, "write_ratio": 20.0, "mem_mib": 1024.0}
+# issue 27's: the model's part of a lone gap, a refill after one key edit (3,000 frames), and
+# 30,000 frames end to end
+INTERACTIVE = {"model_ms": 15.0, "refill_ms": 60.0, "fill30000_s": 10.0}
 
 TEMPLATE = """\
 # SAR Inbetween: speed and memory
@@ -32,6 +35,7 @@ heads, width {width}, {layers} temporal blocks x {heads} heads, max_frames {max_
 |---|---|---|
 {target_rows}
 
+{interactive}
 ## Model latency: one {gap}-frame gap (N = {n}, two keys), batch 1, pipeline graph
 
 TorchScript `fill`, after warm-up calls; the add-on runs it under \
@@ -191,8 +195,68 @@ def fields(fig):
     }
 
 
+def interactive(fig):
+    """The section of bench_fill's figures: this code beside the previous release's, measured in
+    the same run, with issue 27's targets; empty without them (older JSON)."""
+    it = fig.get("interactive")
+    if not it:
+        return ""
+    cur, prev = it["current"], it.get("previous")
+    big = max(int(k[5:]) for k in cur if k.startswith("fill_"))
+    small = min(int(k[5:]) for k in cur if k.startswith("fill_"))
+    ms = lambda v: f"{1e3 * v:.1f} ms"
+    sec = lambda v: f"{v:.2f} s"
+    figs = [  # (figure, key path, format, target in the same unit as the figure, unit scale)
+        (f"one {GAP_FRAMES}-frame gap, end to end", ("lone", "total"), ms, TARGETS["gap_ms"] / 1e3),
+        ("its model stage (model calls, Foot Lock, holds)", ("lone", "model"), ms,
+         INTERACTIVE["model_ms"] / 1e3),
+        (f"refill after one key edit, {it['refill_frames']} frames", ("refill", "total"), ms,
+         INTERACTIVE["refill_ms"] / 1e3 if it["refill_frames"] == 3000 else None),
+        (f"{small} frames, end to end", (f"fill_{small}", "total"), sec,
+         TARGETS["fill3000_s"] if small == 3000 else None),
+        (f"{big} frames, end to end", (f"fill_{big}", "total"), sec,
+         INTERACTIVE["fill30000_s"] if big == 30000 else None),
+        (f"peak memory above bpy's, {big} frames", ("peak_big_mib",), lambda v: f"{v:.0f} MiB",
+         TARGETS["mem_mib"] if big == 30000 else None),
+    ]
+    get = lambda d, path: d[path[0]] if len(path) == 1 else d[path[0]][path[1]]
+    rows = []
+    for name, path, fmt, target in figs:
+        now = get(cur, path)
+        rows.append((name, fmt(now), fmt(get(prev, path)) if prev else "not measured (quick)",
+                     fmt(target) if target else "-",
+                     verdict(now, target) if target else "not measured (quick)"))
+    stages = []
+    for what, key in (("one gap", "lone"), ("refill", "refill"), (f"{small} frames", f"fill_{small}"),
+                      (f"{big} frames", f"fill_{big}")):
+        for stage in ("check", "read", "model", "convert", "write"):
+            if stage in cur[key] or (prev and stage in prev[key]):
+                stages.append((what, stage, ms(cur[key].get(stage, 0.0)),
+                               ms(prev[key].get(stage, 0.0)) if prev else "-"))
+    table = lambda head, items: "\n".join(
+        ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        + ["| " + " | ".join(map(str, r)) + " |" for r in items])
+    refill_prev = (f" The previous release has no refill: its figure is a fill of the whole "
+                   f"action again ({prev['refill']['gaps']:.0f} gaps)." if prev else "")
+    return (f"## Interactive fill: this code beside the previous release ({it['previous_commit']})\n\n"
+            f"`model/tools/bench_fill.py`, run by the bench: the add-on's fill_action in bpy on the "
+            f"demo rig, a key every {GAP_FRAMES + 1} frames, Foot Lock on; each code with its own "
+            f"model file, in processes of their own (peak memory is each process's own), the "
+            f"previous release checked out into a temporary git worktree. One gap: median of "
+            f"fills; refill: refill_action after one key's arm rotation is changed, "
+            f"{cur['refill']['gaps']:.0f} gaps filled (the key's two and the next ones out, "
+            f"whose second pass reads them), median over edits.{refill_prev}\n\n"
+            + table(("figure", "this code", "previous release", "target", "verdict"), rows)
+            + "\n\nPer stage (check: refill's look at what changed; model: the model's calls, "
+            "Foot Lock and holds):\n\n"
+            + table(("fill", "stage", "this code", "previous release"), stages) + "\n")
+
+
+GAP_FRAMES = 30
+
+
 def render(fig):
-    return TEMPLATE.format(**fields(fig))
+    return TEMPLATE.format(**fields(fig), interactive=interactive(fig))
 
 
 def main(argv=None):

@@ -24,6 +24,11 @@ from . import rotations as rot
 
 AROUND = 5     # frames of the first fill known on either side of a gap in its second pass
 BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at once cost 0.4 GB more
+# torch intra-op threads for the model's calls: its ops are small (a step is one frame per
+# window), and on this project's 2-core machine one thread beat two at every size measured: a
+# lone gap 58.8 against 67.7 ms idle (docs/BENCH.md), and beside other jobs (load 8) 150 against
+# 1,000 to 1,500 ms, 32 gaps 1.1 against 5.1 s; two threads also compete with Blender's own
+THREADS = 1
 GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")  # the SAR graph kinds, everywhere
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "sar_model.pt"  # the model the extension ships
 ANGLE_LIMIT = 4 * np.pi  # radians of axis-angle; the model's own output stays within pi
@@ -60,8 +65,13 @@ class TorchModel:
         import torch
         args = [torch.from_numpy(rotations), torch.from_numpy(root), torch.from_numpy(known),
                 graph, spacing] + ([] if mirrored or not self.unmirrored else [False])
-        with torch.jit.optimized_execution(False):  # the profiling passes cost seconds per call
-            out = self.module.fill(*args)
+        threads = torch.get_num_threads()
+        torch.set_num_threads(THREADS)
+        try:
+            with torch.jit.optimized_execution(False):  # the profiling passes cost seconds per call
+                out = self.module.fill(*args)
+        finally:
+            torch.set_num_threads(threads)
         return out[0].numpy(), out[1].numpy()
 
 

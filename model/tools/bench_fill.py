@@ -1,0 +1,164 @@
+"""Interactive speed of the add-on's fill in bpy, end to end, for this code and for the previous
+release's (PREVIOUS, checked out into a temporary git worktree), measured in the same run, each
+group of figures in a process of its own so that its peak memory is its own:
+
+    python model/tools/bench_fill.py --root DIR --model PATH --json OUT [--quick] [--only big]
+
+Figures, on the demo rig with a key every 31 frames and the panel's defaults (Foot Lock on):
+a lone 30-frame gap (fill_action: total and its read / model / convert / write stages, median of
+REPS fills); a refill after one key of a 3,000-frame action is changed (refill_action, median
+over EDITS keys; the previous release has no refill, so its figure is a fill of the whole action
+again); 3,000 and 30,000 frames filled at once, with the process's peak memory above bpy's own.
+`bench.run_all` runs it and bench_report renders the table.
+"""
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+PREVIOUS = "e101181"  # the previous release: BENCH.md for v15, before the speed work
+ROOT = Path(__file__).resolve().parents[2]
+SIZES = {"full": dict(reps=10, edits=3, refill=3000, big=(3000, 30000)),
+         "quick": dict(reps=1, edits=1, refill=124, big=(60, 120))}
+GAP = 30
+STAGES = ("read", "model", "convert", "write", "check")
+
+
+def _modules(root):
+    """bpy, the root's fill module, its bench (demo_rig) and its refill module, or None."""
+    sys.path.insert(0, str(root))
+    import bpy
+    try:
+        from sar_addon.blender import fill
+    except ImportError:  # the layout before the add-on's core/blender/ui folders
+        from sar_addon import fill
+    from model.tools import bench
+    try:
+        from sar_addon.blender import refill
+    except ImportError:
+        refill = None
+    return bpy, fill, bench, refill
+
+
+def _peak_mib():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _rss_mib():
+    import os
+    return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def _timed_fill(fill, obj, model, **kwargs):
+    spent = {}
+    t = time.perf_counter()
+    fill.fill_action(obj, model=model, timings=spent, foot_lock=True, **kwargs)
+    spent["total"] = time.perf_counter() - t
+    return spent
+
+
+def _median(runs):
+    return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+
+
+def _edit_key(bpy, fill, obj, frame):
+    """Turn the left upper arm's rotation channels at `frame`, as a drag in the Graph Editor."""
+    for fc in fill.channelbag(obj).fcurves:
+        if "UpperArm_L" in fc.data_path and "rotation" in fc.data_path:
+            for k in fc.keyframe_points:
+                if round(k.co[0]) == frame:
+                    k.co[1] += 0.2
+            fc.update()
+
+
+def measure(root, model_path, size, only=None):
+    """The figures of this process's code (`root`)."""
+    bpy, fill, bench, refill = _modules(root)
+    rss_bpy = _rss_mib()
+    model = fill.load_model(model_path)
+    sz = SIZES[size]
+    out = {"rss_bpy_mib": rss_bpy}
+    if only != "big":
+        _timed_fill(fill, bench.demo_rig(2, GAP + 1), model)  # warm-up: first calls of bpy, torch
+        out["lone"] = _median([_timed_fill(fill, bench.demo_rig(2, GAP + 1), model)
+                               for _ in range(sz["reps"])])
+        n_keys = sz["refill"] // GAP + 1
+        obj = bench.demo_rig(n_keys, GAP + 1)
+        if refill is None:  # no refill: the whole action again
+            out["refill"] = _median([_timed_fill(fill, bench.demo_rig(n_keys, GAP + 1), model)
+                                     for _ in range(sz["edits"])])
+            out["refill"]["gaps"] = n_keys - 1
+        else:
+            refill.refill_action(obj, model=model, foot_lock=True)
+            runs = []
+            for e in range(sz["edits"]):
+                _edit_key(bpy, fill, obj, 1 + (GAP + 1) * (n_keys // 2 + 2 * e))
+                spent = {}
+                t = time.perf_counter()
+                res = refill.refill_action(obj, model=model, timings=spent, foot_lock=True)
+                spent["total"] = time.perf_counter() - t
+                spent["gaps"] = res.windows
+                runs.append(spent)
+            out["refill"] = _median(runs)
+    for frames in {None: sz["big"], "small": sz["big"][:-1], "big": sz["big"][-1:]}[only]:
+        out[f"fill_{frames}"] = _timed_fill(fill, bench.demo_rig(frames // GAP + 1, GAP + 1), model)
+    out["peak_above_bpy_mib"] = _peak_mib() - rss_bpy
+    return out
+
+
+def _run(root, model_path, size, only):
+    """measure() in a process of its own."""
+    with tempfile.NamedTemporaryFile(suffix=".json") as f:
+        subprocess.run([sys.executable, __file__, "--root", str(root), "--model", str(model_path),
+                        "--json", f.name, "--size", size, "--only", only], check=True,
+                       cwd=str(root), stdout=subprocess.DEVNULL)
+        return json.loads(Path(f.name).read_text())
+
+
+def figures(model_path, size):
+    """{"current": ..., "previous": ... (full size only)}: each code's figures, the small ones and
+    3,000 frames in one process, 30,000 frames in another (its peak memory alone)."""
+    out = {"previous_commit": PREVIOUS, "refill_frames": SIZES[size]["refill"] // GAP * GAP}
+    codes = [("current", ROOT, model_path)]
+    tmp = None
+    if size == "full":
+        tmp = tempfile.mkdtemp(prefix="sar_prev_")
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", tmp, PREVIOUS],
+                       check=True, capture_output=True)
+        codes.append(("previous", Path(tmp), Path(tmp) / "sar_addon" / "sar_model.pt"))
+    try:
+        for name, root, path in codes:
+            small = _run(root, path, size, "small")
+            big = _run(root, path, size, "big")
+            big_frames = max(SIZES[size]["big"])
+            small["peak_3000_mib"] = small.pop("peak_above_bpy_mib")
+            small[f"fill_{big_frames}"] = big[f"fill_{big_frames}"]
+            small["peak_big_mib"] = big["peak_above_bpy_mib"]
+            out[name] = small
+    finally:
+        if tmp:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", tmp],
+                           capture_output=True)
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--root", type=Path, default=ROOT)
+    p.add_argument("--model", type=Path, required=True)
+    p.add_argument("--json", type=Path, required=True)
+    p.add_argument("--size", choices=sorted(SIZES), default="full")
+    p.add_argument("--only", choices=("small", "big", "all"), default="all")
+    a = p.parse_args(argv)
+    fig = measure(a.root.resolve(), a.model, a.size, None if a.only == "all" else a.only)
+    a.json.write_text(json.dumps(fig, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
