@@ -3,7 +3,7 @@
     python -m sar_addon.batch INPUT [--armature NAME] [--keys 1,31,61 | --key-every K]
         [--frames START:END] [--method sar|slerp|bezier] [--graph KIND] [--model PATH]
         [--map FILE.json] [--tolerance [DEG,MM]] [--strength PART=PCT,...] [--[no-]foot-lock]
-        [--bake] --output OUT [--overwrite]
+        [--bake] [--previous OUT.bvh] --output OUT [--overwrite]
     python -m sar_addon.batch INPUT [--armature NAME] [--map FILE.json] --show-map
     blender --background --python sar_addon/batch.py -- INPUT ... --output OUT
 
@@ -34,7 +34,7 @@ if __name__ == "__main__" and not __package__:  # run as a file by `blender --py
 import bpy
 import numpy as np
 
-from .blender import bvh_in, bvh_out, controls, fill, keyreduce, rig as rigging, strength
+from .blender import bvh_in, bvh_out, controls, fill, keyreduce, refill, rig as rigging, strength
 from .blender.fcurves import KEY_FIELDS
 from .core import mapping
 from .core.bvh import BVHError, parse_bvh, read_text
@@ -93,6 +93,10 @@ def parse_args(argv):
     p.add_argument("--bake", action="store_true",
                    help="key the mapped deform bones even where constraints or drivers move them "
                         "(a rig without a control table); the keys show once those are muted")
+    p.add_argument("--previous", metavar="OUT.bvh",
+                   help="an earlier output of this BVH input with the same options: gaps whose "
+                        "keys (and the keys beside them) are unchanged keep its lines as they are, "
+                        "and only the others are filled")
     p.add_argument("--output", help="required unless --show-map")
     p.add_argument("--overwrite", action="store_true",
                    help="allow --output to be the input; the input is kept as INPUT.bak")
@@ -325,11 +329,36 @@ def thin(rig, keep, only=None):
         fc.update()
 
 
-def save_output(path, obj, filled, bvh_input=None):
-    """Write the result to a temporary file beside `path`, then rename it over `path`."""
+def read_previous(path, src, out, bvh_input):
+    """The text of --previous, an earlier output of this BVH input: same hierarchy and frames."""
+    if bvh_input is None or src.suffix.lower() != ".bvh" or out.suffix.lower() != ".bvh":
+        raise fill.FillError("--previous needs a .bvh input and a .bvh output")
+    text, bvh = read_bvh_input(Path(path))
+    head = lambda t: t[:t.index("MOTION")]
+    if head(text) != head(bvh_input[0]) or len(bvh.values) != len(bvh_input[1].values):
+        raise fill.FillError(f"--previous {path} is not an output of {src}: its hierarchy or frame "
+                             f"count differs; leave --previous out to fill every gap")
+    return text
+
+
+def unchanged_gaps(keep, text, previous):
+    """Indices of the gaps between the kept Blender frames `keep` whose fill an earlier output
+    (`previous`, its text) holds: the lines of their keys and of the keys beside them (a gap's
+    fill reads one key beyond each end, refill.REACH) are the same in both."""
+    a, b = (bvh_out.split_lines(t) for t in (text, previous))
+    ra, rb = bvh_out.motion_rows(a), bvh_out.motion_rows(b)
+    same = [a[ra[f - 1]].split() == b[rb[f - 1]].split() for f in keep]
+    reach = refill.REACH
+    return [i for i in range(len(keep) - 1)
+            if all(same[max(0, i - reach):i + 2 + reach])]
+
+
+def save_output(path, obj, filled, bvh_input=None, reuse=None):
+    """Write the result to a temporary file beside `path`, then rename it over `path`; `reuse`
+    (an earlier output's text, frames) keeps those frames' lines of it."""
     if bvh_input is not None and path.suffix.lower() == ".bvh":
         text, bvh = bvh_input
-        bvh_out.write_filled(path, text, bvh, obj, filled)
+        bvh_out.write_filled(path, text, bvh, obj, filled, reuse)
         return
     fd, tmp = tempfile.mkstemp(dir=path.resolve().parent, prefix=f".{path.stem}.", suffix=path.suffix)
     os.close(fd)
@@ -363,6 +392,7 @@ def run(args):
     options = check_key_options(args)
     animator = check_animator_options(args)
     bvh_input = read_bvh_input(src) if src.suffix.lower() == ".bvh" else None
+    previous = read_previous(args.previous, src, out, bvh_input) if args.previous else None
     model = fill.SlerpModel() if args.method != "sar" else fill.load_model(args.model)
     load_input(src, bvh_input)
     obj = find_armature(args.armature)
@@ -373,16 +403,25 @@ def run(args):
     filled = np.setdiff1d(np.arange(keep[0], keep[-1] + 1), keep)
     as_keyed = options[0] is None and options[1] is None  # the keys as they are, per bone
     only = set(args.bones.split(",")) if args.bones else None
+    reuse, runs = None, [(0, len(keep) - 2)]
+    if previous is not None:  # fill only the runs of gaps whose keys changed
+        same = set(unchanged_gaps(keep, bvh_input[0], previous))
+        runs = refill._runs([i for i in range(len(keep) - 1) if i not in same])
+        gap = lambda i: np.arange(keep[i] + 1, keep[i + 1])
+        reuse = (previous, np.concatenate([gap(i) for i in sorted(same)] or [np.zeros(0, int)]))
+        filled = np.setdiff1d(filled, reuse[1])
+        note = "; ".join(filter(None, [note, f"{len(same)} of {len(keep) - 1} gaps as --previous "
+                                              f"has them"]))
     if len(filled):
         if not as_keyed:
             thin(rig, keep, only)
-        if args.method != "bezier":
+        for g0, g1 in runs if args.method != "bezier" else ():
             fill.fill_action(obj, model=model, keyframes="KEYED" if as_keyed else "MARKERS",
-                             markers=keep.tolist(), frame_range=(int(keep[0]), int(keep[-1])),
+                             markers=keep.tolist(), frame_range=(int(keep[g0]), int(keep[g1 + 1])),
                              graph=args.graph, bones_map=bones_map, only=only, **animator)
     if out.exists() and os.path.samefile(src, out):
         shutil.copy2(src, backup_path(src))
-    save_output(out, obj, filled, bvh_input)
+    save_output(out, obj, filled, bvh_input, reuse)
     print(f"sar_addon.batch: kept {len(keep)} keys ({_frames(keep)}), filled {len(filled)} frames "
           f"with {args.method}" + (f"; {note}" if note else "")
           + ("; keys baked on the deform bones show once their constraints are muted"

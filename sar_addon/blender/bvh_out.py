@@ -88,12 +88,24 @@ def channel_values(obj, bvh, frames, reference):
     return out
 
 
-def write_filled(path, text, bvh, obj, frames):
-    """Write `text` (the input BVH) to `path` with the lines of Blender `frames` recomputed from
-    obj's action; every other byte is the input's. Written to a temporary file, then renamed."""
-    lines = split_lines(text)
+def motion_rows(lines):
+    """Indices of the motion's frame lines among a BVH's `lines` (split_lines)."""
     m = next(i for i, l in enumerate(lines) if l.strip() == "MOTION")
-    rows = [i for i in range(m + 3, len(lines)) if lines[i].split()]
+    return [i for i in range(m + 3, len(lines)) if lines[i].split()]
+
+
+def write_filled(path, text, bvh, obj, frames, reuse=None):
+    """Write `text` (the input BVH) to `path` with the lines of Blender `frames` recomputed from
+    obj's action, and with `reuse` (text of an earlier output of this input, Blender frames) those
+    frames' lines as it has them; every other byte is the input's. Written to a temporary file,
+    then renamed."""
+    lines = split_lines(text)
+    rows = motion_rows(lines)
+    if reuse is not None:
+        old = split_lines(reuse[0])
+        old_rows = motion_rows(old)
+        for f in reuse[1]:
+            lines[rows[f - 1]] = old[old_rows[f - 1]]
     frames = np.asarray(sorted(frames), dtype=int)
     if len(frames):
         values = channel_values(obj, bvh, frames, bvh.values[frames - 1])
