@@ -118,17 +118,17 @@ def _scratch_curves(count):
     return [cbag.fcurves.new(f"scratch{c}", index=0) for c in range(count)]
 
 
-def _fill(curves, key_frames, key_values, frames):
-    """Keys (K,) at key_frames with key_values (K, C), evaluated at frames (N,) -> (N, C)."""
-    k = len(key_frames)
-    co = np.empty((k, 2), dtype=np.float32)
-    co[:, 0] = key_frames
+def _fill(curves, key_frames, key_values, frames, known=None):
+    """Keys (K,) at key_frames with key_values (K, C), evaluated at frames (N,) -> (N, C); with
+    `known` (K, C), curve c keys only the rows where known[:, c] (keys on some bones only)."""
     out = np.empty((len(frames), len(curves)))
     for c, fc in enumerate(curves):
+        rows = slice(None) if known is None else known[:, c]
+        co = np.stack([key_frames[rows], key_values[rows, c]], axis=1).astype(np.float32)
+        k = len(co)
         kp = fc.keyframe_points
         kp.clear()
         kp.add(k)
-        co[:, 1] = key_values[:, c]
         kp.foreach_set("co", co.ravel())
         kp.foreach_set("interpolation", [_BEZIER] * k)
         kp.foreach_set("handle_left_type", [_AUTO_CLAMPED] * k)
@@ -140,26 +140,38 @@ def _fill(curves, key_frames, key_values, frames):
 
 
 def blender_default_fill(bvh_path, windows, root_joint="Hips") -> tuple:
-    """windows: list of (start_frame, known) with known a (N,) bool array, start_frame 0-based into the
-    clip's frames. Returns (quats (W, N, J, 4), root (W, N, 3)) in read_bvh's space (local rotations
-    of the BVH joints in file order, w,x,y,z; root = root_joint's position channels in metres) for
-    every frame of each window: the file's values where known, Blender's interpolation elsewhere."""
+    """windows: list of (start_frame, known) with known a (N,) bool array, or (N, J + 1) for keys
+    on some bones only (per BVH joint in file order, the root's position last: each bone keyed
+    on its own frames, as an animator keys it), start_frame 0-based into the clip's frames.
+    Returns (quats (W, N, J, 4), root (W, N, 3)) in read_bvh's space (local rotations of the BVH
+    joints in file order, w,x,y,z; root = root_joint's position channels in metres) for every
+    frame of each window: the file's values where known, Blender's interpolation elsewhere."""
     if not windows:
         raise ValueError("windows is empty; pass at least one (start_frame, known) pair")
     knowns = [np.asarray(known, dtype=bool) for _, known in windows]
-    if any(k.ndim != 1 for k in knowns) or len({len(k) for k in knowns}) != 1:
-        raise ValueError("every window's known must be a 1-D bool array of one common length N")
+    if any(k.ndim not in (1, 2) for k in knowns) or len({k.shape for k in knowns}) != 1:
+        raise ValueError("every window's known must be a bool array of one common length N, "
+                         "(N,) or (N, J + 1)")
     clip = _Clip(_import(bvh_path), root_joint)
     curves = _scratch_curves(clip.values.shape[1])
+    j = len(clip.names)
+    column = np.append(np.repeat(np.arange(j), 3), [j] * 3)  # each curve's joint; location: J
+    if knowns[0].ndim == 2 and knowns[0].shape[1] != j + 1:
+        raise ValueError(f"known has {knowns[0].shape[1]} columns per frame; this BVH has {j} "
+                         f"joints, so pass {j + 1} (the root's position last)")
     n = len(knowns[0])
     out = np.empty((len(windows), n, clip.values.shape[1]))  # (W, N, C)
     for w, ((start, _), known) in enumerate(zip(windows, knowns)):
         if not 0 <= start <= clip.n_frames - n:
             raise ValueError(f"window {w} starts at frame {start}; with N={n} it must start in "
                              f"[0, {clip.n_frames - n}] for this {clip.n_frames}-frame clip")
-        if not known.any():
-            raise ValueError(f"window {w} has no known frame; mark at least one frame as known")
-        idx = np.flatnonzero(known)
+        mask = known[:, column] if known.ndim == 2 else np.repeat(known[:, None], len(column), 1)
+        if not mask.any(0).all():
+            col = column[np.argmin(mask.any(0))]
+            lacking = clip.names[col] if col < j else f"{root_joint}'s position"
+            raise ValueError(f"window {w} has no known frame for {lacking}; mark at least one "
+                             f"frame of every joint as known")
+        idx = np.flatnonzero(mask.any(1))
         frames = _FRAME_START + start + np.arange(n, dtype=np.float64)
-        out[w] = _fill(curves, frames[idx], clip.values[start + idx], frames)
+        out[w] = _fill(curves, frames[idx], clip.values[start + idx], frames, mask[idx])
     return clip.to_bvh(out)

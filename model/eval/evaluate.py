@@ -2,8 +2,9 @@
 
 `python3 build.py eval` writes the whole report: the paper's Table 1 layout (two keyframes, gaps
 15/29/45), the LaFAN1 setting (10 context frames, transitions 5/15/30/45), long sequences, other
-libraries and rigs, and holds. `--gap G ...` and/or `--context C` score only those settings, in the
-Table 1 layout; `--section NAME` only the sections named (with `--limit N`, on N clips of each).
+libraries and rigs, holds, and keys on some bones only. `--gap G ...` and/or `--context C` score
+only those settings, in the Table 1 layout; `--section NAME` only the sections named (with
+`--limit N`, on N clips of each).
 Metrics are docs/METRICS.md's, on generated frames only.
 """
 import argparse
@@ -26,6 +27,7 @@ from model.eval import metrics as M
 from model.eval.holds import DRIFT_LIMIT_MM, HOLD_EVERY, evaluate_holds
 from model.eval.long_sequences import FIGURE_JOINTS, evaluate_long
 from model.eval.other_libraries import LIBRARIES, evaluate_other, library_clips
+from model.eval.partial_keys import evaluate_partial, render_partial
 from model.eval.baselines import BASELINES
 from model.train.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_motion, split_names, window_starts
 from model.train.trainer import hip_pair
@@ -43,7 +45,7 @@ CHUNK = 256            # windows per model call
 STATS_WINDOWS = 4096   # training windows behind L2P's (mean, std)
 STATS_SEED = 0
 FOOT_NAMES = ("foot", "toe")
-SECTIONS = ("tables", "long", "other", "holds")  # --section: what a run scores
+SECTIONS = ("tables", "long", "other", "holds", "partial")  # --section: what a run scores
 BEZIER = "Blender default (auto-clamped Bezier)"
 
 # Row label -> (source, argument[, mirror-averaged]): a BASELINES key, Blender's importer, or a
@@ -357,6 +359,11 @@ def evaluate(args, argv):
                 holds[label] = evaluate_holds(library_clips(data, source, part, args.limit),
                                               plain, sk)
         holds_s = time.perf_counter() - t0
+    partial, partial_s = None, 0.0
+    if "partial" in sections:
+        t0 = time.perf_counter()
+        partial = evaluate_partial(test, clip_sources(data), plain, sk)
+        partial_s = time.perf_counter() - t0
     for t in timing.values():
         t["ms_per_window"] = 1000 * t["seconds"] / t["windows"] if t["windows"] else None
     timing = {m: t for m, t in timing.items() if t["windows"]}
@@ -372,10 +379,10 @@ def evaluate(args, argv):
                       "windows": len(jobs[s]), "results": results[s]} for s in settings],
         "sections": [x for x in SECTIONS if x in sections],
         "long": long_report and {str(k): v for k, v in long_report.items()},
-        "other": other, "holds": holds,
+        "other": other, "holds": holds, "partial": partial,
         "timings": {"total_s": time.perf_counter() - t_start, "position_stats_s": stats_s,
                     "scoring_s": score_s, "long_s": long_s, "other_s": other_s,
-                    "holds_s": holds_s, "methods": timing},
+                    "holds_s": holds_s, "partial_s": partial_s, "methods": timing},
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -567,6 +574,8 @@ def render(report):
         lines += render_other(report["other"])
     if report.get("holds"):
         lines += render_holds(report["holds"])
+    if report.get("partial"):
+        lines += render_partial(report["partial"])
     t1 = [s for s in report["settings"] if s["table"] == "table1"]
     if t1:
         lines += ["", "## Paper's Table 1 layout", "",
@@ -621,7 +630,8 @@ def render(report):
     t = report["timings"]
     lines += ["", "## Timings", "", f"Total {t['total_s']:.1f} s (L2P statistics {t['position_stats_s']:.1f} s, "
               f"scoring {t['scoring_s']:.1f} s, long sequences {t['long_s']:.1f} s, other libraries "
-              f"{t.get('other_s', 0.0):.1f} s, holds {t.get('holds_s', 0.0):.1f} s). Filling the windows, per method over all settings "
+              f"{t.get('other_s', 0.0):.1f} s, holds {t.get('holds_s', 0.0):.1f} s, partial keys "
+              f"{t.get('partial_s', 0.0):.1f} s). Filling the windows, per method over all settings "
               "(Blender's includes importing each clip once):", "",
               "| Method | Seconds | Windows | ms per window |", "|---|---|---|---|"]
     for m, v in t["methods"].items():
@@ -643,7 +653,8 @@ def main(argv=None):
                    help="only the long-sequence setting (whole clips, a key every 15/30/60 frames)")
     p.add_argument("--section", action="append", choices=SECTIONS,
                    help="score only this section (repeatable): tables (Table 1 and LaFAN1), long, "
-                        "other (other libraries and rigs), holds; default all")
+                        "other (other libraries and rigs), holds, partial (keys on some bones "
+                        "only); default all")
     p.add_argument("--stride", type=int, default=20, help="frames between window starts")
     p.add_argument("--sar", default=str(DEFAULT_MODEL), help="SAR TorchScript file")
     p.add_argument("--bert", default=str(DEFAULT_BERT), help="BERT-like TorchScript file")

@@ -11,6 +11,7 @@ from model.eval.ablation_windows import fill_ablation
 from sar_addon.core import sequence
 from sar_addon.core.footlock import lock_feet
 from sar_addon.core.holds import limit_holds
+from sar_addon.core.mapping import PARTS
 from sar_addon.core.rotations import aa_to_quat, quat_to_aa
 from sar_addon.core.skeleton import forward_kinematics
 
@@ -59,16 +60,23 @@ def sequence_fill(model, quats, roots, keys, graph, context=1, span=1, overlap=F
     return [(aa_to_quat(a), t) for a, t in out]
 
 
-def finished(model, quats, root, keys, foot_lock=False):
+def finished(model, quats, root, keys, foot_lock=False, partial=None):
     """A sequence fill as fill_action finishes it: the add-on's Foot Lock when on, then its
-    limit on holds (a model with a skeleton)."""
+    limit on holds (a model with a skeleton). `partial` (frames (P,), known (P, J + 1)): the
+    partly known frames, as fill_action takes them: Foot Lock holds those with a leg known,
+    the limit on holds keeps them all."""
     known = np.isin(np.arange(len(root)), keys)
+    held, kept = known.copy(), known.copy()
+    if partial is not None:
+        legs = [model.joint_names.index(j) for p in ("leg_l", "leg_r") for j in PARTS[p]]
+        held[partial[0][partial[1][:, legs].any(1)]] = True
+        kept[partial[0]] = True
     if foot_lock:
-        quats, root = lock_feet(quats, root, known, model.parents, model.offsets,
+        quats, root = lock_feet(quats, root, held, model.parents, model.offsets,
                                 model.joint_names, M.FPS)
     if model.offsets is None:
         return quats, root
-    return limit_holds(quats, root, known, model.parents, model.offsets, model.joint_names)
+    return limit_holds(quats, root, kept, model.parents, model.offsets, model.joint_names)
 
 
 def padded(seqs, n):
