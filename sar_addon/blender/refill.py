@@ -85,25 +85,32 @@ def remember(action, gaps):
                       for (a, b), (h, frames, sums) in sorted(keep.items())}
 
 
-def edited_frames(memory, curves):
+def current_sums(memory, curves):
+    """{gap: frame_sums now} for every remembered gap, in one pass over the curves."""
+    if not memory:
+        return {}
+    frames = np.concatenate([m[1] for m in memory.values()])
+    now = frame_sums(curves, frames)
+    cuts = np.cumsum([len(m[1]) for m in memory.values()])[:-1]
+    return dict(zip(memory, np.split(now, cuts)))
+
+
+def edited_frames(memory, now):
     """Generated frames whose keys the animator changed since they were written (a checksum that
-    differs where as many keys are there as were written): new key poses."""
-    out = []
-    for _, frames, sums in memory.values():
-        if len(frames):
-            now = frame_sums(curves, frames)
-            out.append(frames[(now[:, 1] == sums[:, 1]) & (now[:, 0] != sums[:, 0])])
+    differs where as many keys are there as were written): new key poses. `now`: current_sums."""
+    out = [m[1][(now[g][:, 1] == m[2][:, 1]) & (now[g][:, 0] != m[2][:, 0])]
+           for g, m in memory.items()]
     return np.concatenate(out) if out else np.zeros(0, int)
 
 
-def dirty(memory, keys, hashes, curves):
+def dirty(memory, keys, hashes, now):
     """Indices of the gaps between `keys` (gap i: keys[i]..keys[i + 1], hashes[i]) to fill: those
-    not remembered, remembered with another hash, or whose generated keys changed."""
+    not remembered, remembered with another hash, or whose generated keys changed (`now`:
+    current_sums)."""
     out = []
     for i, (a, b) in enumerate(zip(keys[:-1], keys[1:])):
         gap = memory.get((int(a), int(b)))
-        if gap is None or gap[0] != hashes[i] or not np.array_equal(
-                frame_sums(curves, gap[1]), gap[2]):
+        if gap is None or gap[0] != hashes[i] or not np.array_equal(now[int(a), int(b)], gap[2]):
             out.append(i)
     return out
 
@@ -158,14 +165,15 @@ def refill_action(obj, *, model, fps=None, timings=None, **options):
     action = obj.animation_data.action
     incremental = options.get("tolerance") is None and options.get("step", 1) == 1
     memory = recall(action) if incremental else {}
-    edited = edited_frames(memory, _curves(rig, fill)) if memory else ()
+    now = current_sums(memory, _curves(rig, fill))  # promoting a key changes its type alone
+    edited = edited_frames(memory, now)
     if len(edited):
         _promote(rig, fill, edited)
     keys = fill.key_frames(rig, keyframes="KEYED")
     values = rig.sample(keys.astype(np.float64))
     ohash = options_hash(model, fps=fps, **{k: v for k, v in options.items() if k != "progress"})
     hashes = gap_hashes(keys, values, ohash)
-    todo = dirty(memory, keys, hashes, _curves(rig, fill)) if memory else list(range(len(keys) - 1))
+    todo = dirty(memory, keys, hashes, now) if memory else list(range(len(keys) - 1))
     spent["check"] = time.perf_counter() - start
     result = fill.FillResult(keys=keys.tolist(), written=0, windows=len(todo), bones=len(rig.bones))
     runs = _runs(todo)
