@@ -62,6 +62,18 @@ def _filled_against_metarig(rig_file, ik, pole=False):
     return np.linalg.norm(got - want, axis=-1)[gap], rig
 
 
+def test_the_rig_reads_as_the_metarig_with_its_deform_poses(rig_file):
+    rig, meta = rigify.open_rig(rig_file)
+    rigify.key_poses(rig, KEYS, ik=("leg_l", "leg_r"))
+    rigify.copy_to_metarig(rig, meta, KEYS)
+    model = fill.load_model(fill.sequence.DEFAULT_MODEL)  # the canonical skeleton's axes matter
+    frames = np.array(KEYS, dtype=np.float64)
+    got_q, got_r = controls.open_rig(rig, model).pose(frames)
+    want_q, want_r = fill.Rig(meta, model).pose(frames)
+    np.testing.assert_allclose(np.abs((got_q * want_q).sum(-1)), 1.0, atol=1e-6)
+    np.testing.assert_allclose(got_r, want_r, atol=1e-5)
+
+
 def test_fk_limbs_follow_the_metarig(rig_file):
     err, rig = _filled_against_metarig(rig_file, ik=())
     assert err.mean() < 0.01 and err.max() < 0.03, (err.mean(), err.max())

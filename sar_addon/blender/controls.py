@@ -29,7 +29,8 @@ from . import rig as rigging
 from .fcurves import channelbag
 
 TABLES = Path(__file__).resolve().parents[1] / "rigs"
-PASSES = 24                        # most evaluations per frame; Rigify's legs take 6 to 10
+PASSES = 24                        # most evaluations per frame (Rigify: FK 3, IK 5 to 8)
+FOLLOW = 4                         # evaluations through which an IK end follows the limb's stretch
 ANGLE_TOL, MOVE_TOL = 5e-4, 1e-4   # radians, armature units (0.03 degrees, 0.1 mm on Rigify's
 # human): a frame is solved when no control moves by more; Blender's IK settles to about this
 _QUIET = ("LIMIT_ROTATION", "LIMIT_LOCATION", "LIMIT_SCALE", "LIMIT_DISTANCE")  # cannot hide keys
@@ -366,6 +367,8 @@ class ControlRig(rigging.Rig):
         active = [c for c in self.bones if c.limb is None or c.ik == ik[c.limb]]
         for n in range(PASSES):
             R, H = self._chains_now()
+            if n < FOLLOW:
+                self._lengths = self._segments(H)
             want = self._positions(targets, hips, H)
             self._deltas = self._predict(R, H, targets, want)
             moves = [self._move(c, pose[c.name], R, H, targets, want, n == 0) for c in active]
@@ -402,15 +405,29 @@ class ControlRig(rigging.Rig):
         pivot = np.array(self.obj.pose.bones[hips[0].name].head)
         return want[0] - pivot - targets[0] @ R[0].T @ (H[0] - pivot)
 
+    def _segments(self, H):
+        """{chain: its segment's length now over its rest length} for each limb's middle and
+        end joints, as the rig shows them."""
+        out = {}
+        for limb in self.limbs.values():
+            upper, middle, end = (self.chain_of[j] for j in limb["joints"][:3])
+            for k, p in ((middle, upper), (end, middle)):
+                out[k] = np.linalg.norm(H[k] - H[p]) / max(np.linalg.norm(self._offset(k)), 1e-12)
+        return out
+
     def _positions(self, targets, hips, H):
         """Where the hips' head belongs, and each limb's middle and end joints: carried from
-        the limb's evaluated root by the filled rotations (where an IK end control goes)."""
+        the limb's evaluated root by the filled rotations (where an IK end control goes), each
+        segment as long as the rig makes it (followed for the first FOLLOW evaluations, then
+        held, so that the solve settles). Rigify's IK stretches or squashes a limb a little
+        (ik_stretch 0.1) and its keys hold that length, so the filled bend is kept and the end
+        follows the length, rather than the bend changing by degrees at a key."""
         want = H.copy()
         want[0] = hips
         for limb in self.limbs.values():
             upper, middle, end = (self.chain_of[j] for j in limb["joints"][:3])
-            want[middle] = H[upper] + targets[upper] @ self._offset(middle)
-            want[end] = want[middle] + targets[middle] @ self._offset(end)
+            want[middle] = H[upper] + targets[upper] @ self._offset(middle) * self._lengths[middle]
+            want[end] = want[middle] + targets[middle] @ self._offset(end) * self._lengths[end]
         return want
 
     def _move(self, c, pb, R, H, targets, want, first):
