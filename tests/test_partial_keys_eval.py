@@ -12,9 +12,10 @@ sys.path.insert(0, str(Path(__file__).parent))
 from test_libraries import CANON, canonical_bvh, canonical_clip  # noqa: E402
 
 from model.eval import evaluate as E  # noqa: E402
+from model.eval import long_sequences as L  # noqa: E402
 from model.eval import partial_keys as P  # noqa: E402
 from model.train import data  # noqa: E402
-from sar_addon.core import sequence  # noqa: E402
+from sar_addon.core import rotations as rot, sequence  # noqa: E402
 from sar_addon.core.bvh import format_bvh  # noqa: E402
 from sar_addon.core.mapping import CANONICAL, PARTS  # noqa: E402
 from sar_addon.core.pins import LIMBS  # noqa: E402
@@ -101,7 +102,8 @@ def test_the_slerp_row_is_each_joint_between_its_own_keys():
                     np.testing.assert_allclose(fr[f], r[k0] + t * (r[k1] - r[k0]), atol=1e-5)
                 else:
                     want = slerp_by_hand(q[k0, j], q[k1, j], t)
-                    assert min(np.abs(fq[f, j] - want).max(), np.abs(fq[f, j] + want).max()) < 1e-4  # float32 axis-angle
+                    miss = min(np.abs(fq[f, j] - want).max(), np.abs(fq[f, j] + want).max())
+                    assert miss < 1e-4  # through float32 axis-angle
 
 
 class SkeletonSlerp(sequence.SlerpModel):
@@ -127,11 +129,25 @@ def test_a_fill_finished_as_the_addon_meets_its_pins_and_the_scores_see_only_gen
     assert total == 0.0 and count == (~mask[:, CANON.body]).sum()
 
 
+def test_finished_keeps_the_partly_known_frames_as_fill_action_does():
+    q, r = canonical_clip(91, 6)
+    rng = np.random.default_rng(3)
+    case = P.staggered(KEYS[:4], NAMES, None, rng)
+    noisy = rot.quat_mul(q, rot.aa_to_quat(rng.normal(scale=0.3, size=(91, J, 3))))
+    noisy[case.keys] = q[case.keys]
+    plain = L.finished(SkeletonSlerp(), noisy, r, case.keys, True)
+    kept = L.finished(SkeletonSlerp(), noisy, r, case.keys, True, (case.frames, case.known))
+    assert rot.quat_angle(plain[0][case.frames], noisy[case.frames]).max() > 0.1  # held in
+    assert rot.quat_angle(kept[0][case.frames], noisy[case.frames]).max() < 1e-9
+    assert rot.quat_angle(kept[0], noisy).max() > 0.1  # the other frames are still limited
+
+
 @pytest.fixture
 def clips(tmp_path, monkeypatch):
     monkeypatch.setattr(data, "CACHE_DIR", tmp_path / "cache")
     for i in range(2):
-        (tmp_path / f"walk_{i}.bvh").write_text(format_bvh(canonical_bvh(*canonical_clip(95 + 10 * i, i))))
+        clip = canonical_bvh(*canonical_clip(95 + 10 * i, i))
+        (tmp_path / f"walk_{i}.bvh").write_text(format_bvh(clip))
     return tmp_path, data.load_motion(tmp_path)
 
 
@@ -186,9 +202,11 @@ def test_the_section_runs_end_to_end_on_two_bandai_clips(tmp_path):
     report = json.loads((tmp_path / "results.json").read_text())["partial"]
     text = (tmp_path / "RESULTS.md").read_text()
     assert "## Keys on some bones only" in text and report["clips"] == 2
-    for s, v in report["settings"].items():
-        assert list(v["results"]) == list(P.ROWS)
+    for s, v in report["settings"].items():  # pins not met: only where there are pins
+        assert list(v["results"]) == [r for r, how in P.ROWS.items()
+                                      if s == "pin" or how is None or how[3] != "no pins"]
         assert all(np.isfinite(r["mpjpe"]) and r["mpjpe"] > 0 for r in v["results"].values())
     pin = report["settings"]["pin"]["results"]
     assert pin["SAR, per-joint keys + foot lock"]["pin_max"] < 0.01  # meet_pins, as the add-on
     assert pin["SLERP (each part's own keys)"]["pin_max"] > 0.01
+    assert pin["SAR, per-joint keys, pins not met"]["pin_max"] > 0.01

@@ -362,7 +362,7 @@ def evaluate(args, argv):
     partial, partial_s = None, 0.0
     if "partial" in sections:
         t0 = time.perf_counter()
-        partial = evaluate_partial(test, clip_sources(data), plain, sk)
+        partial = dict(evaluate_partial(test, clip_sources(data), plain, sk), limit=args.limit)
         partial_s = time.perf_counter() - t0
     for t in timing.values():
         t["ms_per_window"] = 1000 * t["seconds"] / t["windows"] if t["windows"] else None

@@ -35,7 +35,9 @@ PER_JOINT_TERMS = ("net.cond.", "net.encoder.joint_known")  # SARNet.condition, 
 BEZIER = "Blender default (Bezier of each part's own keys)"
 # Row label -> (model kind, graph, knowledge, finishing); None for Blender's own interpolation.
 # "full" is the add-on before per-joint keys: every keyed frame a whole key, the bones not keyed
-# there as Blender's curves show them; "per joint" gives each joint its own keys.
+# there as Blender's curves show them; "per joint" gives each joint its own keys; "keys only"
+# drops the partly known frames (what per-joint knowledge adds over the whole keys alone).
+# Finishing "no pins" leaves meet_pins out, in the settings with pins only.
 ROWS = {
     BEZIER: None,
     "SLERP (each part's own keys)": ("slerp", "pipeline", "per joint", ""),
@@ -43,6 +45,8 @@ ROWS = {
     "SAR, full-pose keys + foot lock": ("sar", "pipeline", "full", "foot lock"),
     "SAR, per-joint keys": ("sar", "pipeline", "per joint", ""),
     "SAR, per-joint keys + foot lock": ("sar", "pipeline", "per joint", "foot lock"),
+    "SAR, per-joint keys, pins not met": ("sar", "pipeline", "per joint", "no pins"),
+    "SAR, whole keys only (the others dropped)": ("sar", "pipeline", "keys only", ""),
     "BERT-like, per-joint keys": ("bert", "parallel", "per joint", ""),
 }
 
@@ -114,8 +118,8 @@ SETTINGS = {"staggered": staggered, "pin": pinned, "upper body": upper_body}
 DESCRIBE = {
     "staggered": "(a) staggered keys: in each gap one body part, at random, keyed on 1 to 3 frames "
                  f"of its own, at least {MARGIN} frames from the whole keys",
-    "pin": "(b) pins: in each gap one foot or hand (its upper limb, lower limb and end joint) keyed "
-           "on one frame, the end joint's target where the capture has it",
+    "pin": "(b) pins: in each gap one foot or hand (its upper limb, lower limb and end joint) "
+           "keyed on one frame, the end joint's target where the capture has it",
     "upper body": "(c) the upper body (spine, neck, head, both arms) known on every frame; the "
                   "legs and the root (the hips' rotation and position) filled",
 }
@@ -143,8 +147,8 @@ def fill(model, clips, cases, graph, knowledge):
     for (q, r), c in zip(clips, cases):
         aa = quat_to_aa(q).astype(np.float32)
         r = r.astype(np.float32)
-        if knowledge == "full":
-            at = np.union1d(c.keys, c.frames)
+        if knowledge != "per joint":
+            at = np.union1d(c.keys, c.frames) if knowledge == "full" else c.keys
             chains.append((aa[at], r[at], at))
         else:
             chains.append((aa[c.keys], r[c.keys], c.keys,
@@ -152,12 +156,14 @@ def fill(model, clips, cases, graph, knowledge):
     return [(aa_to_quat(a), t) for a, t in sequence.fill_chains(model, chains, graph=graph)]
 
 
-def finish(model, q, r, case, knowledge, foot_lock):
+def finish(model, q, r, case, knowledge, foot_lock, pins=True):
     """A fill as fill_action finishes it: pins met (per-joint knowledge, a model with a
-    skeleton), then Foot Lock when on and the limit on holds."""
+    skeleton, unless not `pins`), then Foot Lock when on and the limit on holds."""
     if knowledge == "full":
         return L.finished(model, q, r, np.union1d(case.keys, case.frames), foot_lock)
-    if case.pins and model.offsets is not None:
+    if knowledge == "keys only":
+        return L.finished(model, q, r, case.keys, foot_lock)
+    if pins and case.pins and model.offsets is not None:
         q, r = meet_pins(q, r, case.keys, case.pins, model.parents, model.offsets,
                          model.joint_names)
     return L.finished(model, q, r, case.keys, foot_lock, (case.frames, case.known))
@@ -219,21 +225,24 @@ def evaluate_partial(test, sources, models, skeleton, log=print, bezier=None, ro
     n = max(len(p) for p in gt_pos)
     whole = L.padded_known([len(p) for p in gt_pos], keys, n)
     gt_padded = L.padded(gt_pos, n)
+    fills = {}
     report = {"key_every": KEY_EVERY, "clips": len(clips), "frames": frames, "settings": {},
               "models": {k: {"version": str(m.version), "per_joint_terms": per_joint_terms(m)}
                          for k, m in models.items()}}
     for s in SETTINGS:
         seen = [shown(q, r, b, m) for (q, r), b, m in zip(truth, bezier[s], masks[s])]
-        fills, results = {}, {}
+        fills = {k: v for k, v in fills.items() if k[2] == "keys only"}  # the same in each
+        results = {}
         for label, how in rows.items():
             if how is None:
                 filled = seen
-            elif how[0] in wrapped:
+            elif how[0] in wrapped and (how[3] != "no pins" or any(c.pins for c in cases[s])):
                 kind, graph, knowledge, finishing = how
                 if how[:3] not in fills:
                     log(f"evaluate: {s}: {kind} ({knowledge})", flush=True)
                     fills[how[:3]] = fill(wrapped[kind], seen, cases[s], graph, knowledge)
-                filled = [finish(wrapped[kind], q, r, c, knowledge, finishing == "foot lock")
+                filled = [finish(wrapped[kind], q, r, c, knowledge, finishing == "foot lock",
+                                 finishing != "no pins")
                           for (q, r), c in zip(fills[how[:3]], cases[s])]
             else:
                 continue
@@ -286,7 +295,12 @@ def render_partial(report):
              "(core.pins.meet_pins: the hips shifted so the end joint meets its target); the "
              "SAR and BERT-like rows are finished as fill_action finishes them (the limit on "
              "holds; Foot Lock where the row says so). SLERP and Bezier get no pins, as in the "
-             "add-on."]
+             "add-on. \"Pins not met\" leaves meet_pins out (the model's own fill with the limb "
+             "known); \"whole keys only\" drops the partly known frames, so the distance from "
+             "it is what the extra keys are worth to the model."
+             + (f" Scored on the first {report['limit']} clips of the split: `python3 build.py "
+                f"eval --section partial --limit {report['limit']}`."
+                if report.get("limit") else "")]
     for s, v in report["settings"].items():
         rows = v["results"]
         lines += ["", f"### {DESCRIBE[s]}", "",
@@ -312,8 +326,9 @@ def untrained(models):
     return (f"The per-joint terms of {' and '.join(zero)} are zero: these weights were trained "
             "before per-joint keys, so they see a partly known frame's joints only through the "
             "base (each joint between its own keys) and get the known joints back as given; "
-            "nothing in them has learnt to use them. A run training those terms "
-            "(--partial-share) is the next step; rerun this section on its files with "
+            "nothing in them has learnt to use them: the comparisons with the whole keys alone "
+            "above are what these weights make of the extra keys. sar-v16 (--partial-share 0.3) "
+            "was training those terms when this section was written; rerun it on such files with "
             "`--section partial --sar FILE --bert FILE`.")
 
 
@@ -333,11 +348,24 @@ def plainly(setting, rows):
             out.append(f"{word} {name}'s ({per['mpjpe']:.4f} against {r['mpjpe']:.4f} m)")
     text = (f"SAR with per-joint keys{' and Foot Lock' if lock else ''} has an MPJPE "
             + " and ".join(out) + ".")
+    if per["pin_max"] is not None:
+        word = "within" if per["pin_max"] <= 0.01 else "not within"
+        text += f" Its pinned ends are {word} 1 cm of their targets (max {per['pin_max']:.4f} m)."
+    alone = rows.get("SAR, whole keys only (the others dropped)")
+    plain = rows.get("SAR, per-joint keys")
+    if alone is not None and plain is not None:
+        text += (f" Without Foot Lock, per-joint keys give {plain['mpjpe']:.4f} m against "
+                 f"{alone['mpjpe']:.4f} m from the whole keys alone "
+                 f"({plain['mpjpe'] / alone['mpjpe']:.2f} x), a jerk ratio of "
+                 f"{plain['jerk_ratio']:.2f} against {alone['jerk_ratio']:.2f}.")
+    unmet = rows.get("SAR, per-joint keys, pins not met")
+    if unmet is not None and plain is not None:
+        text += (f" Meeting the pins (the hips shifted by the whole miss, "
+                 f"{unmet['pin_mean']:.3f} m on average) takes the MPJPE from {unmet['mpjpe']:.4f} to {plain['mpjpe']:.4f} "
+                 "m: a miss that comes from the spine's or the shoulders' turn moves the whole "
+                 "body.")
     if setting == "upper body":
         text += (" Full-pose SAR keys every frame here, so it generates nothing: its legs are "
                  "Blender's curves (the add-on before per-joint keys refused such a fill, keys "
                  "on consecutive frames).")
-    if per["pin_max"] is not None:
-        word = "within" if per["pin_max"] <= 0.01 else "not within"
-        text += f" Its pinned ends are {word} 1 cm of their targets (max {per['pin_max']:.4f} m)."
     return text
