@@ -210,3 +210,12 @@ def test_the_section_runs_end_to_end_on_two_bandai_clips(tmp_path):
     assert pin["SAR, per-joint keys + foot lock"]["pin_max"] < 0.01  # meet_pins, as the add-on
     assert pin["SLERP (each part's own keys)"]["pin_max"] > 0.01
     assert pin["SAR, per-joint keys, pins not met"]["pin_max"] > 0.01
+
+
+def test_clips_too_short_for_two_keys_are_reported_as_skipped(clips):
+    folder, motion = clips
+    short = data.MotionSet(motion.names[:1], np.array([0, 20]), motion.quats[:20],
+                           motion.root[:20], motion.skeleton)
+    report = P.evaluate_partial(short, {}, {}, motion.skeleton, log=lambda *a, **k: None)
+    assert report["clips"] == 0 and not report["settings"]
+    assert P.render_partial(report)[-1] == "Skipped: no clip of the split has two keys 30 frames apart."

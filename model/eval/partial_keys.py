@@ -141,8 +141,9 @@ def shown(quats, root, bezier, mask):
 
 def fill(model, clips, cases, graph, knowledge):
     """The add-on's sequence fill of each clip (quats (n, J, 4), root (n, 3): the shown poses)
-    with `knowledge` "per joint" (each case's partly known frames given per joint) or "full"
-    (each keyed frame a whole key); [(quats, root)] over frames 0..last key."""
+    with `knowledge` "per joint" (each case's partly known frames given per joint), "full"
+    (each keyed frame a whole key) or "keys only" (the whole keys alone); [(quats, root)] over
+    frames 0..last key."""
     chains = []
     for (q, r), c in zip(clips, cases):
         aa = quat_to_aa(q).astype(np.float32)
@@ -217,6 +218,11 @@ def evaluate_partial(test, sources, models, skeleton, log=print, bezier=None, ro
     masks = {s: [cs.mask(len(p)) for cs, p in zip(cases[s], gt_pos)] for s in SETTINGS}
     frames = int(sum(len(p) for p in gt_pos))
     log(f"evaluate: keys on some bones only: {len(clips)} clips, {frames} frames", flush=True)
+    report = {"key_every": KEY_EVERY, "clips": len(clips), "frames": frames, "settings": {},
+              "models": {k: {"version": str(m.version), "per_joint_terms": per_joint_terms(m)}
+                         for k, m in models.items()}}
+    if not clips:
+        return report
     if bezier is None:
         bezier = bezier_fills(test.subset([test.names[c] for c in clips]), sources,
                               names[skeleton.root], masks)
@@ -226,9 +232,6 @@ def evaluate_partial(test, sources, models, skeleton, log=print, bezier=None, ro
     whole = L.padded_known([len(p) for p in gt_pos], keys, n)
     gt_padded = L.padded(gt_pos, n)
     fills = {}
-    report = {"key_every": KEY_EVERY, "clips": len(clips), "frames": frames, "settings": {},
-              "models": {k: {"version": str(m.version), "per_joint_terms": per_joint_terms(m)}
-                         for k, m in models.items()}}
     for s in SETTINGS:
         seen = [shown(q, r, b, m) for (q, r), b, m in zip(truth, bezier[s], masks[s])]
         fills = {k: v for k, v in fills.items() if k[2] == "keys only"}  # the same in each
@@ -279,6 +282,9 @@ def _f(x, fmt):
 
 def render_partial(report):
     """The section of RESULTS.md, with a plain paragraph on where per-joint knowledge stands."""
+    if not report["clips"]:
+        return ["", "## Keys on some bones only", "", f"Skipped: no clip of the split has two "
+                f"keys {report['key_every']} frames apart."]
     lines = ["", "## Keys on some bones only", "",
              f"Whole test clips with a whole-pose key every {report['key_every']} frames "
              f"({report['clips']} clips, {report['frames']} frames) and, between those keys, some "
