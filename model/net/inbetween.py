@@ -238,24 +238,31 @@ class Inbetween(nn.Module):
         caches = self.net.new_caches(bsz, n, known.device)
         rot6d = rot6d.clone()
         root = root.clone()
-        # a row's token but its frame's pose, for all rows in two calls, not two per step
+        # a row's token but its frame's pose, for all rows in two calls, not two per step; then
+        # everything a step reads but the frame it is fed, in step order (row order[:, s]
+        # predicts tgt[:, s]), so that a step indexes only the frames being generated
         terms = self.net.row_terms(rot6d, root, known, target, 0)  # (B, N, C)
         joint_terms = self.net.encoder.joint_terms(known)  # (B, N, J + 1, d)
+        bb = b.unsqueeze(1)
+        tgt = target[bb, order]  # (B, N)
+        keep = known[bb, tgt]  # (B, N, J + 1): a target's known joints, kept as given
+        terms, joint_terms, mask = terms[bb, order], joint_terms[bb, order], mask[bb, order]
+        given6d, given_root = rot6d[bb, tgt], root[bb, tgt]
+        base6d, base_root = base6d[bb, tgt], base_root[bb, tgt]
         first = int(known.all(-1).sum(1).min()) - 1  # rows order[:first] predict known frames in every window
         if first > 0:
             rows = order[:, :first]
-            bb = b.unsqueeze(1)
-            self.net.step(rot6d[bb, rows], root[bb, rows], joint_terms[bb, rows], terms[bb, rows],
-                          rows, mask[bb, rows], caches)
+            self.net.step(rot6d[bb, rows], root[bb, rows], joint_terms[:, :first], terms[:, :first],
+                          rows, mask[:, :first], caches)
         for s in range(max(first, 0), n - 1):
             rows = order[:, s]
-            tgt = target[b, rows]
-            keep = known[b, tgt]  # (B, J + 1)
             d6, dr = self.net.step(rot6d[b, rows].unsqueeze(1), root[b, rows].unsqueeze(1),
-                                   joint_terms[b, rows].unsqueeze(1), terms[b, rows].unsqueeze(1),
-                                   rows.unsqueeze(1), mask[b, rows].unsqueeze(1), caches)
-            rot6d[b, tgt] = torch.where(keep[:, :-1, None], rot6d[b, tgt], base6d[b, tgt] + d6[:, 0])
-            root[b, tgt] = torch.where(keep[:, -1:], root[b, tgt], base_root[b, tgt] + dr[:, 0])
+                                   joint_terms[:, s:s + 1], terms[:, s:s + 1], rows.unsqueeze(1),
+                                   mask[:, s:s + 1], caches)
+            rot6d[b, tgt[:, s]] = torch.where(keep[:, s, :-1, None], given6d[:, s],
+                                              base6d[:, s] + d6[:, 0])
+            root[b, tgt[:, s]] = torch.where(keep[:, s, -1:], given_root[:, s],
+                                             base_root[:, s] + dr[:, 0])
         return rot6d, root
 
     def smooth(self, rot6d: Tensor, root: Tensor, base6d: Tensor, base_root: Tensor,
