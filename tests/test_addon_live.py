@@ -134,3 +134,15 @@ def test_the_fills_own_keys_start_no_refill(arm, monkeypatch):
     arm.animation_data.action.update_tag()
     bpy.context.view_layer.update()
     assert calls == [1]
+
+
+def test_a_first_key_is_no_error(arm):
+    s = bpy.context.scene.sar
+    for fc in fill.channelbag(arm).fcurves:  # the animator starts again: one key left
+        kp = fc.keyframe_points
+        for i in reversed(range(1, len(kp))):
+            kp.remove(kp[i], fast=True)
+        fc.update()
+    bpy.context.view_layer.update()
+    assert s.live_fill and s.live_message == ""
+    assert all(len(fc.keyframe_points) == 1 for fc in fill.channelbag(arm).fcurves)

@@ -66,6 +66,9 @@ def live_fill(scene, obj):
     name = obj.animation_data.action.name if now is not None else None
     if now is None or _seen.get(name) == now:
         return None
+    if not _fillable(obj):  # a first key, or keys side by side: nothing to fill yet
+        _seen[name] = now
+        return None
     s = scene.sar
     try:
         model = fill.load_model(bpy.path.abspath(s.model_path) if s.model_path
@@ -84,6 +87,14 @@ def live_fill(scene, obj):
     _seen[name] = fingerprint(obj)
     s.live_message = ""
     return result
+
+
+def _fillable(obj):
+    """Whether obj's action has two keys of the animator's with a frame between them."""
+    from ..blender import fill
+    times = [fill._key_times(fc) for fc in channelbag(obj).fcurves]
+    frames = np.unique(np.round(np.concatenate(times))) if times else np.zeros(0)
+    return len(frames) >= 2 and frames[-1] - frames[0] + 1 > len(frames)
 
 
 def _look():
