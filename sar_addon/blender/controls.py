@@ -393,7 +393,7 @@ class ControlRig(rigging.Rig):
                 goal[:3, 3] = want[k]
             else:
                 goal[:3, 3] = out[c.parent][:3, :3] @ H[k] + out[c.parent][:3, 3]
-            out[k] = goal @ np.linalg.inv(now)
+            out[k] = goal @ _inverse(now)
         return out
 
     def _root_move(self, R, H, targets, want):
@@ -441,8 +441,8 @@ class ControlRig(rigging.Rig):
                 M[:3, :3] = delta @ M[:3, :3]
                 pb.matrix = Matrix(M)
             else:  # as its parent will move: basis' = basis W^-1 parent^-1 own W
-                move = np.linalg.inv(self._deltas[c.follows]) @ self._deltas[k]
-                pb.matrix_basis = Matrix(np.array(pb.matrix_basis) @ np.linalg.inv(M) @ move @ M)
+                move = _inverse(self._deltas[c.follows]) @ self._deltas[k]
+                pb.matrix_basis = Matrix(np.array(pb.matrix_basis) @ _inverse(M) @ move @ M)
             pb.location, pb.scale = keep
             return _angle(delta) / ANGLE_TOL
         if c.kind == "root":
@@ -457,7 +457,7 @@ class ControlRig(rigging.Rig):
             T_t, T_c = np.eye(4), np.eye(4)
             T_t[:3, :3], T_t[:3, 3] = targets[k], want[k]
             T_c[:3, :3], T_c[:3, 3] = R[k], H[k]
-            pb.matrix = Matrix(T_t @ np.linalg.inv(T_c) @ M)
+            pb.matrix = Matrix(T_t @ _inverse(T_c) @ M)
             pb.scale = keep[1]
             return max(_angle(targets[k] @ R[k].T) / ANGLE_TOL,
                        np.linalg.norm(want[k] - H[k]) / MOVE_TOL)
@@ -497,7 +497,7 @@ class ControlRig(rigging.Rig):
             pb.location, pb.scale = keep
         if first:
             return np.inf
-        return abs(np.arctan2(axis @ np.cross(now, goal), now @ goal)) * \
+        return abs(np.arctan2(axis @ _cross(now, goal), now @ goal)) * \
             min(np.linalg.norm(now), np.linalg.norm(goal))
 
 
@@ -524,6 +524,23 @@ def _goto(frame):
     bpy.context.scene.frame_set(whole, subframe=float(frame - whole))
 
 
+def _cross(a, b):
+    """a x b for two 3-vectors (numpy's general cross costs 30 times more)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
+
+
+def _inverse(m):
+    """The inverse of an affine (4, 4) matrix, in closed form: LAPACK's for one small matrix
+    costs milliseconds when its threads wait on a busy machine, thousands of times a fill."""
+    a, out = m[:3, :3], np.eye(4)
+    adj = np.array([_cross(a[:, 1], a[:, 2]), _cross(a[:, 2], a[:, 0]),
+                    _cross(a[:, 0], a[:, 1])])
+    out[:3, :3] = adj / (a[:, 0] @ adj[0])
+    out[:3, 3] = -out[:3, :3] @ m[:3, 3]
+    return out
+
+
 def _orthonormal(m):
     """The rotation nearest to m (a bone's pose may carry the stretch of Rigify's IK)."""
     u, _, vt = np.linalg.svd(m)
@@ -537,11 +554,11 @@ def _orthonormal(m):
 def _aim(R, direction):
     """R turned the least way so that its Y axis points along `direction`."""
     y, d = R[:, 1], direction / max(np.linalg.norm(direction), 1e-12)
-    axis = np.cross(y, d)
-    s, c = np.linalg.norm(axis), float(np.clip(y @ d, -1.0, 1.0))
+    axis = _cross(y, d)
+    s = np.linalg.norm(axis)
     if s < 1e-12:
         return R
-    return rot.quat_to_matrix(rot.aa_to_quat(axis / s * np.arctan2(s, c))) @ R
+    return _rotation(axis / s, np.arctan2(s, y @ d)) @ R
 
 
 def _across(v, axis):
@@ -550,10 +567,17 @@ def _across(v, axis):
 
 def _turn(axis, now, goal):
     """The rotation about `axis` that takes direction `now` to `goal` (both across it)."""
-    angle = np.arctan2(axis @ np.cross(now, goal), now @ goal)
-    return rot.quat_to_matrix(rot.aa_to_quat(axis * angle))
+    return _rotation(axis, np.arctan2(axis @ _cross(now, goal), now @ goal))
+
+
+def _rotation(axis, angle):
+    """(3, 3) rotation by `angle` about the unit `axis` (Rodrigues)."""
+    x, y, z = axis
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
 
 
 def _angle(R):
-    q = rot.matrix_to_quat(R)
-    return float(2.0 * np.arctan2(np.linalg.norm(q[1:]), abs(q[0])))
+    """The angle of a rotation matrix, accurate near zero (unlike the trace's arccos)."""
+    s = np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2.0
+    return float(np.arctan2(s, (np.trace(R) - 1.0) / 2.0))
