@@ -66,7 +66,7 @@ def _median(runs):
     return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
 
 
-def _edit_key(bpy, fill, obj, frame):
+def _edit_key(fill, obj, frame):
     """Turn the left upper arm's rotation channels at `frame`, as a drag in the Graph Editor."""
     for fc in fill.channelbag(obj).fcurves:
         if "UpperArm_L" in fc.data_path and "rotation" in fc.data_path:
@@ -78,7 +78,7 @@ def _edit_key(bpy, fill, obj, frame):
 
 def measure(root, model_path, size, only=None):
     """The figures of this process's code (`root`)."""
-    bpy, fill, bench, refill = _modules(root)
+    _, fill, bench, refill = _modules(root)
     rss_bpy = _rss_mib()
     model = fill.load_model(model_path)
     sz = SIZES[size]
@@ -97,7 +97,7 @@ def measure(root, model_path, size, only=None):
             refill.refill_action(obj, model=model, foot_lock=True)
             runs = []
             for e in range(sz["edits"]):
-                _edit_key(bpy, fill, obj, 1 + (GAP + 1) * (n_keys // 2 + 2 * e))
+                _edit_key(fill, obj, 1 + (GAP + 1) * (n_keys // 2 + 2 * e))
                 spent = {}
                 t = time.perf_counter()
                 res = refill.refill_action(obj, model=model, timings=spent, foot_lock=True)

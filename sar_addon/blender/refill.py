@@ -15,8 +15,10 @@ import json
 import os
 import time
 
+import bpy
 import numpy as np
 
+from . import fill
 from .fcurves import KEY_TYPES
 
 MEMORY = "sar_fill"  # the action's custom property
@@ -115,7 +117,7 @@ def dirty(memory, keys, hashes, now):
     return out
 
 
-def _curves(rig, fill):
+def _curves(rig):
     """Every mapped F-curve's keys as (times, values), in one fixed order."""
     out = []
     for fc in sorted(fill._bone_curves(rig), key=lambda fc: (fc.data_path, fc.array_index)):
@@ -125,7 +127,7 @@ def _curves(rig, fill):
     return out
 
 
-def _promote(rig, fill, frames):
+def _promote(rig, frames):
     """Type the generated keys at `frames` as the animator's (KEYFRAME): poses they set."""
     for fc in fill._bone_curves(rig):
         times = fill._key_times(fc, generated=True)
@@ -155,8 +157,6 @@ def refill_action(obj, *, model, fps=None, timings=None, **options):
     it, and the others keep their keys bit for bit. With Key Reduction, a Step other than 1 or
     no memory every gap is filled (and remembered, where the keys are one a frame). Returns the
     FillResult, `windows` counting the gaps filled; `timings` gets the seconds per phase."""
-    import bpy
-    from . import fill
     if fps is None:
         fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
     spent = {"check": 0.0}
@@ -165,10 +165,10 @@ def refill_action(obj, *, model, fps=None, timings=None, **options):
     action = obj.animation_data.action
     incremental = options.get("tolerance") is None and options.get("step", 1) == 1
     memory = recall(action) if incremental else {}
-    now = current_sums(memory, _curves(rig, fill))  # promoting a key changes its type alone
+    now = current_sums(memory, _curves(rig))  # promoting a key changes its type alone
     edited = edited_frames(memory, now)
     if len(edited):
-        _promote(rig, fill, edited)
+        _promote(rig, edited)
     keys = fill.key_frames(rig, keyframes="KEYED")
     values = rig.sample(keys.astype(np.float64))
     ohash = options_hash(model, fps=fps, **{k: v for k, v in options.items() if k != "progress"})
@@ -188,7 +188,7 @@ def refill_action(obj, *, model, fps=None, timings=None, **options):
             spent[k] = spent.get(k, 0.0) + v
     if incremental and todo:
         start = time.perf_counter()
-        curves = _curves(rig, fill)
+        curves = _curves(rig)
         gaps = {}
         for i in todo:
             frames = np.arange(keys[i] + 1, keys[i + 1])

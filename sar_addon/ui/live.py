@@ -14,9 +14,10 @@ import numpy as np
 from bpy.app.handlers import persistent
 from bpy.props import BoolProperty, StringProperty
 
-from ..blender import refill
+from ..blender import fill, refill
 from ..blender.fcurves import channelbag
 from ..core.sequence import FillError
+from . import operators
 
 RETRY = 0.2  # seconds between looks while an edit is still running
 # modal operators that are an edit in progress: transforms, and the editors' own drags
@@ -60,8 +61,6 @@ def live_fill(scene, obj):
     """Refill obj's changed gaps with the scene's settings if its keys changed since Live Fill
     last looked; returns the FillResult, or None when nothing changed. An error turns Live Fill
     off, its message kept in the panel."""
-    from ..blender import fill
-    from . import operators
     now = fingerprint(obj)
     name = obj.animation_data.action.name if now is not None else None
     if now is None or _seen.get(name) == now:
@@ -91,7 +90,6 @@ def live_fill(scene, obj):
 
 def _fillable(obj):
     """Whether obj's action has two keys of the animator's with a frame between them."""
-    from ..blender import fill
     times = [fill._key_times(fc) for fc in channelbag(obj).fcurves]
     frames = np.unique(np.round(np.concatenate(times))) if times else np.zeros(0)
     return len(frames) >= 2 and frames[-1] - frames[0] + 1 > len(frames)
