@@ -77,6 +77,19 @@ def test_the_upper_body_is_known_on_every_frame_and_the_root_is_not():
     assert not mask[np.ix_(inner, rest)].any() and J in rest and NAMES.index("Hips") in rest
 
 
+def test_a_staggered_arm_or_leg_is_a_pin_to_the_addon_aimed_where_the_poses_shown_put_it():
+    pytest.importorskip("bpy")
+    q, r = canonical_clip(KEYS[-1] + 1, 8)
+    case = P.staggered(KEYS, NAMES, None, np.random.default_rng(4))
+    pins = P.addon_pins(CANON, case, q, r)
+    pos = forward_kinematics(q, r, CANON)[1]
+    limbs = {f: end for f, row in zip(case.frames, case.known) for end, chain in LIMBS.items()
+             if row[[NAMES.index(j) for j in chain]].all() and not row[J]}
+    assert [(f, end) for f, end, _ in pins] == sorted(limbs.items()) and len(pins) > 20
+    for f, end, target in pins:
+        np.testing.assert_allclose(target, pos[f, NAMES.index(end)], atol=1e-12)
+
+
 def slerp_by_hand(a, b, t):
     """Unit quaternions a to b at t, the short way, from the textbook formula."""
     b = b if np.dot(a, b) >= 0 else -b
@@ -204,7 +217,7 @@ def test_the_section_runs_end_to_end_on_two_bandai_clips(tmp_path):
     assert "## Keys on some bones only" in text and report["clips"] == 2
     for s, v in report["settings"].items():  # pins not met: only where there are pins
         assert list(v["results"]) == [r for r, how in P.ROWS.items()
-                                      if s == "pin" or how is None or how[3] != "no pins"]
+                                      if s != "upper body" or how is None or how[3] != "no pins"]
         assert all(np.isfinite(r["mpjpe"]) and r["mpjpe"] > 0 for r in v["results"].values())
     pin = report["settings"]["pin"]["results"]
     assert pin["SAR, per-joint keys + foot lock"]["pin_max"] < 0.01  # meet_pins, as the add-on

@@ -2,7 +2,8 @@
 KEY_EVERY frames and, between those, joints known apart from the rest of the pose, three ways:
 
 - staggered: in each gap one body part (mapping.PARTS, picked at random) keyed on 1 to 3 frames
-  of its own (an animator offsetting the arms from the legs);
+  of its own (an animator offsetting the arms from the legs); an arm or a leg keyed so is a pin
+  to the add-on (fill.pin_targets), aimed where the poses shown put its end, and so it is here;
 - pin: in each gap one foot or hand (pins.LIMBS: the limb's three joints) keyed on one frame,
   its end joint's target where the capture has it then;
 - upper body: the spine and both arms known on every frame, the legs and the root (the hips'
@@ -15,6 +16,7 @@ them (pins.meet_pins, then long_sequences.finished: Foot Lock, the limit on hold
 import contextlib
 import zlib
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -57,7 +59,7 @@ class Case:
     keys: np.ndarray     # (K,) whole-pose keys, frames from 0
     frames: np.ndarray   # (P,) partly known frames, between the keys
     known: np.ndarray    # (P, J + 1) the joints known there, the root's position last
-    pins: list           # [(frame, end joint, target (3,))]
+    pins: list           # [(frame, end joint, target (3,))]: the setting's, or the add-on's
 
     def mask(self, n):
         """(n, J + 1) what is known on each of n frames: the keys whole."""
@@ -115,13 +117,16 @@ def _case(keys, names, rows, pins):
 
 
 SETTINGS = {"staggered": staggered, "pin": pinned, "upper body": upper_body}
+ADDON_PINS = ("staggered",)  # the settings whose pins are the add-on's own reading of the keys
 DESCRIBE = {
     "staggered": "(a) staggered keys: in each gap one body part, at random, keyed on 1 to 3 frames "
-                 f"of its own, at least {MARGIN} frames from the whole keys",
+                 f"of its own, at least {MARGIN} frames from the whole keys; an arm or a leg keyed "
+                 "so is a pin to the add-on, aimed where Blender's curves put its end",
     "pin": "(b) pins: in each gap one foot or hand (its upper limb, lower limb and end joint) "
            "keyed on one frame, the end joint's target where the capture has it",
     "upper body": "(c) the upper body (spine, neck, head, both arms) known on every frame; the "
-                  "legs and the root (the hips' rotation and position) filled",
+                  "legs and the root (the hips' rotation and position) filled, as Fill Selected "
+                  "Bones fills them (no pins)",
 }
 
 
@@ -137,6 +142,17 @@ def shown(quats, root, bezier, mask):
     j = quats.shape[1]
     return (np.where(mask[:, :j, None], quats, bezier[0]),
             np.where(mask[:, j:], root, bezier[1]))
+
+
+def addon_pins(skeleton, case, quats, root):
+    """The pins fill_action finds among a case's partly known frames (fill.pin_targets: a limb
+    keyed where the hips are not), aimed where the shown poses (quats, root (n, ...)) put
+    its end."""
+    from sar_addon.blender.fill import pin_targets
+    body = SimpleNamespace(joint_names=skeleton.names, parents=skeleton.parents,
+                           offsets=skeleton.offsets)
+    f = case.frames
+    return pin_targets(body, None, (f, quats[f], root[f], case.known), 0)
 
 
 def fill(model, clips, cases, graph, knowledge):
@@ -234,6 +250,9 @@ def evaluate_partial(test, sources, models, skeleton, log=print, bezier=None, ro
     fills = {}
     for s in SETTINGS:
         seen = [shown(q, r, b, m) for (q, r), b, m in zip(truth, bezier[s], masks[s])]
+        if s in ADDON_PINS:
+            for c, (q, r) in zip(cases[s], seen):
+                c.pins = addon_pins(skeleton, c, q, r)
         fills = {k: v for k, v in fills.items() if k[2] == "keys only"}  # the same in each
         results = {}
         for label, how in rows.items():
@@ -292,7 +311,8 @@ def render_partial(report):
              "clip, the same for every method. MPJPE is over the generated joints only: the body "
              "joints whose rotation is not known on that frame. Jerk ratio as in the long "
              "sequences (over the frames that are not whole keys). Pin error: how far the pinned "
-             "end joint (ankle or wrist) is from its target on the pin's frame. "
+             "end joint (ankle or wrist) is from its target on the pin's frame (in (a) the add-on's "
+             "target, where Blender's curves put the end; in (b) the capture's). "
              "Bezier and SLERP interpolate each joint between its own keys (Bezier: Blender's "
              "auto-clamped curves, keyed per bone). \"Full-pose keys\" is the add-on before "
              "per-joint keys: every keyed frame a whole key, the bones not keyed there taken "
@@ -366,10 +386,13 @@ def plainly(setting, rows):
                  f"{plain['jerk_ratio']:.2f} against {alone['jerk_ratio']:.2f}.")
     unmet = rows.get("SAR, per-joint keys, pins not met")
     if unmet is not None and plain is not None:
+        why = ("these pins are the add-on's reading of a staggered arm or leg key, aimed where "
+               "Blender's curves put its end, so they pull the body toward Blender's curves"
+               if setting in ADDON_PINS else "a miss that comes from the spine's or the "
+               "shoulders' turn moves the whole body")
         text += (f" Meeting the pins (the hips shifted by the whole miss, "
-                 f"{unmet['pin_mean']:.3f} m on average) takes the MPJPE from {unmet['mpjpe']:.4f} to {plain['mpjpe']:.4f} "
-                 "m: a miss that comes from the spine's or the shoulders' turn moves the whole "
-                 "body.")
+                 f"{unmet['pin_mean']:.3f} m on average) takes the MPJPE from "
+                 f"{unmet['mpjpe']:.4f} to {plain['mpjpe']:.4f} m: {why}.")
     if setting == "upper body":
         text += (" Full-pose SAR keys every frame here, so it generates nothing: its legs are "
                  "Blender's curves (the add-on before per-joint keys refused such a fill, keys "
