@@ -120,3 +120,23 @@ def test_fill_selected_bones_leaves_every_other_bone_as_it_is(clip, tmp_path, me
     assert rot.quat_angle(got.rotations[1:30, legs], src.rotations[1:30, legs]).max() > 0.01
     keys = [0, 30, 60]
     assert rot.quat_angle(got.rotations[keys][:, legs], src.rotations[keys][:, legs]).max() < 1e-4
+
+
+def test_a_pin_is_one_limb_keyed_alone_and_staggered_limbs_are_not():
+    model = fill.load_model(MODEL)
+    J = len(CANONICAL)
+
+    def row(*parts, root=False):
+        k = np.zeros(J + 1, bool)
+        for p in parts:
+            k[[CANONICAL.index(j) for j in PARTS[p]]] = True
+        k[J] = root
+        return k
+
+    known = np.array([row("leg_l"), row("arm_l", "arm_r"), row("arm_l", "spine"),
+                      row("leg_r", root=True), row("arm_r")])
+    frames = np.arange(5) + 10
+    q = np.tile(np.array([1.0, 0, 0, 0]), (5, J, 1))
+    r = np.tile([0.0, 0.9, 0.0], (5, 1))
+    pins = fill.pin_targets(model, None, (frames, q, r, known), 10)
+    assert [(f, end) for f, end, _ in pins] == [(0, "Foot_L"), (4, "Hand_R")]

@@ -141,6 +141,7 @@ class Knowledge:
     frames: np.ndarray   # (P,) partly known frames
     known: np.ndarray    # (P, J + 1)
     own: list
+    unmapped: tuple = ()  # joints no bone carries: given (as their parents turn) on every frame
 
 
 def knowledge(rig, keys, only=None, staggered=True):
@@ -169,7 +170,7 @@ def knowledge(rig, keys, only=None, staggered=True):
     unmapped = [j for j in range(J) if j not in mapped]  # turn with their parents: as given
     known[:, unmapped] = True
     own = [np.intersect1d(ks, frames) if f else None for ks, f in zip(per, filled)]
-    return Knowledge(whole, frames, known, own)
+    return Knowledge(whole, frames, known, own, tuple(unmapped))
 
 
 def _write_curve(fc, frames, values, drop, generated=()):
@@ -307,10 +308,14 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
 
 
 def pin_targets(model, kn, partial, first):
-    """[(frame from `first`, end joint, target)] of every limb (pins.LIMBS) keyed on a partly
-    known frame whose hips' place is not: the limb's end where the pose shown then puts it."""
+    """[(frame from `first`, end joint, target)] of each limb (pins.LIMBS) keyed alone on a
+    partly known frame whose hips' place is not: the limb's end where the pose shown then puts
+    it. Alone: no bone outside the limb's part (mapping.PARTS) is keyed there, so two arms keyed
+    together, or an arm with the spine, are staggered keys (timing), not a pin (a place)."""
     frames, pq, pr, known = partial
     names = list(model.joint_names)
+    fixed = set(kn.unmapped) if kn is not None else set()
+    part_of = {j: set(js) for js in PARTS.values() for j in js}
     sk = Skeleton(names=tuple(names), parents=np.asarray(model.parents),
                   offsets=np.asarray(model.offsets), root=names.index("Hips"))
     pos = forward_kinematics(pq, pr, sk)[1]
@@ -318,8 +323,9 @@ def pin_targets(model, kn, partial, first):
     for i, f in enumerate(frames):
         if known[i, -1]:
             continue
+        keyed = {names[j] for j in np.flatnonzero(known[i, :-1]) if j not in fixed}
         for end, limb in LIMBS.items():
-            if known[i, [names.index(j) for j in limb]].all() and not known[i, :-1].all():
+            if set(limb) <= keyed <= part_of[end]:
                 out.append((int(f - first), end, pos[i, names.index(end)]))
     return out
 
