@@ -125,7 +125,11 @@ def test_operator_fills_the_controls_and_one_undo_restores(rig_file):
     sar_addon.register()
     try:
         rigify.key_poses(rig, KEYS)
-        from sar_addon.ui import panels
+        from sar_addon.ui import menus, panels
+        for fc in _curves(rig):  # Fill Selected Gap finds the keys selected on the controls
+            for kp in fc.keyframe_points:
+                kp.select_control_point = round(kp.co[0]) in KEYS[1:]
+        assert menus.selected_gap(rig) == (KEYS[1], KEYS[2])
         lines = [text for _, text in panels.status_lines(rig, "")]
         assert "Controls keyed through rigify.json" in lines and "Bones mapped: 21/22" in lines
         bpy.ops.ed.undo_push(message="keys")

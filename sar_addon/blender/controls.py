@@ -4,7 +4,8 @@ bones as Blender evaluates them, and the fill is keyed on the controls the anima
 A control table (sar_addon/rigs/*.json) names each joint's deform bone (its twist segments
 follow, `mapping.twist_chain`) and FK control, the root control, and each limb's IK controls,
 pole and IK/FK switch. A joint's pose is its deform chain's: the first segment's rotation aimed
-from the chain's head to its last segment's tail.
+from the chain's head to its last segment's tail. A limb is written in IK at the frames where its
+switch (as animated) is below 0.5, in FK elsewhere; a blend between is written as the nearer one.
 
 Writing solves each filled frame on the rig itself, as Rigify's own IK/FK snapping does: the
 scene goes to the frame (every control, switch and driver as animated), then each active control
@@ -155,6 +156,20 @@ def mapping_rows(obj):
         rows.append((joint, " + ".join(mapping.twist_chain(e["deform"], parent, taken)),
                      "writes " + ", ".join(writes) if writes else "read only"))
     return rows
+
+
+def keyed_bones(obj):
+    """Names of the bones whose keys a fill of obj reads: its control table's controls when one
+    fits, else its mapped bones."""
+    found = find_table(obj)
+    if found is None:
+        return set(rigging.bone_map(obj).values())
+    table = found[1]
+    out = {table["root"]} | {e["fk"] for e in table["joints"].values() if e.get("fk")}
+    for limb in table["limbs"].values():
+        out |= {limb["ik"]["base"], limb["ik"]["end"], *limb["ik"].get("tail", {}).values()}
+        out |= {limb["pole"]} if limb.get("pole") else set()
+    return out
 
 
 @dataclass

@@ -4,7 +4,7 @@ pose mode, each with "Fill with SAR", "Fill Selected Gap" and "Fill Selected Bon
 import bpy
 import numpy as np
 
-from ..blender import rig
+from ..blender import controls, rig
 from ..core.sequence import FillError
 
 FILL = "anim.sar_fill"
@@ -13,9 +13,9 @@ MENUS = ("DOPESHEET_MT_key", "GRAPH_MT_key", "DOPESHEET_MT_context_menu", "GRAPH
 
 
 def selected_gap(obj):
-    """(first, last) frame of the selected keys on the mapped bones, which must lie on exactly
-    two frames with at least one frame between them."""
-    names = set(rig.bone_map(obj).values())
+    """(first, last) frame of the selected keys on the mapped bones (a control rig's controls),
+    which must lie on exactly two frames with at least one frame between them."""
+    names = controls.keyed_bones(obj)
     frames = set()
     for fc in rig.channelbag(obj).fcurves:
         if not fc.data_path.startswith('pose.bones["') or \
