@@ -12,7 +12,7 @@ import addon_rigify as rigify  # noqa: E402
 from addon_rigs import key_random_poses, mixamo_armature  # noqa: E402
 import sar_addon  # noqa: E402
 from sar_addon import batch  # noqa: E402
-from sar_addon.blender import controls, fill  # noqa: E402
+from sar_addon.blender import controls, fill, rig as rigging  # noqa: E402
 from sar_addon.blender.fcurves import snapshot  # noqa: E402
 
 KEYS = [1, 9, 17]
@@ -185,3 +185,65 @@ def test_deform_bones_driven_by_unknown_constraints_are_refused(tmp_path):
     assert {k: v[0] for k, v in after[0].items()} == {k: v[0] for k, v in before[0].items()}
     result = fill.fill_action(arm, model=fill.SlerpModel(), bake=True)
     assert result.written == 7
+
+
+def _controlled_mixamo():
+    """(armature, {joint: deform bone}): a Mixamo rig (FBX axes, centimetres) whose every bone
+    copies the transforms of a control bone CTRL_<bone> in a twin hierarchy: a control rig no
+    shipped table knows."""
+    arm = mixamo_armature()
+    found = rigging.auto_map(arm)[0]
+    bpy.ops.object.mode_set(mode="EDIT")
+    bones = arm.data.edit_bones
+    for b in list(bones):
+        c = bones.new("CTRL_" + b.name)
+        c.head, c.tail, c.roll = b.head, b.tail, b.roll
+    for b in [b for b in bones if not b.name.startswith("CTRL_") and b.parent]:
+        bones["CTRL_" + b.name].parent = bones["CTRL_" + b.parent.name]
+    bpy.ops.object.mode_set(mode="OBJECT")
+    for pb in [pb for pb in arm.pose.bones if not pb.name.startswith("CTRL_")]:
+        con = pb.constraints.new("COPY_TRANSFORMS")
+        con.target, con.subtarget = arm, "CTRL_" + pb.name
+        arm.pose.bones["CTRL_" + pb.name].rotation_mode = "QUATERNION"
+    return arm, found
+
+
+def _key_twins(pairs, keys, seed=3):
+    """Key the same random rotations (and root location) on each (pose bone, pose bone) pair."""
+    rng = np.random.default_rng(seed)
+    for f in keys:
+        for a, b in pairs:
+            q = rigify._turn(rng, 0.3)
+            for pb in (a, b):
+                rigify._key_rotation(pb, q, f)
+            if a.parent is None:
+                a.location = b.location = rng.normal(size=3) * 10.0
+                for pb in (a, b):
+                    pb.keyframe_insert("location", frame=f)
+
+
+def test_another_control_rig_is_filled_through_a_table_of_its_own(tmp_path, monkeypatch):
+    import json
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    arm, found = _controlled_mixamo()
+    plain = mixamo_armature()  # the same rig without controls, keyed on its bones
+    for obj in (arm, plain):
+        obj.animation_data_create()
+    _key_twins([(arm.pose.bones["CTRL_" + pb.name], pb) for pb in plain.pose.bones], KEYS)
+    monkeypatch.setattr(controls, "user_tables", lambda: tmp_path)
+    with pytest.raises(fill.FillError, match=r"follow constraints or drivers.*control table in "):
+        fill.fill_action(arm, model=fill.SlerpModel())
+    hips = found["Hips"]
+    table = {"detect": ["CTRL_" + hips], "root": "CTRL_" + hips, "limbs": {},
+             "joints": {j: {"deform": b, "fk": "CTRL_" + b} for j, b in found.items()
+                        if j != "joint_Root"}}
+    (tmp_path / "twin.json").write_text(json.dumps(table), encoding="utf-8")
+    rows = dict((j, (b, w)) for j, b, w in controls.mapping_rows(arm))
+    assert rows["Hips"] == (hips, f"writes CTRL_{hips} (root)"), rows["Hips"]
+    fill.fill_action(arm, model=fill.SlerpModel())
+    fill.fill_action(plain, model=fill.SlerpModel())
+    names = [b for j, b in found.items() if j != "joint_Root"]
+    frames = np.arange(KEYS[0], KEYS[-1] + 1)
+    got, want = rigify.heads(arm, names, frames), rigify.heads(plain, names, frames)
+    np.testing.assert_allclose(got, want, atol=1e-4)  # metres: the same fill, through controls
+    assert not any(fc.data_path.split('"')[1] in names for fc in _curves(arm))

@@ -34,15 +34,22 @@ PASSES = 24                        # most evaluations per frame (Rigify: FK 3, I
 FOLLOW = 4                         # evaluations through which an IK end follows the limb's stretch
 ANGLE_TOL, MOVE_TOL = 5e-4, 1e-4   # radians, armature units (0.03 degrees, 0.1 mm on Rigify's
 # human): a frame is solved when no control moves by more; Blender's IK settles to about this
+_PLACED = ("root", "end", "pole", "free")  # controls keyed by location as well
 _QUIET = ("LIMIT_ROTATION", "LIMIT_LOCATION", "LIMIT_SCALE", "LIMIT_DISTANCE")  # cannot hide keys
 
 
+def user_tables():
+    """The folder where a user's own control tables go (Blender's user configuration)."""
+    return Path(bpy.utils.user_resource('CONFIG', path="sar_inbetween/rigs"))
+
+
 def find_table(obj):
-    """(path, table) of the shipped control table whose 'detect' bones obj has, or None."""
+    """(path, table) of the control table whose 'detect' bones obj has, the user's (user_tables)
+    before the shipped ones, or None."""
     bones = obj.data.bones
-    for path in sorted(TABLES.glob("*.json")):
+    for path in [*sorted(user_tables().glob("*.json")), *sorted(TABLES.glob("*.json"))]:
         table = read_table(path, obj, check=False)
-        if table and all(b in bones for b in table["detect"]):
+        if table and table.get("detect") and all(b in bones for b in table["detect"]):
             return path, read_table(path, obj)
     return None
 
@@ -123,8 +130,9 @@ def open_rig(obj, model, bones_map=None, bake=False):
         more = f" and {len(driven) - 4} more" if len(driven) > 4 else ""
         raise FillError(f"the deform bones of {obj.name!r} follow constraints or drivers, so keys "
                         f"on them would not show: {', '.join(some)}{more}; fill its controls "
-                        f"with a control table (like sar_addon/rigs/rigify.json), or use Bake to "
-                        f"Deform Bones, whose keys show once those constraints are muted")
+                        f"with a control table in {user_tables()} (like sar_addon/rigs/"
+                        f"rigify.json), or use Bake to Deform Bones, whose keys show once those "
+                        f"constraints are muted")
     return rig
 
 
@@ -152,7 +160,8 @@ def mapping_rows(obj):
             rows.append((joint, "", "not in " + path.name))
             continue
         writes = ([f"{table['root']} (root)"] if joint == "Hips" else []) + \
-            ([f"{e['fk']} (FK)"] if e.get("fk") else []) + [f"{c} (IK)" for c in ik.get(joint, [])]
+            ([f"{e['fk']} (FK)"] if e.get("fk") and e["fk"] != table["root"] else []) + \
+            [f"{c} (IK)" for c in ik.get(joint, [])]
         rows.append((joint, " + ".join(mapping.twist_chain(e["deform"], parent, taken)),
                      "writes " + ", ".join(writes) if writes else "read only"))
     return rows
@@ -187,18 +196,19 @@ class _Control:
     name: str
     mode: str
     curves: list          # (data_path, index, fcurve or None, value): rotation, then location
-    kind: str             # "fk", "root", "end" (IK end), "base" (IK base), "pole"
+    kind: str             # "fk", "root", "end" (IK end), "base" (IK base), "pole", "free"
+    # ("free": a root control that is also the hips' FK control, moved whole with its chain)
     limb: str = None      # the limb whose switch decides when it is used
     ik: bool = False      # used when that limb is in IK
     follows: int = -1     # the chain its parent bone moves with (-2: the root control; -1: none)
 
     @property
     def n_rot(self):
-        return len(self.curves) - 3 if self.kind in ("root", "end", "pole") else len(self.curves)
+        return len(self.curves) - 3 if self.kind in _PLACED else len(self.curves)
 
     @property
     def is_root(self):
-        return self.kind == "root"
+        return self.kind in ("root", "free")
 
 
 class ControlRig(rigging.Rig):
@@ -252,10 +262,13 @@ class ControlRig(rigging.Rig):
         used = {k: self._modes(l) for k, l in self.limbs.items()}
         if every:
             used = {k: ({True, False}, poles) for k, (_, poles) in used.items()}
-        out.append(self._control(self.table["root"], "Hips", "root"))
+        root = self.table["root"]
+        hips_fk = self.table["joints"]["Hips"].get("fk")
+        out.append(self._control(root, "Hips", "free" if root == hips_fk else "root"))
         for j, e in self.table["joints"].items():
             limb = limb_of.get(j)
-            if e.get("fk") and j in self.chain_of and (limb is None or False in used[limb][0]):
+            if e.get("fk") and e["fk"] != root and j in self.chain_of and \
+                    (limb is None or False in used[limb][0]):
                 out.append(self._control(e["fk"], j, "fk", limb))
         for k, l in self.limbs.items():
             modes, poles = used[k]
@@ -275,7 +288,7 @@ class ControlRig(rigging.Rig):
         mode = self.obj.pose.bones[name].rotation_mode
         path, n = rigging._rotation_channels(mode)
         chans = [(path, i) for i in range(n)]
-        if kind in ("root", "end", "pole"):
+        if kind in _PLACED:
             chans += [("location", i) for i in range(3)]
         k = self.chain_of[joint]
         follows = {"root": -2, "none": -1}.get(
@@ -468,7 +481,7 @@ class ControlRig(rigging.Rig):
             setattr(pb, path, rotation)
             pb.scale = keep[1]
             return np.linalg.norm(want[0] - H[0]) / MOVE_TOL
-        if c.kind == "end":
+        if c.kind in ("end", "free"):
             T_t, T_c = np.eye(4), np.eye(4)
             T_t[:3, :3], T_t[:3, 3] = targets[k], want[k]
             T_c[:3, :3], T_c[:3, 3] = R[k], H[k]
