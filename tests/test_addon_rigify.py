@@ -175,11 +175,13 @@ def test_deform_bones_driven_by_unknown_constraints_are_refused(tmp_path):
     bpy.context.scene.collection.objects.link(target)
     con = arm.pose.bones["mixamorig:LeftArm"].constraints.new("COPY_ROTATION")
     con.target = target
+    arm.pose.bones["mixamorig:LeftLeg"].driver_add("rotation_quaternion", 1)
     before = snapshot(fill.channelbag(arm))
     with pytest.raises(fill.FillError) as e:
         fill.fill_action(arm, model=fill.SlerpModel())
     msg = str(e.value)
     assert "\n" not in msg and "UpperArm_L (mixamorig:LeftArm: copy rotation)" in msg, msg
+    assert "LowerLeg_L (mixamorig:LeftLeg: a driver)" in msg, msg
     assert "control table" in msg and "Bake to Deform Bones" in msg, msg
     after = snapshot(fill.channelbag(arm))
     assert {k: v[0] for k, v in after[0].items()} == {k: v[0] for k, v in before[0].items()}

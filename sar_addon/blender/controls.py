@@ -107,7 +107,10 @@ def driven_bones(obj, names):
                 c.type not in _QUIET]
         if cons:
             out[name] = cons[0].lower().replace("_", " ")
-    prefix = tuple(f'pose.bones["{bpy.utils.escape_identifier(n)}"].' for n in names)
+    channels = ("location", "rotation_quaternion", "rotation_euler", "rotation_axis_angle",
+                "scale")
+    prefix = tuple(f'pose.bones["{bpy.utils.escape_identifier(n)}"].{c}' for n in names
+                   for c in channels)
     for d in (obj.animation_data.drivers if obj.animation_data else ()):
         if d.data_path.startswith(prefix) and not d.mute:
             out.setdefault(d.data_path.split('"')[1], "a driver")
