@@ -188,13 +188,18 @@ def _write_curve(fc, frames, values, drop, generated=()):
     kp.foreach_get("co", co)
     kp.foreach_get("select_control_point", sel)
     co = co.reshape(n, 2)
-    at = {int(round(f)): i for i, f in enumerate(co[:, 0])}
-    new = [(f, v) for f, v in zip(frames, values) if int(f) not in at]
-    for f, v in zip(frames, values):
-        if int(f) in at:
-            co[at[int(f)], 1] = v
+    frames, values = np.asarray(frames).astype(np.int64), np.asarray(values, dtype=np.float32)
+    have = np.round(co[:, 0]).astype(np.int64)
+    order = np.argsort(have, kind="stable")  # the last key of a frame, should there be two
+    at = np.searchsorted(have[order], frames, side="right") - 1
+    hit = (at >= 0) & (have[order][np.maximum(at, 0)] == frames) if n else np.zeros(len(frames), bool)
+    if hit.all() and 8 * len(frames) < n:  # a few keys of a long curve (a refill): one by one
+        _set_keys(fc, order[at], values, np.isin(frames, np.asarray(generated)))
+        return
+    co[order[at[hit]], 1] = values[hit]
+    new = np.stack([frames[~hit], values[~hit]], -1).astype(np.float32)
     kp.add(len(new))
-    co = np.concatenate([co, np.asarray(new, dtype=np.float32).reshape(-1, 2)])
+    co = np.concatenate([co, new])
     kp.foreach_set("co", co.ravel())
     kp.foreach_set("select_control_point", np.concatenate([sel, np.zeros(len(new), bool)]))
     if len(generated):
@@ -202,6 +207,18 @@ def _write_curve(fc, frames, values, drop, generated=()):
         kp.foreach_get("type", types)
         types[np.isin(np.round(co[:, 0]), np.asarray(generated))] = GENERATED
         kp.foreach_set("type", types)
+    fc.update()
+
+
+def _set_keys(fc, index, values, generated):
+    """Set the values of fc's keys at `index` (and type GENERATED where `generated`) one by one:
+    for a few keys of a long curve, cheaper than reading and writing all of it."""
+    kp = fc.keyframe_points
+    for i, v, g in zip(index.tolist(), values.tolist(), generated.tolist()):
+        k = kp[i]
+        k.co[1] = v
+        if g and k.type != 'GENERATED':
+            k.type = 'GENERATED'
     fc.update()
 
 
