@@ -3,8 +3,11 @@ bones as Blender evaluates them, and the fill is keyed on the controls the anima
 
 A control table (sar_addon/rigs/*.json) names each joint's deform bone (its twist segments
 follow, `mapping.twist_chain`) and FK control, the root control, and each limb's IK controls,
-pole and IK/FK switch. A joint's pose is its deform chain's: the first segment's rotation aimed
-from the chain's head to its last segment's tail. A limb is written in IK at the frames where its
+pole and IK/FK switch. A joint's pose is its deform chain's: aimed from the chain's head to its
+last segment's tail, with the roll of the table's 'twist' bone (else the last segment's). Rigify
+spreads a limb's twist along its segments against candy-wrap (the first keeps its parent's, the
+last takes half, the next limb's first half of its own), so its table takes the roll from the
+ORG- bone, which spans the chain and turns as the limb does. A limb is written in IK at the frames where its
 switch (as animated) is below 0.5, in FK elsewhere; a blend between is written as the nearer one.
 
 Writing solves each filled frame on the rig itself, as Rigify's own IK/FK snapping does: the
@@ -85,7 +88,7 @@ def read_table(path, obj, check=True):
                         f"joints are {', '.join(mapping.CANONICAL)}")
     named = [table["root"]]
     for j in table["joints"].values():
-        named += [j["deform"]] + ([j["fk"]] if j.get("fk") else [])
+        named += [j["deform"]] + [j[k] for k in ("fk", "twist") if j.get(k)]
     for limb in table["limbs"].values():
         named += [limb["switch"][0], limb["ik"]["base"], limb["ik"]["end"],
                   *limb["ik"].get("tail", {}).values()]
@@ -188,6 +191,7 @@ def keyed_bones(obj):
 class _Chain:
     joint: int            # canonical joint index
     bones: list           # the deform chain, first segment first
+    twist: str            # the bone whose roll is the joint's (the last segment by default)
     rest: np.ndarray      # (3, 3) chain rest rotation, armature axes
     head: np.ndarray      # (3,) rest head, armature space
     parent: int           # index of the nearest mapped ancestor chain, -1 at the hips
@@ -237,13 +241,15 @@ class ControlRig(rigging.Rig):
                 continue
             chain = mapping.twist_chain(deform[j], parent, taken)
             first, last = bones[chain[0]], bones[chain[-1]]
-            rest = _aim(rigging._rigid(first.matrix_local)[:3, :3],
+            twist = table["joints"][j].get("twist") or chain[-1]
+            rest = _aim(rigging._rigid(bones[twist].matrix_local)[:3, :3],
                         np.array(last.tail_local) - np.array(first.head_local))
             p = mapping.CANONICAL_PARENTS[mapping.CANONICAL.index(j)]
             while p >= 0 and mapping.CANONICAL[p] not in index:
                 p = mapping.CANONICAL_PARENTS[p]
             index[j] = len(self.chains)
-            self.chains.append(_Chain(names.index(j), chain, rest, np.array(first.head_local),
+            self.chains.append(_Chain(names.index(j), chain, twist, rest,
+                                      np.array(first.head_local),
                                       index[mapping.CANONICAL[p]] if p >= 0 else -1))
         self.chain_of = index
         self.rest = np.stack([self.axes @ c.rest for c in self.chains])  # canonical axes
@@ -329,7 +335,8 @@ class ControlRig(rigging.Rig):
         for i, c in enumerate(self.chains):
             first, last = pose[c.bones[0]], pose[c.bones[-1]]
             H[i] = first.head
-            R[i] = _aim(_orthonormal(np.array(first.matrix)[:3, :3]), np.array(last.tail) - H[i])
+            R[i] = _aim(_orthonormal(np.array(pose[c.twist].matrix)[:3, :3]),
+                        np.array(last.tail) - H[i])
         return R, H
 
     def to_canonical(self, values, frames):
