@@ -74,6 +74,23 @@ def test_the_rig_reads_as_the_metarig_with_its_deform_poses(rig_file):
     np.testing.assert_allclose(got_r, want_r, atol=1e-5)
 
 
+def test_a_filled_twist_is_held_by_the_controls(rig_file):
+    """Rigify spreads a limb's twist over its deform segments; the solve still settles on a
+    pose whose upper arm and thigh are twisted away from the keys."""
+    from sar_addon.core import rotations as rot
+    rig, _ = rigify.open_rig(rig_file)
+    rigify.key_poses(rig, KEYS, ik=("leg_l", "leg_r"))
+    control = controls.open_rig(rig, fill.SlerpModel())
+    q, r = control.pose(np.array([5.0]))
+    names = control.model.joint_names
+    for joint in ("UpperArm_L", "UpperLeg_R"):
+        j = names.index(joint)
+        q[:, j] = rot.quat_mul(q[:, j], rot.aa_to_quat(np.array([0.0, 0.4, 0.0])))
+    previous = [np.zeros((1, len(c.curves))) for c in control.bones]
+    control.from_canonical(q, r, previous, np.array([5.0]), np.zeros(1, int))
+    assert control.passes[0] < controls.PASSES
+
+
 def test_fk_limbs_follow_the_metarig(rig_file):
     err, rig = _filled_against_metarig(rig_file, ik=())
     assert err.mean() < 0.01 and err.max() < 0.03, (err.mean(), err.max())

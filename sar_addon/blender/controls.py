@@ -168,8 +168,9 @@ def mapping_rows(obj):
         writes = ([f"{table['root']} (root)"] if joint == "Hips" else []) + \
             ([f"{e['fk']} (FK)"] if e.get("fk") and e["fk"] != table["root"] else []) + \
             [f"{c} (IK)" for c in ik.get(joint, [])]
-        rows.append((joint, " + ".join(mapping.twist_chain(e["deform"], parent, taken)),
-                     "writes " + ", ".join(writes) if writes else "read only"))
+        read = " + ".join(mapping.twist_chain(e["deform"], parent, taken)) + \
+            (f" (roll of {e['twist']})" if e.get("twist") else "")
+        rows.append((joint, read, "writes " + ", ".join(writes) if writes else "read only"))
     return rows
 
 
