@@ -256,6 +256,10 @@ def test_another_control_rig_is_filled_through_a_table_of_its_own(tmp_path, monk
     table = {"detect": ["CTRL_" + hips], "root": "CTRL_" + hips, "limbs": {},
              "joints": {j: {"deform": b, "fk": "CTRL_" + b} for j, b in found.items()
                         if j != "joint_Root"}}
+    broken = {**table, "joints": {"Hips": {"fk": "CTRL_" + hips}}}
+    (tmp_path / "twin.json").write_text(json.dumps(broken), encoding="utf-8")
+    with pytest.raises(fill.FillError, match=r"twin.json: an entry lacks 'deform'"):
+        fill.fill_action(arm, model=fill.SlerpModel())
     (tmp_path / "twin.json").write_text(json.dumps(table), encoding="utf-8")
     rows = dict((j, (b, w)) for j, b, w in controls.mapping_rows(arm))
     assert rows["Hips"] == (hips, f"writes CTRL_{hips} (root)"), rows["Hips"]

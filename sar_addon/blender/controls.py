@@ -86,13 +86,17 @@ def read_table(path, obj, check=True):
     if unknown:
         raise FillError(f"control table {path} names unknown joint(s) {', '.join(unknown)}; the "
                         f"joints are {', '.join(mapping.CANONICAL)}")
-    named = [table["root"]]
-    for j in table["joints"].values():
-        named += [j["deform"]] + [j[k] for k in ("fk", "twist") if j.get(k)]
-    for limb in table["limbs"].values():
-        named += [limb["switch"][0], limb["ik"]["base"], limb["ik"]["end"],
-                  *limb["ik"].get("tail", {}).values()]
-        named += [limb["pole"], limb["pole_switch"][0]] if limb.get("pole") else []
+    try:
+        named = [table["root"]]
+        for j in table["joints"].values():
+            named += [j["deform"]] + [j[k] for k in ("fk", "twist") if j.get(k)]
+        for limb in table["limbs"].values():
+            named += [limb["switch"][0], limb["ik"]["base"], limb["ik"]["end"],
+                      *limb["ik"].get("tail", {}).values()]
+            named += [limb["pole"], limb["pole_switch"][0]] if limb.get("pole") else []
+    except (KeyError, TypeError, AttributeError, IndexError) as e:
+        raise FillError(f"control table {path}: an entry lacks {e} or has the wrong form; see "
+                        f"sar_addon/rigs/rigify.json") from None
     missing = sorted({b for b in named if b not in obj.data.bones})
     if missing:
         raise FillError(f"control table {path} names bone(s) {', '.join(missing[:6])}, which "
