@@ -24,6 +24,7 @@ from model.eval import long_sequences as L
 from model.eval import metrics as M
 from sar_addon.core import sequence
 from sar_addon.core.mapping import PARTS
+from sar_addon.core.joint_keys import meet_joint_keys
 from sar_addon.core.pins import LIMBS, meet_pins
 from sar_addon.core.rotations import aa_to_quat, quat_to_aa
 from sar_addon.core.skeleton import forward_kinematics
@@ -174,12 +175,14 @@ def fill(model, clips, cases, graph, knowledge):
 
 
 def finish(model, q, r, case, knowledge, foot_lock, pins=True):
-    """A fill as fill_action finishes it: pins met (per-joint knowledge, a model with a
-    skeleton, unless not `pins`), then Foot Lock when on and the limit on holds."""
+    """A fill as fill_action finishes it: joints met on their partly known frames, pins met
+    (per-joint knowledge, a model with a skeleton, unless not `pins`), then Foot Lock when on
+    and the limit on holds."""
     if knowledge == "full":
         return L.finished(model, q, r, np.union1d(case.keys, case.frames), foot_lock)
     if knowledge == "keys only":
         return L.finished(model, q, r, case.keys, foot_lock)
+    q, r = meet_joint_keys(q, r, case.keys, case.frames, case.known)
     if pins and case.pins and model.offsets is not None:
         q, r = meet_pins(q, r, case.keys, case.pins, model.parents, model.offsets,
                          model.joint_names)

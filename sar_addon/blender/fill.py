@@ -14,6 +14,7 @@ import numpy as np
 from ..core import rotations as rot, sequence
 from ..core.footlock import lock_feet
 from ..core.holds import limit_holds
+from ..core.joint_keys import meet_joint_keys
 from ..core.mapping import PARTS
 from ..core.pins import LIMBS, meet_pins
 from ..core.skeleton import Skeleton, forward_kinematics
@@ -293,6 +294,9 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
                            progress=progress, partial=partial)
     frame = np.arange(seen[0], seen[-1] + 1)
     known = np.isin(frame, seen)
+    if partial is not None:
+        quats, root = meet_joint_keys(quats, root, np.flatnonzero(known), kn.frames - seen[0],
+                                      kn.known)
     if partial is not None and only is None and model.offsets is not None:
         quats, root = meet_pins(quats, root, np.flatnonzero(known),
                                 pin_targets(model, kn, partial, seen[0]), model.parents,

@@ -18,7 +18,7 @@ LIMBS = {f"{end}_{s}": tuple(f"{j}_{s}" for j in chain) for s in "LR" for end, c
          (("Hand", ("UpperArm", "LowerArm", "Hand")), ("Foot", ("UpperLeg", "LowerLeg", "Foot")))}
 
 
-def _eased(anchors, values, frames):
+def eased(anchors, values, frames):
     """Values (A, 3) at the sorted anchor frames, eased between neighbours (smoothstep), held
     at the first and last beyond them: (F, 3) at `frames`."""
     i = np.clip(np.searchsorted(anchors, frames, side="right") - 1, 0, len(anchors) - 2)
@@ -47,5 +47,5 @@ def meet_pins(quats, root, keys, pins, parents, offsets, names):
         shift = np.mean(m, axis=0)
         at[f] = rot.quat_rotate(top, shift) if top is not None else shift
     anchors = np.array(sorted(at))
-    root += _eased(anchors, np.array([at[a] for a in anchors]), np.arange(len(root)))
+    root += eased(anchors, np.array([at[a] for a in anchors]), np.arange(len(root)))
     return np.asarray(quats, dtype=np.float64), root
