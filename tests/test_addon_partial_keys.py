@@ -140,3 +140,48 @@ def test_a_pin_is_one_limb_keyed_alone_and_staggered_limbs_are_not():
     r = np.tile([0.0, 0.9, 0.0], (5, 1))
     pins = fill.pin_targets(model, None, (frames, q, r, known), 10)
     assert [(f, end) for f, end, _ in pins] == [(0, "Foot_L"), (4, "Hand_R")]
+
+
+def test_staggered_keys_and_a_pin_through_the_operator_undo_in_one_step(clip):
+    import sar_addon
+
+    def frames_of(bone):
+        return [1, 16, 31] if bone in LEG_L else [1, 11, 21, 31] if bone in ARMS else [1, 31]
+
+    arm = keyed(clip, frames_of)
+    name = arm.name
+    sar_addon.register()
+    try:
+        bpy.context.view_layer.objects.active = arm
+        before = curves_co(arm)
+        bpy.ops.ed.undo_push(message="before")
+        assert bpy.ops.anim.sar_fill('EXEC_DEFAULT', True, model_path=str(MODEL)) == {"FINISHED"}
+        after = curves_co(bpy.data.objects[name])
+        for key, co in before.items():  # the animator's keys, exactly, and every frame filled
+            assert all(any((row == k).all() for row in after[key]) for k in co)
+            if filled(key):
+                assert sorted(after[key][:, 0]) == list(range(1, 32))
+        bpy.ops.ed.undo()
+        undone = curves_co(bpy.data.objects[name])
+        assert all(np.array_equal(undone[k], before[k]) for k in before)
+    finally:
+        sar_addon.unregister()
+
+
+def test_the_batch_command_fills_staggered_keys_in_a_blend_as_keyed(clip, tmp_path):
+    arm = keyed(clip, staggered)
+    name, before = arm.name, curves_co(arm)
+    src, out = tmp_path / "staggered.blend", tmp_path / "out.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(src))
+    assert batch.main([str(src), "--method", "slerp", "--output", str(out)]) == 0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    after = curves_co(bpy.data.objects[name])
+    for key, co in before.items():
+        assert all(any((row == k).all() for row in after[key]) for k in co)
+        if filled(key):
+            assert sorted(after[key][:, 0]) == list(range(1, 62))
+
+
+def filled(key):
+    """Whether the fill writes this (data path, index): rotations, and the hips' location."""
+    return "rotation" in key[0] or key[0].startswith('pose.bones["Hips"].location')

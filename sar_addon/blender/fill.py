@@ -294,7 +294,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
                            progress=progress, partial=partial)
     frame = np.arange(seen[0], seen[-1] + 1)
     known = np.isin(frame, seen)
-    if partial is not None:
+    if partial is not None and model.offsets is not None:  # SLERP has its corners at every key
         quats, root = meet_joint_keys(quats, root, np.flatnonzero(known), kn.frames - seen[0],
                                       kn.known)
     if partial is not None and only is None and model.offsets is not None:
