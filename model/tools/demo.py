@@ -146,6 +146,19 @@ def sample_motion(obj, model):
 
 # ---- pictures ------------------------------------------------------------------------------
 
+def finish_curves(fig, top, bottom, keys, xlabel, path):
+    """The hip-height (top) and knee (bottom) plots' key lines, legends and labels, saved."""
+    for ax in (top, bottom):
+        for k in keys:
+            ax.axvline(k, color="red", lw=0.5, alpha=0.4)
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    top.set_ylabel("hip height (m)")
+    bottom.set_ylabel("left knee flexion (deg)")
+    bottom.set_xlabel(xlabel)
+    save(fig, path)
+
+
 def knee_angle(positions, side="L"):
     """(F,) flexion of a knee in degrees: 0 for a straight leg."""
     hip, knee, foot = (positions[:, CANONICAL.index(f"{j}_{side}")]
@@ -173,15 +186,7 @@ def save_curves(path, roots, positions):
     first = next(iter(roots))
     top.plot(KEY_FRAMES, roots[first][keys, 1], "o", color="red", label="keys")
     bottom.plot(KEY_FRAMES, knee_angle(positions[first])[keys], "o", color="red", label="keys")
-    for ax in (top, bottom):
-        for k in KEY_FRAMES:
-            ax.axvline(k, color="red", lw=0.5, alpha=0.4)
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
-    top.set_ylabel("hip height (m)")
-    bottom.set_ylabel("left knee flexion (deg)")
-    bottom.set_xlabel(f"frame ({FPS} fps)")
-    save(fig, path)
+    finish_curves(fig, top, bottom, KEY_FRAMES, f"frame ({FPS} fps)", path)
 
 
 # ---- command line --------------------------------------------------------------------------

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from model.eval.figures import pyplot, save, stick_strip
+from model.eval.figures import pyplot, stick_strip
 from model.tools.canonical import skeleton
-from model.tools.demo import knee_angle
+from model.tools.demo import finish_curves, knee_angle
 from sar_addon.core.skeleton import forward_kinematics
 
 KEYS = (1, 16, 31, 46, 61)
@@ -63,15 +63,7 @@ def save_curves(path, moves):
     for (label, pos), style in zip(moves.items(), ("-", "--")):
         top.plot(frames, pos[:, 1, 1], style, label=label)
         bottom.plot(frames, knee_angle(pos), style, label=label)
-    for ax in (top, bottom):
-        for k in KEYS:
-            ax.axvline(k, color="red", lw=0.5, alpha=0.4)
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
-    top.set_ylabel("hip height (m)")
-    bottom.set_ylabel("left knee flexion (deg)")
-    bottom.set_xlabel("frame (30 fps); keys in red")
-    save(fig, path)
+    finish_curves(fig, top, bottom, KEYS, "frame (30 fps); keys in red", path)
 
 
 def main(argv=None):
