@@ -25,7 +25,7 @@ for m in modules:
 addon_utils.enable("io_anim_bvh", default_set=True)
 bpy.ops.import_anim.bvh(filepath=bvh_path, rotate_mode="NATIVE", frame_start=1, use_fps_scale=False, update_scene_fps=True)
 arm = bpy.context.object
-curves = list(pkg.fill.channelbag(arm).fcurves)
+curves = list(pkg.blender.fill.channelbag(arm).fcurves)
 for fc in curves:
     for i in reversed(range(len(fc.keyframe_points))):
         if round(fc.keyframe_points[i].co[0]) not in (1, 31, 61):
@@ -33,10 +33,10 @@ for fc in curves:
     fc.update()
 kept = {f"{fc.data_path}[{fc.array_index}]": [list(k.co) for k in fc.keyframe_points] for fc in curves}
 result = bpy.ops.anim.sar_fill()  # no model path: the model bundled in the extension
-model = pkg.fill.load_model(pkg.operators.DEFAULT_MODEL)
-quats, root = pkg.fill.Rig(arm, model).pose(np.arange(1, 62, dtype=np.float64))
+model = pkg.blender.fill.load_model(pkg.core.sequence.DEFAULT_MODEL)
+quats, root = pkg.blender.fill.Rig(arm, model).pose(np.arange(1, 62, dtype=np.float64))
 torch = sys.modules["torch"]
-found = pkg.preferences.torch_found()
+found = pkg.ui.preferences.torch_found()
 print(json.dumps({
     "torch_before": torch_before,
     "enabled": name in bpy.context.preferences.addons,
@@ -44,7 +44,7 @@ print(json.dumps({
     "modules": modules,
     "outside": [m for m in sys.modules if m.split(".")[0] == "sar_addon"],
     "repo_importable": importlib.util.find_spec("sar_addon") is not None,
-    "model": str(pkg.operators.DEFAULT_MODEL),
+    "model": str(pkg.core.sequence.DEFAULT_MODEL),
     "package_dir": pkg.__path__[0],
     "wheels_site": bpy.utils.user_resource("EXTENSIONS", path=".local/lib/python3.11/site-packages"),
     "torch_file": torch.__file__,
@@ -53,9 +53,9 @@ print(json.dumps({
     "importable": {m: importlib.util.find_spec(m) is not None
                    for m in ("sympy", "mpmath", "networkx", "jinja2", "fsspec", "filelock")},
     "found": found._asdict() if found else None,
-    "bundled": pkg.preferences.bundled(),
+    "bundled": pkg.ui.preferences.bundled(),
     "install_button": bpy.ops.preferences.sar_install_torch.poll(),
-    "status": pkg.ui.status_lines(arm, ""),
+    "status": pkg.ui.panels.status_lines(arm, ""),
     "kept": kept,
     "keys": {f"{fc.data_path}[{fc.array_index}]": [list(k.co) for k in fc.keyframe_points]
              for fc in curves},

@@ -61,8 +61,8 @@ def test_installed_extension_fills_with_its_bundled_model(built, tmp_path):
     out = install_and_fill(sys.executable, zip_path, bvh_path, tmp_path)
     assert out["enabled"] and out["result"] == ["FINISHED"]
     assert not out["outside"] and not out["repo_importable"]
-    assert {"bl_ext.user_default.sar_inbetween.fill", "bl_ext.user_default.sar_inbetween.batch",
-            "bl_ext.user_default.sar_inbetween.motion.rotations"} <= set(out["modules"])
+    assert {"bl_ext.user_default.sar_inbetween.blender.fill", "bl_ext.user_default.sar_inbetween.batch",
+            "bl_ext.user_default.sar_inbetween.core.rotations"} <= set(out["modules"])
     assert out["package_dir"].startswith(str(tmp_path))
     assert out["model"] == os.path.join(out["package_dir"], "sar_model.pt")
     # torch is this Python's own: the small zip carries none, and keeps the Install button
