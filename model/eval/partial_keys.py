@@ -182,7 +182,8 @@ def finish(model, q, r, case, knowledge, foot_lock, pins=True):
         return L.finished(model, q, r, np.union1d(case.keys, case.frames), foot_lock)
     if knowledge == "keys only":
         return L.finished(model, q, r, case.keys, foot_lock)
-    q, r = meet_joint_keys(q, r, case.keys, case.frames, case.known)
+    if model.offsets is not None:  # as fill_action: SLERP keeps its corners at every key
+        q, r = meet_joint_keys(q, r, case.keys, case.frames, case.known)
     if pins and case.pins and model.offsets is not None:
         q, r = meet_pins(q, r, case.keys, case.pins, model.parents, model.offsets,
                          model.joint_names)
