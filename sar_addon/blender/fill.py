@@ -337,8 +337,7 @@ def pin_targets(model, kn, partial, first):
     names = list(model.joint_names)
     fixed = set(kn.unmapped) if kn is not None else set()
     part_of = {j: set(js) for js in PARTS.values() for j in js}
-    sk = Skeleton(names=tuple(names), parents=np.asarray(model.parents),
-                  offsets=np.asarray(model.offsets), root=names.index("Hips"))
+    sk = Skeleton.of_model(names, model.parents, model.offsets)
     pos = forward_kinematics(pq, pr, sk)[1]
     out = []
     for i, f in enumerate(frames):

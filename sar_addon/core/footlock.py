@@ -165,8 +165,7 @@ def lock_feet(quats, root, known, parents, offsets, names, fps, blend=BLEND,
     `known` (F,) marks the keys, which come back unchanged. Only the legs' rotations change."""
     quats = np.array(quats, dtype=np.float64)
     known = np.asarray(known, dtype=bool)
-    sk = Skeleton(names=tuple(names), parents=np.asarray(parents), offsets=np.asarray(offsets),
-                  root=list(names).index("Hips"))
+    sk = Skeleton.of_model(names, parents, offsets)
     g, p = forward_kinematics(quats, root, sk)
     for leg in LEGS:
         up, low, foot, toe = (names.index(n) for n in leg)

@@ -25,8 +25,7 @@ def limit_holds(quats, root, known, parents, offsets, names):
     with each gap between the `known` (F,) frames limited as above; the known frames come back
     unchanged."""
     quats, root = np.array(quats, dtype=np.float64), np.array(root, dtype=np.float64)
-    skeleton = Skeleton(names=tuple(names), parents=np.asarray(parents),
-                        offsets=np.asarray(offsets), root=list(names).index("Hips"))
+    skeleton = Skeleton.of_model(names, parents, offsets)
     keys = np.flatnonzero(known)
     if len(keys) < 2:
         return quats, root

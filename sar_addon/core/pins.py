@@ -35,8 +35,7 @@ def meet_pins(quats, root, keys, pins, parents, offsets, names):
     root = np.array(root, dtype=np.float64)
     if not pins:
         return np.asarray(quats, dtype=np.float64), root
-    sk = Skeleton(names=tuple(names), parents=np.asarray(parents), offsets=np.asarray(offsets),
-                  root=list(names).index("Hips"))
+    sk = Skeleton.of_model(names, parents, offsets)
     g, p = forward_kinematics(quats, root, sk)
     miss = {}
     for f, joint, target in pins:

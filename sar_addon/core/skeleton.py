@@ -37,6 +37,12 @@ class Skeleton:
                              f"order joints depth-first as a BVH file does")
 
     @classmethod
+    def of_model(cls, names, parents, offsets):
+        """A model's skeleton (its joint names, parents and offsets), rooted at its Hips."""
+        return cls(names=tuple(names), parents=np.asarray(parents), offsets=np.asarray(offsets),
+                   root=list(names).index("Hips"))
+
+    @classmethod
     def from_bvh(cls, bvh, scale=0.01):
         """`scale` converts file units to metres (0.01 for centimetres)."""
         with_pos = [j for j, c in enumerate(bvh.channels) if "Xposition" in c]
