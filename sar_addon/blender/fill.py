@@ -152,16 +152,15 @@ def knowledge(rig, keys, only=None, staggered=True):
     and the range's first and last keys always are; the other keyed frames are partly known.
     Without `staggered` (keys chosen by selection, markers or every N) every key is whole."""
     J = len(rig.model.joint_names)
-    per = bone_keys(rig, keys[0], keys[-1])
+    none = [np.zeros(0, int)] * len(rig.bones)
+    per = bone_keys(rig, keys[0], keys[-1]) if staggered else none  # not read unless needed
     filled = [only is None or b.name in only for b in rig.bones]
-    keyed = [k for k, f in zip(per, filled) if f and len(k)] if staggered else []
+    keyed = [k for k, f in zip(per, filled) if f and len(k)]
     whole = np.unique([k for k in keys if all(k in ks for ks in keyed)] + [keys[0], keys[-1]])
     if only is None:
         frames = np.setdiff1d(keys, whole)
     else:
         frames = np.setdiff1d(np.arange(whole[0] + 1, whole[-1]), whole)
-    if not staggered:
-        per = [np.zeros(0, int)] * len(per)
     known = np.zeros((len(frames), J + 1), dtype=bool)
     mapped = set()
     for b, ks, f in zip(rig.bones, per, filled):
