@@ -159,3 +159,31 @@ def test_a_model_file_from_before_per_joint_keys_says_so_in_one_line():
                np.eye(23, dtype=bool)[[14]])
     with pytest.raises(sequence.FillError, match=r"takes whole-pose keys only.*re-export it"):
         sequence.fill_chains(old, [(aa, np.zeros((3, 3), np.float32), np.array([0, 10, 20]), partial)])
+
+
+def test_trained_per_joint_terms_leave_whole_pose_windows_as_they_were():
+    """The terms see partly known frames only: a whole-pose fill is the same, bit for bit, with
+    them trained or zero, which is what lets `--tune per_joint` keep every whole-pose result."""
+    model = random_model()
+    aa, root = motion(2, 24)
+    known = torch.zeros(2, 24, dtype=torch.bool)
+    known[:, [0, 11, 23]] = True
+    for graph in ("pipeline", "parallel"):
+        before = model.fill(aa, root, known, graph)
+        after = trained_like(model).fill(aa, root, known, graph)
+        assert torch.equal(before[0], after[0]) and torch.equal(before[1], after[1])
+        torch.nn.init.zeros_(model.net.cond.weight)
+        torch.nn.init.zeros_(model.net.encoder.joint_known)
+
+
+def test_a_lone_partly_known_frame_is_generated_first_a_kept_part_in_order():
+    model = random_model()
+    known = per_joint_known(1, 24)
+    order = model.graphs(known, "pipeline", 8)[0][0].tolist()
+    assert order[:3] == [0, 23, 9]  # the keys, then the pin at 9 as the level-1 keyframe
+    # the right leg on 14..16 and the spine on every frame are runs: generated in order
+    whole = model.graphs(known.all(-1), "pipeline", 8)[0][0].tolist()
+    assert order != whole and sorted(order) == sorted(whole)
+    runs = known.clone()
+    runs[:, 9] = False
+    assert model.graphs(runs, "pipeline", 8)[0][0].tolist() == whole

@@ -192,3 +192,15 @@ def test_context_tasks_after_the_gap_too_and_no_draws_without_them():
         assert k[-1] and not k[-2]  # the end key alone
         b.random(), b.integers(2, plain.max_context + 1), b.integers(5, plain.max_gap + 1)
     assert a.random() == b.random()
+
+
+def test_tuning_the_per_joint_terms_alone_leaves_every_other_weight_as_it_was(clips, tmp_path):
+    base, _ = run(clips, "--steps", "2")
+    (T.RUNS / "tiny").rename(T.RUNS / "base")
+    tuned, log = run(clips, "--steps", "4", "--init", "base", "--tune", "per_joint",
+                     "--partial-share", "1.0", "--lr", "0.01")
+    changed = {k for k, v in tuned["model"].items() if not torch.equal(v, base["model"][k])}
+    assert changed == {"net.encoder.joint_known", "net.cond.weight"}
+    assert "val_partial" in log[-1]
+    with pytest.raises(SystemExit, match="use all or per_joint"):
+        run(clips, "--name", "other", "--steps", "1", "--tune", "joints")

@@ -164,6 +164,19 @@ def build_graph(known: List[bool], kind: str, spacing: int = 8, keyframes: Optio
     raise ValueError("build_graph: unknown kind '" + kind + "'; use one of pipeline, pipeline_nosmooth, binary, ar")
 
 
+def lone_frames(known: Tensor) -> Tensor:
+    """(B, N) bool: the frames where some joint is known alone, not on the frame before or after
+    and not as part of a whole pose (known (B, N, J + 1)): staggered keys and pins. The pipeline
+    generates them first, as its level-1 keyframes, so that every frame of their gap sees what
+    is known there; a part known on a run of frames (kept as it is) is generated in the usual
+    order, each of its frames seeing the ones before."""
+    part = known & ~known.all(-1, keepdim=True)
+    edge = torch.zeros_like(part[:, :1])
+    before = torch.cat([edge, part[:, :-1]], 1)
+    after = torch.cat([part[:, 1:], edge], 1)
+    return (part & ~before & ~after).any(-1)
+
+
 def _topo(deps: List[List[int]], first: List[int]) -> List[int]:
     """Kahn's sort with ties broken by ascending frame; `first` is placed up front, its deps ignored.
     Returns fewer than N frames when the rest lie on or behind a cycle."""

@@ -4,7 +4,7 @@
 in and out as the caller has them; the module moves them into its canonical frame (root of the first
 known frame at the origin of the ground plane, facing +Z) and back.
 """
-from typing import List, Tuple
+from typing import List, Optional, Tuple
 
 import torch
 import torch.nn as nn
@@ -203,20 +203,32 @@ class Inbetween(nn.Module):
     # ---- SAR ------------------------------------------------------------------------------
 
     def graphs(self, known: Tensor, kind: str, spacing: int) -> Tuple[Tensor, Tensor, Tensor]:
-        """Order (B, N), FDAM (B, N, N) and targets (B, N) for each window's wholly known
-        frames (known (B, N)): a partly known frame is generated, conditioned on what is known."""
+        """Order (B, N), FDAM (B, N, N) and targets (B, N) for each window (known (B, N) or
+        (B, N, J + 1)): the wholly known frames lead; a partly known frame is generated,
+        conditioned on what is known, and in the pipeline a lone one (G.lone_frames) is a level-1
+        keyframe."""
+        known = self.per_joint(known)
         orders: List[Tensor] = []
         masks: List[Tensor] = []
         targets: List[Tensor] = []
         gkind = "pipeline" if kind == "pipeline_nosmooth" else kind
-        rows: List[List[bool]] = known.tolist()
+        wholly = known.all(-1)
+        rows: List[List[bool]] = wholly.tolist()
+        lone: List[List[bool]] = G.lone_frames(known).tolist()
         for i in range(len(rows)):
-            if i > 0 and rows[i] == rows[i - 1]:  # batches usually share one known set
+            if i > 0 and rows[i] == rows[i - 1] and lone[i] == lone[i - 1]:  # batches usually share one known set
                 orders.append(orders[-1])
                 masks.append(masks[-1])
                 targets.append(targets[-1])
                 continue
-            order, deps, _ = G.build_graph(rows[i], gkind, spacing, None, self.level_ratio)
+            pins: List[int] = []
+            for t in range(len(lone[i])):
+                if lone[i][t]:
+                    pins.append(t)
+            keyframes: Optional[List[int]] = None
+            if len(pins) > 0:
+                keyframes = pins
+            order, deps, _ = G.build_graph(rows[i], gkind, spacing, keyframes, self.level_ratio)
             m, tgt = G.fdam(order, deps)
             orders.append(torch.tensor(order, dtype=torch.long))
             masks.append(m)
@@ -300,7 +312,7 @@ class Inbetween(nn.Module):
         rot6d, root_c, base6d, base_root, qy, shift = self.prepare(quats, root, known,
                                                                    kind == "smoothing")
         if kind != "parallel" and kind != "smoothing":
-            order, mask, target = self.graphs(known.all(-1), kind, spacing)
+            order, mask, target = self.graphs(known, kind, spacing)
             rot6d, root_c = self.generate(rot6d, root_c, base6d, base_root, known, order, mask,
                                           target)
         if G.smooths(kind) or kind == "parallel" or kind == "smoothing":

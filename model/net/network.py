@@ -108,7 +108,8 @@ class SpatialEncoder(nn.Module):
     def joint_terms(self, known: Tensor) -> Tensor:
         """What each joint token adds to its pose's features (B, T, J + 1, d): which joint it is
         and whether it is known; fixed through a generation, so computed once for every row."""
-        return self.joint_emb + known.unsqueeze(-1).to(self.joint_emb.dtype) * self.joint_known
+        flag = partly(known).unsqueeze(-1).to(self.joint_emb.dtype)
+        return self.joint_emb + flag * self.joint_known
 
     def encode(self, rot6d: Tensor, root: Tensor, terms: Tensor) -> Tensor:
         """`forward` with the joint terms given (B, T, J + 1, d)."""
@@ -126,6 +127,13 @@ def per_joint(known: Tensor, joints: int) -> Tensor:
     if known.dim() == 2:
         return known.unsqueeze(-1).expand(known.shape[0], known.shape[1], joints + 1)
     return known
+
+
+def partly(known: Tensor) -> Tensor:
+    """known (B, T, J + 1) on the partly known frames only: the per-joint terms see nothing else,
+    so that whole-pose windows (every frame wholly known or not at all) go through the network
+    as they did before the terms existed, whatever the terms learn."""
+    return known & ~known.all(-1, keepdim=True)
 
 
 def sinusoid(pos: Tensor, width: int) -> Tensor:
@@ -158,8 +166,8 @@ class SARNet(nn.Module):
 
     def condition(self, rot6d: Tensor, root: Tensor, known: Tensor) -> Tensor:
         """What a row sees of the frame it generates: its known joints (rot6d (B, T, J, 6), root
-        (B, T, 3), known (B, T, J + 1)); zero for a frame with nothing known."""
-        k = known.to(rot6d.dtype)
+        (B, T, 3), known (B, T, J + 1)); zero for a frame with nothing or everything known."""
+        k = partly(known).to(rot6d.dtype)
         kj, kr = k[..., :-1, None], k[..., -1:]
         x = torch.cat([(rot6d * kj).flatten(2), kj.flatten(2), root * kr, kr], dim=-1)
         return self.cond(x)

@@ -22,7 +22,7 @@ import torch.nn as nn
 from model.train import distributed
 from model.train.data import (DATA_HELP, gather_windows, library_shares, load_motion,
                               parse_sources, split_names)
-from model.net.inbetween import Inbetween, config_of, load_weights
+from model.net.inbetween import PER_JOINT_WEIGHTS, Inbetween, config_of, load_weights
 from model.net.network import SARConfig
 from model.net.rotations import matrix_to_6d, quat_to_matrix, sixd_to_matrix
 from model.net import graph as G
@@ -69,6 +69,8 @@ class TrainConfig:
     hold_pace: float = 0.05      # held pose (two identical keys), near 0 a "moving hold"
     partial_share: float = 0.0   # share of windows with a body part known apart from the keys
                                  # (sample_parts): staggered keys, pins, parts kept as they are
+    tune: str = "all"            # "all", or "per_joint": only the per-joint terms learn
+                                 # (PER_JOINT_WEIGHTS), so whole-pose fills stay bit for bit
     seed: int = 0
     threads: int = 2
     val_every: int = 250
@@ -274,7 +276,8 @@ class Trainer(nn.Module):
         """One masked pass on the ground truth; `source[f]` is the row that predicts frame f, so
         the predictions line up as a sequence in time for the loss's difference terms."""
         d6, dr = self.model.net(gt6d, gt_root, known, target, 0, mask)
-        return self.loss(base6d + d6[:, source], base_root + dr[:, source], gt6d, gt_root, known)
+        bb = torch.arange(d6.shape[0], device=d6.device)[:, None]
+        return self.loss(base6d + d6[bb, source], base_root + dr[bb, source], gt6d, gt_root, known)
 
     def smoothing(self, gt6d, gt_root, base6d, base_root, known, graph):
         x6d = torch.where(known[..., :-1, None], gt6d, base6d)
@@ -293,11 +296,10 @@ def _masked_mean(x, m):
 
 
 def predicted_by(order):
-    """source (N,) long: the row whose output predicts each frame (FDAM: order[i-1] predicts
-    order[i]); the first frame in the order is known and maps to itself."""
-    source = torch.arange(len(order))
-    source[torch.tensor(order[1:], dtype=torch.long)] = torch.tensor(order[:-1], dtype=torch.long)
-    return source
+    """source (B, N) long: the row whose output predicts each frame (FDAM: order[:, i-1] predicts
+    order[:, i]) in each window; the first frame in the order is known and maps to itself."""
+    source = torch.arange(order.shape[1], device=order.device).repeat(order.shape[0], 1)
+    return source.scatter(1, order[:, 1:], order[:, :-1])
 
 
 def lr_at(step, tc):
@@ -311,13 +313,13 @@ def validate(model, val_q, val_r, known, kind):
     """Mean joint position error (m) of the full fill on fixed validation windows, SLERP's, and
     the fill's jerk (third difference of joint positions) as a multiple of the motion capture's."""
     model.eval()
-    kn = known.expand(val_q.shape[0], -1)
+    kn = model.per_joint(known.expand(val_q.shape[0], *known.shape[1:]))
     q, r = model.fill_quats(val_q, val_r, kn, kind)
-    bq, br = model.base(val_q, val_r, model.per_joint(kn))
+    bq, br = model.base(val_q, val_r, kn)
     args = (model.parent_list, model.offsets, model.root_joint)
     g = fk(quat_to_matrix(val_q), val_r, *args)
     p = fk(quat_to_matrix(q), r, *args)
-    err = lambda a, b: ((a - b).norm(p=2, dim=-1).mean(-1)[~kn]).mean().item()
+    err = lambda a, b: ((a - b).norm(p=2, dim=-1).mean(-1)[~kn.all(-1)]).mean().item()
     jerk = lambda x: torch.diff(x, n=3, dim=1).norm(p=2, dim=-1).mean().item()
     out = (err(p, g), err(fk(quat_to_matrix(bq), br, *args), g), jerk(p) / jerk(g))
     model.train()
@@ -421,7 +423,12 @@ def main(argv=None):
         load_weights(model, init["model"])
         origin = {"run": args.init, "step": init["step"], "elapsed": init["elapsed"]}
         say(f"{run.name}: starting from {args.init} at step {init['step']}", flush=True)
-    opt = torch.optim.AdamW(model.parameters(), lr=tc.lr, weight_decay=0.01)
+    if tc.tune not in ("all", "per_joint"):
+        raise SystemExit(f"train: --tune {tc.tune}: use all or per_joint")
+    for name, p in model.named_parameters():
+        p.requires_grad_(tc.tune == "all" or name in PER_JOINT_WEIGHTS)
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=tc.lr,
+                            weight_decay=0.01)
     step, elapsed = 0, 0.0
     rng = np.random.default_rng(tc.seed)
     if state is not None:
@@ -432,7 +439,9 @@ def main(argv=None):
         torch.set_rng_state(state["torch_rng"])
         say(f"resumed {run.name} at step {step}", flush=True)
     n_params = sum(p.numel() for p in model.parameters())
-    say(f"{run.name}: {n_params / 1e6:.2f}M parameters, {tc.steps} steps" + (
+    n_tuned = sum(p.numel() for p in model.parameters() if p.requires_grad)
+    say(f"{run.name}: {n_params / 1e6:.2f}M parameters"
+        + (f" ({n_tuned:,} tuned)" if n_tuned < n_params else "") + f", {tc.steps} steps" + (
         f", {world.size} processes of {tc.batch // world.size} windows on {world.device.type}"
         if world.size > 1 else ""), flush=True)
 
@@ -448,6 +457,10 @@ def main(argv=None):
     vkind = "pipeline" if tc.mode == "sar" else "parallel"
 
     body_parts = joint_parts(sk)
+    vpartial = None  # the same windows with a body part known apart from the keys, fixed draws
+    if tc.partial_share > 0:
+        vpartial = torch.from_numpy(sample_parts(np.random.default_rng(4321), vknown[0].cpu().numpy(),
+                                                 len(vq), body_parts, 1.0)).to(world.device)
     trainer = world.wrap(Trainer(model, tc))
     log = open(run / "log.jsonl", "a") if world.main else None
     t_last = time.time()
@@ -469,11 +482,8 @@ def main(argv=None):
         if tc.mode != "parallel":
             kind = rng.choice(list(GRAPH_SHARES), p=list(GRAPH_SHARES.values()))
             spacing = int(rng.integers(4, 13))
-            order, deps, _ = G.build_graph(known_np.tolist(), str(kind), spacing, None, 4)
-            mask, target = G.fdam(order, deps)
-            graph = (torch.tensor(order).to(dev).expand(b, n), mask.to(dev).expand(b, n, n),
-                     target.to(dev).expand(b, n))
-            source = predicted_by(order).to(dev)
+            graph = model.graphs(known, str(kind), spacing)  # per window: lone pins lead
+            source = predicted_by(graph[0])
             smooth = step >= tc.tf_fraction * tc.steps and step % tc.smooth_every == 0
         loss, parts = trainer(q.to(dev), r.to(dev), known, graph, source, smooth)
         opt.zero_grad(set_to_none=True)
@@ -490,6 +500,8 @@ def main(argv=None):
         if world.main and (step % tc.val_every == 0 or step == tc.steps):
             rec["val_mpjpe"], rec["val_slerp"], rec["val_jerk"] = validate(model, vq, vr, vknown,
                                                                            vkind)
+            if vpartial is not None:
+                rec["val_partial"] = validate(model, vq, vr, vpartial, vkind)[0]
             torch.save({"model": model.state_dict(), "optim": opt.state_dict(), "step": step,
                         "elapsed": elapsed, "rng": rng.bit_generator.state,
                         "torch_rng": torch.get_rng_state(),
@@ -497,7 +509,8 @@ def main(argv=None):
                        ckpt_path)
             print(f"step {step}/{tc.steps} loss {total:.4f} val MPJPE "
                   f"{rec['val_mpjpe']:.4f} m (SLERP {rec['val_slerp']:.4f}) jerk "
-                  f"{rec['val_jerk']:.2f} x mocap "
+                  f"{rec['val_jerk']:.2f} x mocap " + (
+                      f"partial keys {rec['val_partial']:.4f} m " if vpartial is not None else "") +
                   f"{elapsed / 60:.1f} min", flush=True)
         if world.main:
             log.write(json.dumps(rec) + "\n")
