@@ -64,7 +64,9 @@ def test_what_is_known_of_a_frame_changes_its_fill_only_through_the_per_joint_te
     assert (with_pins - without_terms).abs().max() > 1e-3  # the conditioning is used
 
 
-def test_the_base_runs_through_each_joints_own_keys():
+def test_the_base_runs_through_the_whole_keys_and_the_fill_through_every_known_joint():
+    """The base ignores partly known frames (a base bent through them made the residual
+    overshoot); the fill still returns each known joint on its frame."""
     model = random_model()
     aa, root = motion(1, 24)
     from model.net.rotations import aa_to_quat
@@ -74,10 +76,9 @@ def test_the_base_runs_through_each_joints_own_keys():
     known = per_joint_known(1, 24)
     bq, br = model.base(q, root, known)
     wq, wr = model.base(q, root, whole)
-    assert torch.allclose(bq[0, 9, 3], q[0, 9, 3], atol=1e-6)  # the pin is on the base
-    assert torch.allclose(bq[0, :, 2], q[0, :, 2], atol=1e-6)  # so is the spine, throughout
-    untouched = [0, 1]  # the root and the hips have no keys but the whole-pose ones
-    assert torch.equal(bq[:, :, untouched], wq[:, :, untouched]) and torch.equal(br, wr)
+    assert torch.equal(bq, wq) and torch.equal(br, wr)
+    out = model.fill(aa, root, known)[0]
+    assert torch.equal(out[0, 9, 3], aa[0, 9, 3]) and torch.equal(out[0, :, 2], aa[0, :, 2])
 
 
 def test_the_first_and_last_frames_must_be_wholly_known():

@@ -144,14 +144,16 @@ class Inbetween(nn.Module):
         return quats, _rotate(inv, root) + shift[:, None]
 
     def base(self, quats: Tensor, root: Tensor, known: Tensor) -> Tuple[Tensor, Tensor]:
-        """The residual's base, joint by joint through that joint's own known frames (known
-        (B, N, J + 1)). "slerp": SLERP between the nearest known frames (rotations), linear
-        root, which has a corner at every key. "spline": a cubic Hermite through the known
-        frames, in each gap's start pose's tangent space, whose slopes come from the known
-        frames beyond the gap as well, so that arms that swing through a key keep swinging;
-        with no known frame beyond either end it is the SLERP."""
+        """The residual's base, through the wholly known frames (known (B, N, J + 1)); a partly
+        known frame's joints reach the fill as its condition and its tokens, not through the
+        base (docs/MODEL.md, "Per-joint keys": a base bent through them made the residual, which
+        was learnt over whole-key bases, overshoot). "slerp": SLERP between the nearest known
+        frames (rotations), linear root, which has a corner at every key. "spline": a cubic
+        Hermite through the known frames, in each gap's start pose's tangent space, whose slopes
+        come from the known frames beyond the gap as well, so that arms that swing through a key
+        keep swinging; with no known frame beyond either end it is the SLERP."""
         known = self.per_joint(known)
-        prev, nxt = _neighbours(known)  # (B, N, J + 1)
+        prev, nxt = _neighbours(known.all(-1, keepdim=True).expand_as(known))  # (B, N, J + 1)
         n = known.shape[1]
         t = torch.arange(n, device=known.device).view(1, n, 1).expand_as(prev)
         span = (nxt - prev).clamp_min(1)
