@@ -354,12 +354,12 @@ def untrained(models):
     if not zero:
         return "The models' per-joint terms are trained (non-zero)."
     return (f"The per-joint terms of {' and '.join(zero)} are zero: these weights were trained "
-            "before per-joint keys, so they see a partly known frame's joints only through the "
-            "base (each joint between its own keys) and get the known joints back as given; "
-            "nothing in them has learnt to use them: the comparisons with the whole keys alone "
-            "above are what these weights make of the extra keys. sar-v16 (--partial-share 0.3) "
-            "was training those terms when this section was written; rerun it on such files with "
-            "`--section partial --sar FILE --bert FILE`.")
+            "before per-joint keys. They see a partly known frame's joints as its tokens (a lone "
+            "one generated first, as a level-1 keyframe) and get them back as given, and the "
+            "add-on eases each joint onto its keys; nothing in the weights has learnt to use "
+            "them. Two runs that trained the terms (sar-v16 with the whole network, sar-v17 "
+            "with the terms alone) did no better here and are not shipped (docs/MODEL.md); "
+            "score such files with `--section partial --sar FILE --bert FILE`.")
 
 
 def plainly(setting, rows):
