@@ -225,3 +225,32 @@ def test_the_distance_to_the_nearest_key_matches_every_key_checked():
         frames = rng.integers(-30, 430, 60)
         brute = np.abs(frames[:, None] - keys[None]).min(axis=1)
         np.testing.assert_array_equal(footlock._nearest(frames, keys), brute)
+
+
+def test_a_toe_the_fill_sinks_below_the_keys_floor_is_lifted_back_onto_it():
+    """The body sinks 3 cm between two standing keys: the toes go under the floor the keys stand
+    on, and Foot Lock bends the knees to keep them on it; the keys and the hips stay as given."""
+    f = np.arange(60)
+    sink = 0.03 * np.sin(np.pi * f / 59) ** 2
+    quats, root = standing(60, np.stack([0 * f, -sink, 0 * f], -1))
+    known = np.isin(f, [0, 59])
+    floor = forward_kinematics(quats, root, SK)[1][0, TOE, 1]
+    q2, r2 = lock(quats, root, known)
+    before = forward_kinematics(quats, root, SK)[1][:, TOE, 1]
+    after = forward_kinematics(q2, r2, SK)[1][:, TOE, 1]
+    assert before.min() < floor - 0.025
+    away = (f > footlock.BLEND) & (f < 59 - footlock.BLEND)  # where a lift is not let go near keys
+    assert after[away].min() > floor - 1e-3 and after.min() > before.min()
+    np.testing.assert_array_equal(q2[known], quats[known])
+    np.testing.assert_array_equal(r2, root)
+    assert np.abs(np.diff(after, 2)).max() < 0.01  # spread, no jump
+
+
+def test_the_keys_floor_is_none_when_the_keys_are_off_the_floor():
+    toes = np.zeros((30, 2, 3))
+    toes[:, :, 1] = 0.5 * np.abs(np.arange(30) - 15)[:, None] / 15  # a jump: keys at 0 and 29 high
+    known = np.isin(np.arange(30), [0, 29])
+    assert footlock.key_floor(toes, known) is None
+    toes[:, :, 1] = 0.02 * np.sin(np.arange(30))[:, None]  # a 2 cm dip under the keys' floor
+    assert footlock.key_floor(toes, known) == pytest.approx(toes[[0, 29], :, 1].min())
+    assert footlock.key_floor(toes, np.zeros(30, bool)) is None

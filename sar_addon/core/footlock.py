@@ -1,14 +1,18 @@
 """Foot lock, in plain numpy on canonical poses: find where each foot is planted in the filled
 frames and pin it there with analytic two-bone IK on the leg, blended in and out.
 
-A foot is planted where its toe joint (the ball of the foot) is near its own floor and slow. Over
+A foot is planted where its toe joint (the ball of the foot) is near the floor and slow: the floor
+the keys stand on (the lowest toe on a key), one reference for the whole fill, so that a toe the
+fill lets dip below it does not lift every other contact out of the count. Over
 each such contact the toe is held on one spot: where the keys inside the contact put it (the
 animator's own contacts are the anchors; between two keys it moves linearly from one to the
 other), else where it is on average. A contact over which the pin would move the toe further than
 STRAY is left to the fill: there the fill took a step that stays low and slow (a shuffle), and
 dragging the foot to one spot would skip it. A pin lets go near every key that it does not
 hold, so a contact that begins beside a key, or fades in across one, cannot pop there; where the
-fades of two contacts meet, their pulls are averaged by weight. The foot is moved by the toe's
+fades of two contacts meet, their pulls are averaged by weight. Wherever the fill lets a toe sink
+below that floor, contact or not, it is lifted back onto it, the lift spread smoothly over the
+frames around the dip and let go near keys. The foot is moved by the toe's
 slide and keeps its world rotation; hip, knee and ankle are solved again with the knee in the
 plane of the hip, the new ankle and the old knee, so the leg bends the way the fill bent it. The
 shift fades in and out over BLEND frames around each contact, and keys are never moved. Being
@@ -22,7 +26,7 @@ from .skeleton import Skeleton, forward_kinematics
 # Chosen with 0.1.0+sar-v2.1200, a key every 30 frames, gaps filled on their own: on the first 40
 # held-out clips skating on the fill's own contacts 2.8 -> 1.45 x the capture's, MPJPE -2.3 %,
 # jerk ratio +0.09; on 60 other held-out walks and runs 4.7 -> 3.3 x, MPJPE +0.2 %, jerk +0.005.
-CONTACT_HEIGHT = 0.03  # metres above the toe's lowest point in the sequence
+CONTACT_HEIGHT = 0.03  # metres above the floor
 CONTACT_SPEED = 1.0    # m/s horizontal: a fill's skating stance foot is slower, a swinging one faster
 # Frame counts, at RATE frames per second: other frame rates scale them, so that a 120 fps rig
 # fades a lock in over the same time as a 30 fps one, not a quarter of it.
@@ -35,17 +39,45 @@ MERGE = 2              # frames: contacts this close are one (a flicker is no li
 # (131_02) has five, at 14 to 24 cm (scratch measurements, docs/MODEL.md).
 STRAY = 0.15           # metres: a contact whose pin would move the toe further is a step
 BLEND = 4              # frames to fade the lock in before a contact and out after it
+DIP = 0.10             # metres: a fill further below its keys' floor has keys off the floor
 REACH = 0.995          # of the leg's length: a lock gives way before it straightens the knee
 SOFT = 0.97            # of the leg's length: past it a lock's pull eases toward REACH (soft IK)
 LEGS = tuple(tuple(f"{n}_{s}" for n in ("UpperLeg", "LowerLeg", "Foot", "Toes")) for s in "LR")
 
 
-def contacts(toe, fps, height=CONTACT_HEIGHT, speed=CONTACT_SPEED):
-    """(F,) True where the toe (F, 3) is within `height` of its lowest Y and slower than `speed`
-    horizontally (speed from the frames either side)."""
+def contacts(toe, fps, height=CONTACT_HEIGHT, speed=CONTACT_SPEED, floor=None):
+    """(F,) True where the toe (F, 3) is within `height` of `floor` (its own lowest Y if None)
+    and slower than `speed` horizontally (speed from the frames either side)."""
     step = np.linalg.norm(np.diff(toe[:, ::2], axis=0), axis=-1) * fps  # (F - 1,)
     v = np.maximum(np.r_[step[:1], step], np.r_[step, step[-1:]])
-    return (toe[:, 1] - toe[:, 1].min() < height) & (v < speed)
+    low = toe[:, 1].min() if floor is None else floor
+    return (toe[:, 1] - low < height) & (v < speed)
+
+
+def key_floor(toes, known, dip=DIP):
+    """The floor the keys stand on: the lowest of the toes (F, T, 3) on the `known` (F,) frames;
+    None where no frame is known, or where the fill goes further than `dip` below it: then the
+    keys are off the floor (a jump between airborne keys), not the fill through it."""
+    on = np.asarray(known, dtype=bool)
+    if not on.any():
+        return None
+    floor = float(toes[on, :, 1].min())
+    return floor if floor - toes[:, :, 1].min() <= dip else None
+
+
+def floor_lift(height, known, floor, blend):
+    """(F,) how far to lift a toe at `height` (F,) so that it stays on `floor`: the dip's depth,
+    spread by a running maximum and then a running mean over 2 * blend + 1 frames (which covers
+    the dip on every frame and has no step), let go near each key as a contact's pin is."""
+    width = 2 * blend + 1
+    depth = np.pad(np.maximum(floor - height, 0.0), blend, mode="edge")
+    spread = np.lib.stride_tricks.sliding_window_view(depth, width).max(-1)
+    spread = np.lib.stride_tricks.sliding_window_view(np.pad(spread, blend, mode="edge"),
+                                                      width).mean(-1)
+    keys = np.flatnonzero(known)
+    if len(keys):
+        spread = spread * np.minimum(1.0, _nearest(np.arange(len(height)), keys) / (blend + 1))
+    return spread
 
 
 def _runs(mask, min_len, merge=MERGE):
@@ -61,16 +93,17 @@ def _runs(mask, min_len, merge=MERGE):
 
 
 def toe_shift(toe, known, fps, blend=BLEND, height=CONTACT_HEIGHT, speed=CONTACT_SPEED,
-              stray=STRAY):
-    """(F, 3) horizontal shift of the toe that pins it over each contact, faded in and out, zero
-    on every known frame; `blend` counts frames at RATE."""
+              stray=STRAY, floor=None):
+    """(F, 3) shift of the toe: horizontal, pinning it over each contact, faded in and out; up,
+    lifting it onto `floor` where it dips below (none if None, and contacts then measured from
+    its own lowest point); zero on every known frame. `blend` counts frames at RATE."""
     F = len(toe)
     pull, weight = np.zeros((F, 2)), np.zeros(F)  # sums over contacts of w (anchor - toe) and w
     keys = np.flatnonzero(known)
     blend, least, merge = (max(1, round(n * fps / RATE)) for n in (blend, MIN_CONTACT, MERGE))
     ends = np.arange(1, blend + 1)  # frames before a contact and after it that fade
     fade = _smooth(1 - ends / (blend + 1))
-    for s, e in _runs(contacts(toe, fps, height, speed), least, merge):
+    for s, e in _runs(contacts(toe, fps, height, speed, floor), least, merge):
         inside = keys[(keys >= s) & (keys < e)]
         frames = np.arange(s, e)
         if len(inside):
@@ -90,6 +123,8 @@ def toe_shift(toe, known, fps, blend=BLEND, height=CONTACT_HEIGHT, speed=CONTACT
         np.add.at(weight, f[ok], w[ok])
     shift = np.zeros((F, 3))
     shift[:, ::2] = pull / np.maximum(weight, 1.0)[:, None]
+    if floor is not None:
+        shift[:, 1] = floor_lift(toe[:, 1], known, floor, blend)
     shift[known] = 0.0
     return shift
 
@@ -167,9 +202,10 @@ def lock_feet(quats, root, known, parents, offsets, names, fps, blend=BLEND,
     known = np.asarray(known, dtype=bool)
     sk = Skeleton.of_model(names, parents, offsets)
     g, p = forward_kinematics(quats, root, sk)
+    floor = key_floor(p[:, [names.index(leg[3]) for leg in LEGS]], known)
     for leg in LEGS:
         up, low, foot, toe = (names.index(n) for n in leg)
-        shift = toe_shift(p[:, toe], known, fps, blend, height, speed)
+        shift = toe_shift(p[:, toe], known, fps, blend, height, speed, floor=floor)
         on = np.flatnonzero(np.linalg.norm(shift, axis=-1) > 0)
         if not len(on):
             continue
