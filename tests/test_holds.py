@@ -61,3 +61,18 @@ def test_keys_far_apart_keep_their_fill():
     lq, lr = limited(q, r, known)
     np.testing.assert_array_equal(lq, q)
     np.testing.assert_array_equal(lr, r)
+
+
+def test_keys_further_apart_than_a_hold_keep_their_fill():
+    """Keys 2 s apart that come back near one pose, but further than HOLD at some joint, are a
+    motion that returns (a swing), not a hold: the model's fill is kept."""
+    from sar_addon.core.holds import HOLD
+    q, r = wavy(seed=3)
+    q[30] = rot.quat_mul(q[0], rot.aa_to_quat(np.full((22, 3), 0.02)))
+    r[30] = r[0]
+    known = np.isin(np.arange(61), [0, 30, 60])
+    p = positions(q, r)
+    assert HOLD < np.linalg.norm(p[30] - p[0], axis=-1).max() < 5 * HOLD
+    lq, lr = limited(q, r, known)
+    np.testing.assert_array_equal(lq, q)
+    np.testing.assert_array_equal(lr, r)
