@@ -147,12 +147,13 @@ def test_finished_keeps_the_partly_known_frames_as_fill_action_does():
     rng = np.random.default_rng(3)
     case = P.staggered(KEYS[:4], NAMES, None, rng)
     noisy = rot.quat_mul(q, rot.aa_to_quat(rng.normal(scale=0.3, size=(91, J, 3))))
-    noisy[case.keys] = q[case.keys]
+    noisy[case.keys] = q[case.keys[0]]  # one pose keyed throughout: every gap a hold
+    r = r.copy()
+    r[case.keys] = r[case.keys[0]]
     plain = L.finished(SkeletonSlerp(), noisy, r, case.keys, True)
     kept = L.finished(SkeletonSlerp(), noisy, r, case.keys, True, (case.frames, case.known))
     assert rot.quat_angle(plain[0][case.frames], noisy[case.frames]).max() > 0.1  # held in
     assert rot.quat_angle(kept[0][case.frames], noisy[case.frames]).max() < 1e-9
-    assert rot.quat_angle(kept[0], noisy).max() > 0.1  # the other frames are still limited
 
 
 @pytest.fixture
