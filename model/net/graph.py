@@ -12,6 +12,7 @@ from typing import List, Optional, Tuple
 import torch
 from torch import Tensor
 
+from model.net.network import partly
 from sar_addon.core.sequence import GRAPHS
 
 KINDS = GRAPHS  # the built-in kinds; build_graph's error repeats them (TorchScript reads no globals)
@@ -170,7 +171,7 @@ def lone_frames(known: Tensor) -> Tensor:
     generates them first, as its level-1 keyframes, so that every frame of their gap sees what
     is known there; a part known on a run of frames (kept as it is) is generated in the usual
     order, each of its frames seeing the ones before."""
-    part = known & ~known.all(-1, keepdim=True)
+    part = partly(known)
     edge = torch.zeros_like(part[:, :1])
     before = torch.cat([edge, part[:, :-1]], 1)
     after = torch.cat([part[:, 1:], edge], 1)

@@ -38,20 +38,20 @@ def main(argv=None):
         keys = [L.clip_keys(lengths[c], every) for c in clips]
         spans = [slice(test.starts[c], test.starts[c] + k[-1] + 1) for c, k in zip(clips, keys)]
         quats, roots = [test.quats[s] for s in spans], [test.root[s] for s in spans]
-        filled = L.sequence_fill(model, quats, roots, keys, "pipeline", *L.ADDON)
+        known = [np.isin(np.arange(len(r)), k) for r, k in zip(roots, keys)]
+        locked = [lock_feet(q, r, kn, *body, model.fps) for (q, r), kn in
+                  zip(L.sequence_fill(model, quats, roots, keys, "pipeline", *L.ADDON), known)]
         truth = [forward_kinematics(q, r, motion.skeleton)[1] for q, r in zip(quats, roots)]
         for hold in tolerances:
             total, count, changed = 0.0, 0, 0
-            for (q, r), k, gt in zip(filled, keys, truth):
-                known = np.isin(np.arange(len(r)), k)
-                q, r = lock_feet(q, r, known, *body, model.fps)
+            for (q, r), kn, gt in zip(locked, known, truth):
                 if hold > 0:
-                    lq, lr = limit_holds(q, r, known, *body, hold)
+                    lq, lr = limit_holds(q, r, kn, *body, hold)
                     changed += int(not np.array_equal(lq, q))
                     q, r = lq, lr
                 err = np.linalg.norm(forward_kinematics(q, r, motion.skeleton)[1] - gt, axis=-1)
-                total += err.mean(-1)[~known].sum()
-                count += int((~known).sum())
+                total += err.mean(-1)[~kn].sum()
+                count += int((~kn).sum())
             print(f"a key every {every} frames, {len(clips)} clips, hold tolerance {hold:g} m: "
                   f"MPJPE {total / count:.5f} m, {changed} clips changed", flush=True)
 

@@ -74,10 +74,7 @@ def floor_lift(height, known, floor, blend):
     spread = np.lib.stride_tricks.sliding_window_view(depth, width).max(-1)
     spread = np.lib.stride_tricks.sliding_window_view(np.pad(spread, blend, mode="edge"),
                                                       width).mean(-1)
-    keys = np.flatnonzero(known)
-    if len(keys):
-        spread = spread * np.minimum(1.0, _nearest(np.arange(len(height)), keys) / (blend + 1))
-    return spread
+    return spread * _let_go(np.arange(len(height)), np.flatnonzero(known), blend)
 
 
 def _runs(mask, min_len, merge=MERGE):
@@ -116,8 +113,7 @@ def toe_shift(toe, known, fps, blend=BLEND, height=CONTACT_HEIGHT, speed=CONTACT
         a = np.r_[np.repeat(anchor[:1], blend, 0), anchor, np.repeat(anchor[-1:], blend, 0)]
         w = np.r_[fade[::-1], np.ones(e - s), fade]
         outside = keys[(keys < s) | (keys >= e)]
-        if len(outside):  # let go of the pin near a key that it does not hold
-            w = w * np.minimum(1.0, _nearest(f, outside) / (blend + 1))
+        w = w * _let_go(f, outside, blend)  # near a key that the pin does not hold
         ok = (f >= 0) & (f < F)
         np.add.at(pull, f[ok], w[ok, None] * (a[ok] - toe[f[ok]][:, ::2]))
         np.add.at(weight, f[ok], w[ok])
@@ -127,6 +123,14 @@ def toe_shift(toe, known, fps, blend=BLEND, height=CONTACT_HEIGHT, speed=CONTACT
         shift[:, 1] = floor_lift(toe[:, 1], known, floor, blend)
     shift[known] = 0.0
     return shift
+
+
+def _let_go(frames, keys, blend):
+    """(len(frames),) weights that take a shift to nothing at each of the sorted `keys`, over the
+    blend + 1 frames beside it; all ones without keys."""
+    if not len(keys):
+        return np.ones(len(frames))
+    return np.minimum(1.0, _nearest(frames, keys) / (blend + 1))
 
 
 def _nearest(frames, keys):
