@@ -96,10 +96,11 @@ def test_some_gaps_alone_get_what_a_fill_of_every_gap_gives_them():
     for i in (0, 1):  # gaps 20..30 and 30..45, bit for bit
         np.testing.assert_array_equal(part[0][i][20:46], full[0][i][20:46])
     assert not np.array_equal(part[0][1][11:20], full[0][1][11:20])  # gap 1: its first pass only
-    # the first passes of gaps 1 to 4 (each second window reads 3 frames into its neighbours),
-    # the second passes of gaps 2 and 3; nothing of the other chain
-    assert model.windows == 4 + 2
-    assert not part[1][1][np.r_[1:12, 13:24]].any()
+    # the first pass of every gap (the second windows of gaps 2 and 3 read 3 frames into their
+    # neighbours; the others are the context a range shows Foot Lock), those two second passes
+    assert model.windows == 6 + 2 + 2
+    [(r, t)] = sequence.fill_chains(Context(), chains[1:], around=0)  # a first fill alone
+    np.testing.assert_array_equal(part[1][1], t)
 
 
 class Broken(sequence.SlerpModel):

@@ -290,7 +290,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     spent = {"read": time.perf_counter() - start}
     start = time.perf_counter()
     quats, root = generate(model, seen, quats, root, fps=fps, graph=graph, spacing=spacing,
-                           progress=progress, partial=partial)
+                           progress=progress, partial=partial, span=(keys[0], keys[-1]))
     frame = np.arange(seen[0], seen[-1] + 1)
     known = np.isin(frame, seen)
     if partial is not None and model.offsets is not None:  # SLERP has its corners at every key
@@ -354,11 +354,13 @@ def _ratio(model, fps):
     return 1.0 if model.fps is None else model.fps / fps
 
 
-def generate(model, keys, quats, root, *, fps, graph, spacing, progress=None, partial=None):
+def generate(model, keys, quats, root, *, fps, graph, spacing, progress=None, partial=None,
+             span=None):
     """Canonical poses (quats (F, J, 4), root (F, 3)) of every frame from the first key to the
     last, from the keys' poses (K, J, 4), (K, 3): the model runs on its own time grid, one
     window per gap (sequence.fill_chains). `partial` (frames (P,), quats (P, J, 4), root (P, 3),
-    known (P, J + 1)) are the partly known frames between the keys."""
+    known (P, J + 1)) are the partly known frames between the keys. `span` (first, last key):
+    the gaps outside it are context, which their first fill alone serves."""
     ratio = _ratio(model, fps)
     chain = [rot.quat_to_aa(quats).astype(np.float32), root.astype(np.float32)]
     if partial is not None and len(partial[0]):
@@ -369,8 +371,11 @@ def generate(model, keys, quats, root, *, fps, graph, spacing, progress=None, pa
         chain += [at, (pat, rot.quat_to_aa(pq).astype(np.float32), pr.astype(np.float32), pk)]
     else:
         chain.append(sequence.model_grid(keys, ratio))
+    only = None
+    if span is not None:
+        only = [np.flatnonzero((keys[:-1] >= span[0]) & (keys[1:] <= span[1])).tolist()]
     [(r_out, t_out)] = sequence.fill_chains(model, [tuple(chain)], graph=graph, spacing=spacing,
-                                            progress=progress)
+                                            progress=progress, only=only)
     return sequence.resample(r_out, t_out, np.arange(keys[-1] - keys[0] + 1) * ratio)
 
 

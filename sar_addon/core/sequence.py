@@ -10,9 +10,9 @@ that gets a second one runs once, not mirror-averaged: the second pass hides the
 (docs/MODEL.md). The cuts that lost to it (key windows, span windows, chained context) live in
 model/eval/ablation_windows.py, for their rows in docs/RESULTS.md.
 
-A fill can be asked for some gaps only (`only`): their second pass and the first passes it
-reads run, nothing else, and give those gaps what a fill of every gap gives them (a refill
-after a key edit, `needed_gaps`).
+A fill can be asked for some gaps only (`only`): every gap's first pass runs, the second pass
+of those gaps alone, which gives them what a fill of every gap gives them. The add-on's fill of
+a range asks for the gaps inside it, and its context gaps beside it keep their first fill.
 """
 import warnings
 from pathlib import Path
@@ -263,15 +263,6 @@ def second_windows(chains, around=AROUND, max_frames=None):
     return out
 
 
-def needed_gaps(at, g, window):
-    """The gaps of a chain (keys `at`) whose first fill the window (first frame, known rows, _) of
-    gap g reads: g and every gap it reaches into."""
-    if window is None:
-        return [g]
-    lo, hi = window[0], window[0] + window[1][-1]
-    return [h for h in range(len(at) - 1) if at[h + 1] > lo and at[h] < hi]
-
-
 def fill_chains(model, chains, *, graph="pipeline", spacing=8, around=AROUND, only=None,
                 progress=None):
     """Fill each chain's gaps; `chains` are (rotations (K, J, 3) axis-angle, root (K, 3), at (K,)
@@ -284,8 +275,9 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, around=AROUND, on
     given. Each gap is a window of its own; with `around`, a second pass fills each gap again
     with up to `around` frames of the first pass's fill known on either side (_around_window),
     every gap from the same first fill. `only` (per chain, gap indices g: at[g]..at[g + 1]) fills
-    those gaps alone, and the frames of the other gaps are left undefined. `progress` gets the
-    share of windows done.
+    those gaps as a fill of every gap would, and the others with their first fill alone (the
+    context that a fill of a range shows Foot Lock beside it). `progress` gets the share of
+    windows done.
     """
     if graph not in GRAPHS + ("parallel",):
         raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
@@ -307,11 +299,9 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, around=AROUND, on
             if at[g + 1] - at[g] > 1}  # keys on neighbouring frames leave no gap
     want = gaps if only is None else gaps & {(c, g) for c, gs in enumerate(only) for g in gs}
     again = second_windows(chains, around, model.max_frames)
-    first = {(c, h) for c, g in want
-             for h in needed_gaps(chains[c][2], g, again.get((c, g)))} & gaps
-    redone = set(again)  # every gap's, as in a fill of all gaps: a needed neighbour's too
+    redone = set(again)  # every gap's first pass runs as in a fill of all gaps
     again = {cg: w for cg, w in again.items() if cg in want}
-    total, done = len(first) + len(again), 0
+    total, done = len(gaps) + len(again), 0
 
     def run(windows, source, mirrored):
         nonlocal done
@@ -327,7 +317,7 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, around=AROUND, on
 
     for mirrored in (True, False):  # a gap filled again runs its first pass once (see above)
         windows = []
-        for c, g in first:
+        for c, g in gaps:
             if ((c, g) not in redone) == mirrored:
                 a, b = int(chains[c][2][g]), int(chains[c][2][g + 1])
                 windows.append((c, a, (0, b - a), (0, b - a)))
