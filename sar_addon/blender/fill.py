@@ -6,6 +6,7 @@ rig's channels and writes the keys, each phase a function.
 """
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import bpy
@@ -27,6 +28,7 @@ from .strength import blend as blend_strength
 
 MAX_RANGE = 100_000          # frames; beyond this a fill is surely a typo
 KEYFRAME_SETS = ("KEYED", "SELECTED", "MARKERS", "EVERY")
+MEMO = "_keys_read"          # a rig's attribute while `reading` it
 
 # ---- keys, ranges and windows --------------------------------------------------------------
 
@@ -48,6 +50,41 @@ def _generated(fc):
     types = np.empty(len(fc.keyframe_points), dtype=np.int32)
     fc.keyframe_points.foreach_get("type", types)
     return types == GENERATED
+
+
+@contextmanager
+def reading(rig):
+    """Inside it, _read reads each of rig's curves from Blender once, until write_keys writes: a
+    fill reads each curve for its key set, its per-bone keys and its context, and on a long
+    action each read of every curve costs milliseconds. Outside it every read is fresh."""
+    mine = MEMO not in rig.__dict__
+    if mine:
+        setattr(rig, MEMO, {})
+    try:
+        yield rig
+    finally:
+        if mine:
+            rig.__dict__.pop(MEMO, None)
+
+
+def _read(rig, fc):
+    """(frames, generated, selected) of fc's keys (see `reading`)."""
+    memo = rig.__dict__.get(MEMO)
+    got = None if memo is None else memo.get(fc.as_pointer())
+    if got is None:
+        kp = fc.keyframe_points
+        sel = np.empty(len(kp), dtype=bool)
+        kp.foreach_get("select_control_point", sel)
+        got = (_key_times(fc, generated=True), _generated(fc), sel)
+        if memo is not None:
+            memo[fc.as_pointer()] = got
+    return got
+
+
+def keyed_times(rig, fc):
+    """The frames of fc's keys but those a fill wrote (_read)."""
+    times, generated, _ = _read(rig, fc)
+    return times[~generated]
 
 
 def context_frames(keyed, keys, ratio, around=sequence.AROUND):
@@ -80,10 +117,9 @@ def key_frames(rig, *, keyframes="KEYED", frame_range=None, key_every=10, marker
         raise FillError(f"keyframes must be one of {', '.join(KEYFRAME_SETS)}, not {keyframes!r}")
     keyed, selected = [], []
     for fc in _bone_curves(rig):
-        sel = np.empty(len(fc.keyframe_points), dtype=bool)
-        fc.keyframe_points.foreach_get("select_control_point", sel)
-        keyed.append((fc, _key_times(fc)))
-        selected.append(_key_times(fc, generated=True)[sel])
+        times, generated, sel = _read(rig, fc)
+        keyed.append((fc, times[~generated]))
+        selected.append(times[sel])
     allkeys = np.concatenate([k for _, k in keyed]) if keyed else np.zeros(0)
     if not len(allkeys):
         raise FillError(f"no keys on the mapped bones of {rig.obj.name!r}; key at least two poses")
@@ -127,7 +163,7 @@ def bone_keys(rig, lo, hi):
     its channels."""
     out = []
     for b in rig.bones:
-        t = [_key_times(fc) for _, _, fc, _ in b.curves if fc is not None]
+        t = [keyed_times(rig, fc) for _, _, fc, _ in b.curves if fc is not None]
         t = np.concatenate(t) if t else np.zeros(0)
         out.append(np.unique(np.round(t[(t >= lo) & (t <= hi)])).astype(int))
     return out
@@ -235,7 +271,7 @@ class FillResult:
 def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10, step=1,
                 graph="pipeline", spacing=8, markers=(), fps=None, bones_map=None, timings=None,
                 progress=None, tolerance=None, strength=None, foot_lock=False,
-                bake=False, only=None):
+                bake=False, only=None, rig=None):
     """Generate the frames between the chosen keys of obj's action and key them in place.
 
     Nothing changes unless everything checks out: inputs are validated, the model runs on every
@@ -251,7 +287,8 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     (controls.ControlRig); `bake` keys the mapped deform bones even where constraints move them.
     Keys on some bones only are known per joint (`knowledge`): staggered keys, a limb keyed alone
     between whole keys (a pin, `pins.meet_pins`), and with `only` (bone names) Fill Selected
-    Bones, every other bone as it is on every frame.
+    Bones, every other bone as it is on every frame. `rig`: obj's rig as open_rig opened it
+    with these options, whose key reads a caller has made already (refill).
 
     Other frame rates than the model's (`fps`, default the scene's) are resampled: the sequence
     runs on the model's time grid with every key on the nearest model frame (at most half a model
@@ -267,64 +304,65 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
     if foot_lock and model.offsets is None:
         raise FillError("Foot Lock needs the SAR model's skeleton; turn it off to fill by SLERP")
     start = time.perf_counter()
-    rig = open_rig(obj, model, bones_map, bake)
-    keys = key_frames(rig, keyframes=keyframes, frame_range=frame_range, key_every=key_every,
-                      markers=markers)
-    if only is not None:
-        unknown = sorted(set(only) - {b.name for b in rig.bones})
-        if unknown:
-            raise FillError(f"bone(s) {', '.join(unknown[:4])} are not mapped bones of "
-                            f"{obj.name!r}; select mapped bones (the SAR panel's Bone Mapping)")
-    kn = knowledge(rig, keys, only, staggered=keyframes == "KEYED")
-    keys = kn.keys
-    if fps is None:
-        fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
-    keyed = [_key_times(fc) for fc in _bone_curves(rig)]
-    seen = np.union1d(keys, context_frames(np.concatenate(keyed), keys, _ratio(model, fps)))
-    seen_vals = rig.sample(seen.astype(np.float64))
-    quats, root = rig.to_canonical(seen_vals, seen)
-    partial = None
-    if len(kn.frames):
-        pq, pr = rig.pose(kn.frames.astype(np.float64))  # as Blender shows them now
-        partial = (kn.frames, pq, pr, kn.known)
-    spent = {"read": time.perf_counter() - start}
-    start = time.perf_counter()
-    quats, root = generate(model, seen, quats, root, fps=fps, graph=graph, spacing=spacing,
-                           progress=progress, partial=partial, span=(keys[0], keys[-1]))
-    frame = np.arange(seen[0], seen[-1] + 1)
-    known = np.isin(frame, seen)
-    if partial is not None and model.offsets is not None:  # SLERP has its corners at every key
-        quats, root = meet_joint_keys(quats, root, np.flatnonzero(known), kn.frames - seen[0],
-                                      kn.known)
-    if partial is not None and only is None and model.offsets is not None:
-        quats, root = meet_pins(quats, root, np.flatnonzero(known),
-                                pin_targets(model, kn, partial, seen[0]), model.parents,
-                                model.offsets, model.joint_names)
-    if foot_lock:
-        legs = [model.joint_names.index(j) for p in ("leg_l", "leg_r") for j in PARTS[p]]
-        held = np.isin(frame, kn.frames[kn.known[:, legs].any(1)])  # a keyed leg stays put
-        quats, root = lock_feet(quats, root, known | held, model.parents, model.offsets,
-                                model.joint_names, fps)
-    if model.offsets is not None:
-        quats, root = limit_holds(quats, root, known | np.isin(frame, kn.frames), model.parents,
-                                  model.offsets, model.joint_names)
-    span = slice(keys[0] - seen[0], keys[-1] - seen[0] + 1)  # back to the chosen keys' frames
-    quats, root = quats[span], root[span]
-    known_vals = [v[np.isin(seen, keys)] for v in seen_vals]
-    spent["model"] = time.perf_counter() - start
-    start = time.perf_counter()
-    frames, values = to_channels(rig, keys, known_vals, quats, root)
-    if strength:
-        values = blend_strength(rig, keys, known_vals, frames, values, strength)
-    spent["convert"] = time.perf_counter() - start
-    start = time.perf_counter()
-    written, generated = write_keys(rig, keys, known_vals, frames, values, step=step,
-                                    tolerance=tolerance, own=kn.own)
-    spent["write"] = time.perf_counter() - start
-    if timings is not None:
-        timings.update(spent)
-    return FillResult(keys=keys.tolist(), written=written, windows=len(keys) - 1,
-                      bones=len(rig.bones), generated_keys=generated, partial=len(kn.frames))
+    rig = rig or open_rig(obj, model, bones_map, bake)
+    with reading(rig):
+        keys = key_frames(rig, keyframes=keyframes, frame_range=frame_range, key_every=key_every,
+                          markers=markers)
+        if only is not None:
+            unknown = sorted(set(only) - {b.name for b in rig.bones})
+            if unknown:
+                raise FillError(f"bone(s) {', '.join(unknown[:4])} are not mapped bones of "
+                                f"{obj.name!r}; select mapped bones (the SAR panel's Bone Mapping)")
+        kn = knowledge(rig, keys, only, staggered=keyframes == "KEYED")
+        keys = kn.keys
+        if fps is None:
+            fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
+        keyed = [keyed_times(rig, fc) for fc in _bone_curves(rig)]
+        seen = np.union1d(keys, context_frames(np.concatenate(keyed), keys, _ratio(model, fps)))
+        seen_vals = rig.sample(seen.astype(np.float64))
+        quats, root = rig.to_canonical(seen_vals, seen)
+        partial = None
+        if len(kn.frames):
+            pq, pr = rig.pose(kn.frames.astype(np.float64))  # as Blender shows them now
+            partial = (kn.frames, pq, pr, kn.known)
+        spent = {"read": time.perf_counter() - start}
+        start = time.perf_counter()
+        quats, root = generate(model, seen, quats, root, fps=fps, graph=graph, spacing=spacing,
+                               progress=progress, partial=partial, span=(keys[0], keys[-1]))
+        frame = np.arange(seen[0], seen[-1] + 1)
+        known = np.isin(frame, seen)
+        if partial is not None and model.offsets is not None:  # SLERP has its corners at every key
+            quats, root = meet_joint_keys(quats, root, np.flatnonzero(known), kn.frames - seen[0],
+                                          kn.known)
+        if partial is not None and only is None and model.offsets is not None:
+            quats, root = meet_pins(quats, root, np.flatnonzero(known),
+                                    pin_targets(model, kn, partial, seen[0]), model.parents,
+                                    model.offsets, model.joint_names)
+        if foot_lock:
+            legs = [model.joint_names.index(j) for p in ("leg_l", "leg_r") for j in PARTS[p]]
+            held = np.isin(frame, kn.frames[kn.known[:, legs].any(1)])  # a keyed leg stays put
+            quats, root = lock_feet(quats, root, known | held, model.parents, model.offsets,
+                                    model.joint_names, fps)
+        if model.offsets is not None:
+            quats, root = limit_holds(quats, root, known | np.isin(frame, kn.frames), model.parents,
+                                      model.offsets, model.joint_names)
+        span = slice(keys[0] - seen[0], keys[-1] - seen[0] + 1)  # back to the chosen keys' frames
+        quats, root = quats[span], root[span]
+        known_vals = [v[np.isin(seen, keys)] for v in seen_vals]
+        spent["model"] = time.perf_counter() - start
+        start = time.perf_counter()
+        frames, values = to_channels(rig, keys, known_vals, quats, root)
+        if strength:
+            values = blend_strength(rig, keys, known_vals, frames, values, strength)
+        spent["convert"] = time.perf_counter() - start
+        start = time.perf_counter()
+        written, generated = write_keys(rig, keys, known_vals, frames, values, step=step,
+                                        tolerance=tolerance, own=kn.own)
+        spent["write"] = time.perf_counter() - start
+        if timings is not None:
+            timings.update(spent)
+        return FillResult(keys=keys.tolist(), written=written, windows=len(keys) - 1,
+                          bones=len(rig.bones), generated_keys=generated, partial=len(kn.frames))
 
 
 def pin_targets(model, kn, partial, first):
@@ -399,6 +437,7 @@ def write_keys(rig, keys, known_vals, frames, values, *, step=1, tolerance=None,
     Returns (frames keyed, generated keys written over all channels)."""
     every = (frames - keys[0]) % step == 0 if tolerance is None else np.zeros(len(frames), bool)
     written = 0
+    rig.__dict__.pop(MEMO, None)  # what `reading` read is out of date from here
     # metres per armature unit: the rig's legs against the model's, else the scene's Unit Scale
     metres = rig.scale if rig.model.offsets is not None else bpy.context.scene.unit_settings.scale_length
     for b, bone in enumerate(rig.bones):

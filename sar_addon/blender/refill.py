@@ -165,31 +165,35 @@ def refill_action(obj, *, model, fps=None, timings=None, **options):
     action = obj.animation_data.action
     incremental = options.get("tolerance") is None and options.get("step", 1) == 1
     memory = recall(action) if incremental else {}
-    now = current_sums(memory, _curves(rig))  # promoting a key changes its type alone
-    edited = edited_frames(memory, now)
-    if len(edited):
-        _promote(rig, edited)
-    keys = fill.key_frames(rig, keyframes="KEYED")
-    values = rig.sample(keys.astype(np.float64))
-    ohash = options_hash(model, fps=fps, **{k: v for k, v in options.items() if k != "progress"})
-    hashes = gap_hashes(keys, values, ohash)
-    todo = dirty(memory, keys, hashes, now) if memory else list(range(len(keys) - 1))
-    # a fill runs from whole-pose key to whole-pose key (fill.knowledge): the gaps between them
-    # that hold a changed gap between keyed frames are filled again
-    poses = fill.knowledge(rig, keys, options.get("only")).keys
-    within = np.searchsorted(poses, keys[:-1], side="right") - 1  # each keyed gap's pose gap
-    spent["check"] = time.perf_counter() - start
-    result = fill.FillResult(keys=poses.tolist(), written=0, windows=len(todo), bones=len(rig.bones))
-    runs = _runs(sorted({int(within[g]) for g in todo}))
-    whole = runs == [[0, len(poses) - 2]]
-    for g0, g1 in runs:
-        done = {}
-        res = fill.fill_action(obj, model=model, fps=fps, timings=done, keyframes="KEYED",
-                               frame_range=None if whole else (poses[g0], poses[g1 + 1]), **options)
-        result.written += res.written
-        result.generated_keys += res.generated_keys
-        for k, v in done.items():
-            spent[k] = spent.get(k, 0.0) + v
+    with fill.reading(rig):  # its reads serve the fills below until the first one writes
+        now = current_sums(memory, _curves(rig))  # promoting a key changes its type alone
+        edited = edited_frames(memory, now)
+        if len(edited):
+            _promote(rig, edited)
+        keys = fill.key_frames(rig, keyframes="KEYED")
+        values = rig.sample(keys.astype(np.float64))
+        ohash = options_hash(model, fps=fps,
+                             **{k: v for k, v in options.items() if k != "progress"})
+        hashes = gap_hashes(keys, values, ohash)
+        todo = dirty(memory, keys, hashes, now) if memory else list(range(len(keys) - 1))
+        # a fill runs from whole-pose key to whole-pose key (fill.knowledge): the gaps between
+        # them that hold a changed gap between keyed frames are filled again
+        poses = fill.knowledge(rig, keys, options.get("only")).keys
+        within = np.searchsorted(poses, keys[:-1], side="right") - 1  # each keyed gap's pose gap
+        spent["check"] = time.perf_counter() - start
+        result = fill.FillResult(keys=poses.tolist(), written=0, windows=len(todo),
+                                 bones=len(rig.bones))
+        runs = _runs(sorted({int(within[g]) for g in todo}))
+        whole = runs == [[0, len(poses) - 2]]
+        for g0, g1 in runs:
+            done = {}
+            res = fill.fill_action(obj, model=model, fps=fps, timings=done, keyframes="KEYED",
+                                   frame_range=None if whole else (poses[g0], poses[g1 + 1]),
+                                   rig=rig, **options)
+            result.written += res.written
+            result.generated_keys += res.generated_keys
+            for k, v in done.items():
+                spent[k] = spent.get(k, 0.0) + v
     if incremental and todo:
         start = time.perf_counter()
         curves = _curves(rig)
