@@ -21,7 +21,7 @@ from ..core.pins import LIMBS, meet_pins
 from ..core.skeleton import Skeleton, forward_kinematics
 from ..core.sequence import GRAPHS, FillError, SlerpModel, TorchModel, load_model  # noqa: F401 (API)
 from . import keyreduce
-from .fcurves import GENERATED, channelbag, new_curve  # noqa: F401 (channelbag: API)
+from .fcurves import GENERATED, KEY_FIELDS, channelbag, new_curve  # noqa: F401 (channelbag: API)
 from .controls import open_rig
 from .rig import Rig  # noqa: F401 (API)
 from .strength import blend as blend_strength
@@ -243,7 +243,21 @@ def _write_curve(fc, frames, values, drop, generated=()):
         kp.foreach_get("type", types)
         types[np.isin(np.round(co[:, 0]), np.asarray(generated))] = GENERATED
         kp.foreach_set("type", types)
+    _in_time_order(kp, co[:, 0])
     fc.update()
+
+
+def _in_time_order(kp, times):
+    """Put the keys (their frames `times`) in time order, every stored field with its key: keys
+    added at the end are out of order, and F-Curve.update() sorts them by swaps, 0.1 s on a
+    30,000-key curve against 0.03 s here."""
+    order = np.argsort(times, kind="stable")
+    if (order == np.arange(len(order))).all():
+        return
+    for name, width, dtype in KEY_FIELDS:
+        values = np.empty(len(kp) * width, dtype=dtype)
+        kp.foreach_get(name, values)
+        kp.foreach_set(name, values.reshape(len(kp), width)[order].ravel())
 
 
 def _set_keys(fc, index, values, generated):
