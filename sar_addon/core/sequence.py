@@ -88,17 +88,21 @@ class SlerpModel:
         """known (B, N), or (B, N, J + 1) per joint and the root last: each joint between its
         own known frames."""
         quats = rot.aa_to_quat(rotations)  # (B, N, J, 4)
-        out_q, out_r = quats.copy(), np.array(root, dtype=np.float64)
         joints = rotations.shape[2]
         known = per_joint(known, joints)
-        for b, j in np.ndindex(len(known), joints + 1):
-            keys = np.flatnonzero(known[b, :, j])
-            for k0, k1 in zip(keys[:-1], keys[1:]):
-                t = (np.arange(k0 + 1, k1) - k0) / (k1 - k0)  # (n,)
-                if j < joints:
-                    out_q[b, k0 + 1:k1, j] = rot.quat_slerp(quats[b, k0, j], quats[b, k1, j], t)
-                else:
-                    out_r[b, k0 + 1:k1] = root[b, k0] + (root[b, k1] - root[b, k0]) * t[:, None]
+        n = known.shape[1]
+        at = np.arange(n)[None, :, None]
+        prev = np.maximum.accumulate(np.where(known, at, -1), axis=1)  # (B, N, J + 1)
+        nxt = np.minimum.accumulate(np.where(known, at, n)[:, ::-1], axis=1)[:, ::-1]
+        inside = (prev >= 0) & (nxt < n)  # between two of its known frames (or on one)
+        prev, nxt = np.where(inside, prev, at), np.where(inside, nxt, at)
+        t = (at - prev) / np.maximum(nxt - prev, 1)
+        q = rot.quat_slerp(np.take_along_axis(quats, prev[..., :-1, None], 1),
+                           np.take_along_axis(quats, nxt[..., :-1, None], 1), t[..., :-1])
+        r0 = np.take_along_axis(root, prev[..., -1:], 1)
+        r = r0 + (np.take_along_axis(root, nxt[..., -1:], 1) - r0) * t[..., -1:]
+        out_q = np.where(inside[..., :-1, None], q, quats)
+        out_r = np.where(inside[..., -1:], r, root)
         aa = rot.quat_to_aa(out_q).astype(np.float32)
         return (np.where(known[..., :-1, None], rotations, aa),
                 np.where(known[..., -1:], root, out_r.astype(np.float32)))
