@@ -31,10 +31,12 @@ def walk(bandai_dir, tmp_path_factory):
 
 
 def skating(model, quats, root, known):
+    """The toes' sliding on the floor the keys stand on (the fill's keys are the capture's)."""
     from model.eval import metrics
     from model.tools.canonical import skeleton
     pos = forward_kinematics(quats, root, skeleton())[1][None]
-    return metrics.foot_skating_own(pos, known[None], TOES, height=0.02)
+    floor = metrics.capture_floor(pos, known[None], TOES)
+    return metrics.floor_skating(pos, known[None], TOES, floor)
 
 
 def test_fill_locks_feet_in_canonical_space(walk):

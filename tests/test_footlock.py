@@ -227,11 +227,14 @@ def test_the_distance_to_the_nearest_key_matches_every_key_checked():
         np.testing.assert_array_equal(footlock._nearest(frames, keys), brute)
 
 
-def test_a_toe_the_fill_sinks_below_the_keys_floor_is_lifted_back_onto_it():
-    """The body sinks 3 cm between two standing keys: the toes go under the floor the keys stand
-    on, and Foot Lock bends the knees to keep them on it; the keys and the hips stay as given."""
+@pytest.mark.parametrize("drop", [None, 2])
+def test_a_toe_the_fill_sinks_below_the_keys_floor_is_lifted_back_onto_it(drop):
+    """The body sinks 3 cm between two standing keys, slowly or (`drop`) within two frames of
+    each: the toes go under the floor the keys stand on, and Foot Lock bends the knees to keep
+    them on it, beside the keys too; the keys and the hips stay as given."""
     f = np.arange(60)
-    sink = 0.03 * np.sin(np.pi * f / 59) ** 2
+    sink = 0.03 * (np.sin(np.pi * f / 59) ** 2 if drop is None else
+                   np.minimum(1.0, np.minimum(f, 59 - f) / drop))
     quats, root = standing(60, np.stack([0 * f, -sink, 0 * f], -1))
     known = np.isin(f, [0, 59])
     floor = forward_kinematics(quats, root, SK)[1][0, TOE, 1]
@@ -239,8 +242,7 @@ def test_a_toe_the_fill_sinks_below_the_keys_floor_is_lifted_back_onto_it():
     before = forward_kinematics(quats, root, SK)[1][:, TOE, 1]
     after = forward_kinematics(q2, r2, SK)[1][:, TOE, 1]
     assert before.min() < floor - 0.025
-    away = (f > footlock.BLEND) & (f < 59 - footlock.BLEND)  # where a lift is not let go near keys
-    assert after[away].min() > floor - 1e-3 and after.min() > before.min()
+    assert after.min() > floor - 1e-3  # beside the keys too, where the spread lift is let go
     np.testing.assert_array_equal(q2[known], quats[known])
     np.testing.assert_array_equal(r2, root)
     assert np.abs(np.diff(after, 2)).max() < 0.01  # spread, no jump

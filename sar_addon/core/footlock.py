@@ -68,13 +68,18 @@ def key_floor(toes, known, dip=DIP):
 def floor_lift(height, known, floor, blend):
     """(F,) how far to lift a toe at `height` (F,) so that it stays on `floor`: the dip's depth,
     spread by a running maximum and then a running mean over 2 * blend + 1 frames (which covers
-    the dip on every frame and has no step), let go near each key as a contact's pin is."""
+    the dip on every frame and has no step), let go near each key as a contact's pin is, but
+    never less than the dip itself. A key's toes stand on the floor or above it (it is the keys'
+    lowest toe), so a dip beside a key is the fill's own, a drop within a frame or two, which
+    the lift takes out: let go in full, it left toes 2.6 cm under the floor beside keys."""
     width = 2 * blend + 1
-    depth = np.pad(np.maximum(floor - height, 0.0), blend, mode="edge")
-    spread = np.lib.stride_tricks.sliding_window_view(depth, width).max(-1)
+    depth = np.maximum(floor - height, 0.0)
+    spread = np.lib.stride_tricks.sliding_window_view(np.pad(depth, blend, mode="edge"),
+                                                      width).max(-1)
     spread = np.lib.stride_tricks.sliding_window_view(np.pad(spread, blend, mode="edge"),
                                                       width).mean(-1)
-    return spread * _let_go(np.arange(len(height)), np.flatnonzero(known), blend)
+    return np.maximum(spread * _let_go(np.arange(len(height)), np.flatnonzero(known), blend),
+                      depth)
 
 
 def _runs(mask, min_len, merge=MERGE):
