@@ -183,6 +183,34 @@ class Truth:
     known: np.ndarray   # (W, N)
 
 
+def merged(path, new):
+    """`new` with every section it did not score taken from the report at `path`, made with the
+    same model files, and each section's command in "commands": a run of some sections brings a
+    page made by other runs up to date, and the page says which command made which section."""
+    if not path.exists():
+        return new
+    old = json.loads(path.read_text())
+    files = {k: info["sha256"] for k, info in new["models"].items()}
+    if {k: info["sha256"] for k, info in old["models"].items()} != files:
+        raise SystemExit(f"evaluate: {path} was made with other model files; leave out --merge "
+                         f"or write to another --out")
+    scored = [s for s in SECTIONS if old.get("settings" if s == "tables" else s)]
+    out = dict(old, commands=dict(old.get("commands") or {s: old["command"] for s in scored}),
+               timings=dict(old["timings"]), figures=dict(old.get("figures") or {}))
+    for section in new["sections"]:
+        out["commands"][section] = new["command"]
+        out["timings"][f"{section}_s"] = new["timings"][f"{section}_s"]
+        if section == "tables":
+            out["settings"] = new["settings"]
+            out["timings"].update({k: new["timings"][k] for k in ("position_stats_s", "scoring_s",
+                                                                   "methods")})
+        else:
+            out[section] = new[section]
+    out["figures"].update(new.get("figures") or {})
+    out["sections"] = [s for s in SECTIONS if s in out["commands"]]
+    return out
+
+
 def _nan_to_none(x):
     return None if isinstance(x, float) and math.isnan(x) else x
 
@@ -386,6 +414,8 @@ def evaluate(args, argv):
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.merge:
+        report = merged(out / "results.json", report)
     if figure_setting is not None:
         report["figures"] = write_figures(out, results[figure_setting], figure_setting, strip,
                                           names[int(jobs[figure_setting][strip_window][0])],
@@ -550,10 +580,24 @@ def render_holds(holds):
     return lines
 
 
+def _noted(report, section, lines):
+    """A section's lines with, under its heading, the command that scored it where another run
+    than the page's made it (merged)."""
+    command = report.get("commands", {}).get(section, report["command"])
+    if command == report["command"]:
+        return lines
+    at = next(i for i, line in enumerate(lines) if line.startswith("## ")) + 1 if lines else 0
+    seconds = report["timings"].get(f"{section}_s")
+    note = f"*This section comes from `{command}`" + (f" ({seconds:,.0f} s)" if seconds else "") + ".*"
+    return lines[:at] + ["", note] + lines[at:]
+
+
 def render(report):
     """RESULTS.md from results.json's content."""
+    others = set(report.get("commands", {}).values()) - {report["command"]}
     lines = ["# Results", "",
-             f"Every number here comes from `{report['command']}` (`model/eval/evaluate.py`), which also",
+             f"Every number here comes from `{report['command']}` (`model/eval/evaluate.py`)"
+             + (", or the command a section names (with `--merge`)," if others else ",") + " which also",
              "writes `results.json` beside this file; rerun that command to regenerate both. Metrics are defined in",
              "`docs/METRICS.md` and are computed on generated frames only.", "",
              f"Data: `{report['data']}`, split `{report['split']}`: {report['clips']} clips, "
@@ -564,21 +608,19 @@ def render(report):
                      f"{info['bytes'] / 2**20:.2f} MiB, sha256 {info['sha256']}.")
     lines += [f"- Skipped {s}." for s in report["skipped"]]
     if report.get("long"):
-        lines += render_long(report["long"])
+        lines += _noted(report, "long", render_long(report["long"]))
         fig = report.get("figures", {}).get("long")
         if fig:
             lines += ["", f"Heights of the hips, the left hand and the right toes over "
                           f"{fig['clip']} ({fig['frames']} frames): motion capture, SAR and "
                           "Blender's default.", "", f"![Joint heights over a long clip]({fig['file']})"]
-    if report.get("other"):
-        lines += render_other(report["other"])
-    if report.get("holds"):
-        lines += render_holds(report["holds"])
-    if report.get("partial"):
-        lines += render_partial(report["partial"])
+    for section, draw in (("other", render_other), ("holds", render_holds),
+                          ("partial", render_partial)):
+        if report.get(section):
+            lines += _noted(report, section, draw(report[section]))
     t1 = [s for s in report["settings"] if s["table"] == "table1"]
     if t1:
-        lines += ["", "## Paper's Table 1 layout", "",
+        lines += _noted(report, "tables", ["", "## Paper's Table 1 layout"]) + ["",
                   "Known: the first " + ("frame" if t1[0]["context"] == 1 else f"{t1[0]['context']} frames")
                   + " and the last; MPJAE and MPJPE over the body joints (Hips and below). Neighbour L2 is "
                   "prediction minus ground truth (nearer 0 is better); foot skating is the prediction's "
@@ -659,6 +701,9 @@ def main(argv=None):
     p.add_argument("--sar", default=str(DEFAULT_MODEL), help="SAR TorchScript file")
     p.add_argument("--bert", default=str(DEFAULT_BERT), help="BERT-like TorchScript file")
     p.add_argument("--out", default=str(ROOT / "docs"), help="folder for results.json and RESULTS.md")
+    p.add_argument("--merge", action="store_true",
+                   help="keep the sections of --out's results.json that this run does not score "
+                        "(same model files); the page names each section's command")
     args = p.parse_args(argv)
     for name in ("gap", "limit", "stride", "context"):
         v = getattr(args, name)
