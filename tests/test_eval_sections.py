@@ -92,3 +92,11 @@ def test_the_report_says_plainly_where_sar_is_not_ahead_of_bezier():
                                 "Bezier's and 1.22 x the BERT-like baseline's; with foot lock 1.05 x.")
     rows["SAR (ours)"]["mpjpe"] = 0.075
     assert E._plainly(rows).startswith("SAR is ahead of Blender's default here: its MPJPE is 0.75 x")
+
+
+def test_each_clip_gets_its_own_ratio_to_bezier():
+    clips = {E.BEZIER: {"a/131_02.bvh": 0.10, "131_03.bvh": 0.20},
+             "SAR (ours)": {"a/131_02.bvh": 0.106, "131_03.bvh": 0.10}}
+    assert E._by_clip({"mpjpe_by_clip": clips}) == [
+        "", "Per clip, MPJPE over Bezier's: SAR (ours) 131_02 1.06, 131_03 0.50."]
+    assert E._by_clip({}) == []  # a run that did not measure them

@@ -545,8 +545,20 @@ def render_other(other):
                 lines.append(f"| {m} | {_f(r['mpjpe'], '.4f')} | {_f(_versus(rows, m), '.2f')} | "
                              f"{_f(r['npss'], '.4f')} | {_f(r['jerk_ratio'], '.2f')} | "
                              f"{_f(r['foot_skating'], '.3f')} | {_floor_cells(r)} |")
-            lines += ["", _capture_feet(rows), "", _plainly(rows)]
+            lines += ["", _capture_feet(rows), "", _plainly(rows)] + _by_clip(v)
     return lines
+
+
+def _by_clip(entry):
+    """A line on SAR's MPJPE over Bezier's on each clip, where the run measured them."""
+    clips = entry.get("mpjpe_by_clip")
+    bezier = clips and clips.get(BEZIER)
+    if not bezier:
+        return []
+    parts = [f"{m} " + ", ".join(f"{Path(c).stem} {_f(v / bezier[c], '.2f')}" for c, v in
+                                 clips[m].items()) for m in ("SAR (ours)", "SAR + foot lock")
+             if m in clips]
+    return ["", "Per clip, MPJPE over Bezier's: " + "; ".join(parts) + "."] if parts else []
 
 
 def _plainly(rows):

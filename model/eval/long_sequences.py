@@ -159,13 +159,14 @@ def is_walk(name):
 
 
 def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print,
-                  key_every=KEY_EVERY, methods=METHODS, blender=None, walks=is_walk):
+                  key_every=KEY_EVERY, methods=METHODS, blender=None, walks=is_walk,
+                  by_clip=False):
     """{K: {"clips", "frames", "results": {method: row}}} and the figure's curves.
 
     `models` maps "sar"/"bert" to TorchScript modules (missing ones skip their rows); `sources`
     maps clip names to BVH files for Blender's baseline (model.evaluate.clip_sources), unless
     `blender` gives its fills ({K: {clip: (quats, root)}}); `walks(name)` picks the clips whose
-    steps are counted."""
+    steps are counted. `by_clip` adds each method's MPJPE on each clip ("mpjpe_by_clip")."""
     lengths = np.diff(test.starts)
     blender = blender or blender_fills(test, sources, root_joint, key_every)
     wrapped = {k: sequence.TorchModel(m) for k, m in models.items()}
@@ -201,6 +202,11 @@ def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print,
             curves[label] = pos
         report[every] = {"clips": len(clips), "frames": int(sum(len(q) for q in quats)),
                          "results": rows}
+        if by_clip:
+            report[every]["mpjpe_by_clip"] = {
+                m: {test.names[c]: M.mpjpe(p[i:i + 1], gt_pos[i:i + 1], known[i:i + 1],
+                                           skeleton.body) for i, c in enumerate(clips)}
+                for m, p in curves.items()}
         if every == FIGURE_KEY_EVERY:
             pick = int(np.argmax([len(q) for q in quats]))
             figure = {"clip": test.names[clips[pick]], "keys": keys[pick],

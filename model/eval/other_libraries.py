@@ -86,6 +86,6 @@ def evaluate_other(canonical_source, clip_sources, models, feet, limit=None, log
         blender = blender_carried(test, clip_sources(source))
         report, _ = L.evaluate_long(test, None, models, test.skeleton, feet, None, log=log,
                                     key_every=KEY_EVERY, methods=methods, blender=blender,
-                                    walks=lambda n: Path(n).name in walks)
+                                    walks=lambda n: Path(n).name in walks, by_clip=True)
         entry.update({str(k): v for k, v in report.items()})
     return out
