@@ -600,7 +600,8 @@ def _noted(report, section, lines):
         return lines
     at = next(i for i, line in enumerate(lines) if line.startswith("## ")) + 1 if lines else 0
     seconds = report["timings"].get(f"{section}_s")
-    note = f"*This section comes from `{command}`" + (f" ({seconds:,.0f} s)" if seconds else "") + ".*"
+    note = (f"*This section comes from `{command}`" + (f" ({seconds:,.0f} s)" if seconds else "")
+            + ".*")
     return lines[:at] + ["", note] + lines[at:]
 
 
@@ -609,7 +610,8 @@ def render(report):
     others = set(report.get("commands", {}).values()) - {report["command"]}
     lines = ["# Results", "",
              f"Every number here comes from `{report['command']}` (`model/eval/evaluate.py`)"
-             + (", or the command a section names (with `--merge`)," if others else ",") + " which also",
+             + (", or the command a section names (with `--merge`)," if others else ",")
+             + " which also",
              "writes `results.json` beside this file; rerun that command to regenerate both. Metrics are defined in",
              "`docs/METRICS.md` and are computed on generated frames only.", "",
              f"Data: `{report['data']}`, split `{report['split']}`: {report['clips']} clips, "

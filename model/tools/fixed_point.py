@@ -26,7 +26,7 @@ from sar_addon.core.skeleton import forward_kinematics
 
 PASSES = (2, 4, 6, 8, 10, 12, 15)
 SETTINGS = {"two keys, 29-frame gap": (31, [0, 30]),
-            "second pass: 30-frame gap, 5 known either side": (41, list(range(6)) + list(range(35, 41)))}
+            "second pass: 30-frame gap, 5 known either side": (41, [*range(6), *range(35, 41)])}
 
 
 def fixed_point(net, passes):
