@@ -256,3 +256,17 @@ def test_the_keys_floor_is_none_when_the_keys_are_off_the_floor():
     toes[:, :, 1] = 0.02 * np.sin(np.arange(30))[:, None]  # a 2 cm dip under the keys' floor
     assert footlock.key_floor(toes, known) == pytest.approx(toes[[0, 29], :, 1].min())
     assert footlock.key_floor(toes, np.zeros(30, bool)) is None
+
+
+
+def test_a_pin_out_of_reach_gives_way_but_the_lift_onto_the_floor_does_not():
+    """A leg nearly straight down (0.78 of its 0.8 m): a 20 cm pull aside is out of its reach,
+    a 2 cm lift is not; the pull gives way and the lift is whole."""
+    hip, knee, ankle = np.array([[0, 1.0, 0]]), np.array([[0, 0.6, 0.02]]), np.array([[0, 0.22, 0]])
+    shift = np.array([[0.2, 0.02, 0.0]])
+    target = footlock.ankle_target(hip, knee, ankle, shift)
+    assert target[0, 1] == pytest.approx(0.24)  # lifted by the whole 2 cm
+    assert 0 < target[0, 0] < 0.2  # pulled, less than asked
+    length = np.linalg.norm(knee - hip) + np.linalg.norm(ankle - knee)
+    assert np.linalg.norm(target - hip) < footlock.REACH * length
+    assert footlock.within_reach(hip, knee, ankle, shift)[0, 1] < 0.02  # scaled with the pull

@@ -414,6 +414,7 @@ def evaluate(args, argv):
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    seconds = report["timings"]["total_s"]
     if args.merge:
         report = merged(out / "results.json", report)
     if figure_setting is not None:
@@ -424,7 +425,7 @@ def evaluate(args, argv):
         report.setdefault("figures", {})["long"] = write_long_figure(out, long_figure)
     (out / "results.json").write_text(json.dumps(report, indent=1) + "\n")
     (out / "RESULTS.md").write_text(render(report))
-    print(f"evaluate: {len(test.names)} clips in {report['timings']['total_s']:.1f} s -> "
+    print(f"evaluate: {len(test.names)} clips in {seconds:.1f} s -> "
           f"{out / 'results.json'}, {out / 'RESULTS.md'}")
     return report
 

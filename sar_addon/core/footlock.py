@@ -186,13 +186,14 @@ def soft_reach(x, start, limit):
     return np.where(x <= start, x, start + span * (1 - np.exp(-(x - start) / span)))
 
 
-def within_reach(hip, knee, ankle, shift, reach=REACH, soft=SOFT):
+def within_reach(hip, knee, ankle, shift, reach=REACH, soft=SOFT, start=None):
     """`shift` (F, 3) of the ankle scaled down where it would take the ankle further from the hip
     than `soft` x the leg's length: there the distance eases toward `reach` x the length
     (soft_reach), but never pulls in an ankle the fill itself has further out. A pin out of
     reach would snap the knee straight, so the foot slides there instead. The scale is
-    continuous in the pose, so giving way adds no pop."""
-    d0 = ankle - hip
+    continuous in the pose, so giving way adds no pop. `start`: where the shift starts from,
+    if not the ankle (the leg's length is the pose's all the same)."""
+    d0 = (ankle if start is None else start) - hip
     length = np.linalg.norm(knee - hip, axis=-1) + np.linalg.norm(ankle - knee, axis=-1)
     want = np.linalg.norm(d0 + shift, axis=-1)
     r = np.maximum(soft_reach(want, soft * length, reach * length), np.linalg.norm(d0, axis=-1))
@@ -201,6 +202,14 @@ def within_reach(hip, knee, ankle, shift, reach=REACH, soft=SOFT):
     disc = np.maximum(ds * ds - ss * (np.sum(d0 * d0, -1) - r * r), 0.0)
     w = np.where(want > r, (-ds + np.sqrt(disc)) / np.maximum(ss, 1e-300), 1.0)
     return shift * np.clip(w, 0.0, 1.0)[:, None]
+
+
+def ankle_target(hip, knee, ankle, shift):
+    """Where the ankle goes (F, 3) for the toe's `shift`: its lift onto the floor whole, its
+    pull over a contact within_reach of the lifted ankle. Out of reach the pin gives way, not
+    the lift: scaled with the pull, the lift left a toe 1.5 cm under the floor."""
+    lift = shift * [0.0, 1.0, 0.0]
+    return ankle + lift + within_reach(hip, knee, ankle, shift - lift, start=ankle + lift)
 
 
 def lock_feet(quats, root, known, parents, offsets, names, fps, blend=BLEND,
@@ -219,7 +228,7 @@ def lock_feet(quats, root, known, parents, offsets, names, fps, blend=BLEND,
         if not len(on):
             continue
         H, K, A = p[on, up], p[on, low], p[on, foot]
-        K2, A2 = two_bone(H, K, A, A + within_reach(H, K, A, shift[on]), p[on, toe])
+        K2, A2 = two_bone(H, K, A, ankle_target(H, K, A, shift[on]), p[on, toe])
         r1 = _between(K - H, K2 - H)
         r2 = _between(rot.quat_rotate(r1, A - K), A2 - K2)
         g_up = rot.quat_mul(r1, g[on, up])
