@@ -5,7 +5,8 @@
 
 model/tools/bench_report.py then renders the page (--out) from the JSON.
 
-Figures: model latency of one 30-frame gap, batched throughput, the split between the fill's
+Figures: model latency of one 30-frame gap, batched throughput, one and two threads per call
+size (the add-on's choice), the split between the fill's
 stages with the network steps per gap, the add-on's fill in bpy (read / model / convert / write),
 the interactive figures beside the previous release's (bench_fill: a lone gap, a refill after
 one key edit, 3,000 and 30,000 frames with peak memory),
@@ -34,8 +35,10 @@ GAP = 30                     # frames to fill between two keys: N = 32
 KINDS = GRAPHS + ("parallel",)
 SIZES = {  # full run / --quick
     "full": dict(reps=100, warm=10, batches=(64, 256), batch_reps=5, stage_reps=20,
+                 thread_batches=(1, 4, 16), thread_reps=10,
                  fill_frames=(30, 300, 3000), write_frames=1000, loads=5),
     "quick": dict(reps=4, warm=2, batches=(4, 8), batch_reps=1, stage_reps=1,
+                  thread_batches=(1, 2), thread_reps=1,
                   fill_frames=(30, 60), write_frames=8, loads=1),
 }
 
@@ -191,6 +194,23 @@ def throughput(scripted, batch, reps):
     diff = max((out[0] - one[0]).abs().max().item(), (out[1] - one[1]).abs().max().item())
     return {"gaps_per_s": batch / statistics.median(s), "ms_per_call": 1e3 * statistics.median(s),
             "batch_vs_alone": diff}
+
+
+def thread_times(scripted, batch, reps):
+    """Median ms of one mirror-averaged call of `batch` gaps with 1 and with 2 torch threads: the
+    add-on's choice per call (sequence.FEW_GAPS)."""
+    import torch
+    aa, root, known = gap_inputs(batch)
+    was, out = torch.get_num_threads(), {}
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            with torch.jit.optimized_execution(False):
+                out[n] = 1e3 * statistics.median(
+                    timed(lambda: scripted.fill(aa, root, known, "pipeline"), reps, 1))
+    finally:
+        torch.set_num_threads(was)
+    return out
 
 
 def dag_depth(known, kind):
@@ -447,6 +467,8 @@ def run_all(model_path, size, rss_bpy, model_source, name=None, addon_threads=No
             scripted, sz["reps"], sz["warm"], False)
     torch.set_num_threads(threads)
     fig["throughput"] = {bs: throughput(scripted, bs, sz["batch_reps"]) for bs in sz["batches"]}
+    fig["threads"] = {bs: thread_times(scripted, bs, sz["thread_reps"])
+                      for bs in sz["thread_batches"]}
     fig["stages"] = stages(eager, sz["stage_reps"])
     p = fig["stages"]["pipeline"]
     fig["flops"] = {"per_token": flops_per_token(cfg, GAP + 2),

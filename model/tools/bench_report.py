@@ -9,7 +9,10 @@ import argparse
 import json
 from pathlib import Path
 
+from sar_addon.core.sequence import FEW_GAPS
+
 ROOT = Path(__file__).resolve().parents[2]
+
 TARGETS = {"gap_ms": 30.0, "fill3000_s": 1.0, "write_ratio": 20.0, "mem_mib": 1024.0}
 # issue 27's: the model's part of a lone gap, a refill after one key edit (3,000 frames), and
 # 30,000 frames end to end
@@ -50,6 +53,14 @@ TorchScript `fill`, after warm-up calls; the add-on runs it under \
 | batch | gaps / s | ms per call | largest difference of a row from the gap filled alone |
 |---|---|---|---|
 {throughput_rows}
+
+## Threads: one call of B gaps, mirror-averaged (add-on executor)
+
+The add-on runs a call of {few} gaps or fewer on one thread and larger ones on two (`sar_addon.core.sequence.FEW_GAPS`); median ms:
+
+| gaps in the call | 1 thread | 2 threads |
+|---|---|---|
+{thread_rows}
 
 ## Where the time goes, per graph kind (one gap, batch 1)
 
@@ -169,6 +180,10 @@ def fields(fig):
         "target_rows": rows(targets),
         "latency_rows": rows((k, f"{v['median_ms']:.1f}", f"{v['p95_ms']:.1f}", v["reps"])
                              for k, v in lat.items()),
+        "few": FEW_GAPS,
+        "thread_rows": rows((b, f"{v['1']:.1f}", f"{v['2']:.1f}")
+                            for b, v in ((int(b), {str(k): x for k, x in v.items()})
+                                         for b, v in fig.get("threads", {}).items())),
         "throughput_rows": rows((b, f"{v['gaps_per_s']:.0f}", f"{v['ms_per_call']:.0f}",
                                  f"{v['batch_vs_alone']:.1e}") for b, v in thr.items()),
         "stage_rows": rows((k, f"{v['prepare']:.2f}", f"{v['graphs']:.2f}", f"{v['generate']:.1f}",

@@ -29,6 +29,7 @@ from .strength import blend as blend_strength
 MAX_RANGE = 100_000          # frames; beyond this a fill is surely a typo
 KEYFRAME_SETS = ("KEYED", "SELECTED", "MARKERS", "EVERY")
 MEMO = "_keys_read"          # a rig's attribute while `reading` it
+SORT_WORK = 100_000          # old keys x new keys above which a write sorts them (_in_time_order)
 
 # ---- keys, ranges and windows --------------------------------------------------------------
 
@@ -243,14 +244,15 @@ def _write_curve(fc, frames, values, drop, generated=()):
         kp.foreach_get("type", types)
         types[np.isin(np.round(co[:, 0]), np.asarray(generated))] = GENERATED
         kp.foreach_set("type", types)
-    _in_time_order(kp, co[:, 0])
+    if n * len(new) > SORT_WORK:
+        _in_time_order(kp, co[:, 0])
     fc.update()
 
 
 def _in_time_order(kp, times):
     """Put the keys (their frames `times`) in time order, every stored field with its key: keys
-    added at the end are out of order, and F-Curve.update() sorts them by swaps, 0.1 s on a
-    30,000-key curve against 0.03 s here."""
+    added at the end are out of order, and F-Curve.update() sorts them by swaps, about one per
+    old key and new key (0.1 s on a 30,000-key curve against 0.03 s here)."""
     order = np.argsort(times, kind="stable")
     if (order == np.arange(len(order))).all():
         return

@@ -24,11 +24,13 @@ from . import rotations as rot
 
 AROUND = 5     # frames of the first fill known on either side of a gap in its second pass
 BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at once cost 0.4 GB more
-# torch intra-op threads for the model's calls: its ops are small (a step is one frame per
-# window), and on this project's 2-core machine one thread beat two at every size measured: a
-# lone gap 58.8 against 67.7 ms idle (docs/BENCH.md), and beside other jobs (load 8) 150 against
-# 1,000 to 1,500 ms, 32 gaps 1.1 against 5.1 s; two threads also compete with Blender's own
-THREADS = 1
+# torch intra-op threads for a model call: one for a call of FEW_GAPS windows or fewer, whose
+# small ops (a step is one frame per window) gain nothing from a second thread, two for larger
+# calls, which it speeds up on an idle machine: on this project's 2-core machine, mirror-averaged
+# calls of 1, 4 and 16 gaps took 60, 106 and 319 ms on one thread and 57, 87 and 207 ms on two
+# (docs/BENCH.md, "Threads"). Beside a job that keeps one core busy two threads were 2.5 to 4 x
+# slower; the few-window calls of posing (a lone gap, a refill) stay on one thread.
+FEW_GAPS = 2
 GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")  # the SAR graph kinds, everywhere
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "sar_model.pt"  # the model the extension ships
 ANGLE_LIMIT = 4 * np.pi  # radians of axis-angle; the model's own output stays within pi
@@ -66,7 +68,7 @@ class TorchModel:
         args = [torch.from_numpy(rotations), torch.from_numpy(root), torch.from_numpy(known),
                 graph, spacing] + ([] if mirrored or not self.unmirrored else [False])
         threads = torch.get_num_threads()
-        torch.set_num_threads(THREADS)
+        torch.set_num_threads(1 if len(rotations) <= FEW_GAPS else min(2, threads))
         try:
             with torch.jit.optimized_execution(False):  # the profiling passes cost seconds per call
                 out = self.module.fill(*args)
