@@ -258,7 +258,6 @@ def test_the_keys_floor_is_none_when_the_keys_are_off_the_floor():
     assert footlock.key_floor(toes, np.zeros(30, bool)) is None
 
 
-
 def test_a_pin_out_of_reach_gives_way_but_the_lift_onto_the_floor_does_not():
     """A leg nearly straight down (0.78 of its 0.8 m): a 20 cm pull aside is out of its reach,
     a 2 cm lift is not; the pull gives way and the lift is whole."""

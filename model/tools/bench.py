@@ -197,8 +197,9 @@ def throughput(scripted, batch, reps):
 
 
 def thread_times(scripted, batch, reps):
-    """Median ms of one mirror-averaged call of `batch` gaps with 1 and with 2 torch threads: the
-    add-on's choice per call (sequence.FEW_GAPS)."""
+    """Median ms of one mirror-averaged call of `batch` gaps with 1 and with 2 torch threads
+    ({"1": ms, "2": ms}, keyed as the JSON keeps them): the add-on's choice per call
+    (sequence.FEW_GAPS)."""
     import torch
     aa, root, known = gap_inputs(batch)
     was, out = torch.get_num_threads(), {}
@@ -206,7 +207,7 @@ def thread_times(scripted, batch, reps):
         for n in (1, 2):
             torch.set_num_threads(n)
             with torch.jit.optimized_execution(False):
-                out[n] = 1e3 * statistics.median(
+                out[str(n)] = 1e3 * statistics.median(
                     timed(lambda: scripted.fill(aa, root, known, "pipeline"), reps, 1))
     finally:
         torch.set_num_threads(was)

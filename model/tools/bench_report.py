@@ -182,8 +182,7 @@ def fields(fig):
                              for k, v in lat.items()),
         "few": FEW_GAPS,
         "thread_rows": rows((b, f"{v['1']:.1f}", f"{v['2']:.1f}")
-                            for b, v in ((int(b), {str(k): x for k, x in v.items()})
-                                         for b, v in fig.get("threads", {}).items())),
+                            for b, v in fig.get("threads", {}).items()),
         "throughput_rows": rows((b, f"{v['gaps_per_s']:.0f}", f"{v['ms_per_call']:.0f}",
                                  f"{v['batch_vs_alone']:.1e}") for b, v in thr.items()),
         "stage_rows": rows((k, f"{v['prepare']:.2f}", f"{v['graphs']:.2f}", f"{v['generate']:.1f}",

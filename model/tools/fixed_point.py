@@ -13,6 +13,7 @@ either side).
 """
 import argparse
 import statistics
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -49,6 +50,16 @@ def fixed_point(net, passes):
     return generate
 
 
+@contextmanager
+def generating(net, generate):
+    """`net` (an eager Inbetween) with `generate` in place of its own, inside the block."""
+    net.generate = generate
+    try:
+        yield net
+    finally:
+        net.__dict__.pop("generate", None)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default=str(DEFAULT_MODEL))
@@ -70,27 +81,23 @@ def main(argv=None):
         known = torch.zeros(a.windows, n, dtype=torch.bool)
         known[:, keys] = True
 
-        def joints(generate=None):
-            if generate is not None:
-                eager.generate = generate
-            try:
-                with torch.no_grad():
-                    out = eager.fill(aa, root, known, "pipeline", 8, False)
-            finally:
-                eager.__dict__.pop("generate", None)
+        def joints():
+            with torch.no_grad():
+                out = eager.fill(aa, root, known, "pipeline", 8, False)
             return forward_kinematics(rot.aa_to_quat(out[0].numpy()), out[1].numpy(), sk)[1]
 
         ref = joints()
-        far = [np.linalg.norm(joints(fixed_point(eager, k)) - ref, axis=-1).max() * 1e3
-               for k in PASSES]
+        far = []
+        for k in PASSES:
+            with generating(eager, fixed_point(eager, k)):
+                far.append(np.linalg.norm(joints() - ref, axis=-1).max() * 1e3)
         print(f"{name}: " + ", ".join(f"{k} passes {d:.2f} mm" for k, d in zip(PASSES, far)))
         enough = next((k for k, d in zip(PASSES, far) if d < 1.0), PASSES[-1])
         one = (aa[:1], root[:1], known[:1], "pipeline", 8, False)  # a lone window: latency
         with torch.no_grad():
             steps = statistics.median(bench.timed(lambda: eager.fill(*one), 10, 2))
-            eager.generate = fixed_point(eager, enough)
-            passes = statistics.median(bench.timed(lambda: eager.fill(*one), 10, 2))
-            eager.__dict__.pop("generate")
+            with generating(eager, fixed_point(eager, enough)):
+                passes = statistics.median(bench.timed(lambda: eager.fill(*one), 10, 2))
         print(f"  one window, eager, median: step by step {1e3 * steps:.1f} ms, "
               f"{enough} passes (under 1 mm) {1e3 * passes:.1f} ms")
 
