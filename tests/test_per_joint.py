@@ -6,6 +6,7 @@ import torch
 
 from model.net.export import script
 from model.net.inbetween import PER_JOINT_WEIGHTS, config_of, load_weights
+from model.train import tasks
 from model.train import trainer as T
 from sar_addon.core.sequence import DEFAULT_MODEL, load_torchscript
 from test_network import motion, random_model
@@ -118,7 +119,7 @@ def test_training_draws_parts_known_apart_from_the_keys():
     known = np.zeros(40, bool)
     known[[0, 20, 39]] = True
     parts = [[0, 1, 7], [2], [3, 4], [5, 6]]  # the root part carries the root's position (7)
-    out = T.sample_parts(rng, known, 400, parts, 0.5)
+    out = tasks.sample_parts(rng, known, 400, parts, 0.5)
     assert out.shape == (400, 40, 8)
     assert out[:, known].all()  # the keys stay whole
     extra = out & ~known[None, :, None]

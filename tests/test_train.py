@@ -8,6 +8,7 @@ import torch
 from model.train import data
 from model.net import export
 from model.net.network import SARConfig
+from model.train import tasks
 from model.train import trainer as T
 from model.tools.canonical import canonical_bvh
 from sar_addon.core.bvh import format_bvh
@@ -146,7 +147,7 @@ def test_slowed_windows_play_the_same_motion_at_a_lower_pace():
     rng = np.random.default_rng(1)
     q = aa_to_quat(np.cumsum(rng.normal(scale=0.05, size=(3, 9, 22, 3)), axis=1))  # (W, N, J, 4)
     r = np.arange(9)[None, :, None] * np.array([0.03, 0.0, 0.04]) + rng.normal(size=(3, 1, 3))
-    sq, sr = T.slowed(q, r, np.array([1.0, 0.5, 0.25]))
+    sq, sr = tasks.slowed(q, r, np.array([1.0, 0.5, 0.25]))
     assert sq.shape == q.shape and sr.shape == r.shape
     np.testing.assert_allclose(sq[0], q[0], atol=1e-7)  # pace 1: unchanged
     np.testing.assert_allclose(sr[0], r[0], atol=1e-12)
@@ -162,9 +163,9 @@ def test_slow_windows_leave_the_draws_of_a_run_without_them_alone(clips):
     motion = data.load_motion(clips)
     from model.tools.canonical import skeleton
     lengths = np.diff(motion.starts)
-    a = T.sample_batch(np.random.default_rng(3), motion, lengths, 20, 6, skeleton())
-    b = T.sample_batch(np.random.default_rng(3), motion, lengths, 20, 6, skeleton(), slow=(0.0, 0.25))
-    c = T.sample_batch(np.random.default_rng(3), motion, lengths, 20, 6, skeleton(), slow=(1.0, 0.25))
+    a = tasks.sample_batch(np.random.default_rng(3), motion, lengths, 20, 6, skeleton())
+    b = tasks.sample_batch(np.random.default_rng(3), motion, lengths, 20, 6, skeleton(), slow=(0.0, 0.25))
+    c = tasks.sample_batch(np.random.default_rng(3), motion, lengths, 20, 6, skeleton(), slow=(1.0, 0.25))
     assert all(torch.equal(x, y) for x, y in zip(a, b))
     speed = [np.linalg.norm(np.diff(x[1].numpy(), axis=1), axis=-1).mean() for x in (a, c)]
     assert speed[1] < 0.9 * speed[0]  # every window slowed, to a pace in [0.25, 1]
@@ -175,7 +176,7 @@ def test_context_tasks_after_the_gap_too_and_no_draws_without_them():
     rng = np.random.default_rng(0)
     after = []
     for _ in range(400):
-        known = T.sample_task(rng, tc, 96)
+        known = tasks.sample_task(rng, tc, 96)
         before = int(np.argmin(known))  # known frames before the gap
         gap = int(np.argmax(known[before:])) + before
         tail = len(known) - gap
@@ -188,7 +189,7 @@ def test_context_tasks_after_the_gap_too_and_no_draws_without_them():
     plain = T.TrainConfig(context_tasks=1.0, key_tasks=0.0)  # without them: the draws of old runs
     a, b = np.random.default_rng(5), np.random.default_rng(5)
     for _ in range(50):
-        k = T.sample_task(a, plain, 96)
+        k = tasks.sample_task(a, plain, 96)
         assert k[-1] and not k[-2]  # the end key alone
         b.random(), b.integers(2, plain.max_context + 1), b.integers(5, plain.max_gap + 1)
     assert a.random() == b.random()

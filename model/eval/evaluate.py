@@ -24,6 +24,7 @@ import numpy as np
 
 from model.eval import figures
 from model.eval import metrics as M
+from model.eval.extremes import evaluate_extremes
 from model.eval.holds import DRIFT_LIMIT_MM, HOLD_EVERY, evaluate_holds
 from model.eval.long_sequences import FIGURE_JOINTS, evaluate_long
 from model.eval.other_libraries import LIBRARIES, evaluate_other, library_clips
@@ -45,7 +46,7 @@ CHUNK = 256            # windows per model call
 STATS_WINDOWS = 4096   # training windows behind L2P's (mean, std)
 STATS_SEED = 0
 FOOT_NAMES = ("foot", "toe")
-SECTIONS = ("tables", "long", "other", "holds", "partial")  # --section: what a run scores
+SECTIONS = ("tables", "long", "extremes", "other", "holds", "partial")  # --section: what a run scores
 BEZIER = "Blender default (auto-clamped Bezier)"
 
 # Row label -> (source, argument[, mirror-averaged]): a BASELINES key, Blender's importer, or a
@@ -373,6 +374,11 @@ def evaluate(args, argv):
         long_report, long_figure = evaluate_long(test, clip_sources(data), plain, sk, feet,
                                                  sk.names[sk.root])
         long_s = time.perf_counter() - t0
+    extremes, extremes_s = None, 0.0
+    if "extremes" in sections:
+        t0 = time.perf_counter()
+        extremes = evaluate_extremes(test, clip_sources(data), plain, feet, sk.names[sk.root])
+        extremes_s = time.perf_counter() - t0
     other, other_s = None, 0.0
     if "other" in sections:
         t0 = time.perf_counter()
@@ -407,9 +413,9 @@ def evaluate(args, argv):
                       "windows": len(jobs[s]), "results": results[s]} for s in settings],
         "sections": [x for x in SECTIONS if x in sections],
         "long": long_report and {str(k): v for k, v in long_report.items()},
-        "other": other, "holds": holds, "partial": partial,
+        "extremes": extremes, "other": other, "holds": holds, "partial": partial,
         "timings": {"total_s": time.perf_counter() - t_start, "position_stats_s": stats_s,
-                    "scoring_s": score_s, "long_s": long_s, "other_s": other_s,
+                    "scoring_s": score_s, "long_s": long_s, "extremes_s": extremes_s, "other_s": other_s,
                     "holds_s": holds_s, "partial_s": partial_s, "methods": timing},
     }
     out = Path(args.out)
@@ -479,17 +485,40 @@ def render_long(long):
              "the pop rate is the share of generated frames jerking more than the capture does on 99 % "
              "of them (the capture's own: 1 %). Foot skating on the ground truth's contacts; " + FEET]
     for k, v in long.items():
-        lines += ["", f"### A key every {k} frames ({v['clips']} clips, {v['frames']} frames)", "",
-                  "| Method | MPJPE (m) | NPSS | Jerk ratio | Pop rate | Key hitch | Foot skating (m/s) "
-                  "| Skating, own contacts (m/s) | Skating on the floor (m/s) | Toes below the floor "
-                  "| Steps |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
-        for m, r in v["results"].items():
-            lines.append(f"| {m} | {_f(r['mpjpe'], '.4f')} | {_f(r['npss'], '.4f')} | "
-                         f"{_f(r['jerk_ratio'], '.2f')} | {_f(r['pop_rate'] and 100 * r['pop_rate'], '.1f')} % | "
-                         f"{_f(r['key_hitch'], '.2f')} | {_f(r['foot_skating'], '.3f')} | "
-                         f"{_f(r['skating_own'], '.3f')} | {_floor_cells(r)} |")
-        lines += ["", _capture_feet(v["results"])]
+        lines += _long_table(f"A key every {k} frames ({v['clips']} clips, {v['frames']} frames)",
+                             v["results"])
+    return lines
+
+
+def _long_table(heading, rows, npss=True):
+    """A long-sequence table (NPSS's column where the gaps are of one length) and the capture's
+    feet under it."""
+    lines = ["", f"### {heading}", "",
+             "| Method | MPJPE (m) |" + (" NPSS |" if npss else "") + " Jerk ratio | Pop rate | "
+             "Key hitch | Foot skating (m/s) | Skating, own contacts (m/s) | Skating on the floor "
+             "(m/s) | Toes below the floor | Steps |",
+             "|---|---|" + ("---|" if npss else "") + "---|---|---|---|---|---|---|---|"]
+    for m, r in rows.items():
+        lines.append(f"| {m} | {_f(r['mpjpe'], '.4f')} | " + (f"{_f(r['npss'], '.4f')} | " if npss else "")
+                     + f"{_f(r['jerk_ratio'], '.2f')} | {_f(r['pop_rate'] and 100 * r['pop_rate'], '.1f')} % | "
+                     f"{_f(r['key_hitch'], '.2f')} | {_f(r['foot_skating'], '.3f')} | "
+                     f"{_f(r['skating_own'], '.3f')} | {_floor_cells(r)} |")
+    return lines + ["", _capture_feet(rows)]
+
+
+def render_extremes(ext):
+    """The keys-at-the-extremes section of RESULTS.md, with a sentence on SAR against Bezier."""
+    lines = ["", "## Keys at the motion's extremes", "",
+             "Whole test clips keyed where an animator would pose them: at the motion's extremes, "
+             "each next key the frame 0.5 to 1.5 K after the last where the limbs (relative to "
+             "the hips) and the hips move slowest (`model/eval/extremes.py`), so the gaps are "
+             "uneven and the keys lie where Blender's auto-clamped handles are flat. Filled and "
+             "scored as the long sequences above (no NPSS: it compares gaps of one length); " + FEET]
+    for k, v in ext.items():
+        lo, mid, hi = v["gaps"]
+        lines += _long_table(f"Keys about every {k} frames ({v['clips']} clips, {v['frames']} "
+                             f"frames; gaps {lo} to {hi}, median {mid:g})", v["results"], npss=False)
+        lines += ["", _plainly(v["results"])]
     return lines
 
 
@@ -629,7 +658,7 @@ def render(report):
             lines += ["", f"Heights of the hips, the left hand and the right toes over "
                           f"{fig['clip']} ({fig['frames']} frames): motion capture, SAR and "
                           "Blender's default.", "", f"![Joint heights over a long clip]({fig['file']})"]
-    for section, draw in (("other", render_other), ("holds", render_holds),
+    for section, draw in (("extremes", render_extremes), ("other", render_other), ("holds", render_holds),
                           ("partial", render_partial)):
         if report.get(section):
             lines += _noted(report, section, draw(report[section]))
@@ -686,7 +715,8 @@ def render(report):
                   f"![Stick figures of one test window]({fig['strip']})"]
     t = report["timings"]
     lines += ["", "## Timings", "", f"Total {t['total_s']:.1f} s (L2P statistics {t['position_stats_s']:.1f} s, "
-              f"scoring {t['scoring_s']:.1f} s, long sequences {t['long_s']:.1f} s, other libraries "
+              f"scoring {t['scoring_s']:.1f} s, long sequences {t['long_s']:.1f} s, keys at the extremes "
+              f"{t.get('extremes_s', 0.0):.1f} s, other libraries "
               f"{t.get('other_s', 0.0):.1f} s, holds {t.get('holds_s', 0.0):.1f} s, partial keys "
               f"{t.get('partial_s', 0.0):.1f} s). Filling the windows, per method over all settings "
               "(Blender's includes importing each clip once):", "",
@@ -710,7 +740,7 @@ def main(argv=None):
                    help="only the long-sequence setting (whole clips, a key every 15/30/60 frames)")
     p.add_argument("--section", action="append", choices=SECTIONS,
                    help="score only this section (repeatable): tables (Table 1 and LaFAN1), long, "
-                        "other (other libraries and rigs), holds, partial (keys on some bones "
+                        "extremes (keys at the motion's extremes), other (other libraries and rigs), holds, partial (keys on some bones "
                         "only); default all")
     p.add_argument("--stride", type=int, default=20, help="frames between window starts")
     p.add_argument("--sar", default=str(DEFAULT_MODEL), help="SAR TorchScript file")

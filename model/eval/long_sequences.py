@@ -99,11 +99,13 @@ def padded_known(lengths, keys, n):
 def score(pred_pos, gt_pos, known, skeleton, feet, threshold, every, walks=None):
     """One method's row: pred_pos/gt_pos (B, N, J, 3) NaN-padded, known (B, N) True on keys and
     padding; the feet against the floor each clip's keys stand on (metrics.capture_floor), the steps of
-    the clips marked in `walks` (B,) bool."""
+    the clips marked in `walks` (B,) bool. NPSS, over gaps of one length, needs keys `every`
+    frames (None: keys placed otherwise, no NPSS)."""
     body = skeleton.body
     b, n = known.shape
     gaps = [(i, s) for i in range(b) for s in range(0, n - every, every)
-            if known[i, s] and known[i, s + every] and np.isfinite(gt_pos[i, s + every]).all()]
+            if known[i, s] and known[i, s + every] and np.isfinite(gt_pos[i, s + every]).all()] \
+        if every else []
     cut = lambda x: np.stack([x[i, s + 1:s + every] for i, s in gaps]).reshape(len(gaps), every - 1, -1)
     fs = M.foot_skating(pred_pos, gt_pos, known, feet)
     toes = [j for j in feet if "toe" in skeleton.names[j].lower()] or list(feet)
@@ -115,7 +117,7 @@ def score(pred_pos, gt_pos, known, skeleton, feet, threshold, every, walks=None)
         steps = M.step_share(pred_pos[w], gt_pos[w], known[w], toes, floor[w])
     return {
         "mpjpe": M.mpjpe(pred_pos, gt_pos, known, body),
-        "npss": M.npss(cut(pred_pos[:, :, body]), cut(gt_pos[:, :, body])),
+        "npss": M.npss(cut(pred_pos[:, :, body]), cut(gt_pos[:, :, body])) if gaps else None,
         "jerk_ratio": M.jerk_ratio(pred_pos, gt_pos, known),
         "pop_rate": M.pop_rate(pred_pos, gt_pos, known, threshold),
         "key_hitch": M.key_hitch(pred_pos, gt_pos, known),
@@ -130,14 +132,22 @@ def score(pred_pos, gt_pos, known, skeleton, feet, threshold, every, walks=None)
     }
 
 
-def blender_fills(test, sources, root_joint, key_every=KEY_EVERY):
+def regular(test):
+    """The keys of clip c of `test` a key every K frames (clip_keys): evaluate_long's default."""
+    lengths = np.diff(test.starts)
+    return lambda c, every: clip_keys(lengths[c], every)
+
+
+def blender_fills(test, sources, root_joint, key_every=KEY_EVERY, placement=None):
     """Blender's default fill of every clip for every K, importing each clip once:
-    {K: {clip: (quats, root)}} over frames 0..last key."""
+    {K: {clip: (quats, root)}} over frames 0..last key; keys where `placement(c, K)` puts
+    them (by default `regular`)."""
     from model.eval.blender_baseline import blender_default_fill, extracted
     lengths = np.diff(test.starts)
+    placement = placement or regular(test)
     out = {every: {} for every in key_every}
     for c, name in enumerate(test.names):
-        keys = {e: clip_keys(lengths[c], e) for e in key_every}
+        keys = {e: placement(c, e) for e in key_every}
         keys = {e: k for e, k in keys.items() if k is not None}
         if not keys:
             continue
@@ -160,21 +170,24 @@ def is_walk(name):
 
 def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print,
                   key_every=KEY_EVERY, methods=METHODS, blender=None, walks=is_walk,
-                  by_clip=False):
+                  by_clip=False, placement=None):
     """{K: {"clips", "frames", "results": {method: row}}} and the figure's curves.
 
     `models` maps "sar"/"bert" to TorchScript modules (missing ones skip their rows); `sources`
     maps clip names to BVH files for Blender's baseline (model.evaluate.clip_sources), unless
     `blender` gives its fills ({K: {clip: (quats, root)}}); `walks(name)` picks the clips whose
-    steps are counted. `by_clip` adds each method's MPJPE on each clip ("mpjpe_by_clip")."""
+    steps are counted. `by_clip` adds each method's MPJPE on each clip ("mpjpe_by_clip").
+    `placement(c, K)` gives clip c's keys for K (by default `regular`: a key every K frames)."""
     lengths = np.diff(test.starts)
-    blender = blender or blender_fills(test, sources, root_joint, key_every)
+    uneven = placement is not None
+    placement = placement or regular(test)
+    blender = blender or blender_fills(test, sources, root_joint, key_every, placement)
     wrapped = {k: sequence.TorchModel(m) for k, m in models.items()}
     wrapped["slerp"] = sequence.SlerpModel()
     report, figure = {}, None
     for every in key_every:
-        clips = [c for c in range(len(lengths)) if clip_keys(lengths[c], every) is not None]
-        keys = [clip_keys(lengths[c], every) for c in clips]
+        clips = [c for c in range(len(lengths)) if placement(c, every) is not None]
+        keys = [placement(c, every) for c in clips]
         quats = [test.quats[test.starts[c]:test.starts[c] + k[-1] + 1] for c, k in zip(clips, keys)]
         roots = [test.root[test.starts[c]:test.starts[c] + k[-1] + 1] for c, k in zip(clips, keys)]
         n = max(len(q) for q in quats)
@@ -198,7 +211,8 @@ def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print,
             else:
                 continue
             pos = padded([forward_kinematics(q, r, skeleton)[1] for q, r in filled], n)
-            rows[label] = score(pos, gt_pos, known, skeleton, feet, threshold, every, walking)
+            rows[label] = score(pos, gt_pos, known, skeleton, feet, threshold,
+                                None if uneven else every, walking)
             curves[label] = pos
         report[every] = {"clips": len(clips), "frames": int(sum(len(q) for q in quats)),
                          "results": rows}

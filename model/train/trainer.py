@@ -25,10 +25,10 @@ from model.train.data import (DATA_HELP, gather_windows, library_shares, load_mo
 from model.net.inbetween import PER_JOINT_WEIGHTS, Inbetween, config_of, load_weights
 from model.net.network import SARConfig
 from model.net.rotations import matrix_to_6d, quat_to_matrix, sixd_to_matrix
-from model.net import graph as G
 from sar_addon.core import sequence
-from sar_addon.core.mapping import PARTS
-from sar_addon.core.skeleton import mirror, mirror_map
+from sar_addon.core.skeleton import mirror_map
+from model.train.tasks import (extreme_keys, joint_parts, sample_batch, sample_parts,
+                               sample_task)
 
 ROOT = Path(__file__).resolve().parents[2]
 # runs/ by default; SAR_RUNS puts them elsewhere, e.g. outside a work tree that is laid anew
@@ -69,6 +69,8 @@ class TrainConfig:
     hold_pace: float = 0.05      # held pose (two identical keys), near 0 a "moving hold"
     partial_share: float = 0.0   # share of windows with a body part known apart from the keys
                                  # (sample_parts): staggered keys, pins, parts kept as they are
+    extreme_share: float = 0.0   # share of batches keyed at each window's own extremes
+                                 # (extreme_keys): uneven spacing, as animators pose
     tune: str = "all"            # "all", or "per_joint": only the per-joint terms learn
                                  # (PER_JOINT_WEIGHTS), so whole-pose fills stay bit for bit
     seed: int = 0
@@ -82,15 +84,6 @@ def hip_pair(skeleton):
     left = [j for j in kids if pairs[j] != j and ("L" in skeleton.names[j].split("_")[-1]
                                                   or "Left" in skeleton.names[j])]
     return left[0], int(pairs[left[0]])
-
-
-def joint_parts(skeleton):
-    """The joint indices of each body part (mapping.PARTS), the root's position (index J) with
-    the root part's rotations."""
-    index = {n: j for j, n in enumerate(skeleton.names)}
-    out = [[index[n] for n in names if n in index] for names in PARTS.values()]
-    out[list(PARTS).index("root")].append(len(skeleton.names))
-    return out
 
 
 def make_model(cfg: SARConfig, skeleton) -> Inbetween:
@@ -117,101 +110,6 @@ def fk(mats, root, parents, offsets, root_joint):
             glob.append(glob[p] @ mats[:, :, j])
             pos.append(pos[p] + (glob[p] @ t.unsqueeze(-1)).squeeze(-1))
     return torch.stack(pos, dim=2)
-
-
-def sample_task(rng, tc: TrainConfig, max_frames: int):
-    """A known-frame set shared by the batch: context + end key (or + context after the gap),
-    keys at a near-regular spacing, two keys, or several keys anywhere."""
-    u = rng.random()
-    rest = tc.context_tasks + tc.key_tasks
-    if tc.context_tasks <= u < rest:
-        m = int(rng.integers(2, 5))
-        k = int(rng.integers(tc.min_gap, (max_frames - 1) // m + 1))
-        gaps = np.clip(k + rng.integers(-(k // 4), k // 4 + 1, size=m), 2, None)
-        while gaps.sum() + 1 > max_frames:
-            gaps[np.argmax(gaps)] -= 1
-        known = np.zeros(int(gaps.sum()) + 1, bool)
-        known[np.cumsum(gaps)] = True
-    elif rest <= u < rest + 2 / 3 * (1 - rest):
-        n = int(rng.integers(tc.min_gap, tc.max_gap + 1)) + 2
-        known = np.zeros(n, bool)
-    elif u >= rest:
-        n = int(rng.integers(16, min(max_frames, 2 * tc.max_gap) + 1))
-        known = np.zeros(n, bool)
-        known[rng.choice(np.arange(2, n - 2), size=int(rng.integers(1, 4)), replace=False)] = True
-    else:
-        c = int(rng.integers(2, tc.max_context + 1))
-        after = 1  # no draw without after_context: older runs resume with their draws
-        if tc.after_context > 0 and rng.random() < tc.after_context:
-            after = int(rng.integers(2, tc.max_context + 1))
-        n = c + int(rng.integers(5, tc.max_gap + 1)) + after
-        known = np.zeros(n, bool)
-        known[:c] = True
-        known[n - after:] = True
-    known[0] = known[-1] = True
-    return known
-
-
-def sample_parts(rng, known, batch, joint_parts, share):
-    """Per-joint knowledge (batch, N, J + 1) on top of the batch's known frames (N,): in a
-    `share` of the windows one body part (`joint_parts`: the joint indices of each part, the
-    root's position J with the root part's) is known apart from the rest of the pose, in one of
-    three ways an animator keys: on 1 to 3 extra frames in each gap (staggered keys), on one frame
-    inside a gap (a pin), or on every frame (a part kept as it is, the rest filled)."""
-    n, width = len(known), 1 + max(max(p) for p in joint_parts)
-    out = np.repeat(known[None, :, None], batch, 0).repeat(width, 2)
-    keys = np.flatnonzero(known)
-    gaps = [np.arange(a + 1, b) for a, b in zip(keys[:-1], keys[1:]) if b - a > 1]
-    if not gaps:
-        return out
-    for i in np.flatnonzero(rng.random(batch) < share):
-        joints = joint_parts[int(rng.integers(len(joint_parts)))]
-        way = int(rng.integers(3))
-        if way == 0:
-            frames = np.concatenate([rng.choice(g, size=min(len(g), int(rng.integers(1, 4))),
-                                                replace=False) for g in gaps])
-        elif way == 1:
-            g = gaps[int(rng.integers(len(gaps)))]
-            frames = g[int(rng.integers(len(g)))][None]
-        else:
-            frames = np.arange(n)
-        out[i, frames[:, None], np.asarray(joints)[None]] = True
-    return out
-
-
-def sample_batch(rng, motion, lengths, n, batch, skeleton, part=slice(None), slow=(0.0, 1.0),
-                 hold=(0.0, 0.0)):
-    """Windows of n frames: a global batch of `batch` drawn from `rng`, of which the rows of
-    `part` (this process's share) are read; a share slow[0] of them slowed to a pace drawn from
-    [slow[1], 1] (`slowed`), and a share hold[0] of the others to a pace in [0, hold[1]]."""
-    ok = np.flatnonzero(lengths >= n)
-    draw = lengths[ok] * motion.weight[ok]  # frames times the library's weight (--data PATH@W)
-    clips = rng.choice(ok, size=batch, p=draw / draw.sum())
-    starts = (rng.random(batch) * (lengths[clips] - n + 1)).astype(np.int64)
-    flip = rng.random(batch) < 0.5
-    pace = np.ones(batch)
-    if slow[0] > 0:  # no draws otherwise: runs from before the option resume unchanged
-        pace = np.where(rng.random(batch) < slow[0], rng.uniform(slow[1], 1.0, batch), 1.0)
-    if hold[0] > 0:
-        pace = np.where(rng.random(batch) < hold[0], rng.uniform(0.0, hold[1], batch), pace)
-    clips, starts, flip, pace = clips[part], starts[part], flip[part], pace[part]
-    q, r = gather_windows(motion, np.stack([clips, starts], 1), n)
-    if (pace < 1).any():
-        q, r = slowed(q, r, pace)
-    if flip.any():
-        mq, mr = mirror(q[flip], r[flip], skeleton)
-        q, r = q.copy(), r.copy()
-        q[flip], r[flip] = mq, mr
-    return torch.from_numpy(q.astype(np.float32)), torch.from_numpy(r.astype(np.float32))
-
-
-def slowed(q, r, pace):
-    """Windows quats (W, N, J, 4) and root (W, N, 3) played at `pace` (W,) times their speed from
-    their first frame (sequence.resample_quats). Without it a gap of slow motion is rare in
-    training, and the model adds motion where interpolation is already right."""
-    rows = [sequence.resample_quats(q[i], r[i], np.arange(q.shape[1]) * pace[i])
-            for i in range(len(q))]  # every row, as the run that trained v10 did
-    return np.stack([a for a, _ in rows]), np.stack([b for _, b in rows])
 
 
 class Trainer(nn.Module):
@@ -468,12 +366,18 @@ def main(argv=None):
     while step < tc.steps:
         for g in opt.param_groups:
             g["lr"] = lr_at(step, tc)
-        known_np = sample_task(rng, tc, cfg.max_frames)
-        n = len(known_np)
+        known_np = None  # no draw without extreme_share: older runs resume with their draws
+        if tc.extreme_share == 0 or rng.random() >= tc.extreme_share:
+            known_np = sample_task(rng, tc, cfg.max_frames)
+        n = len(known_np) if known_np is not None else int(rng.integers(3 * tc.min_gap,
+                                                                         cfg.max_frames + 1))
         q, r = sample_batch(rng, train, lengths, n, tc.batch, sk, part,
                             (tc.slow_share, tc.slow_pace), (tc.hold_share, tc.hold_pace))
         b = len(q)
-        if tc.partial_share > 0:  # no draw otherwise: older runs resume with their draws
+        if known_np is None:
+            known = model.per_joint(torch.from_numpy(extreme_keys(
+                rng, q.numpy(), r.numpy(), sk, tc.batch, part, tc.min_gap, tc.max_gap)).to(dev))
+        elif tc.partial_share > 0:  # no draw otherwise: older runs resume with their draws
             known = torch.from_numpy(sample_parts(rng, known_np, tc.batch, body_parts,
                                                   tc.partial_share)[part]).to(dev)
         else:
