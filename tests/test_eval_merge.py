@@ -4,7 +4,8 @@ import json
 
 import pytest
 
-from model.eval.evaluate import _noted, merged
+from model.eval.evaluate import merged
+from model.eval.report import _noted
 
 
 def report(command, sections, sha="a", seconds=1.0):

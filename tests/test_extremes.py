@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from model.eval import evaluate as E
+from model.eval import report as R
 from model.eval.extremes import placement
 from model.train import data, tasks
 from model.train import trainer as T
@@ -69,9 +69,9 @@ def test_the_eval_keys_each_clip_at_its_extremes_and_says_where_bezier_is_ahead(
     assert placement(motion)(0, 121) is None  # shorter than one gap
     rows = {m: {k: 0.1 for k in ("mpjpe", "jerk_ratio", "pop_rate", "key_hitch", "foot_skating",
                                   "skating_own", "foot_skating_gt", "skating_own_gt")}
-            for m in (E.BEZIER, "SAR (ours)", "SAR + foot lock")}
+            for m in (R.BEZIER, "SAR (ours)", "SAR + foot lock")}
     rows["SAR (ours)"]["mpjpe"] = 0.12
-    page = "\n".join(E.render_extremes({"30": {"clips": 1, "frames": 121, "gaps": [15, 31.0, 45],
+    page = "\n".join(R.render_extremes({"30": {"clips": 1, "frames": 121, "gaps": [15, 31.0, 45],
                                                 "results": rows}}))
     assert "gaps 15 to 45, median 31" in page and "NPSS" not in page.split("### ")[1]
     assert "SAR is not ahead of Blender's default here: its MPJPE is 1.20 x Bezier's" in page

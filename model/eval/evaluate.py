@@ -22,19 +22,19 @@ from pathlib import Path
 
 import numpy as np
 
-from model.eval import figures
 from model.eval import metrics as M
 from model.eval.extremes import evaluate_extremes
-from model.eval.holds import DRIFT_LIMIT_MM, HOLD_EVERY, evaluate_holds
-from model.eval.long_sequences import FIGURE_JOINTS, evaluate_long
+from model.eval.holds import evaluate_holds
+from model.eval.long_sequences import evaluate_long
 from model.eval.other_libraries import LIBRARIES, evaluate_other, library_clips
-from model.eval.partial_keys import evaluate_partial, render_partial
+from model.eval.partial_keys import evaluate_partial
+from model.eval.report import LAFAN_ROWS, render, write_figures, write_long_figure
 from model.eval.baselines import BASELINES
 from model.train.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_motion, split_names, window_starts
 from model.train.trainer import hip_pair
 from sar_addon.core.rotations import aa_to_quat, quat_to_aa
 from sar_addon.core.skeleton import forward_kinematics
-from sar_addon.core.sequence import AROUND, DEFAULT_MODEL, load_torchscript
+from sar_addon.core.sequence import DEFAULT_MODEL, load_torchscript
 
 TABLE1_GAPS = (15, 29, 45)
 FIGURE_GAP = 29  # the setting the pictures show
@@ -47,7 +47,6 @@ STATS_WINDOWS = 4096   # training windows behind L2P's (mean, std)
 STATS_SEED = 0
 FOOT_NAMES = ("foot", "toe")
 SECTIONS = ("tables", "long", "extremes", "other", "holds", "partial")  # --section: what a run scores
-BEZIER = "Blender default (auto-clamped Bezier)"
 
 # Row label -> (source, argument[, mirror-averaged]): a BASELINES key, Blender's importer, or a
 # TorchScript graph (the model's fill averages with its mirror image unless the third is False).
@@ -63,8 +62,6 @@ METHODS = {
     "SAR: w/o smoothing": ("sar", "pipeline_nosmooth"),
     "SAR: one pass, not mirror-averaged": ("sar", "pipeline", False),
 }
-LAFAN_ROWS = {"Zero velocity": "Zero-velocity", "SLERP": "Interp (SLERP)", "SAR (ours)": "SAR (ours)",
-              "BERT-like (full attention)": "BERT-like (full attention)"}
 
 
 @dataclass(frozen=True)
@@ -434,296 +431,6 @@ def evaluate(args, argv):
     print(f"evaluate: {len(test.names)} clips in {seconds:.1f} s -> "
           f"{out / 'results.json'}, {out / 'RESULTS.md'}")
     return report
-
-
-def _f(x, fmt):
-    return "n/a" if x is None else format(x, fmt)
-
-
-def write_figures(out, rows, setting, strip, clip, start):
-    """The bar chart, the error-by-frame curves and one window's stick figures; their captions."""
-    title = f"gap {setting.gap}, known first and last frame"
-    figures.metric_bars(out / "eval_bars.png", rows, f"Test split, {title}")
-    figures.error_curves(out / "eval_error_by_frame.png",
-                         {m: r["mpjpe_by_frame"] for m, r in rows.items()},
-                         f"Error at each frame of the gap ({title})")
-    n = setting.n
-    figures.stick_strip(out / "eval_strip.png", strip, np.arange(n), [0, n - 1],
-                        f"{clip}, frames {start}-{start + n - 1}: side view in the first frame's "
-                        "facing (blue left, red right limbs)", every=3)
-    return {"bars": "eval_bars.png", "error_by_frame": "eval_error_by_frame.png",
-            "strip": "eval_strip.png", "strip_window": f"{clip} from frame {start}",
-            "setting": setting.key}
-
-
-def write_long_figure(out, fig):
-    """Joint heights over one long test clip: capture, SAR as the add-on fills by default (with
-    foot lock) and Blender's default."""
-    shown = {m: fig["methods"][m] for m in ("SAR + foot lock", "Blender default (auto-clamped Bezier)")
-             if m in fig["methods"]}
-    figures.height_curves(out / "long_heights.png", fig["truth"], shown, fig["keys"], FIGURE_JOINTS,
-                          f"{fig['clip']}, {fig['frames']} frames, a key every "
-                          f"{fig['keys'][1] - fig['keys'][0]} frames")
-    return {"file": "long_heights.png", "clip": fig["clip"], "frames": fig["frames"]}
-
-
-def render_long(long):
-    """The long-sequence section of RESULTS.md."""
-    lines = ["", "## Long sequences: the animator's case", "",
-             "Whole test clips with a key every K frames, filled the way the add-on fills a sequence "
-             f"(`sar_addon/core/sequence.py`: one window per gap, then each gap again with {AROUND} frames of "
-             "that fill known on either side, the neighbouring keys among them). Four other cuts "
-             "have rows of their own: \"each gap alone, no second pass\" leaves the second pass "
-             "out; \"key windows, no second pass\" is the cut before it (for each key between two "
-             "gaps a window of both, SAR's smoothing stage over their fills, faded in near the "
-             "key); "
-             "\"the previous frames as context\" gives each window the 9 frames filled before its "
-             "gap as known context, filling the gaps in order; \"3 gaps per window\" gives it the "
-             "gaps on either side and keeps the middle one (with a key every 60 frames three gaps "
-             "exceed the model's 96-frame window, so there it is the plain fill). "
-             "Jerk ratio and key hitch are the fill's over the capture's (1 is the capture's own); "
-             "the pop rate is the share of generated frames jerking more than the capture does on 99 % "
-             "of them (the capture's own: 1 %). Foot skating on the ground truth's contacts; " + FEET]
-    for k, v in long.items():
-        lines += _long_table(f"A key every {k} frames ({v['clips']} clips, {v['frames']} frames)",
-                             v["results"])
-    return lines
-
-
-def _long_table(heading, rows, npss=True):
-    """A long-sequence table (NPSS's column where the gaps are of one length) and the capture's
-    feet under it."""
-    lines = ["", f"### {heading}", "",
-             "| Method | MPJPE (m) |" + (" NPSS |" if npss else "") + " Jerk ratio | Pop rate | "
-             "Key hitch | Foot skating (m/s) | Skating, own contacts (m/s) | Skating on the floor "
-             "(m/s) | Toes below the floor | Steps |",
-             "|---|---|" + ("---|" if npss else "") + "---|---|---|---|---|---|---|---|"]
-    for m, r in rows.items():
-        lines.append(f"| {m} | {_f(r['mpjpe'], '.4f')} | " + (f"{_f(r['npss'], '.4f')} | " if npss else "")
-                     + f"{_f(r['jerk_ratio'], '.2f')} | {_f(r['pop_rate'] and 100 * r['pop_rate'], '.1f')} % | "
-                     f"{_f(r['key_hitch'], '.2f')} | {_f(r['foot_skating'], '.3f')} | "
-                     f"{_f(r['skating_own'], '.3f')} | {_floor_cells(r)} |")
-    return lines + ["", _capture_feet(rows)]
-
-
-def render_extremes(ext):
-    """The keys-at-the-extremes section of RESULTS.md, with a sentence on SAR against Bezier."""
-    lines = ["", "## Keys at the motion's extremes", "",
-             "Whole test clips keyed where an animator would pose them: at the motion's extremes, "
-             "each next key the frame 0.5 to 1.5 K after the last where the limbs (relative to "
-             "the hips) and the hips move slowest (`model/eval/extremes.py`), so the gaps are "
-             "uneven and the keys lie where Blender's auto-clamped handles are flat. Filled and "
-             "scored as the long sequences above (no NPSS: it compares gaps of one length); " + FEET]
-    for k, v in ext.items():
-        lo, mid, hi = v["gaps"]
-        lines += _long_table(f"Keys about every {k} frames ({v['clips']} clips, {v['frames']} "
-                             f"frames; gaps {lo} to {hi}, median {mid:g})", v["results"], npss=False)
-        lines += ["", _plainly(v["results"])]
-    return lines
-
-
-FEET = ("skating on the floor is the toes' speed while within 2.5 cm of the floor the keys stand on "
-        "(the capture's, one reference for every row), toes below the floor the deepest dip under "
-        "it (cm) and the share of generated frames with a toe more than 1 cm under it; steps are "
-        "the share of the capture's toe lifts (over 3 cm) that the fill also has within 4 frames, "
-        "on the walks (docs/METRICS.md).")
-
-
-def _floor_cells(r):
-    """The cells: skating on the floor | toes below it | steps (of how many)."""
-    steps = "" if not r.get("steps_count") else \
-        f"{_f(r['steps'] and 100 * r['steps'], '.0f')} % of {r['steps_count']}"
-    return (f"{_f(r.get('skating_floor'), '.3f')} | {_f(r.get('below_depth') and 100 * r['below_depth'], '.1f')} cm, "
-            f"{_f(r.get('below_share') and 100 * r['below_share'], '.1f')} % | {steps}")
-
-
-def _capture_feet(rows):
-    r = next(iter(rows.values()))
-    return (f"Motion capture's own feet there: skating {_f(r['foot_skating_gt'], '.3f')} m/s on its "
-            f"contacts, {_f(r['skating_own_gt'], '.3f')} m/s by the own-contact rule, "
-            f"{_f(r.get('skating_floor_gt'), '.3f')} m/s on the floor; deepest toe "
-            f"{_f(r.get('below_depth_gt') and 100 * r['below_depth_gt'], '.1f')} cm below it, "
-            f"{_f(r.get('below_share_gt') and 100 * r['below_share_gt'], '.1f')} % of frames over 1 cm.")
-
-
-def _versus(rows, method, base=BEZIER):
-    """"0.93 x" (method's MPJPE over base's), or None without both."""
-    a, b = rows.get(method, {}).get("mpjpe"), rows.get(base, {}).get("mpjpe")
-    return None if a is None or not b else a / b
-
-
-def render_other(other):
-    """The other-libraries section of RESULTS.md, each table with a sentence on whether SAR is
-    ahead of Blender's default there."""
-    lines = ["", "## Other libraries and rigs", "",
-             "Whole clips of libraries the Bandai model was not trained on, with a key every K frames, "
-             "filled as in the long-sequence setting. The clips are carried to the canonical skeleton as "
-             "training carries them (`model/train/libraries.py`: the add-on's bone mapping and rest "
-             "alignment, 30 fps, the Bandai floor); Blender's default interpolates each file's own rig "
-             "and is carried the same way. x Bezier is the MPJPE over Blender default's. " + FEET]
-    for label, entry in other.items():
-        if "skipped" in entry:
-            lines += ["", f"### {label}", "", f"Skipped: {entry['skipped']}."]
-            continue
-        for k, v in ((k, v) for k, v in entry.items() if isinstance(v, dict)):
-            rows = v["results"]
-            lines += ["", f"### {label}: a key every {k} frames ({v['clips']} clips, {v['frames']} frames)",
-                      "", "| Method | MPJPE (m) | x Bezier | NPSS | Jerk ratio | Foot skating (m/s) | "
-                      "Skating on the floor (m/s) | Toes below the floor | Steps |",
-                      "|---|---|---|---|---|---|---|---|---|"]
-            for m, r in rows.items():
-                lines.append(f"| {m} | {_f(r['mpjpe'], '.4f')} | {_f(_versus(rows, m), '.2f')} | "
-                             f"{_f(r['npss'], '.4f')} | {_f(r['jerk_ratio'], '.2f')} | "
-                             f"{_f(r['foot_skating'], '.3f')} | {_floor_cells(r)} |")
-            lines += ["", _capture_feet(rows), "", _plainly(rows)] + _by_clip(v)
-    return lines
-
-
-def _by_clip(entry):
-    """A line on SAR's MPJPE over Bezier's on each clip, where the run measured them."""
-    clips = entry.get("mpjpe_by_clip")
-    bezier = clips and clips.get(BEZIER)
-    if not bezier:
-        return []
-    parts = [f"{m} " + ", ".join(f"{Path(c).stem} {_f(v / bezier[c], '.2f')}" for c, v in
-                                 clips[m].items()) for m in ("SAR (ours)", "SAR + foot lock")
-             if m in clips]
-    return ["", "Per clip, MPJPE over Bezier's: " + "; ".join(parts) + "."] if parts else []
-
-
-def _plainly(rows):
-    """One honest sentence on SAR against Bezier and the BERT-like baseline."""
-    sar, bert = _versus(rows, "SAR (ours)"), _versus(rows, "BERT-like (full attention)")
-    if sar is None:
-        return "SAR's rows are missing (no model file)."
-    word = "ahead of" if sar < 1 else "not ahead of"
-    out = f"SAR is {word} Blender's default here: its MPJPE is {sar:.2f} x Bezier's"
-    if bert is not None:
-        out += f" and {sar / bert:.2f} x the BERT-like baseline's"
-    lock = _versus(rows, "SAR + foot lock")
-    return out + (f"; with foot lock {lock:.2f} x." if lock is not None else ".")
-
-
-def render_holds(holds):
-    """The holds section of RESULTS.md."""
-    lines = ["", "## Holds", "",
-             f"In each clip with a key every {HOLD_EVERY} frames, the pose of the middle key is keyed "
-             f"again {HOLD_EVERY} frames later (a hold), the clip going on as captured after it. Drift "
-             "is the largest distance any joint moves from the held pose between the two keys (mm); "
-             f"a hold an animator trusts stays within {DRIFT_LIMIT_MM:g} mm. MPJPE is over the "
-             "frames outside the hold: the gaps beside it keep their motion."]
-    for label, v in holds.items():
-        lines += ["", f"### {label} ({v['clips']} clips, one hold each)", "",
-                  "| Method | Largest drift (mm) | Mean drift (mm) | Holds over "
-                  f"{DRIFT_LIMIT_MM:g} mm | MPJPE elsewhere (m) |", "|---|---|---|---|---|"]
-        for m, r in v["results"].items():
-            lines.append(f"| {m} | {r['drift_max_mm']:.1f} | {r['drift_mean_mm']:.1f} | "
-                         f"{100 * r['over_limit']:.0f} % | {r['mpjpe']:.4f} |")
-    return lines
-
-
-def _noted(report, section, lines):
-    """A section's lines with, under its heading, the command that scored it where another run
-    than the page's made it (merged)."""
-    command = report.get("commands", {}).get(section, report["command"])
-    if command == report["command"]:
-        return lines
-    at = next(i for i, line in enumerate(lines) if line.startswith("## ")) + 1 if lines else 0
-    seconds = report["timings"].get(f"{section}_s")
-    note = (f"*This section comes from `{command}`" + (f" ({seconds:,.0f} s)" if seconds else "")
-            + ".*")
-    return lines[:at] + ["", note] + lines[at:]
-
-
-def render(report):
-    """RESULTS.md from results.json's content."""
-    others = set(report.get("commands", {}).values()) - {report["command"]}
-    lines = ["# Results", "",
-             f"Every number here comes from `{report['command']}` (`model/eval/evaluate.py`)"
-             + (", or the command a section names (with `--merge`)," if others else ",")
-             + " which also",
-             "writes `results.json` beside this file; rerun that command to regenerate both. Metrics are defined in",
-             "`docs/METRICS.md` and are computed on generated frames only.", "",
-             f"Data: `{report['data']}`, split `{report['split']}`: {report['clips']} clips, "
-             f"{report['frames']} frames; windows every {report['stride']} frames inside each clip."
-             + (f" Limited to the first {report['limit']} clips." if report["limit"] else ""), ""]
-    for kind, info in report["models"].items():
-        lines.append(f"- Model `{info['path']}` ({kind}): version {info['version']}, "
-                     f"{info['bytes'] / 2**20:.2f} MiB, sha256 {info['sha256']}.")
-    lines += [f"- Skipped {s}." for s in report["skipped"]]
-    if report.get("long"):
-        lines += _noted(report, "long", render_long(report["long"]))
-        fig = report.get("figures", {}).get("long")
-        if fig:
-            lines += ["", f"Heights of the hips, the left hand and the right toes over "
-                          f"{fig['clip']} ({fig['frames']} frames): motion capture, SAR and "
-                          "Blender's default.", "", f"![Joint heights over a long clip]({fig['file']})"]
-    for section, draw in (("extremes", render_extremes), ("other", render_other), ("holds", render_holds),
-                          ("partial", render_partial)):
-        if report.get(section):
-            lines += _noted(report, section, draw(report[section]))
-    t1 = [s for s in report["settings"] if s["table"] == "table1"]
-    if t1:
-        lines += _noted(report, "tables", ["", "## Paper's Table 1 layout"]) + ["",
-                  "Known: the first " + ("frame" if t1[0]["context"] == 1 else f"{t1[0]['context']} frames")
-                  + " and the last; MPJAE and MPJPE over the body joints (Hips and below). Neighbour L2 is "
-                  "prediction minus ground truth (nearer 0 is better); foot skating is the prediction's "
-                  "foot speed on the ground truth's contact frames (the ground truth's own is in the caption)."]
-        for s in t1:
-            anyr = next(iter(s["results"].values()))
-            lines += ["", f"### Gap {s['gap']} (N = {s['frames']} frames, {s['windows']} windows)", "",
-                      "| Method | MPJAE (rad) | MPJPE (m) | Neighbour L2 (m) | NPSS | Foot skating (m/s) "
-                      "| Jerk ratio | Pop rate |",
-                      "|---|---|---|---|---|---|---|---|"]
-            for m, r in s["results"].items():
-                lines.append(f"| {m} | {_f(r['mpjae'], '.4f')} | {_f(r['mpjpe'], '.4f')} | "
-                             f"{_f(r['neighbour_l2'], '+.4f')} | {_f(r['npss'], '.4f')} | "
-                             f"{_f(r['foot_skating'], '.3f')} | {_f(r['jerk_ratio'], '.2f')} | "
-                             f"{_f(100 * r['pop_rate'], '.1f')} % |")
-            lines += ["", f"Ground truth's foot skating: {_f(anyr['foot_skating_gt'], '.3f')} m/s on "
-                          f"{anyr['foot_contacts']} contacts."]
-    lf = [s for s in report["settings"] if s["table"] == "lafan"]
-    if lf:
-        head = [f"{name} {s['gap']}" for name in ("L2Q", "L2P", "NPSS") for s in lf]
-        lines += ["", "## LaFAN1 setting", "",
-                  f"Known: the first {lf[0]['context']} frames and the last; columns are metric and "
-                  "transition length. L2P is z-scored with statistics of training windows in each "
-                  "window's canonical frame (root at the origin at the last context frame, facing +Z); "
-                  "windows: " + ", ".join(f"{s['windows']} ({s['gap']})" for s in lf) + ".", "",
-                  "| Method | " + " | ".join(head) + " |", "|---|" + "---|" * len(head)]
-        for m in lf[0]["results"]:
-            vals = [_f(s["results"][m][k], ".4f" if k == "npss" else ".3f")
-                    for k in ("l2q", "l2p", "npss") for s in lf]
-            lines.append(f"| {LAFAN_ROWS.get(m, m)} | " + " | ".join(vals) + " |")
-        head = [f"{name} {s['gap']}" for name in ("Jerk", "Pops %", "Hitch") for s in lf]
-        lines += ["", "Smoothness in the same setting: jerk ratio, pop rate and the key hitch at the "
-                  "last context frame, where the transition starts.", "",
-                  "| Method | " + " | ".join(head) + " |", "|---|" + "---|" * len(head)]
-        for m in lf[0]["results"]:
-            r = [s["results"][m] for s in lf]
-            vals = ([_f(x["jerk_ratio"], ".2f") for x in r] + [_f(100 * x["pop_rate"], ".1f") for x in r]
-                    + [_f(x["key_hitch"], ".2f") for x in r])
-            lines.append(f"| {LAFAN_ROWS.get(m, m)} | " + " | ".join(vals) + " |")
-    fig = report.get("figures")
-    if fig and "bars" in fig:
-        lines += ["", "## Pictures", "", f"Setting `{fig['setting']}` of the test split.", "",
-                  f"![MPJPE and NPSS per method]({fig['bars']})", "",
-                  "Error grows away from the keyframes:", "",
-                  f"![MPJPE at each frame of the gap]({fig['error_by_frame']})", "",
-                  f"One test window ({fig['strip_window']}, the one whose root travels furthest): "
-                  "ground truth, SAR, SLERP and Blender's default, keys titled in red:", "",
-                  f"![Stick figures of one test window]({fig['strip']})"]
-    t = report["timings"]
-    lines += ["", "## Timings", "", f"Total {t['total_s']:.1f} s (L2P statistics {t['position_stats_s']:.1f} s, "
-              f"scoring {t['scoring_s']:.1f} s, long sequences {t['long_s']:.1f} s, keys at the extremes "
-              f"{t.get('extremes_s', 0.0):.1f} s, other libraries "
-              f"{t.get('other_s', 0.0):.1f} s, holds {t.get('holds_s', 0.0):.1f} s, partial keys "
-              f"{t.get('partial_s', 0.0):.1f} s). Filling the windows, per method over all settings "
-              "(Blender's includes importing each clip once):", "",
-              "| Method | Seconds | Windows | ms per window |", "|---|---|---|---|"]
-    for m, v in t["methods"].items():
-        lines.append(f"| {m} | {v['seconds']:.2f} | {v['windows']} | {v['ms_per_window']:.2f} |")
-    return "\n".join(lines) + "\n"
 
 
 def main(argv=None):
