@@ -4,6 +4,8 @@ after the last), filled as the long-sequence setting fills a key every K frames.
 keys where Blender's auto-clamped handles lie flat, which suits Bezier: the setting that tells
 whether SAR is ahead of Bezier where an animator would key. Part of `build.py eval`.
 """
+import functools
+
 import numpy as np
 
 from model.eval import long_sequences as L
@@ -16,7 +18,9 @@ ROWS = ("Blender default (auto-clamped Bezier)", "SLERP", "BERT-like (full atten
 
 def placement(test):
     """placement(c, K) for evaluate_long: clip c's keys at its extremes about K apart (None
-    where the clip is shorter than one gap)."""
+    where the clip is shorter than one gap); each clip's forward kinematics runs once, however
+    often the fills, Blender's and the gap figures ask for its keys."""
+    @functools.lru_cache(maxsize=None)
     def keys(c, every):
         q, r = test.clip(c)
         if len(r) < every + 1:

@@ -1,7 +1,8 @@
 """What a training step is given: the known frames (the tasks, shared by a batch or, for keys
 at each window's own extremes, per window), which body parts are known apart from the keys, and
-the windows themselves (drawn per library weight, slowed, held, mirrored). Plain numpy: each
-draw comes from the run's one generator, in an order that older runs resume with unchanged.
+the windows themselves (drawn per library weight, slowed, held, mirrored). Numpy, the windows
+handed back as torch tensors; each draw comes from the run's one generator, in an order that
+older runs resume with unchanged.
 """
 import numpy as np
 import torch
