@@ -142,3 +142,53 @@ def test_model_grid_and_resample():
     np.testing.assert_allclose(t[2], (root[1] + root[2]) / 2, atol=1e-6)
     mid = rot.quat_slerp(rot.aa_to_quat(aa[1]), rot.aa_to_quat(aa[2]), np.array([[0.5]]))
     assert rot.quat_angle(q[2], mid[0]).max() < 1e-6
+
+
+class _Calls:
+    """A TorchScript model that notes each call's windows and thread."""
+
+    def __init__(self, module):
+        self.module, self.calls = module, []
+
+    def __getattr__(self, name):
+        return getattr(self.module, name)
+
+    def fill(self, rotations, *args):
+        import threading
+        self.calls.append((len(rotations), threading.current_thread().name))
+        return self.module.fill(rotations, *args)
+
+
+@pytest.mark.parametrize("mirrored", [True, False])
+def test_a_call_shares_its_windows_out_over_workers_and_fills_them_as_one_call(mirrored):
+    torch = pytest.importorskip("torch")
+    model = sequence.load_model(sequence.DEFAULT_MODEL)
+    rng = np.random.default_rng(3)
+    aa = (rng.normal(size=(3, 20, 22, 3)) * 0.3).astype(np.float32)
+    root = np.zeros((3, 20, 3), np.float32)
+    root[..., 1], root[..., 0] = 0.9, np.linspace(0, 2, 20)
+    known = np.zeros((3, 20), bool)
+    known[:, [0, 19]] = True
+    known[1, 7] = True
+    threads = torch.get_num_threads()
+    spy = sequence.TorchModel(_Calls(model.module), model.path)
+    assert model.unmirrored
+    spy.unmirrored = True  # read from the schema of fill, which the spy's lacks
+    try:
+        torch.set_num_threads(1)
+        one = spy.fill(aa, root, known, "pipeline", 8, mirrored)
+        assert spy.module.calls == [(3, spy.module.calls[0][1])]  # one worker: the call itself
+        torch.set_num_threads(2)
+        spy.module.calls.clear()
+        split = spy.fill(aa, root, known, "pipeline", 8, mirrored)
+        assert torch.get_num_threads() == 2  # given back
+        alone = spy.fill(aa[2:], root[2:], known[2:], "pipeline", 8, mirrored)
+    finally:
+        torch.set_num_threads(threads)
+    assert sorted(n for n, _ in spy.module.calls) == [1, 1, 2]
+    assert all(name.startswith("sar-fill") for n, name in spy.module.calls if n == 2)
+    for a, b in zip(one, split):
+        np.testing.assert_allclose(b, a, atol=1e-5)
+    for a, b in zip(alone, split):
+        np.testing.assert_allclose(a[0], b[2], atol=1e-5)
+    assert np.abs(split[0][:, 1:19] - aa[:, 1:19]).max() > 0.05  # it filled, not copied

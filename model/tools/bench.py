@@ -197,11 +197,13 @@ def throughput(scripted, batch, reps):
 
 
 def thread_times(scripted, batch, reps):
-    """Median ms of one mirror-averaged call of `batch` gaps with 1 and with 2 torch threads
-    ({"1": ms, "2": ms}, keyed as the JSON keeps them): the add-on's choice per call
-    (sequence.FEW_GAPS)."""
+    """Median ms of one mirror-averaged model call of `batch` gaps on 1 and on 2 torch threads,
+    and of the add-on's way, the gaps shared out over 2 workers of one thread each
+    (sequence.TorchModel.fill): {"1": ms, "2": ms, "workers": ms}, keyed as the JSON keeps them."""
     import torch
+    from sar_addon.core.sequence import TorchModel
     aa, root, known = gap_inputs(batch)
+    arrays = [x.numpy() for x in (aa, root, known)]
     was, out = torch.get_num_threads(), {}
     try:
         for n in (1, 2):
@@ -209,6 +211,9 @@ def thread_times(scripted, batch, reps):
             with torch.jit.optimized_execution(False):
                 out[str(n)] = 1e3 * statistics.median(
                     timed(lambda: scripted.fill(aa, root, known, "pipeline"), reps, 1))
+        model = TorchModel(scripted)  # torch's 2 threads: 2 workers
+        out["workers"] = 1e3 * statistics.median(
+            timed(lambda: model.fill(*arrays, "pipeline"), reps, 1))
     finally:
         torch.set_num_threads(was)
     return out

@@ -9,7 +9,6 @@ import argparse
 import json
 from pathlib import Path
 
-from sar_addon.core.sequence import FEW_GAPS
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -54,12 +53,12 @@ TorchScript `fill`, after warm-up calls; the add-on runs it under \
 |---|---|---|---|
 {throughput_rows}
 
-## Threads: one call of B gaps, mirror-averaged (add-on executor)
+## Threads: B gaps, mirror-averaged (add-on executor)
 
-The add-on runs a call of {few} gaps or fewer on one thread and larger ones on two (`sar_addon.core.sequence.FEW_GAPS`); median ms:
+One model call on 1 and on 2 torch threads, and the add-on's way: the gaps shared out over 2 workers, each a call of its own on one torch thread (`sar_addon.core.sequence.TorchModel.fill`; a lone gap is one call); median ms:
 
-| gaps in the call | 1 thread | 2 threads |
-|---|---|---|
+| gaps | one call, 1 thread | one call, 2 threads | 2 workers |
+|---|---|---|---|
 {thread_rows}
 
 ## Where the time goes, per graph kind (one gap, batch 1)
@@ -180,8 +179,8 @@ def fields(fig):
         "target_rows": rows(targets),
         "latency_rows": rows((k, f"{v['median_ms']:.1f}", f"{v['p95_ms']:.1f}", v["reps"])
                              for k, v in lat.items()),
-        "few": FEW_GAPS,
-        "thread_rows": rows((b, f"{v['1']:.1f}", f"{v['2']:.1f}")
+        "thread_rows": rows((b, f"{v['1']:.1f}", f"{v['2']:.1f}",
+                             f"{v['workers']:.1f}" if "workers" in v else "-")
                             for b, v in fig.get("threads", {}).items()),
         "throughput_rows": rows((b, f"{v['gaps_per_s']:.0f}", f"{v['ms_per_call']:.0f}",
                                  f"{v['batch_vs_alone']:.1e}") for b, v in thr.items()),

@@ -15,6 +15,7 @@ of those gaps alone, which gives them what a fill of every gap gives them. The a
 a range asks for the gaps inside it, and its context gaps beside it keep their first fill.
 """
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -24,13 +25,6 @@ from . import rotations as rot
 
 AROUND = 5     # frames of the first fill known on either side of a gap in its second pass
 BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at once cost 0.4 GB more
-# torch intra-op threads for a model call: one for a call of FEW_GAPS windows or fewer, whose
-# small ops (a step is one frame per window) gain nothing from a second thread, two for larger
-# calls, which it speeds up on an idle machine: on this project's 2-core machine, mirror-averaged
-# calls of 1, 4 and 16 gaps took 60, 106 and 319 ms on one thread and 57, 87 and 207 ms on two
-# (docs/BENCH.md, "Threads"). Beside a job that keeps one core busy two threads were 2.5 to 4 x
-# slower; the few-window calls of posing (a lone gap, a refill) stay on one thread.
-FEW_GAPS = 2
 GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")  # the SAR graph kinds, everywhere
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "sar_model.pt"  # the model the extension ships
 ANGLE_LIMIT = 4 * np.pi  # radians of axis-angle; the model's own output stays within pi
@@ -63,18 +57,46 @@ class TorchModel:
 
     def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
         """`mirrored` is the module's own default; a model file older than it takes no such
-        argument and always runs mirror-averaged."""
+        argument and always runs mirror-averaged.
+
+        The windows are shared out over as many workers as torch has threads, each a model
+        call of its own on one torch thread. A generation is a chain of small sequential steps:
+        a second torch thread cannot split their ops (they are too small, and it slowed the
+        calls down), but a second worker runs another share of the windows side by side
+        (docs/BENCH.md, "Threads"). Which windows share a call changes a fill by float rounding
+        alone (docs/BENCH.md, "Throughput")."""
         import torch
-        args = [torch.from_numpy(rotations), torch.from_numpy(root), torch.from_numpy(known),
-                graph, spacing] + ([] if mirrored or not self.unmirrored else [False])
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1 if len(rotations) <= FEW_GAPS else min(2, threads))
-        try:
+        extra = [] if mirrored or not self.unmirrored else [False]
+
+        def run(part):
             with torch.jit.optimized_execution(False):  # the profiling passes cost seconds per call
-                out = self.module.fill(*args)
+                out = self.module.fill(torch.from_numpy(rotations[part]),
+                                       torch.from_numpy(root[part]),
+                                       torch.from_numpy(known[part]), graph, spacing, *extra)
+            return out[0].numpy(), out[1].numpy()
+
+        threads = torch.get_num_threads()
+        cuts = np.linspace(0, len(rotations), min(threads, len(rotations)) + 1).round().astype(int)
+        parts = [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
+        torch.set_num_threads(1)
+        try:
+            outs = [run(parts[0])] if len(parts) == 1 else list(_workers(len(parts)).map(run, parts))
         finally:
             torch.set_num_threads(threads)
-        return out[0].numpy(), out[1].numpy()
+        return np.concatenate([o[0] for o in outs]), np.concatenate([o[1] for o in outs])
+
+
+_POOL = {}  # the workers of TorchModel.fill ("size", "pool"), kept: a new thread's first model
+# call costs more than the next ones
+
+
+def _workers(n):
+    """A thread pool of at least n workers, made once (and again should more be asked for)."""
+    if _POOL.get("size", 0) < n:
+        if "pool" in _POOL:
+            _POOL["pool"].shutdown(wait=False)
+        _POOL.update(size=n, pool=ThreadPoolExecutor(n, thread_name_prefix="sar-fill"))
+    return _POOL["pool"]
 
 
 class SlerpModel:
