@@ -362,11 +362,11 @@ def test_operator_failure_leaves_the_action_exactly_as_before(files, keyed, monk
     co = curves_co(keyed)
     calls = []
 
-    def crash(fc, *args):  # a bug half-way through writing keys
+    def crash(fc, *args, **kwargs):  # a bug half-way through writing keys
         calls.append(fc)
         if len(calls) == 5:
             raise IndexError("simulated")
-        return real(fc, *args)
+        return real(fc, *args, **kwargs)
     real = fill._write_curve
     monkeypatch.setattr(fill, "_write_curve", crash)
     with pytest.raises(RuntimeError, match=r"the fill failed \(IndexError: simulated\); the action is unchanged"):

@@ -69,22 +69,34 @@ def reading(rig):
 
 
 def _read(rig, fc):
-    """(frames, generated, selected) of fc's keys (see `reading`)."""
+    """(frames, values, generated) of fc's keys, one read of each field (see `reading`)."""
     memo = rig.__dict__.get(MEMO)
     got = None if memo is None else memo.get(fc.as_pointer())
     if got is None:
-        kp = fc.keyframe_points
-        sel = np.empty(len(kp), dtype=bool)
-        kp.foreach_get("select_control_point", sel)
-        got = (_key_times(fc, generated=True), _generated(fc), sel)
+        co = _co(fc.keyframe_points)
+        got = (co[:, 0], co[:, 1], _generated(fc))
         if memo is not None:
             memo[fc.as_pointer()] = got
     return got
 
 
+def _co(kp):
+    """(n, 2) frames and values of the keys `kp`, float32 as Blender keeps them."""
+    co = np.empty(2 * len(kp), dtype=np.float32)
+    kp.foreach_get("co", co)
+    return co.reshape(-1, 2)
+
+
+def _selected(fc):
+    """(n,) True on the keys of fc whose key point is selected."""
+    sel = np.empty(len(fc.keyframe_points), dtype=bool)
+    fc.keyframe_points.foreach_get("select_control_point", sel)
+    return sel
+
+
 def keyed_times(rig, fc):
     """The frames of fc's keys but those a fill wrote (_read)."""
-    times, generated, _ = _read(rig, fc)
+    times, _, generated = _read(rig, fc)
     return times[~generated]
 
 
@@ -118,9 +130,10 @@ def key_frames(rig, *, keyframes="KEYED", frame_range=None, key_every=10, marker
         raise FillError(f"keyframes must be one of {', '.join(KEYFRAME_SETS)}, not {keyframes!r}")
     keyed, selected = [], []
     for fc in _bone_curves(rig):
-        times, generated, sel = _read(rig, fc)
+        times, _, generated = _read(rig, fc)
         keyed.append((fc, times[~generated]))
-        selected.append(times[sel])
+        if keyframes == "SELECTED":
+            selected.append(times[_selected(fc)])
     allkeys = np.concatenate([k for _, k in keyed]) if keyed else np.zeros(0)
     if not len(allkeys):
         raise FillError(f"no keys on the mapped bones of {rig.obj.name!r}; key at least two poses")
@@ -193,7 +206,10 @@ def knowledge(rig, keys, only=None, staggered=True):
     per = bone_keys(rig, keys[0], keys[-1]) if staggered else none  # not read unless needed
     filled = [only is None or b.name in only for b in rig.bones]
     keyed = [k for k, f in zip(per, filled) if f and len(k)]
-    whole = np.unique([k for k in keys if all(k in ks for ks in keyed)] + [keys[0], keys[-1]])
+    common = np.asarray(keys)
+    for ks in keyed:
+        common = common[np.isin(common, ks)]
+    whole = np.union1d(common, [keys[0], keys[-1]])
     if only is None:
         frames = np.setdiff1d(keys, whole)
     else:
@@ -210,29 +226,33 @@ def knowledge(rig, keys, only=None, staggered=True):
     return Knowledge(whole, frames, known, own, tuple(unmapped))
 
 
-def _write_curve(fc, frames, values, drop, generated=()):
+def _write_curve(fc, frames, values, drop, generated=(), fill_in=None):
     """Set keys (frames (n,), values (n,)) in bulk; overwrite keys at those frames, remove keys at
-    `drop` frames; every other key keeps its exact values. The keys at `generated` frames are
-    typed GENERATED, so that the next fill can tell them from the animator's."""
+    `drop` frames; every other key keeps its exact values. `fill_in` (frames, values): keys set
+    only where fc has none. The keys at `generated` frames are typed GENERATED, so that the next
+    fill can tell them from the animator's. Each of the curve's fields is read once (after a
+    removal, twice): on a long curve each read costs tens of microseconds."""
     kp = fc.keyframe_points
-    co = np.empty(2 * len(kp), dtype=np.float32)
-    kp.foreach_get("co", co)
-    for i in sorted(np.flatnonzero(np.isin(np.round(co[0::2]), list(drop))), reverse=True):
+    co = _co(kp)
+    gone = np.flatnonzero(np.isin(np.round(co[:, 0]), list(drop))) if drop else ()
+    for i in gone[::-1]:
         kp.remove(kp[int(i)], fast=True)
+    if len(gone):
+        co = _co(kp)
     n = len(kp)
-    co = np.empty(2 * n, dtype=np.float32)
-    sel = np.empty(n, dtype=bool)
-    kp.foreach_get("co", co)
-    kp.foreach_get("select_control_point", sel)
-    co = co.reshape(n, 2)
     frames, values = np.asarray(frames).astype(np.int64), np.asarray(values, dtype=np.float32)
     have = np.round(co[:, 0]).astype(np.int64)
+    if fill_in is not None:
+        lack = ~np.isin(fill_in[0], have)
+        frames = np.concatenate([frames, np.asarray(fill_in[0], np.int64)[lack]])
+        values = np.concatenate([values, np.asarray(fill_in[1], np.float32)[lack]])
     order = np.argsort(have, kind="stable")  # the last key of a frame, should there be two
     at = np.searchsorted(have[order], frames, side="right") - 1
     hit = (at >= 0) & (have[order][np.maximum(at, 0)] == frames) if n else np.zeros(len(frames), bool)
     if hit.all() and 8 * len(frames) < n:  # a few keys of a long curve (a refill): one by one
         _set_keys(fc, order[at], values, np.isin(frames, np.asarray(generated)))
         return
+    sel = _selected(fc)
     co[order[at[hit]], 1] = values[hit]
     new = np.stack([frames[~hit], values[~hit]], -1).astype(np.float32)
     kp.add(len(new))
@@ -467,12 +487,8 @@ def write_keys(rig, keys, known_vals, frames, values, *, step=1, tolerance=None,
         for c, (path, i, fc, _) in enumerate(bone.curves):
             if fc is None:
                 fc = new_curve(rig.cbag, path, i, bone.name)
-            have = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
-            fc.keyframe_points.foreach_get("co", have)
-            missing = np.flatnonzero(~np.isin(keys, np.round(have[0::2]).astype(int)))
-            _write_curve(fc, np.concatenate([frames[keep], keys[missing]]),
-                         np.concatenate([vals[:, c], known_vals[b][missing, c]]), drop,
-                         frames[keep])
+            _write_curve(fc, frames[keep], vals[:, c], drop, frames[keep],
+                         fill_in=(keys, known_vals[b][:, c]))
             if tolerance is None:
                 written += int(keep.sum())
                 continue

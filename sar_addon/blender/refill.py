@@ -118,17 +118,18 @@ def dirty(memory, keys, hashes, now):
 
 
 def _curves(rig):
-    """Every mapped F-curve's keys as (times, values), in one fixed order."""
+    """Every mapped F-curve's keys as (times, values), in one fixed order (fill._read: inside
+    fill.reading, the reads that the fill itself then uses)."""
     out = []
     for fc in sorted(fill._bone_curves(rig), key=lambda fc: (fc.data_path, fc.array_index)):
-        co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
-        fc.keyframe_points.foreach_get("co", co)
-        out.append((co[0::2].astype(np.float64), co[1::2].astype(np.float64)))
+        times, values, _ = fill._read(rig, fc)
+        out.append((times.astype(np.float64), values.astype(np.float64)))
     return out
 
 
 def _promote(rig, frames):
     """Type the generated keys at `frames` as the animator's (KEYFRAME): poses they set."""
+    rig.__dict__.get(fill.MEMO, {}).clear()  # `reading` read them as generated
     for fc in fill._bone_curves(rig):
         times = fill._key_times(fc, generated=True)
         mine = fill._generated(fc) & np.isin(np.round(times), frames)
@@ -196,12 +197,11 @@ def refill_action(obj, *, model, fps=None, timings=None, **options):
                 spent[k] = spent.get(k, 0.0) + v
     if incremental and todo:
         start = time.perf_counter()
-        curves = _curves(rig)
-        gaps = {}
-        for i in todo:
-            frames = np.arange(keys[i] + 1, keys[i + 1])
-            gaps[int(keys[i]), int(keys[i + 1])] = (hashes[i], frames, frame_sums(curves, frames))
-        remember(action, gaps)
+        spans = [np.arange(keys[i] + 1, keys[i + 1]) for i in todo]
+        sums = np.split(frame_sums(_curves(rig), np.concatenate(spans)),
+                        np.cumsum([len(f) for f in spans])[:-1])
+        remember(action, {(int(keys[i]), int(keys[i + 1])): (hashes[i], f, s)
+                          for i, f, s in zip(todo, spans, sums)})
         spent["check"] += time.perf_counter() - start
     if timings is not None:
         timings.update(spent)

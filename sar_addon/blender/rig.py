@@ -180,7 +180,7 @@ class Rig:
                 raise FillError(f"bone {name!r} does not inherit its parent's rotation; turn on "
                                 f"Inherit Rotation (Bone > Relations) to fill this rig")
             rest, parent = rests[name], bone.parent
-            rel = np.linalg.inv(rests[parent.name]) @ rest if parent else rest
+            rel = _rigid_inverse(rests[parent.name]) @ rest if parent else rest
             path, n = _rotation_channels(pb.rotation_mode)
             chans = [(path, i) for i in range(n)]
             loc = [("location", i) for i in range(3)]
@@ -376,6 +376,15 @@ def _rigid(matrix):
     m = np.array(matrix, dtype=np.float64)
     m[:3, :3] = rot.quat_to_matrix(rot.matrix_to_quat(m[:3, :3]))
     return m
+
+
+def _rigid_inverse(m):
+    """The inverse of a rigid (4, 4) matrix (_rigid): its rotation transposed, without a LAPACK
+    call, which took a millisecond or more per bone beside a busy core."""
+    out = np.eye(4)
+    out[:3, :3] = m[:3, :3].T
+    out[:3, 3] = -m[:3, :3].T @ m[:3, 3]
+    return out
 
 
 def _channels_to_quat(vals, mode):
