@@ -39,18 +39,52 @@ def test_a_second_pass_fills_each_gap_again_between_the_first_fills_frames():
                                                   (17, (0, 1, 2, 3, 13, 14, 15, 16))],
                5: [(28, (0, 1, 2, 17))]}
     assert len(model.calls) == 5
-    # the first pass runs once where a second one follows (here, every gap), which is mirrored
-    assert model.kinds == [("pipeline", False)] * 2 + [("pipeline", True)] * 3
+    assert model.kinds == [("pipeline", True)] * 5  # every pass mirror-averaged
     for call, members in windows.items():
         _, t_in, known = model.calls[call - 1]
         for j, (s, rows) in enumerate(members):
             np.testing.assert_array_equal(np.flatnonzero(known[j]), rows)
             np.testing.assert_allclose(t_in[j], first[s:s + rows[-1] + 1], atol=1e-5)
-    np.testing.assert_allclose(t, lerp + lift((0, 10, 3), (10, 30, 4), (30, 45, 5)), atol=1e-5)
+    # the second pass's near the keys, eased onto the first fill in the middle (_middle)
+    second = lerp + lift((0, 10, 3), (10, 30, 4), (30, 45, 5))
+    i = np.clip(np.searchsorted(at, frames, side="right") - 1, 0, len(at) - 2)
+    x = np.clip((np.minimum(frames - at[i], at[i + 1] - frames) - sequence.MIDDLE[0])
+                / sequence.MIDDLE[1], 0, 1)[:, None]
+    w = x * x * (3 - 2 * x)
+    assert w.max() > 0.1  # the 15-frame gap's middle leans on its first fill
+    np.testing.assert_allclose(t, second + (first - second) * w, atol=1e-5)
     np.testing.assert_array_equal(r[at], aa)
     model = Recorder()  # a lone gap has no second window: its one pass is mirror-averaged
     sequence.fill_chains(model, [chain([0, 10])], around=3)
     assert model.kinds == [("pipeline", True)]
+
+
+def test_a_long_gap_keeps_its_second_pass_near_the_keys_and_its_first_fill_in_the_middle():
+    rng = np.random.default_rng(4)
+    a, b = 10, 70
+    first = [rng.normal(0, 0.5, (80, 3, 3)), rng.normal(0, 1, (80, 3))]
+    second = [rng.normal(0, 0.5, (80, 3, 3)), rng.normal(0, 1, (80, 3))]
+    out = [x.copy() for x in second]
+    sequence._middle(out, first, a, b)
+    near, far = sequence.MIDDLE[0], sum(sequence.MIDDLE)
+    t = np.arange(a + 1, b)
+    d = np.minimum(t - a, b - t)
+    for x, y in zip(out, second):  # near the keys, and outside the gap: the second pass's
+        np.testing.assert_array_equal(x[t[d <= near]], y[t[d <= near]])
+        np.testing.assert_array_equal(x[:a + 1], y[:a + 1])
+        np.testing.assert_array_equal(x[b:], y[b:])
+    mid = t[d >= far]
+    assert len(mid) > 10
+    np.testing.assert_allclose(rot.quat_angle(rot.aa_to_quat(out[0][mid]), rot.aa_to_quat(first[0][mid])),
+                               0, atol=1e-6)
+    np.testing.assert_allclose(out[1][mid], first[1][mid], atol=1e-12)
+    ease = t[(d > near) & (d < far)]  # on the way from one to the other, ever nearer the first
+    q1, q2, q = (rot.aa_to_quat(x[ease]) for x in (first[0], second[0], out[0]))
+    np.testing.assert_allclose(rot.quat_angle(q, q2) + rot.quat_angle(q, q1), rot.quat_angle(q1, q2),
+                               atol=1e-6)
+    share = rot.quat_angle(q, q2) / rot.quat_angle(q1, q2)
+    left = ease < (a + b) / 2
+    assert (np.diff(share[left], axis=0) > 0).all() and (np.diff(share[~left], axis=0) < 0).all()
 
 
 def test_neighbouring_keys_need_no_window():

@@ -5,9 +5,9 @@ Each gap between two keys is one model window, and every window of one length ru
 batch. Then each gap is filled again (`around`) in a window that also holds AROUND frames of
 that first fill on either side of it, the neighbouring keys among them, as known frames: the
 model, trained on context after a gap as well as before it, takes the speed into and out of
-the gap from its neighbours, so the motion carries through each key. The first pass of a gap
-that gets a second one runs once, not mirror-averaged: the second pass hides the difference
-(docs/MODEL.md). The cuts that lost to it (key windows, span windows, chained context) live in
+the gap from its neighbours, so the motion carries through each key. The middle of each gap,
+away from its keys, eases back onto the first fill (MIDDLE), which was the more accurate there.
+The cuts that lost to it (key windows, span windows, chained context) live in
 model/eval/ablation_windows.py, for their rows in docs/RESULTS.md.
 
 A fill can be asked for some gaps only (`only`): every gap's first pass runs, the second pass
@@ -29,6 +29,10 @@ GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")  # the SAR graph kind
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "sar_model.pt"  # the model the extension ships
 ANGLE_LIMIT = 4 * np.pi  # radians of axis-angle; the model's own output stays within pi
 ROOT_REACH = 10.0        # metres a filled hip may stray beyond its window's known hips
+# where a gap keeps its second pass: within MIDDLE[0] model frames of a key, eased onto the
+# first fill over the next MIDDLE[1] (_middle). The second pass carries the motion through the
+# keys; in the middle of a gap the first fill was the more accurate (docs/MODEL.md)
+MIDDLE = (3, 16)
 
 
 class FillError(ValueError):
@@ -302,7 +306,7 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, around=AROUND, on
     Returns per chain the rotations (M, J, 3) and root (M, 3) of model frames 0..at[-1], keys as
     given. Each gap is a window of its own; with `around`, a second pass fills each gap again
     with up to `around` frames of the first pass's fill known on either side (_around_window),
-    every gap from the same first fill. `only` (per chain, gap indices g: at[g]..at[g + 1]) fills
+    every gap from the same first fill, and keeps it near the keys (_middle). `only` (per chain, gap indices g: at[g]..at[g + 1]) fills
     those gaps as a fill of every gap would, and the others with their first fill alone (the
     context that a fill of a range shows Foot Lock beside it). `progress` gets the share of
     windows done.
@@ -327,14 +331,13 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, around=AROUND, on
             if at[g + 1] - at[g] > 1}  # keys on neighbouring frames leave no gap
     want = gaps if only is None else gaps & {(c, g) for c, gs in enumerate(only) for g in gs}
     again = second_windows(chains, around, model.max_frames)
-    redone = set(again)  # every gap's first pass runs as in a fill of all gaps
     again = {cg: w for cg, w in again.items() if cg in want}
     total, done = len(gaps) + len(again), 0
 
-    def run(windows, source, mirrored):
+    def run(windows, source):
         nonlocal done
         for members in batches(windows):
-            r_out, t_out = call(model, source, [m[:3] for m in members], graph, spacing, mirrored,
+            r_out, t_out = call(model, source, [m[:3] for m in members], graph, spacing, True,
                                 joints)
             for j, (c, s, _, (a, b)) in enumerate(members):
                 outs[c][0][s + a + 1:s + b] = r_out[j, a + 1:b]
@@ -343,16 +346,30 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, around=AROUND, on
             if progress is not None:
                 progress(done / total)
 
-    for mirrored in (True, False):  # a gap filled again runs its first pass once (see above)
-        windows = []
-        for c, g in gaps:
-            if ((c, g) not in redone) == mirrored:
-                a, b = int(chains[c][2][g]), int(chains[c][2][g + 1])
-                windows.append((c, a, (0, b - a), (0, b - a)))
-        run(windows, outs, mirrored)
-    run([(c, *w) for (c, _), w in again.items()],
-        [(r.copy(), t.copy()) for r, t in outs] if again else outs, True)
+    windows = []
+    for c, g in gaps:
+        a, b = int(chains[c][2][g]), int(chains[c][2][g + 1])
+        windows.append((c, a, (0, b - a), (0, b - a)))
+    run(windows, outs)
+    if again:
+        first = [(r.copy(), t.copy()) for r, t in outs]
+        run([(c, *w) for (c, _), w in again.items()], first)
+        for c, g in again:
+            _middle(outs[c], first[c], int(chains[c][2][g]), int(chains[c][2][g + 1]))
     return [(r.astype(np.float64), t.astype(np.float64)) for r, t in outs]
+
+
+def _middle(out, first, a, b):
+    """Gap a..b of a chain's second-pass fill `out` (rotations, root), its middle eased onto the
+    first fill `first`: the second pass's frames within MIDDLE[0] model frames of a key, the
+    first fill's from MIDDLE[0] + MIDDLE[1] frames in, a smoothstep between (SLERP, lerp)."""
+    t = np.arange(a + 1, b)
+    x = (np.minimum(t - a, b - t) - MIDDLE[0]) / MIDDLE[1]
+    t, x = t[x > 0], np.minimum(x[x > 0], 1.0)  # the frames near the keys stay as they are
+    w = (x * x * (3.0 - 2.0 * x))[:, None]
+    q = rot.quat_slerp(rot.aa_to_quat(out[0][t]), rot.aa_to_quat(first[0][t]), w)
+    out[0][t] = rot.quat_to_aa(q)
+    out[1][t] = out[1][t] + (first[1][t] - out[1][t]) * w
 
 
 def resample(rotations, root, u):
