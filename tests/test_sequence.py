@@ -214,8 +214,10 @@ def test_a_call_shares_its_windows_out_over_workers_and_fills_them_as_one_call(m
         assert spy.module.calls == [(3, spy.module.calls[0][1])]  # one worker: the call itself
         torch.set_num_threads(2)
         spy.module.calls.clear()
+        spy.windows.clear()  # not from the fills before
         split = spy.fill(aa, root, known, "pipeline", 8, mirrored)
         assert torch.get_num_threads() == 2  # given back
+        spy.windows.clear()
         alone = spy.fill(aa[2:], root[2:], known[2:], "pipeline", 8, mirrored)
     finally:
         torch.set_num_threads(threads)
@@ -226,3 +228,30 @@ def test_a_call_shares_its_windows_out_over_workers_and_fills_them_as_one_call(m
     for a, b in zip(alone, split):
         np.testing.assert_allclose(a[0], b[2], atol=1e-5)
     assert np.abs(split[0][:, 1:19] - aa[:, 1:19]).max() > 0.05  # it filled, not copied
+
+
+def test_a_window_filled_before_is_not_filled_again():
+    pytest.importorskip("torch")
+    model = sequence.load_model(sequence.DEFAULT_MODEL)
+    rng = np.random.default_rng(5)
+    aa = (rng.normal(size=(3, 12, 22, 3)) * 0.3).astype(np.float32)
+    root = np.zeros((3, 12, 3), np.float32)
+    known = np.zeros((3, 12), bool)
+    known[:, [0, 11]] = True
+    spy = sequence.TorchModel(_Calls(model.module), model.path)
+    spy.unmirrored = True
+    first = spy.fill(aa, root, known, "pipeline", 8, True)
+    windows = lambda: sum(n for n, _ in spy.module.calls)  # over the workers' calls
+    assert windows() == 3
+    spy.module.calls.clear()
+    again = spy.fill(aa[[2, 0]], root[[2, 0]], known[[2, 0]], "pipeline", 8, True)
+    assert spy.module.calls == []
+    np.testing.assert_array_equal(again[0], first[0][[2, 0]])
+    aa[2, 11] += 0.1  # a key moved: that window is filled again, alone
+    edited = spy.fill(aa, root, known, "pipeline", 8, True)
+    assert windows() == 1
+    np.testing.assert_array_equal(edited[0][:2], first[0][:2])
+    assert np.abs(edited[0][2, 1:11] - first[0][2, 1:11]).max() > 1e-3
+    spy.fill(aa[:1], root[:1], known[:1], "pipeline", 8, False)  # other options: filled anew
+    assert windows() == 2
+    assert len(spy.windows) <= sequence.WINDOWS

@@ -211,9 +211,9 @@ def thread_times(scripted, batch, reps):
             with torch.jit.optimized_execution(False):
                 out[str(n)] = 1e3 * statistics.median(
                     timed(lambda: scripted.fill(aa, root, known, "pipeline"), reps, 1))
-        model = TorchModel(scripted)  # torch's 2 threads: 2 workers
+        model = TorchModel(scripted)  # torch's 2 threads: 2 workers; each call from cold
         out["workers"] = 1e3 * statistics.median(
-            timed(lambda: model.fill(*arrays, "pipeline"), reps, 1))
+            timed(lambda: (model.windows.clear(), model.fill(*arrays, "pipeline")), reps, 1))
     finally:
         torch.set_num_threads(was)
     return out
@@ -338,6 +338,7 @@ def fill_times(model, frames, every=GAP + 1):
     out = {}
     for tolerance in (None, (keyreduce.DEGREES, keyreduce.MILLIMETRES)):
         obj = demo_rig(frames // (every - 1) + 1, every)
+        getattr(model, "windows", {}).clear()  # from cold: the demo rigs share their keys
         spent = {}
         t = time.perf_counter()
         res = fill.fill_action(obj, model=model, timings=spent, foot_lock=True, tolerance=tolerance)

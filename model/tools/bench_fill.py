@@ -55,6 +55,9 @@ def _rss_mib():
 
 
 def _timed_fill(fill, obj, model, **kwargs):
+    """A fill from cold: the windows the model filled before are forgotten (TorchModel.fill
+    keeps them, and every demo rig has the same keys)."""
+    getattr(model, "windows", {}).clear()
     spent = {}
     t = time.perf_counter()
     fill.fill_action(obj, model=model, timings=spent, foot_lock=True, **kwargs)

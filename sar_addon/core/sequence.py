@@ -14,7 +14,9 @@ A fill can be asked for some gaps only (`only`): every gap's first pass runs, th
 of those gaps alone, which gives them what a fill of every gap gives them. The add-on's fill of
 a range asks for the gaps inside it, and its context gaps beside it keep their first fill.
 """
+import hashlib
 import warnings
+from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -25,6 +27,7 @@ from . import rotations as rot
 
 AROUND = 5     # frames of the first fill known on either side of a gap in its second pass
 BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at once cost 0.4 GB more
+WINDOWS = 2048  # fills of windows a TorchModel keeps (TorchModel.fill): 2,000 gaps, 50 MB at most
 GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")  # the SAR graph kinds, everywhere
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "sar_model.pt"  # the model the extension ships
 ANGLE_LIMIT = 4 * np.pi  # radians of axis-angle; the model's own output stays within pi
@@ -58,10 +61,31 @@ class TorchModel:
                             f"export it with `python3 build.py export`") from None
         self.graph_kinds = tuple(getattr(module, "graph_kinds", ()))  # older files lack it
         self.per_joint = bool(getattr(module, "known_per_joint", False))  # and this
+        self.windows = OrderedDict()  # the last WINDOWS windows' fills, by their inputs
 
     def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
         """`mirrored` is the module's own default; a model file older than it takes no such
-        argument and always runs mirror-averaged.
+        argument and always runs mirror-averaged. A window filled before, with the same inputs
+        and options, is not filled again: a refill's first pass reads the gaps beside the
+        edited key, which the fill before it filled already."""
+        ids = [hashlib.sha1(b"".join([rotations[i].tobytes(), root[i].tobytes(),
+                                      known[i].tobytes(), repr((rotations.shape[1:],
+                                      known.shape[1:], graph, spacing, mirrored)).encode()])
+                            ).digest() for i in range(len(rotations))]
+        todo = [i for i, k in enumerate(ids) if k not in self.windows]
+        if todo:
+            r, t = self._run(rotations[todo], root[todo], known[todo], graph, spacing, mirrored)
+            for j, i in enumerate(todo):
+                self.windows[ids[i]] = (r[j], t[j])
+        for k in ids:
+            self.windows.move_to_end(k)
+        out = [self.windows[k] for k in ids]
+        while len(self.windows) > WINDOWS:
+            self.windows.popitem(last=False)
+        return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
+
+    def _run(self, rotations, root, known, graph, spacing, mirrored):
+        """The model's fill of every window (the arrays contiguous).
 
         The windows are shared out over as many workers as torch has threads, each a model
         call of its own on one torch thread. A generation is a chain of small sequential steps:
