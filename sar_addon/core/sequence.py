@@ -76,7 +76,7 @@ class TorchModel:
         if todo:
             r, t = self._run(rotations[todo], root[todo], known[todo], graph, spacing, mirrored)
             for j, i in enumerate(todo):
-                self.windows[ids[i]] = (r[j], t[j])
+                self.windows[ids[i]] = (r[j].copy(), t[j].copy())  # not views of the call's batch
         for k in ids:
             self.windows.move_to_end(k)
         out = [self.windows[k] for k in ids]
