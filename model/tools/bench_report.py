@@ -9,7 +9,6 @@ import argparse
 import json
 from pathlib import Path
 
-
 ROOT = Path(__file__).resolve().parents[2]
 
 TARGETS = {"gap_ms": 30.0, "fill3000_s": 1.0, "write_ratio": 20.0, "mem_mib": 1024.0}

@@ -68,6 +68,12 @@ def reading(rig):
             rig.__dict__.pop(MEMO, None)
 
 
+def stale(rig):
+    """What `reading` has read of rig's curves is out of date (they were written): from here
+    every read is fresh."""
+    rig.__dict__.pop(MEMO, None)
+
+
 def _read(rig, fc):
     """(frames, values, generated) of fc's keys, one read of each field (see `reading`)."""
     memo = rig.__dict__.get(MEMO)
@@ -473,7 +479,7 @@ def write_keys(rig, keys, known_vals, frames, values, *, step=1, tolerance=None,
     Returns (frames keyed, generated keys written over all channels)."""
     every = (frames - keys[0]) % step == 0 if tolerance is None else np.zeros(len(frames), bool)
     written = 0
-    rig.__dict__.pop(MEMO, None)  # what `reading` read is out of date from here
+    stale(rig)
     # metres per armature unit: the rig's legs against the model's, else the scene's Unit Scale
     metres = rig.scale if rig.model.offsets is not None else bpy.context.scene.unit_settings.scale_length
     for b, bone in enumerate(rig.bones):

@@ -129,7 +129,7 @@ def _curves(rig):
 
 def _promote(rig, frames):
     """Type the generated keys at `frames` as the animator's (KEYFRAME): poses they set."""
-    rig.__dict__.get(fill.MEMO, {}).clear()  # `reading` read them as generated
+    fill.stale(rig)  # `reading` read them as generated
     for fc in fill._bone_curves(rig):
         times = fill._key_times(fc, generated=True)
         mine = fill._generated(fc) & np.isin(np.round(times), frames)

@@ -27,7 +27,7 @@ from . import rotations as rot
 
 AROUND = 5     # frames of the first fill known on either side of a gap in its second pass
 BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at once cost 0.4 GB more
-WINDOWS = 2048  # fills of windows a TorchModel keeps (TorchModel.fill): 2,000 gaps, 50 MB at most
+WINDOWS = 2048  # windows' fills a TorchModel keeps (TorchModel.fill): 2,000 gaps, 50 MB at most
 GRAPHS = ("pipeline", "pipeline_nosmooth", "binary", "ar")  # the SAR graph kinds, everywhere
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "sar_model.pt"  # the model the extension ships
 ANGLE_LIMIT = 4 * np.pi  # radians of axis-angle; the model's own output stays within pi
@@ -330,10 +330,10 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, around=AROUND, on
     Returns per chain the rotations (M, J, 3) and root (M, 3) of model frames 0..at[-1], keys as
     given. Each gap is a window of its own; with `around`, a second pass fills each gap again
     with up to `around` frames of the first pass's fill known on either side (_around_window),
-    every gap from the same first fill, and keeps it near the keys (_middle). `only` (per chain, gap indices g: at[g]..at[g + 1]) fills
-    those gaps as a fill of every gap would, and the others with their first fill alone (the
-    context that a fill of a range shows Foot Lock beside it). `progress` gets the share of
-    windows done.
+    every gap from the same first fill, and keeps it near the keys (_middle). `only` (per chain,
+    gap indices g: at[g]..at[g + 1]) fills those gaps as a fill of every gap would, and the
+    others with their first fill alone (the context that a fill of a range shows Foot Lock
+    beside it). `progress` gets the share of windows done.
     """
     if graph not in GRAPHS + ("parallel",):
         raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
@@ -361,8 +361,8 @@ def fill_chains(model, chains, *, graph="pipeline", spacing=8, around=AROUND, on
     def run(windows, source):
         nonlocal done
         for members in batches(windows):
-            r_out, t_out = call(model, source, [m[:3] for m in members], graph, spacing, True,
-                                joints)
+            r_out, t_out = call(model, source, [m[:3] for m in members], graph, spacing,
+                                joints=joints)
             for j, (c, s, _, (a, b)) in enumerate(members):
                 outs[c][0][s + a + 1:s + b] = r_out[j, a + 1:b]
                 outs[c][1][s + a + 1:s + b] = t_out[j, a + 1:b]
