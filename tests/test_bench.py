@@ -83,8 +83,9 @@ def test_flops_by_hand():
     # decoder 32 + 2*4*15 = 152
     assert bench.flops_per_token(cfg, 5) == 60 + 360 + 48 + 32 + 144 + 464 + 152
     # 4 steps and a pass of 5 frames, and its mirror image; the generation's row terms for all
-    # 5 rows, one more than its steps
-    one = 9 * bench.flops_per_token(cfg, 5) + (32 + 144)
+    # 5 rows, one more than its steps; the pass reads the 5 frames' encodings (4 fed, the last)
+    assert bench.encoder_flops(cfg) == 60 + 360 + 48
+    one = 9 * bench.flops_per_token(cfg, 5) - 4 * (60 + 360 + 48) + (32 + 144)
     assert bench.gap_flops(cfg, 5, 4, 1) == 2 * one
     assert bench.gap_flops(cfg, 5, 4, 1, windows=1) == one
 

@@ -111,7 +111,8 @@ def test_one_parallel_pass_equals_step_by_step_generation(kind, context):
     with torch.no_grad():
         rot6d, rc, base6d, base_root, _, _ = model.prepare(_quats(rot), root, known)
         order, mask, target = model.graphs(known, kind, 8)
-        gen6d, gen_root = model.generate(rot6d, rc, base6d, base_root, known, order, mask, target)
+        gen6d, gen_root, _ = model.generate(rot6d, rc, base6d, base_root, known, order, mask,
+                                               target)
         d6, dr = model.net(gen6d, gen_root, known, target, 0, mask)
     for k in range(b):
         for i in range(1, n):
@@ -121,6 +122,31 @@ def test_one_parallel_pass_equals_step_by_step_generation(kind, context):
             assert torch.allclose(base6d[k, t] + d6[k, row], gen6d[k, t], atol=1e-5)
             assert torch.allclose(base_root[k, t] + dr[k, row], gen_root[k, t], atol=1e-5)
     assert not torch.allclose(gen6d, rot6d, atol=1e-3)  # the random model really generated
+
+
+@pytest.mark.parametrize("partly", [False, True])
+def test_generation_hands_the_smoothing_every_frames_final_encoding(partly):
+    """The encoded poses `generate` returns are those the smoothing pass would compute again
+    from the generated window, so reading them leaves its output as it was."""
+    model = random_model(4)
+    b, n = 2, 24
+    known = torch.zeros(b, n, CFG.n_joints + 1, dtype=torch.bool)
+    known[:, [0, 1, n - 1]] = True
+    if partly:
+        known[0, 9, :3] = True  # a partly known frame is generated around its known joints
+    rot, root = motion(b, n, seed=6)
+    with torch.no_grad():
+        rot6d, rc, base6d, base_root, _, _ = model.prepare(_quats(rot), root, known)
+        order, mask, target = model.graphs(known, "pipeline", 8)
+        gen6d, gen_root, poses = model.generate(rot6d, rc, base6d, base_root, known, order, mask,
+                                                target)
+        again = model.net.encoder(gen6d, gen_root, known)
+        read = model.smooth(gen6d, gen_root, base6d, base_root, known, poses)
+        encoded = model.smooth(gen6d, gen_root, base6d, base_root, known)
+    assert torch.allclose(poses, again, atol=1e-5)
+    assert torch.allclose(read[0], encoded[0], atol=1e-5)
+    assert torch.allclose(read[1], encoded[1], atol=1e-5)
+    assert not torch.allclose(read[0], gen6d, atol=1e-3)  # the smoothing really changed frames
 
 
 @pytest.mark.parametrize("base", ["slerp", "spline"])

@@ -240,18 +240,22 @@ class Inbetween(nn.Module):
                 torch.stack(targets).to(dev))
 
     def generate(self, rot6d: Tensor, root: Tensor, base6d: Tensor, base_root: Tensor,
-                 known: Tensor, order: Tensor, mask: Tensor, target: Tensor) -> Tuple[Tensor, Tensor]:
+                 known: Tensor, order: Tensor, mask: Tensor, target: Tensor
+                 ) -> Tuple[Tensor, Tensor, Tensor]:
         """Stages one and two, one frame per step along `order`, with cached keys and values
         (known (B, N, J + 1); a generated frame keeps its known joints). The wholly known
         frames lead every order, so the rows before the last of them, which predict only known
         frames, go through in one call (a prefill, as a language model reads its prompt): a
-        window with ten context frames saves ten sequential steps."""
+        window with ten context frames saves ten sequential steps. Also returns every frame's
+        encoded pose (B, N, C) as it ends: each frame is encoded once, when it is fed, and the
+        smoothing pass that follows reads them rather than encoding the window again."""
         known = self.per_joint(known)
         bsz, n = known.shape[:2]
         b = torch.arange(bsz, device=known.device)
         caches = self.net.new_caches(bsz, n, known.device)
         rot6d = rot6d.clone()
         root = root.clone()
+        poses = rot6d.new_zeros(bsz, n, self.net.width)  # (B, N, C)
         # a row's token but its frame's pose, for all rows in two calls, not two per step; then
         # everything a step reads but the frame it is fed, in step order (row order[:, s]
         # predicts tgt[:, s]), so that a step indexes only the frames being generated
@@ -266,29 +270,38 @@ class Inbetween(nn.Module):
         first = int(known.all(-1).sum(1).min()) - 1  # rows order[:first] predict known frames in every window
         if first > 0:
             rows = order[:, :first]
-            self.net.step(rot6d[bb, rows], root[bb, rows], joint_terms[:, :first], terms[:, :first],
-                          rows, mask[:, :first], caches)
+            fed = self.net.encoder.encode(rot6d[bb, rows], root[bb, rows], joint_terms[:, :first])
+            poses[bb, rows] = fed
+            self.net.step(fed, terms[:, :first], rows, mask[:, :first], caches)
         for s in range(max(first, 0), n - 1):
             rows = order[:, s]
-            d6, dr = self.net.step(rot6d[b, rows].unsqueeze(1), root[b, rows].unsqueeze(1),
-                                   joint_terms[:, s:s + 1], terms[:, s:s + 1], rows.unsqueeze(1),
-                                   mask[:, s:s + 1], caches)
+            fed = self.net.encoder.encode(rot6d[b, rows].unsqueeze(1), root[b, rows].unsqueeze(1),
+                                          joint_terms[:, s:s + 1])
+            poses[b, rows] = fed[:, 0]
+            d6, dr = self.net.step(fed, terms[:, s:s + 1], rows.unsqueeze(1), mask[:, s:s + 1],
+                                   caches)
             rot6d[b, tgt[:, s]] = torch.where(keep[:, s, :-1, None], given6d[:, s],
                                               base6d[:, s] + d6[:, 0])
             root[b, tgt[:, s]] = torch.where(keep[:, s, -1:], given_root[:, s],
                                              base_root[:, s] + dr[:, 0])
-        return rot6d, root
+        last = order[:, n - 1]  # the frame no row is fed
+        poses[b, last] = self.net.encoder.encode(rot6d[b, last].unsqueeze(1),
+                                                 root[b, last].unsqueeze(1),
+                                                 joint_terms[:, n - 1:])[:, 0]
+        return rot6d, root, poses
 
     def smooth(self, rot6d: Tensor, root: Tensor, base6d: Tensor, base_root: Tensor,
-               known: Tensor) -> Tuple[Tensor, Tensor]:
+               known: Tensor, poses: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
         """Stage three: every frame again, in parallel, conditioned on every frame. Like every
         other output it is a residual over the base, not over its own noisy input: a
-        correction of the input would have to reproduce each frame's noise to cancel it."""
+        correction of the input would have to reproduce each frame's noise to cancel it.
+        `poses`: the frames' encoded poses from `generate`, where it ran (training leaves them
+        out, so that the smoothing's loss reaches the spatial encoder)."""
         known = self.per_joint(known)
         bsz, n = known.shape[:2]
         full = torch.ones(bsz, n, n, dtype=torch.bool, device=known.device)
         tgt = torch.arange(n, device=known.device).expand(bsz, n)
-        d6, dr = self.net(rot6d, root, known, tgt, 1, full)
+        d6, dr = self.net(rot6d, root, known, tgt, 1, full, poses)
         return (torch.where(known[..., :-1, None], rot6d, base6d + d6),
                 torch.where(known[..., -1:], root, base_root + dr))
 
@@ -313,12 +326,13 @@ class Inbetween(nn.Module):
         known = self.per_joint(known)
         rot6d, root_c, base6d, base_root, qy, shift = self.prepare(quats, root, known,
                                                                    kind == "smoothing")
+        poses: Optional[Tensor] = None
         if kind != "parallel" and kind != "smoothing":
             order, mask, target = self.graphs(known, kind, spacing)
-            rot6d, root_c = self.generate(rot6d, root_c, base6d, base_root, known, order, mask,
-                                          target)
+            rot6d, root_c, poses = self.generate(rot6d, root_c, base6d, base_root, known, order,
+                                                 mask, target)
         if G.smooths(kind) or kind == "parallel" or kind == "smoothing":
-            rot6d, root_c = self.smooth(rot6d, root_c, base6d, base_root, known)
+            rot6d, root_c = self.smooth(rot6d, root_c, base6d, base_root, known, poses)
         q = matrix_to_quat(sixd_to_matrix(rot6d))
         return self.uncanonical(q, root_c, qy, shift)
 

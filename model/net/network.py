@@ -194,12 +194,15 @@ class SARNet(nn.Module):
         return out[..., :-3].reshape(b, t, self.n_joints, 6), out[..., -3:]  # deltas
 
     def forward(self, rot6d: Tensor, root: Tensor, known: Tensor, target: Tensor, stage: int,
-                mask: Tensor) -> Tuple[Tensor, Tensor]:
+                mask: Tensor, poses: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
         """All rows at once: rot6d (B, N, J, 6), root (B, N, 3), known (B, N, J + 1), target
-        (B, N), mask (B, N, N). Returns the deltas (B, N, J, 6), (B, N, 3) that row i predicts
-        for frame target[i]."""
+        (B, N), mask (B, N, N); `poses` (B, N, C), their SpatialEncoder output where the caller
+        has it already. Returns the deltas (B, N, J, 6), (B, N, 3) that row i predicts for frame
+        target[i]."""
         known = per_joint(known, self.n_joints)
-        x = self.encoder(rot6d, root, known) + self.row_terms(rot6d, root, known, target, stage)
+        if poses is None:
+            poses = self.encoder(rot6d, root, known)
+        x = poses + self.row_terms(rot6d, root, known, target, stage)
         for blk in self.blocks:
             x = blk(x, mask)
         return self.decode(x)
@@ -209,12 +212,12 @@ class SARNet(nn.Module):
         shape = (batch, heads, frames, self.width // heads)
         return [torch.zeros(shape, device=device) for _ in range(2 * len(self.blocks))]
 
-    def step(self, rot6d: Tensor, root: Tensor, joint_terms: Tensor, terms: Tensor, rows: Tensor,
-             mask_row: Tensor, caches: List[Tensor]) -> Tuple[Tensor, Tensor]:
-        """T rows per batch element, the frames at `rows` (B, T): rot6d (B, T, J, 6), root
-        (B, T, 3), their SpatialEncoder.joint_terms (B, T, J + 1, d) and row_terms (B, T, C),
-        mask_row (B, T, N). Returns the deltas each row predicts for its target frame."""
-        x = self.encoder.encode(rot6d, root, joint_terms) + terms
+    def step(self, poses: Tensor, terms: Tensor, rows: Tensor, mask_row: Tensor,
+             caches: List[Tensor]) -> Tuple[Tensor, Tensor]:
+        """T rows per batch element, the frames at `rows` (B, T): their encoded poses
+        (SpatialEncoder.encode, (B, T, C)) and row_terms (B, T, C), mask_row (B, T, N). Returns
+        the deltas each row predicts for its target frame."""
+        x = poses + terms
         i = 0
         for blk in self.blocks:
             x = blk.step(x, rows, mask_row, caches[2 * i], caches[2 * i + 1])

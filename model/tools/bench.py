@@ -77,31 +77,43 @@ def row_flops(cfg):
     return 2 * cfg.width ** 2 + 2 * (7 * cfg.n_joints + 4) * cfg.width
 
 
+def encoder_flops(cfg, attention=True):
+    """Multiply-adds x 2 of one pose through the spatial encoder (J joints and a root token,
+    T = J + 1, width d): joint/root inputs 2(6J + 3)d, blocks at (t, s) = (T, T) (`block` in
+    flops_per_token), flatten 2Tdw."""
+    j, d, t = cfg.n_joints, cfg.joint_dim, cfg.n_joints + 1
+    scores = 4 * t * t * d if attention else 0
+    return (2 * (6 * j + 3) * d + cfg.spatial_layers * (24 * t * d ** 2 + scores)
+            + 2 * t * d * cfg.width)
+
+
 def flops_per_token(cfg, n, attention=True):
     """Multiply-adds x 2 of one token through the network attending over n frames.
 
     Transformer block of width w over t tokens attending to s columns: qkv 6tw^2, projection
-    2tw^2, MLP 16tw^2, scores and weighted values 4tsw. Spatial encoder per frame (J joints and
-    a root token, T = J + 1, width d): joint/root inputs 2(6J + 3)d, blocks at (t, s) = (T, T),
-    flatten 2Tdw. Temporal: the row's terms (row_flops), blocks at (1, n) (a cached step attends
-    to all n columns, masked). Decoder: 2w^2 + 2w(6J + 3). LayerNorm, GELU, softmax are left
-    out; `attention=False` also leaves out the 4tsw terms (what FlopCounterMode sees on CPU)."""
-    j, d, w = cfg.n_joints, cfg.joint_dim, cfg.width
-    t = j + 1
+    2tw^2, MLP 16tw^2, scores and weighted values 4tsw. Spatial encoder: encoder_flops.
+    Temporal: the row's terms (row_flops), blocks at (1, n) (a cached step attends to all n
+    columns, masked). Decoder: 2w^2 + 2w(6J + 3). LayerNorm, GELU, softmax are left out;
+    `attention=False` also leaves out the 4tsw terms (what FlopCounterMode sees on CPU)."""
+    j, w = cfg.n_joints, cfg.width
 
     def block(tokens, cols, width):
         return 24 * tokens * width ** 2 + (4 * tokens * cols * width if attention else 0)
 
-    enc = 2 * (6 * j + 3) * d + cfg.spatial_layers * block(t, t, d) + 2 * t * d * w
-    return enc + row_flops(cfg) + cfg.layers * block(1, n, w) + 2 * w * w + 2 * w * (6 * j + 3)
+    return (encoder_flops(cfg, attention) + row_flops(cfg) + cfg.layers * block(1, n, w)
+            + 2 * w * w + 2 * w * (6 * j + 3))
 
 
 def gap_flops(cfg, n, steps, passes, attention=True, windows=2):
     """FLOPs of one gap's fill: `windows` windows (the window and its mirror image, which the
-    fill averages) of `steps` one-token steps plus `passes` all-frame passes each; a generation
-    computes the row terms of all n rows at once, n - steps more than its steps use."""
+    fill averages) of `steps` one-token steps plus `passes` all-frame passes each. A generation
+    encodes each of the n frames once (the `steps` it feeds and the last), and its passes read
+    those encodings; it computes the row terms of all n rows at once, n - steps more than its
+    steps use."""
+    enc, token = encoder_flops(cfg, attention), flops_per_token(cfg, n, attention)
+    encoded = steps + 1 if steps else passes * n
     extra = (n - steps) * row_flops(cfg) if steps else 0
-    return windows * ((steps + passes * n) * flops_per_token(cfg, n, attention) + extra)
+    return windows * ((steps + passes * n) * (token - enc) + encoded * enc + extra)
 
 
 # ---- the model -----------------------------------------------------------------------------
@@ -259,15 +271,17 @@ def stages(eager, reps):
                     t = [time.perf_counter()]
                     rot6d, r, base6d, base_r, qy, shift = eager.prepare(quats, root, known)
                     t.append(time.perf_counter())
+                    poses = None
                     if kind != "parallel":
                         order, mask, target = eager.graphs(known, kind, 8)
                         t.append(time.perf_counter())
-                        rot6d, r = eager.generate(rot6d, r, base6d, base_r, known, order, mask, target)
+                        rot6d, r, poses = eager.generate(rot6d, r, base6d, base_r, known, order,
+                                                         mask, target)
                     else:
                         t.append(time.perf_counter())
                     t.append(time.perf_counter())
                     if G.smooths(kind) or kind == "parallel":
-                        rot6d, r = eager.smooth(rot6d, r, base6d, base_r, known)
+                        rot6d, r = eager.smooth(rot6d, r, base6d, base_r, known, poses)
                     t.append(time.perf_counter())
                     q, r = eager.uncanonical(matrix_to_quat(sixd_to_matrix(rot6d)), r, qy, shift)
                     quat_to_aa(q)

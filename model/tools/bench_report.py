@@ -111,7 +111,8 @@ joints, spatial width d, T = J + 1 tokens, temporal width w:
     block(t, s, width) = 24 t width^2 + 4 t s width      (qkv, projection, MLP; scores, values)
     encoder = 2 (6J + 3) d + spatial_layers block(T, T, d) + 2 T d w
     token(n) = encoder + 2 w^2 + layers block(1, n, w) + 2 w^2 + 2 w (6J + 3)
-    gap = 2 (steps + passes n) token(n)      (the window and its mirror image)
+    gap = 2 ((steps + passes n) (token(n) - encoder) + n encoder)
+                   (the window and its mirror image; each frame encoded once, its passes read it)
 
 - one token at n = {n}: {per_token_mflop:.2f} MFLOP; one pipeline gap (twice {steps} steps + {passes} \
 pass of {n} frames): {per_gap_mflop:.1f} MFLOP; without the attention terms \

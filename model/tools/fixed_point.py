@@ -46,7 +46,7 @@ def fixed_point(net, passes):
                                          base6d[bb, frames] + d6[bb, rows])
             xr[bb, frames] = torch.where(keep[..., -1:], root[bb, frames],
                                          base_root[bb, frames] + dr[bb, rows])
-        return x6, xr
+        return x6, xr, None  # no encodings for the smoothing to read: it encodes its own
     return generate
 
 

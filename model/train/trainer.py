@@ -182,7 +182,7 @@ class Trainer(nn.Module):
         xr = torch.where(known[..., -1:], gt_root, base_root)
         if graph is not None:
             with torch.no_grad():
-                x6d, xr = self.model.generate(x6d, xr, base6d, base_root, known, *graph)
+                x6d, xr, _ = self.model.generate(x6d, xr, base6d, base_root, known, *graph)
         s6d, sr = self.model.smooth(x6d, xr, base6d, base_root, known)
         return self.loss(s6d, sr, gt6d, gt_root, known)
 
