@@ -1,6 +1,7 @@
 """Interactive speed of the add-on's fill in bpy, end to end, for this code and for the previous
 release's (PREVIOUS, checked out into a temporary git worktree), measured in the same run, each
-group of figures in a process of its own so that its peak memory is its own:
+group of figures in a process of its own so that its peak memory is its own (the small figures
+over rounds in which the codes take turns, each figure from its fastest round):
 
     python model/tools/bench_fill.py --root DIR --model PATH --json OUT [--quick] [--only big]
 
@@ -23,8 +24,11 @@ from pathlib import Path
 
 PREVIOUS = "e101181"  # the previous release: BENCH.md for v15, before the speed work
 ROOT = Path(__file__).resolve().parents[2]
-SIZES = {"full": dict(reps=10, edits=3, refill=3000, big=(3000, 30000)),
-         "quick": dict(reps=1, edits=1, refill=124, big=(60, 120))}
+# rounds: the small figures' processes, the two codes taking turns, each figure from the round
+# where it was fastest: this VM's speed drifts by up to 2 x within minutes, which one process
+# after the other would read as a difference between the codes
+SIZES = {"full": dict(reps=10, edits=3, refill=3000, big=(3000, 30000), rounds=2),
+         "quick": dict(reps=1, edits=1, refill=124, big=(60, 120), rounds=1)}
 GAP = 30
 STAGES = ("read", "model", "convert", "write", "check")
 
@@ -125,8 +129,10 @@ def _run(root, model_path, size, only):
 
 def figures(model_path, size):
     """{"current": ..., "previous": ... (full size only)}: each code's figures, the small ones and
-    3,000 frames in one process, 30,000 frames in another (its peak memory alone)."""
-    out = {"previous_commit": PREVIOUS, "refill_frames": SIZES[size]["refill"] // GAP * GAP}
+    3,000 frames in one process a round (the fastest round's, the highest peak), 30,000 frames
+    in another (its peak memory alone)."""
+    out = {"previous_commit": PREVIOUS, "refill_frames": SIZES[size]["refill"] // GAP * GAP,
+           "rounds": SIZES[size]["rounds"]}
     codes = [("current", ROOT, model_path)]
     tmp = None
     if size == "full":
@@ -135,11 +141,16 @@ def figures(model_path, size):
                        check=True, capture_output=True)
         codes.append(("previous", Path(tmp), Path(tmp) / "sar_addon" / "sar_model.pt"))
     try:
-        for name, root, path in codes:
-            small = _run(root, path, size, "small")
+        rounds = [[_run(root, path, size, "small") for _, root, path in codes]
+                  for _ in range(SIZES[size]["rounds"])]
+        for i, (name, root, path) in enumerate(codes):
+            runs = [r[i] for r in rounds]
+            small = {k: min((r[k] for r in runs), key=lambda f: f["total"])
+                     for k in runs[0] if k not in ("rss_bpy_mib", "peak_above_bpy_mib")}
             big = _run(root, path, size, "big")
             big_frames = max(SIZES[size]["big"])
-            small["peak_3000_mib"] = small.pop("peak_above_bpy_mib")
+            small["rss_bpy_mib"] = runs[0]["rss_bpy_mib"]
+            small["peak_3000_mib"] = max(r["peak_above_bpy_mib"] for r in runs)
             small[f"fill_{big_frames}"] = big[f"fill_{big_frames}"]
             small["peak_big_mib"] = big["peak_above_bpy_mib"]
             out[name] = small
