@@ -72,6 +72,24 @@ def test_automatic_keyframes_hand_computed():
     assert build_graph(mask_of(32, {0, 31}), "pipeline")[0][2:5] == [8, 16, 23]
 
 
+def test_pairs_is_the_pipeline_two_frames_a_step():
+    """The pipeline's order and dependencies, but the second of each pair of generated frames
+    does not see the first; the row two places back predicts each frame."""
+    known = mask_of(33, {0, 1, 32})  # three known frames: the pairs start at position 3
+    order, deps, _ = build_graph(known, "pipeline")
+    p_order, p_deps, _ = build_graph(known, "pairs")
+    assert p_order == order
+    for i, t in enumerate(order):
+        blind = i >= 3 and (i - 3) % 2 == 1
+        assert p_deps[t] == [j for j in deps[t] if not (blind and j == order[i - 1])]
+        assert i < 3 or {0, 1, 32} <= set(p_deps[t])
+    assert sum(order[i - 1] in deps[order[i]] for i in range(4, 33, 2)) > 10  # blind to a real dependency
+    mask, target = fdam(p_order, p_deps, 2, 3)
+    assert [int(target[order[i - 2]]) for i in range(2, 33)] == order[2:]
+    assert all(bool(mask[order[i - 2], order[i - 1]]) != (i >= 3 and (i - 3) % 2 == 1)
+               for i in range(3, 33) if order[i - 1] in deps[order[i]])
+
+
 def test_long_gap_gets_several_keyframe_levels():
     order, deps, stage = build_graph(mask_of(241, {0, 240}), "pipeline")
     assert order[2] == 120 and stage[120] == 1  # 240 > 8 * 4**2 -> spacing 128 -> one at the middle
@@ -186,7 +204,7 @@ def test_check_graph_rejects_bad_graphs():
 
 
 def test_build_graph_rejects_bad_arguments():
-    with pytest.raises(ValueError, match="unknown kind 'spline'; use one of pipeline, pipeline_nosmooth, binary, ar"):
+    with pytest.raises(ValueError, match="unknown kind 'spline'; use one of pipeline, pipeline_nosmooth, pairs, binary, ar"):
         build_graph(mask_of(4, {0}), "spline")
     with pytest.raises(ValueError, match="no known frame"):
         build_graph([False] * 5, "ar")

@@ -48,9 +48,10 @@ def _quats(rot):
     return t_aa_to_quat(rot)
 
 
-@pytest.mark.parametrize("kind", ["pipeline", "binary", "ar"])
+@pytest.mark.parametrize("kind", ["pipeline", "pairs", "binary", "ar"])
 def test_no_prediction_sees_its_own_frame_or_later_frames(kind):
-    """Gradients through every layer: the row predicting frame t ignores t and all frames after t."""
+    """Gradients through every layer: the row predicting frame t ignores t and all frames after t
+    (and, two frames a step, the frame made beside it)."""
     model = random_model()
     n = 21
     known = torch.zeros(1, n, dtype=torch.bool)
@@ -61,15 +62,18 @@ def test_no_prediction_sees_its_own_frame_or_later_frames(kind):
     x6d = matrix_to_6d(quat_to_matrix(qc)).requires_grad_(True)
     xr = rc.clone().requires_grad_(True)
     order, deps, _ = G.build_graph(known[0].tolist(), kind, 5, None, 4)
-    mask, target = G.fdam(order, deps)
+    lag = G.lag(kind)
+    mask, target = G.fdam(order, deps, lag)
     d6, dr = model.net(x6d, xr, known, target[None], 0, mask[None])
     place = {f: i for i, f in enumerate(order)}
     for i in range(2, n):  # rows that predict generated frames
-        row, t = order[i - 1], order[i]
+        row, t = order[i - lag], order[i]
         g6, gr = torch.autograd.grad(d6[0, row].sum() + dr[0, row].sum(), [x6d, xr],
                                      retain_graph=True)
         influence = g6[0].abs().sum((-1, -2)) + gr[0].abs().sum(-1)  # (N,)
         later = [f for f in range(n) if place[f] >= i]
+        if lag == 2 and i % 2 and i > 2:
+            later.append(order[i - 1])  # made in the same step
         assert torch.all(influence[later] == 0), f"frame {t} sees frames at or after it"
         assert influence[order[:i]].sum() > 0
 
@@ -96,7 +100,7 @@ def test_perturbing_a_frame_changes_no_earlier_prediction():
 
 
 @pytest.mark.parametrize("context", [1, 6])
-@pytest.mark.parametrize("kind", ["pipeline", "binary", "ar"])
+@pytest.mark.parametrize("kind", ["pipeline", "pairs", "binary", "ar"])
 def test_one_parallel_pass_equals_step_by_step_generation(kind, context):
     """The cached one-frame-at-a-time generation (after its prefill of the known rows) equals one
     masked pass over its own result."""
@@ -111,12 +115,13 @@ def test_one_parallel_pass_equals_step_by_step_generation(kind, context):
     with torch.no_grad():
         rot6d, rc, base6d, base_root, _, _ = model.prepare(_quats(rot), root, known)
         order, mask, target = model.graphs(known, kind, 8)
+        lag = G.lag(kind)
         gen6d, gen_root, _ = model.generate(rot6d, rc, base6d, base_root, known, order, mask,
-                                               target)
+                                               target, lag)
         d6, dr = model.net(gen6d, gen_root, known, target, 0, mask)
     for k in range(b):
-        for i in range(1, n):
-            row, t = order[k, i - 1], order[k, i]
+        for i in range(lag, n):
+            row, t = order[k, i - lag], order[k, i]
             if known[k, t]:
                 continue
             assert torch.allclose(base6d[k, t] + d6[k, row], gen6d[k, t], atol=1e-5)
@@ -158,7 +163,7 @@ def test_scripted_matches_eager_for_every_graph(base):
     known = torch.zeros(2, 33, dtype=torch.bool)
     known[:, [0, 32]] = True
     known[0, :5] = True
-    for kind in ["pipeline", "pipeline_nosmooth", "binary", "ar", "parallel"]:
+    for kind in ["pipeline", "pipeline_nosmooth", "pairs", "binary", "ar", "parallel"]:
         a, b = model.fill(rot, root, known, kind), scripted.fill(rot, root, known, kind)
         assert (a[0] - b[0]).abs().max() < 1e-5 and (a[1] - b[1]).abs().max() < 1e-5
     assert scripted.joint_names == list(NAMES) and scripted.fps == 30.0

@@ -19,8 +19,15 @@ KINDS = GRAPHS  # the built-in kinds; build_graph's error repeats them (TorchScr
 
 
 def smooths(kind: str) -> bool:
-    """Only "pipeline" adds the parallel smoothing pass (run by the network, not part of the graph)."""
-    return kind == "pipeline"
+    """"pipeline" and "pairs" add the parallel smoothing pass (run by the network, not part of the
+    graph)."""
+    return kind == "pipeline" or kind == "pairs"
+
+
+def lag(kind: str) -> int:
+    """Positions along the order from the row to the frame it predicts: "pairs" generates two
+    frames a step, so the row two back predicts each (FDAM)."""
+    return 2 if kind == "pairs" else 1
 
 
 def _known_deps(known: List[bool]) -> Tuple[List[int], List[List[int]], List[int], List[int]]:
@@ -109,6 +116,25 @@ def _pipeline(known: List[bool], spacing: int, keyframes: Optional[List[int]],
     return order, deps, stage
 
 
+def _pairs(known: List[bool], spacing: int, keyframes: Optional[List[int]],
+           ratio: int) -> Tuple[List[int], List[List[int]], List[int]]:
+    """The pipeline's order, generated two frames a step: the generated frames pair up in
+    order, and the second of each pair does not see the first, which is made in the same step."""
+    order, deps, stage = _pipeline(known, spacing, keyframes, ratio)
+    nk = 0
+    for k in known:
+        if k:
+            nk += 1
+    for i in range(nk + 1, len(order), 2):
+        before = order[i - 1]
+        d: List[int] = []
+        for j in deps[order[i]]:
+            if j != before:
+                d.append(j)
+        deps[order[i]] = d
+    return order, deps, stage
+
+
 def _binary(known: List[bool]) -> Tuple[List[int], List[List[int]], List[int]]:
     """Bisection; virtual bounds -1 and N make it also fill frames outside the known span."""
     n = len(known)
@@ -158,11 +184,13 @@ def build_graph(known: List[bool], kind: str, spacing: int = 8, keyframes: Optio
     keyframe level, or L + (index in its frame-by-frame run, from 1) after L keyframe levels."""
     if kind == "pipeline" or kind == "pipeline_nosmooth":
         return _pipeline(known, spacing, keyframes, level_ratio)
+    if kind == "pairs":
+        return _pairs(known, spacing, keyframes, level_ratio)
     if kind == "binary":
         return _binary(known)
     if kind == "ar":
         return _ar(known)
-    raise ValueError("build_graph: unknown kind '" + kind + "'; use one of pipeline, pipeline_nosmooth, binary, ar")
+    raise ValueError("build_graph: unknown kind '" + kind + "'; use one of pipeline, pipeline_nosmooth, pairs, binary, ar")
 
 
 def lone_frames(known: Tensor) -> Tensor:
@@ -286,21 +314,29 @@ def adjacency(deps: List[List[int]]) -> Tensor:
     return a
 
 
-def fdam(order: List[int], deps: List[List[int]]) -> Tuple[Tensor, Tensor]:
-    """FDAM (N, N) bool and target (N,) long: the output at position order[i-1] predicts order[i].
+def fdam(order: List[int], deps: List[List[int]], lag: int = 1, known: int = 0
+         ) -> Tuple[Tensor, Tensor]:
+    """FDAM (N, N) bool and target (N,) long: the output at position order[i-lag] predicts order[i].
 
     "Shuffled, transposed adjacency": with Adj[j, i] = 1 for each edge j -> i (i depends on j),
     FDAM[order[i-1]] = Adj^T[order[i]] = adjacency(deps)[order[i]] for i >= 1, i.e. each row of Adj^T
-    moves up one step along `order`. The last position predicts nothing (target = itself); it attends
-    to every frame, so "ar" with only frame 0 known gives exactly the causal mask tril(ones(N, N))."""
+    moves up one step along `order` (`lag` steps for a graph that makes `lag` frames a step). The
+    last `lag` positions predict nothing (target = itself); each attends to its own frame and the
+    frames before it in the order, all of them there when the generation feeds it (later rows
+    may attend to it), so "ar" with only frame 0 known gives exactly the causal mask
+    tril(ones(N, N)). So does a row that predicts one of the `known` frames that lead the order:
+    the generation feeds such rows before the rest (with two frames a step, a known frame's
+    dependencies would reach one row past its row)."""
     n = len(order)
     if len(deps) != n:
         raise ValueError("fdam: order has " + str(n) + " frames but deps has " + str(len(deps)))
     idx = torch.tensor(order, dtype=torch.long)
     mask = torch.zeros((n, n), dtype=torch.bool)
-    mask[idx[:-1]] = adjacency(deps)[idx[1:]]
-    mask[order[-1]] = True
-    target = torch.zeros(n, dtype=torch.long)
-    target[idx[:-1]] = idx[1:]
-    target[order[-1]] = order[-1]
+    mask[idx[:-lag]] = adjacency(deps)[idx[lag:]]
+    for p in range(n):
+        if p >= n - lag or p + lag < known:
+            mask[order[p]] = False
+            mask[order[p], idx[:p + 1]] = True
+    target = torch.arange(n, dtype=torch.long)
+    target[idx[:-lag]] = idx[lag:]
     return mask, target

@@ -231,7 +231,7 @@ class Inbetween(nn.Module):
             if len(pins) > 0:
                 keyframes = pins
             order, deps, _ = G.build_graph(rows[i], gkind, spacing, keyframes, self.level_ratio)
-            m, tgt = G.fdam(order, deps)
+            m, tgt = G.fdam(order, deps, G.lag(gkind), sum(rows[i]))
             orders.append(torch.tensor(order, dtype=torch.long))
             masks.append(m)
             targets.append(tgt)
@@ -240,54 +240,78 @@ class Inbetween(nn.Module):
                 torch.stack(targets).to(dev))
 
     def generate(self, rot6d: Tensor, root: Tensor, base6d: Tensor, base_root: Tensor,
-                 known: Tensor, order: Tensor, mask: Tensor, target: Tensor
+                 known: Tensor, order: Tensor, mask: Tensor, target: Tensor, lag: int = 1
                  ) -> Tuple[Tensor, Tensor, Tensor]:
-        """Stages one and two, one frame per step along `order`, with cached keys and values
-        (known (B, N, J + 1); a generated frame keeps its known joints). The wholly known
-        frames lead every order, so the rows before the last of them, which predict only known
-        frames, go through in one call (a prefill, as a language model reads its prompt): a
-        window with ten context frames saves ten sequential steps. Also returns every frame's
-        encoded pose (B, N, C) as it ends: each frame is encoded once, when it is fed, and the
-        smoothing pass that follows reads them rather than encoding the window again."""
+        """Stages one and two, `lag` frames per step along `order` (G.lag: the row `lag` places
+        back predicts each), with cached keys and values (known (B, N, J + 1); a generated frame
+        keeps its known joints). Also returns every frame's encoded pose (B, N, C) as it ends:
+        each frame is encoded once, when it is fed, and the smoothing pass that follows reads
+        them rather than encoding the window again. A window's steps start at its first
+        generated frame, so with two frames a step the windows whose known frames differ in
+        number by an odd count go in calls of their own."""
+        known = self.per_joint(known)
+        nk = known.all(-1).sum(1)  # (B,)
+        parity = (nk - nk.min()) % lag
+        if not bool((parity > 0).any()):
+            return self._generate(rot6d, root, base6d, base_root, known, order, mask, target, lag)
+        poses = rot6d.new_zeros(rot6d.shape[0], rot6d.shape[1], self.net.width)
+        rot6d, root = rot6d.clone(), root.clone()
+        for p in range(lag):
+            at = torch.nonzero(parity == p).flatten()
+            if len(at) > 0:
+                g6, gr, gp = self._generate(rot6d[at], root[at], base6d[at], base_root[at],
+                                            known[at], order[at], mask[at], target[at], lag)
+                rot6d[at], root[at], poses[at] = g6, gr, gp
+        return rot6d, root, poses
+
+    def _generate(self, rot6d: Tensor, root: Tensor, base6d: Tensor, base_root: Tensor,
+                  known: Tensor, order: Tensor, mask: Tensor, target: Tensor, lag: int
+                  ) -> Tuple[Tensor, Tensor, Tensor]:
+        """`generate` for windows whose first generated frames are a multiple of `lag` apart in
+        the order. The wholly known frames lead every order, so the rows that predict only
+        known frames go through in one call (a prefill, as a language model reads its prompt):
+        a window with ten context frames saves ten sequential steps."""
         known = self.per_joint(known)
         bsz, n = known.shape[:2]
-        b = torch.arange(bsz, device=known.device)
         caches = self.net.new_caches(bsz, n, known.device)
         rot6d = rot6d.clone()
         root = root.clone()
         poses = rot6d.new_zeros(bsz, n, self.net.width)  # (B, N, C)
         # a row's token but its frame's pose, for all rows in two calls, not two per step; then
-        # everything a step reads but the frame it is fed, in step order (row order[:, s]
-        # predicts tgt[:, s]), so that a step indexes only the frames being generated
+        # everything a step reads but the frame it is fed, in step order (row order[:, i]
+        # predicts tgt[:, i]), so that a step indexes only the frames being generated
         terms = self.net.row_terms(rot6d, root, known, target, 0)  # (B, N, C)
         joint_terms = self.net.encoder.joint_terms(known)  # (B, N, J + 1, d)
-        bb = b.unsqueeze(1)
+        bb = torch.arange(bsz, device=known.device).unsqueeze(1)
         tgt = target[bb, order]  # (B, N)
         keep = known[bb, tgt]  # (B, N, J + 1): a target's known joints, kept as given
         terms, joint_terms, mask = terms[bb, order], joint_terms[bb, order], mask[bb, order]
         given6d, given_root = rot6d[bb, tgt], root[bb, tgt]
         base6d, base_root = base6d[bb, tgt], base_root[bb, tgt]
-        first = int(known.all(-1).sum(1).min()) - 1  # rows order[:first] predict known frames in every window
-        if first > 0:
-            rows = order[:, :first]
-            fed = self.net.encoder.encode(rot6d[bb, rows], root[bb, rows], joint_terms[:, :first])
-            poses[bb, rows] = fed
-            self.net.step(fed, terms[:, :first], rows, mask[:, :first], caches)
-        for s in range(max(first, 0), n - 1):
-            rows = order[:, s]
-            fed = self.net.encoder.encode(rot6d[b, rows].unsqueeze(1), root[b, rows].unsqueeze(1),
-                                          joint_terms[:, s:s + 1])
-            poses[b, rows] = fed[:, 0]
-            d6, dr = self.net.step(fed, terms[:, s:s + 1], rows.unsqueeze(1), mask[:, s:s + 1],
-                                   caches)
-            rot6d[b, tgt[:, s]] = torch.where(keep[:, s, :-1, None], given6d[:, s],
-                                              base6d[:, s] + d6[:, 0])
-            root[b, tgt[:, s]] = torch.where(keep[:, s, -1:], given_root[:, s],
-                                             base_root[:, s] + dr[:, 0])
-        last = order[:, n - 1]  # the frame no row is fed
-        poses[b, last] = self.net.encoder.encode(rot6d[b, last].unsqueeze(1),
-                                                 root[b, last].unsqueeze(1),
-                                                 joint_terms[:, n - 1:])[:, 0]
+        first = int(known.all(-1).sum(1).min())  # the first position of the order some window generates
+        fed = max(first - lag, 0)  # the rows before the first step's, which predict known frames
+        if fed > 0:
+            rows = order[:, :fed]
+            x = self.net.encoder.encode(rot6d[bb, rows], root[bb, rows], joint_terms[:, :fed])
+            poses[bb, rows] = x
+            self.net.step(x, terms[:, :fed], rows, mask[:, :fed], caches)
+        for s in range(first, n, lag):
+            # feed the rows of the frames made by the last step, fed..s - 1; those up to e - 1
+            # predict frames (the rest, at the end of the order, only hold their frames' place)
+            e = min(s, n - lag)
+            rows = order[:, fed:s]
+            x = self.net.encoder.encode(rot6d[bb, rows], root[bb, rows], joint_terms[:, fed:s])
+            poses[bb, rows] = x
+            d6, dr = self.net.step(x, terms[:, fed:s], rows, mask[:, fed:s], caches)
+            d6, dr = d6[:, :e - fed], dr[:, :e - fed]
+            rot6d[bb, tgt[:, fed:e]] = torch.where(keep[:, fed:e, :-1, None], given6d[:, fed:e],
+                                                   base6d[:, fed:e] + d6)
+            root[bb, tgt[:, fed:e]] = torch.where(keep[:, fed:e, -1:], given_root[:, fed:e],
+                                                  base_root[:, fed:e] + dr)
+            fed = s
+        last = order[:, fed:]  # the frames no row is fed: the last step's
+        poses[bb, last] = self.net.encoder.encode(rot6d[bb, last], root[bb, last],
+                                                  joint_terms[:, fed:])
         return rot6d, root, poses
 
     def smooth(self, rot6d: Tensor, root: Tensor, base6d: Tensor, base_root: Tensor,
@@ -330,7 +354,7 @@ class Inbetween(nn.Module):
         if kind != "parallel" and kind != "smoothing":
             order, mask, target = self.graphs(known, kind, spacing)
             rot6d, root_c, poses = self.generate(rot6d, root_c, base6d, base_root, known, order,
-                                                 mask, target)
+                                                 mask, target, G.lag(kind))
         if G.smooths(kind) or kind == "parallel" or kind == "smoothing":
             rot6d, root_c = self.smooth(rot6d, root_c, base6d, base_root, known, poses)
         q = matrix_to_quat(sixd_to_matrix(rot6d))

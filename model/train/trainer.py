@@ -22,6 +22,7 @@ import torch.nn as nn
 from model.train import distributed
 from model.train.data import (DATA_HELP, gather_windows, library_shares, load_motion,
                               parse_sources, split_names)
+from model.net import graph as G
 from model.net.inbetween import PER_JOINT_WEIGHTS, Inbetween, config_of, load_weights
 from model.net.network import SARConfig
 from model.net.rotations import matrix_to_6d, quat_to_matrix, sixd_to_matrix
@@ -69,6 +70,8 @@ class TrainConfig:
     hold_pace: float = 0.05      # held pose (two identical keys), near 0 a "moving hold"
     partial_share: float = 0.0   # share of windows with a body part known apart from the keys
                                  # (sample_parts): staggered keys, pins, parts kept as they are
+    pairs_share: float = 0.0     # share of batches on the "pairs" graph (two frames a step),
+                                 # taken from the pipeline's share of GRAPH_SHARES
     extreme_share: float = 0.0   # share of batches keyed at each window's own extremes
                                  # (extreme_keys): uneven spacing, as animators pose
     tune: str = "all"            # "all", or "per_joint": only the per-joint terms learn
@@ -193,11 +196,12 @@ def _masked_mean(x, m):
     return (x * w).sum() / w.sum().clamp_min(1.0)
 
 
-def predicted_by(order):
-    """source (B, N) long: the row whose output predicts each frame (FDAM: order[:, i-1] predicts
-    order[:, i]) in each window; the first frame in the order is known and maps to itself."""
+def predicted_by(order, lag=1):
+    """source (B, N) long: the row whose output predicts each frame (FDAM: order[:, i-lag]
+    predicts order[:, i]) in each window; the first `lag` frames in the order are known and map
+    to themselves."""
     source = torch.arange(order.shape[1], device=order.device).repeat(order.shape[0], 1)
-    return source.scatter(1, order[:, 1:], order[:, :-1])
+    return source.scatter(1, order[:, lag:], order[:, :-lag])
 
 
 def lr_at(step, tc):
@@ -352,7 +356,14 @@ def main(argv=None):
               for a in gather_windows(val, vwin, 31))
     vknown = torch.zeros(1, 31, dtype=torch.bool, device=world.device)
     vknown[0, [0, 30]] = True
-    vkind = "pipeline" if tc.mode == "sar" else "parallel"
+    shares = dict(GRAPH_SHARES)  # unchanged without pairs: older runs resume with their draws
+    if tc.pairs_share > 0:
+        if tc.pairs_share > shares["pipeline"]:
+            raise SystemExit(f"train: --pairs-share {tc.pairs_share}: at most the pipeline's "
+                             f"{shares['pipeline']}")
+        shares["pipeline"] -= tc.pairs_share
+        shares["pairs"] = tc.pairs_share
+    vkind = "parallel" if tc.mode != "sar" else "pairs" if tc.pairs_share > 0 else "pipeline"
 
     body_parts = joint_parts(sk)
     vpartial = None  # the same windows with a body part known apart from the keys, fixed draws
@@ -384,10 +395,10 @@ def main(argv=None):
             known = model.per_joint(torch.from_numpy(known_np).to(dev).expand(b, n))
         graph, source, smooth = None, None, False
         if tc.mode != "parallel":
-            kind = rng.choice(list(GRAPH_SHARES), p=list(GRAPH_SHARES.values()))
+            kind = str(rng.choice(list(shares), p=list(shares.values())))
             spacing = int(rng.integers(4, 13))
-            graph = model.graphs(known, str(kind), spacing)  # per window: lone pins lead
-            source = predicted_by(graph[0])
+            graph = (*model.graphs(known, kind, spacing), G.lag(kind))  # per window: lone pins lead
+            source = predicted_by(graph[0], graph[3])
             smooth = step >= tc.tf_fraction * tc.steps and step % tc.smooth_every == 0
         loss, parts = trainer(q.to(dev), r.to(dev), known, graph, source, smooth)
         opt.zero_grad(set_to_none=True)
