@@ -54,7 +54,8 @@ def test_figures_are_consistent(figures):
     st = figures["stages"]
     for kind in ("pipeline", "pipeline_nosmooth", "binary", "ar"):
         assert st[kind]["steps"] == bench.GAP + 1  # every frame but the last feeds one step
-    assert [st[k]["passes"] for k in bench.KINDS] == [1, 0, 0, 0, 1]
+    assert st["pairs"]["steps"] == bench.GAP // 2  # two frames a step, from the keys' two rows
+    assert [st[k]["passes"] for k in bench.KINDS] == [1, 0, 1, 0, 0, 1]
     assert st["parallel"]["steps"] == 0
     assert st["ar"]["depth"] == bench.GAP and st["binary"]["depth"] == 5  # ceil(log2(31))
     assert figures["fill"][30]["written"] == 30 and figures["fill"][60]["written"] == 60

@@ -60,6 +60,7 @@ METHODS = {
     "SAR: original AR": ("sar", "ar"),
     "SAR: binary search": ("sar", "binary"),
     "SAR: w/o smoothing": ("sar", "pipeline_nosmooth"),
+    "SAR: two frames a step": ("sar", "pairs"),
     "SAR: one pass, not mirror-averaged": ("sar", "pipeline", False),
 }
 

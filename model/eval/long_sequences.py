@@ -32,6 +32,7 @@ METHODS = {
     "BERT-like (full attention)": ("bert", "parallel", *ADDON),
     "SAR (ours)": ("sar", "pipeline", *ADDON),
     "SAR + foot lock": ("sar", "pipeline", *ADDON, "foot lock"),
+    "SAR: two frames a step": ("sar", "pairs", *ADDON),
     "SAR: each gap alone, no second pass": ("sar", "pipeline", 1, 1, False, 0),
     "SAR: key windows, no second pass": ("sar", "pipeline", 1, 1, True, 0),
     "SAR: the previous frames as context": ("sar", "pipeline", CHAINED_CONTEXT, 1, False, 0),

@@ -276,7 +276,7 @@ def stages(eager, reps):
                         order, mask, target = eager.graphs(known, kind, 8)
                         t.append(time.perf_counter())
                         rot6d, r, poses = eager.generate(rot6d, r, base6d, base_r, known, order,
-                                                         mask, target)
+                                                         mask, target, G.lag(kind))
                     else:
                         t.append(time.perf_counter())
                     t.append(time.perf_counter())

@@ -32,12 +32,12 @@ SETTINGS = {"two keys, 29-frame gap": (31, [0, 30]),
 
 def fixed_point(net, passes):
     """An Inbetween.generate that runs `passes` masked passes instead of one step per frame."""
-    def generate(rot6d, root, base6d, base_root, known, order, mask, target):
+    def generate(rot6d, root, base6d, base_root, known, order, mask, target, lag=1):
         known = net.per_joint(known)
         bb = torch.arange(known.shape[0])[:, None]
         first = int(known.all(-1).sum(1).min())
         at = torch.arange(first, known.shape[1])
-        rows, frames = order[:, at - 1], order[:, at]  # row order[p - 1] predicts order[p]
+        rows, frames = order[:, at - lag], order[:, at]  # row order[p - lag] predicts order[p]
         keep = known[bb, frames]
         x6, xr = rot6d.clone(), root.clone()
         for _ in range(passes):
