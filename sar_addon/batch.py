@@ -69,7 +69,7 @@ def parse_args(argv):
                       help="keep every Kth frame from the start of the clip or of --frames")
     p.add_argument("--frames", metavar="START:END", help="inclusive frame range, clipped to the clip")
     p.add_argument("--method", choices=("sar", "slerp", "bezier"), default="sar")
-    p.add_argument("--graph", choices=fill.GRAPHS, default="pipeline")
+    p.add_argument("--graph", choices=fill.GRAPHS, default=fill.DEFAULT_GRAPH)
     p.add_argument("--model", default=str(DEFAULT_MODEL))
     p.add_argument("--map", metavar="FILE.json",
                    help='bone mapping {"joint": "bone", ...}, the form the panel saves')

@@ -78,7 +78,7 @@ def test_each_key_between_two_gaps_gets_their_window_faded_in_near_it():
     aa, root, at = chain([0, 10, 20, 30])
     [(r, t)] = A.fill_ablation(model, [(aa, root, at)], overlap=True)
     assert [c[2].shape for c in model.calls] == [(3, 11), (2, 21)]
-    assert model.kinds == [("pipeline", True), ("smoothing", False)]  # the key pass, once
+    assert model.kinds == [(sequence.DEFAULT_GRAPH, True), ("smoothing", False)]  # the key pass, once
     for j, first in enumerate((0, 10)):  # the keys at 10 and 20: from the key before to the key after
         np.testing.assert_array_equal(np.flatnonzero(model.calls[1][2][j]), [0, 10, 20])
         np.testing.assert_array_equal(model.calls[1][1][j, [0, 10, 20]], root[[first // 10, first // 10 + 1, first // 10 + 2]])

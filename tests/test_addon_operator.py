@@ -10,7 +10,8 @@ from addon_clip import curves_co, import_bvh, model_file, slerp_reference, synth
 import sar_addon  # noqa: E402
 from sar_addon import batch  # noqa: E402
 from sar_addon.blender import fill  # noqa: E402
-from sar_addon.core import rotations as rot  # noqa: E402
+from sar_addon.core import rotations as rot, sequence  # noqa: E402
+from sar_addon.ui import operators  # noqa: E402
 from sar_addon.core.bvh import read_bvh  # noqa: E402
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
@@ -36,7 +37,8 @@ def test_register_unregister_twice():
     for _ in range(2):
         sar_addon.register()
         assert hasattr(bpy.ops.anim, "sar_fill") and hasattr(bpy.types, "VIEW3D_PT_sar")
-        assert bpy.context.scene.sar.graph == "PIPELINE"
+        s = bpy.context.scene.sar
+        assert operators.graph_name(s.graph, s.smooth) == sequence.DEFAULT_GRAPH == "pairs"
         sar_addon.unregister()
         assert not hasattr(bpy.types, "VIEW3D_PT_sar")
 

@@ -156,7 +156,7 @@ def test_fill_writes_the_models_poses_and_keeps_the_users_keys(rig_obj, model):
     r_in[0, [0, -1]], t_in[0, [0, -1]] = rot.quat_to_aa(quats), root
     known = np.zeros((1, n), dtype=bool)
     known[0, [0, -1]] = True
-    r_out, t_out = model.fill(r_in, t_in, known, "pipeline", 8)
+    r_out, t_out = model.fill(r_in, t_in, known, fill.DEFAULT_GRAPH, 8)
     frames = np.arange(KEYS[0] + 1, KEYS[1], dtype=np.float64)
     got_q, got_r = fill.Rig(rig_obj, model).pose(frames)  # anew: the fill may add curves
     _, G_want = canonical_positions(rot.aa_to_quat(r_out[0, 1:-1].astype(np.float64)), t_out[0, 1:-1], model)

@@ -83,12 +83,15 @@ def test_flops_by_hand():
     # row terms: target 32 + known joints of the target 2*18*4 = 144, block(1, 5, 4) = 384 + 80,
     # decoder 32 + 2*4*15 = 152
     assert bench.flops_per_token(cfg, 5) == 60 + 360 + 48 + 32 + 144 + 464 + 152
-    # 4 steps and a pass of 5 frames, and its mirror image; the generation's row terms for all
+    # 4 rows fed to the steps and a pass of 5 frames, and its mirror image; the generation's row terms for all
     # 5 rows, one more than its steps; the pass reads the 5 frames' encodings (4 fed, the last)
     assert bench.encoder_flops(cfg) == 60 + 360 + 48
     one = 9 * bench.flops_per_token(cfg, 5) - 4 * (60 + 360 + 48) + (32 + 144)
     assert bench.gap_flops(cfg, 5, 4, 1) == 2 * one
     assert bench.gap_flops(cfg, 5, 4, 1, windows=1) == one
+    # two frames a step: 3 rows fed (not the last step's two), the row terms of 2 rows unused
+    pairs = 8 * bench.flops_per_token(cfg, 5) - 3 * (60 + 360 + 48) + 2 * (32 + 144)
+    assert bench.gap_flops(cfg, 5, 3, 1, windows=1) == pairs
 
 
 def test_bulk_write_and_keyframe_insert_give_identical_curves():

@@ -93,7 +93,7 @@ def test_slerp_mpjpe_matches_an_independent_recomputation(report, motion):
 def test_untrained_models_equal_slerp(report):
     rows = report[0]["settings"][0]["results"]
     for m in ("SAR (ours)", "SAR: original AR", "SAR: binary search", "SAR: w/o smoothing",
-              "SAR: two frames a step",
+              "SAR: a frame a step (the pipeline)",
               "BERT-like (full attention)"):
         for k in ("mpjae", "mpjpe", "neighbour_l2", "npss", "l2q", "l2p", "foot_skating"):
             assert rows[m][k] == pytest.approx(rows["SLERP"][k], abs=1e-5), (m, k)

@@ -30,7 +30,7 @@ def trained_like(model):
     return model
 
 
-@pytest.mark.parametrize("graph", ["pipeline", "binary", "ar", "parallel"])
+@pytest.mark.parametrize("graph", ["pipeline", "pairs", "binary", "ar", "parallel"])
 def test_known_joints_come_back_bit_for_bit_and_the_scripted_fill_matches(graph):
     model = trained_like(random_model())
     aa, root = motion(2, 24)

@@ -39,7 +39,7 @@ def test_a_second_pass_fills_each_gap_again_between_the_first_fills_frames():
                                                   (17, (0, 1, 2, 3, 13, 14, 15, 16))],
                5: [(28, (0, 1, 2, 17))]}
     assert len(model.calls) == 5
-    assert model.kinds == [("pipeline", True)] * 5  # every pass mirror-averaged
+    assert model.kinds == [(sequence.DEFAULT_GRAPH, True)] * 5  # every pass mirror-averaged
     for call, members in windows.items():
         _, t_in, known = model.calls[call - 1]
         for j, (s, rows) in enumerate(members):
@@ -56,7 +56,7 @@ def test_a_second_pass_fills_each_gap_again_between_the_first_fills_frames():
     np.testing.assert_array_equal(r[at], aa)
     model = Recorder()  # a lone gap has no second window: its one pass is mirror-averaged
     sequence.fill_chains(model, [chain([0, 10])], around=3)
-    assert model.kinds == [("pipeline", True)]
+    assert model.kinds == [(sequence.DEFAULT_GRAPH, True)]
 
 
 def test_a_long_gap_keeps_its_second_pass_near_the_keys_and_its_first_fill_in_the_middle():

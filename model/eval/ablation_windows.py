@@ -9,12 +9,12 @@ holding the gaps on either side of its own (`span`). None of them has a second p
 import numpy as np
 
 from sar_addon.core import rotations as rot
-from sar_addon.core.sequence import GRAPHS, FillError, _trimmed, batches, call
+from sar_addon.core.sequence import DEFAULT_GRAPH, GRAPHS, FillError, _trimmed, batches, call
 
 FADE = 7.0     # model frames from the key over which the key's window fades out
 # A graph's pass over a key's window: SAR's smoothing stage over the gaps' fills, or the
 # BERT-like model's one pass; the other graphs have no pass that sees the whole window.
-KEY_PASS = {"pipeline": "smoothing", "parallel": "parallel"}
+KEY_PASS = {"pipeline": "smoothing", "pairs": "smoothing", "parallel": "parallel"}
 # The key pass runs once, not also on its mirror image (the gaps' windows do both): on a long
 # fill the mirror image's second pass cost more than the 2-second target allowed.
 KEY_MIRRORED = False
@@ -47,7 +47,7 @@ def _fade_in(out, s, rows, rotations, root, fade):
     out[1][s + f] = (1 - w[:, None]) * out[1][s + f] + w[:, None] * root[f]
 
 
-def fill_ablation(model, chains, *, graph="pipeline", spacing=8, context=1, span=1,
+def fill_ablation(model, chains, *, graph=DEFAULT_GRAPH, spacing=8, context=1, span=1,
                   overlap=False):
     """Each chain's gaps filled as sequence.fill_chains takes them, (rotations (K, J, 3), root
     (K, 3), at (K,)), but in the windows of `span` gaps centred on each (odd; only the gap

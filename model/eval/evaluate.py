@@ -34,7 +34,7 @@ from model.train.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_mo
 from model.train.trainer import hip_pair
 from sar_addon.core.rotations import aa_to_quat, quat_to_aa
 from sar_addon.core.skeleton import forward_kinematics
-from sar_addon.core.sequence import DEFAULT_MODEL, load_torchscript
+from sar_addon.core.sequence import DEFAULT_GRAPH, DEFAULT_MODEL, load_torchscript
 
 TABLE1_GAPS = (15, 29, 45)
 FIGURE_GAP = 29  # the setting the pictures show
@@ -56,12 +56,12 @@ METHODS = {
     "SLERP": ("baseline", "slerp"),
     "Blender default (auto-clamped Bezier)": ("blender", None),
     "BERT-like (full attention)": ("bert", "parallel"),
-    "SAR (ours)": ("sar", "pipeline"),
+    "SAR (ours)": ("sar", DEFAULT_GRAPH),
     "SAR: original AR": ("sar", "ar"),
     "SAR: binary search": ("sar", "binary"),
     "SAR: w/o smoothing": ("sar", "pipeline_nosmooth"),
-    "SAR: two frames a step": ("sar", "pairs"),
-    "SAR: one pass, not mirror-averaged": ("sar", "pipeline", False),
+    "SAR: a frame a step (the pipeline)": ("sar", "pipeline"),
+    "SAR: one pass, not mirror-averaged": ("sar", DEFAULT_GRAPH, False),
 }
 
 

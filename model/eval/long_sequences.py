@@ -9,6 +9,7 @@ import numpy as np
 from model.eval import metrics as M
 from model.eval.ablation_windows import fill_ablation
 from sar_addon.core import sequence
+from sar_addon.core.sequence import DEFAULT_GRAPH
 from sar_addon.core.footlock import lock_feet
 from sar_addon.core.holds import limit_holds
 from sar_addon.core.mapping import PARTS
@@ -30,13 +31,13 @@ METHODS = {
     "Blender default (auto-clamped Bezier)": None,
     "SLERP": ("slerp", "pipeline", *ADDON),
     "BERT-like (full attention)": ("bert", "parallel", *ADDON),
-    "SAR (ours)": ("sar", "pipeline", *ADDON),
-    "SAR + foot lock": ("sar", "pipeline", *ADDON, "foot lock"),
-    "SAR: two frames a step": ("sar", "pairs", *ADDON),
-    "SAR: each gap alone, no second pass": ("sar", "pipeline", 1, 1, False, 0),
-    "SAR: key windows, no second pass": ("sar", "pipeline", 1, 1, True, 0),
-    "SAR: the previous frames as context": ("sar", "pipeline", CHAINED_CONTEXT, 1, False, 0),
-    f"SAR: {SPAN_ROW} gaps per window": ("sar", "pipeline", 1, SPAN_ROW, False, 0),
+    "SAR (ours)": ("sar", DEFAULT_GRAPH, *ADDON),
+    "SAR + foot lock": ("sar", DEFAULT_GRAPH, *ADDON, "foot lock"),
+    "SAR: a frame a step (the pipeline)": ("sar", "pipeline", *ADDON),
+    "SAR: each gap alone, no second pass": ("sar", DEFAULT_GRAPH, 1, 1, False, 0),
+    "SAR: key windows, no second pass": ("sar", DEFAULT_GRAPH, 1, 1, True, 0),
+    "SAR: the previous frames as context": ("sar", DEFAULT_GRAPH, CHAINED_CONTEXT, 1, False, 0),
+    f"SAR: {SPAN_ROW} gaps per window": ("sar", DEFAULT_GRAPH, 1, SPAN_ROW, False, 0),
 }
 
 

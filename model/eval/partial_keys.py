@@ -23,6 +23,7 @@ import numpy as np
 from model.eval import long_sequences as L
 from model.eval import metrics as M
 from sar_addon.core import sequence
+from sar_addon.core.sequence import DEFAULT_GRAPH
 from sar_addon.core.mapping import PARTS
 from sar_addon.core.joint_keys import meet_joint_keys
 from sar_addon.core.pins import LIMBS, meet_pins
@@ -44,12 +45,12 @@ BEZIER = "Blender default (Bezier of each part's own keys)"
 ROWS = {
     BEZIER: None,
     "SLERP (each part's own keys)": ("slerp", "pipeline", "per joint", ""),
-    "SAR, full-pose keys (before issue 28)": ("sar", "pipeline", "full", ""),
-    "SAR, full-pose keys + foot lock": ("sar", "pipeline", "full", "foot lock"),
-    "SAR, per-joint keys": ("sar", "pipeline", "per joint", ""),
-    "SAR, per-joint keys + foot lock": ("sar", "pipeline", "per joint", "foot lock"),
-    "SAR, per-joint keys, pins not met": ("sar", "pipeline", "per joint", "no pins"),
-    "SAR, whole keys only (the others dropped)": ("sar", "pipeline", "keys only", ""),
+    "SAR, full-pose keys (before issue 28)": ("sar", DEFAULT_GRAPH, "full", ""),
+    "SAR, full-pose keys + foot lock": ("sar", DEFAULT_GRAPH, "full", "foot lock"),
+    "SAR, per-joint keys": ("sar", DEFAULT_GRAPH, "per joint", ""),
+    "SAR, per-joint keys + foot lock": ("sar", DEFAULT_GRAPH, "per joint", "foot lock"),
+    "SAR, per-joint keys, pins not met": ("sar", DEFAULT_GRAPH, "per joint", "no pins"),
+    "SAR, whole keys only (the others dropped)": ("sar", DEFAULT_GRAPH, "keys only", ""),
     "BERT-like, per-joint keys": ("bert", "parallel", "per joint", ""),
 }
 

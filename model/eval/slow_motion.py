@@ -63,7 +63,7 @@ def main(argv=None):
     sar, bert = (sequence.TorchModel(load_model(m), m) for m in (args.sar, args.bert))
     methods = {"SLERP": (sequence.SlerpModel(), "pipeline"),
                f"BERT-like ({bert.version})": (bert, "parallel"),
-               f"SAR ({sar.version})": (sar, "pipeline")}
+               f"SAR ({sar.version})": (sar, sequence.DEFAULT_GRAPH)}
     res = evaluate(clips, methods, motion.skeleton)
     print(f"{len(clips)} {args.split} clips, their first {FRAMES} frames, a key every {EVERY} "
           f"frames at each pace; MPJPE (m) / jerk ratio on the generated frames\n")

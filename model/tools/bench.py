@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from model.tools import bench_fill, bench_report
-from sar_addon.core.sequence import DEFAULT_MODEL, GRAPHS, load_torchscript
+from sar_addon.core.sequence import DEFAULT_GRAPH, DEFAULT_MODEL, GRAPHS, load_torchscript
 
 ROOT = Path(__file__).resolve().parents[2]
 GAP = 30                     # frames to fill between two keys: N = 32
@@ -104,16 +104,16 @@ def flops_per_token(cfg, n, attention=True):
             + 2 * w * w + 2 * w * (6 * j + 3))
 
 
-def gap_flops(cfg, n, steps, passes, attention=True, windows=2):
+def gap_flops(cfg, n, fed, passes, attention=True, windows=2):
     """FLOPs of one gap's fill: `windows` windows (the window and its mirror image, which the
-    fill averages) of `steps` one-token steps plus `passes` all-frame passes each. A generation
-    encodes each of the n frames once (the `steps` it feeds and the last), and its passes read
-    those encodings; it computes the row terms of all n rows at once, n - steps more than its
-    steps use."""
+    fill averages) with `fed` rows through the one-token steps (every row but the last step's:
+    n - 1 a frame a step, n - 2 two frames a step) plus `passes` all-frame passes each. A
+    generation encodes each of the n frames once, and its passes read those encodings; it
+    computes the row terms of all n rows at once, n - fed more than it feeds."""
     enc, token = encoder_flops(cfg, attention), flops_per_token(cfg, n, attention)
-    encoded = steps + 1 if steps else passes * n
-    extra = (n - steps) * row_flops(cfg) if steps else 0
-    return windows * ((steps + passes * n) * (token - enc) + encoded * enc + extra)
+    encoded = n if fed else passes * n
+    extra = (n - fed) * row_flops(cfg) if fed else 0
+    return windows * ((fed + passes * n) * (token - enc) + encoded * enc + extra)
 
 
 # ---- the model -----------------------------------------------------------------------------
@@ -185,11 +185,11 @@ def timed(fn, reps, warm):
 
 
 def latency(scripted, reps, warm, optimized):
-    """Median and p95 (ms) of scripted.fill on one gap at batch 1, pipeline graph."""
+    """Median and p95 (ms) of scripted.fill on one gap at batch 1, the add-on's graph."""
     import torch
     aa, root, known = gap_inputs(1)
     with torch.jit.optimized_execution(optimized):
-        s = timed(lambda: scripted.fill(aa, root, known, "pipeline"), reps, warm)
+        s = timed(lambda: scripted.fill(aa, root, known, DEFAULT_GRAPH), reps, warm)
     return {"median_ms": 1e3 * statistics.median(s), "p95_ms": 1e3 * float(np.percentile(s, 95)),
             "reps": reps}
 
@@ -200,9 +200,9 @@ def throughput(scripted, batch, reps):
     import torch
     aa, root, known = gap_inputs(batch)
     with torch.jit.optimized_execution(False):
-        one = scripted.fill(aa[:1], root[:1], known[:1], "pipeline")
-        s = timed(lambda: scripted.fill(aa, root, known, "pipeline"), reps, 1)
-        out = scripted.fill(aa, root, known, "pipeline")
+        one = scripted.fill(aa[:1], root[:1], known[:1], DEFAULT_GRAPH)
+        s = timed(lambda: scripted.fill(aa, root, known, DEFAULT_GRAPH), reps, 1)
+        out = scripted.fill(aa, root, known, DEFAULT_GRAPH)
     diff = max((out[0] - one[0]).abs().max().item(), (out[1] - one[1]).abs().max().item())
     return {"gaps_per_s": batch / statistics.median(s), "ms_per_call": 1e3 * statistics.median(s),
             "batch_vs_alone": diff}
@@ -222,10 +222,10 @@ def thread_times(scripted, batch, reps):
             torch.set_num_threads(n)
             with torch.jit.optimized_execution(False):
                 out[str(n)] = 1e3 * statistics.median(
-                    timed(lambda: scripted.fill(aa, root, known, "pipeline"), reps, 1))
+                    timed(lambda: scripted.fill(aa, root, known, DEFAULT_GRAPH), reps, 1))
         model = TorchModel(scripted)  # torch's 2 threads: 2 workers; each call from cold
         out["workers"] = 1e3 * statistics.median(
-            timed(lambda: (model.windows.clear(), model.fill(*arrays, "pipeline")), reps, 1))
+            timed(lambda: (model.windows.clear(), model.fill(*arrays, DEFAULT_GRAPH)), reps, 1))
     finally:
         torch.set_num_threads(was)
     return out
@@ -300,12 +300,13 @@ def stages(eager, reps):
 
 
 def counted_flops(eager):
-    """FLOPs of one pipeline fill as torch's FlopCounterMode counts them (matmuls, attention)."""
+    """FLOPs of one fill (the add-on's graph) as torch's FlopCounterMode counts them (matmuls,
+    attention)."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
     aa, root, known = gap_inputs(1)
     with torch.no_grad(), FlopCounterMode(display=False) as fc:
-        eager.fill(aa, root, known, "pipeline")
+        eager.fill(aa, root, known, DEFAULT_GRAPH)
     return fc.get_total_flops()
 
 
@@ -468,6 +469,7 @@ def run_all(model_path, size, rss_bpy, model_source, name=None, addon_threads=No
     """Every figure, measured in one run; `name` is the model as the user gave it and
     `addon_threads` torch's own thread count (the add-on's), also timed when it differs."""
     import torch
+    from model.net import graph as G
     from sar_addon.blender import fill
     sz = SIZES[size]
     fig = {"size": size, "model": str(name or model_path), "model_source": model_source,
@@ -476,8 +478,8 @@ def run_all(model_path, size, rss_bpy, model_source, name=None, addon_threads=No
     fig["config"] = asdict(cfg)
     aa, root, known = gap_inputs(1)
     with torch.jit.optimized_execution(False):
-        a = scripted.fill(aa, root, known, "pipeline")
-    b = eager.fill(aa, root, known, "pipeline")
+        a = scripted.fill(aa, root, known, DEFAULT_GRAPH)
+    b = eager.fill(aa, root, known, DEFAULT_GRAPH)
     fig["eager_vs_scripted"] = max((a[0] - b[0]).abs().max().item(), (a[1] - b[1]).abs().max().item())
     fig["latency"] = {"add-on executor": latency(scripted, sz["reps"], sz["warm"], False),
                       "default executor": latency(scripted, sz["reps"], sz["warm"], True)}
@@ -491,11 +493,12 @@ def run_all(model_path, size, rss_bpy, model_source, name=None, addon_threads=No
     fig["threads"] = {bs: thread_times(scripted, bs, sz["thread_reps"])
                       for bs in sz["thread_batches"]}
     fig["stages"] = stages(eager, sz["stage_reps"])
-    p = fig["stages"]["pipeline"]
+    p, fed = fig["stages"][DEFAULT_GRAPH], GAP + 2 - G.lag(DEFAULT_GRAPH)
+    fig["graph"] = DEFAULT_GRAPH
     fig["flops"] = {"per_token": flops_per_token(cfg, GAP + 2),
-                    "per_gap": gap_flops(cfg, GAP + 2, p["steps"], p["passes"]),
-                    "no_attention": gap_flops(cfg, GAP + 2, p["steps"], p["passes"], False),
-                    "counted": counted_flops(eager)}
+                    "per_gap": gap_flops(cfg, GAP + 2, fed, p["passes"]),
+                    "no_attention": gap_flops(cfg, GAP + 2, fed, p["passes"], False),
+                    "counted": counted_flops(eager), "fed": fed}
     model = fill.load_model(model_path)
     fill_times(model, GAP)  # warm-up: the first fill pays for bpy's and TorchScript's first calls
     fig["fill"] = {f: fill_times(model, f) for f in sz["fill_frames"]}

@@ -37,7 +37,7 @@ heads, width {width}, {layers} temporal blocks x {heads} heads, max_frames {max_
 {target_rows}
 
 {interactive}
-## Model latency: one {gap}-frame gap (N = {n}, two keys), batch 1, pipeline graph
+## Model latency: one {gap}-frame gap (N = {n}, two keys), batch 1, the {graph} graph (the add-on's)
 
 TorchScript `fill`, after warm-up calls; the add-on runs it under \
 `torch.jit.optimized_execution(False)`. Eager and scripted outputs differ by {eager_vs_scripted:.1e}.
@@ -111,10 +111,11 @@ joints, spatial width d, T = J + 1 tokens, temporal width w:
     block(t, s, width) = 24 t width^2 + 4 t s width      (qkv, projection, MLP; scores, values)
     encoder = 2 (6J + 3) d + spatial_layers block(T, T, d) + 2 T d w
     token(n) = encoder + 2 w^2 + layers block(1, n, w) + 2 w^2 + 2 w (6J + 3)
-    gap = 2 ((steps + passes n) (token(n) - encoder) + n encoder)
-                   (the window and its mirror image; each frame encoded once, its passes read it)
+    gap = 2 ((fed + passes n) (token(n) - encoder) + n encoder)
+                   (the window and its mirror image; fed = the rows through the steps, all
+                    but the last step's; each frame encoded once, its passes read it)
 
-- one token at n = {n}: {per_token_mflop:.2f} MFLOP; one pipeline gap (twice {steps} steps + {passes} \
+- one token at n = {n}: {per_token_mflop:.2f} MFLOP; one {graph} gap (twice {fed} rows in {steps} steps + {passes} \
 pass of {n} frames): {per_gap_mflop:.1f} MFLOP; without the attention terms \
 {no_attention_mflop:.1f} MFLOP, against {counted_mflop:.1f} MFLOP counted by torch's \
 FlopCounterMode on the eager fill (it counts the matmuls but not CPU scaled_dot_product_attention)
@@ -201,7 +202,8 @@ def fields(fig):
         "addon_load_ms": 1e3 * fig["file"]["addon_load_s"],
         "per_token_mflop": f["per_token"] / 1e6, "per_gap_mflop": f["per_gap"] / 1e6,
         "no_attention_mflop": f["no_attention"] / 1e6, "counted_mflop": f["counted"] / 1e6,
-        "steps": st["pipeline"]["steps"], "passes": st["pipeline"]["passes"],
+        "graph": fig["graph"], "steps": st[fig["graph"]]["steps"],
+        "passes": st[fig["graph"]]["passes"], "fed": f["fed"],
         "peak": peak, "per_cycle": per_cycle, "achieved": achieved,
         "achieved_pct": 100 * achieved / peak, "big_batch": big_batch, "big_gflops": big_gflops,
         "big_pct": 100 * big_gflops / peak,

@@ -40,7 +40,7 @@ def main(argv=None):
         quats, roots = [test.quats[s] for s in spans], [test.root[s] for s in spans]
         known = [np.isin(np.arange(len(r)), k) for r, k in zip(roots, keys)]
         locked = [lock_feet(q, r, kn, *body, model.fps) for (q, r), kn in
-                  zip(L.sequence_fill(model, quats, roots, keys, "pipeline", *L.ADDON), known)]
+                  zip(L.sequence_fill(model, quats, roots, keys, sequence.DEFAULT_GRAPH, *L.ADDON), known)]
         truth = [forward_kinematics(q, r, motion.skeleton)[1] for q, r in zip(quats, roots)]
         for hold in tolerances:
             total, count, changed = 0.0, 0, 0

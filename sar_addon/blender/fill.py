@@ -19,7 +19,7 @@ from ..core.joint_keys import meet_joint_keys
 from ..core.mapping import PARTS
 from ..core.pins import LIMBS, meet_pins
 from ..core.skeleton import Skeleton, forward_kinematics
-from ..core.sequence import GRAPHS, FillError, SlerpModel, TorchModel, load_model  # noqa: F401 (API)
+from ..core.sequence import DEFAULT_GRAPH, GRAPHS, FillError, SlerpModel, TorchModel, load_model  # noqa: F401 (API)
 from . import keyreduce
 from .fcurves import GENERATED, KEY_FIELDS, channelbag, new_curve  # noqa: F401 (channelbag: API)
 from .controls import open_rig
@@ -311,7 +311,7 @@ class FillResult:
 
 
 def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10, step=1,
-                graph="pipeline", spacing=8, markers=(), fps=None, bones_map=None, timings=None,
+                graph=DEFAULT_GRAPH, spacing=8, markers=(), fps=None, bones_map=None, timings=None,
                 progress=None, tolerance=None, strength=None, foot_lock=False,
                 bake=False, only=None, rig=None):
     """Generate the frames between the chosen keys of obj's action and key them in place.

@@ -29,6 +29,9 @@ AROUND = 5     # frames of the first fill known on either side of a gap in its s
 BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at once cost 0.4 GB more
 WINDOWS = 2048  # windows' fills a TorchModel keeps (TorchModel.fill): 2,000 gaps, 50 MB at most
 GRAPHS = ("pipeline", "pipeline_nosmooth", "pairs", "binary", "ar")  # the SAR graph kinds, everywhere
+# what a fill runs unless told: the pipeline's order two frames a step, half its sequential
+# steps for the same accuracy (docs/MODEL.md, run v21)
+DEFAULT_GRAPH = "pairs"
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "sar_model.pt"  # the model the extension ships
 ANGLE_LIMIT = 4 * np.pi  # radians of axis-angle; the model's own output stays within pi
 ROOT_REACH = 10.0        # metres a filled hip may stray beyond its window's known hips
@@ -319,7 +322,7 @@ def second_windows(chains, around=AROUND, max_frames=None):
     return out
 
 
-def fill_chains(model, chains, *, graph="pipeline", spacing=8, around=AROUND, only=None,
+def fill_chains(model, chains, *, graph=DEFAULT_GRAPH, spacing=8, around=AROUND, only=None,
                 progress=None):
     """Fill each chain's gaps; `chains` are (rotations (K, J, 3) axis-angle, root (K, 3), at (K,)
     model frames of the keys, from 0, increasing), and optionally a fourth item, the chain's

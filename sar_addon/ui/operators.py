@@ -7,7 +7,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, St
 from ..blender import fill, keyreduce, refill, rig
 from ..blender.fcurves import restore, snapshot
 from ..core import mapping
-from ..core.sequence import DEFAULT_MODEL
+from ..core.sequence import DEFAULT_GRAPH, DEFAULT_MODEL
 from .menus import selected_bones, selected_gap
 
 KEYFRAME_ITEMS = (
@@ -23,7 +23,9 @@ RANGE_ITEMS = (
     ("CUSTOM", "Custom", "Frame Start to Frame End below"),
 )
 GRAPH_ITEMS = (
-    ("PIPELINE", "Pipeline", "Coarse-to-fine generation (the paper's default)"),
+    ("PAIRS", "Two Frames a Step", "The pipeline's order, two frames generated at each step: "
+     "half the steps, as accurate"),
+    ("PIPELINE", "Pipeline", "Coarse-to-fine generation, a frame a step (the paper's)"),
     ("BINARY", "Binary", "Midpoints first, recursively"),
     ("AR", "Autoregressive", "Left to right, frame by frame"),
 )
@@ -71,7 +73,7 @@ def options(flags=frozenset()):
                                "pipeline's first-stage keyframes", default=8, min=1, max=64, **f),
         "smooth": BoolProperty(name="Smooth", description="Run the smoothing pass after "
                                "generation", default=True, **f),
-        "graph": EnumProperty(name="Graph", items=GRAPH_ITEMS, default="PIPELINE", **f),
+        "graph": EnumProperty(name="Graph", items=GRAPH_ITEMS, default=DEFAULT_GRAPH.upper(), **f),
         "step": IntProperty(name="Step", description="Key every Nth generated frame", default=1,
                             min=1, **f),
         "model_path": StringProperty(name="Model", description="TorchScript model; empty for the "

@@ -84,8 +84,9 @@ class VIEW3D_PT_sar(bpy.types.Panel):
             layout.prop(s, "frame_start")
             layout.prop(s, "frame_end")
         layout.prop(s, "graph")
-        if s.graph == "PIPELINE":
+        if s.graph in {"PAIRS", "PIPELINE"}:
             layout.prop(s, "spacing")
+        if s.graph == "PIPELINE":
             layout.prop(s, "smooth")
         layout.prop(s, "use_foot_lock")
         layout.prop(s, "use_key_reduction")
