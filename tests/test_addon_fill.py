@@ -269,3 +269,38 @@ def test_a_range_fill_sees_the_keys_beside_it_and_writes_only_inside(tmp_path):
         outside = (co[:, 0] < 31) | (co[:, 0] > 61)
         old = before[key]
         np.testing.assert_array_equal(co[outside], old[(old[:, 0] < 31) | (old[:, 0] > 61)])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_frame_membership_is_numpys_isin(seed):
+    """fill._among, the write path's faster np.isin for frame numbers."""
+    rng = np.random.default_rng(seed)
+    a = np.round(rng.uniform(-5, 60, size=rng.integers(0, 40))).astype(np.float32)
+    b = rng.integers(-5, 60, size=rng.integers(0, 12))
+    got = fill._among(a, b)
+    assert got.dtype == bool and np.array_equal(got, np.isin(a, b))
+    assert np.array_equal(fill._among(a, list(b)), np.isin(a, b))
+
+
+def test_rests_read_at_once_are_each_bones_own(arm):
+    from sar_addon.blender import rig as rigging
+    names = [b.name for b in arm.data.bones][::-1]
+    each = np.stack([rigging._rigid(arm.data.bones[n].matrix_local) for n in names])
+    assert np.array_equal(rigging._rigids(arm.data.bones, names), each)
+
+
+def test_a_rig_opened_again_gets_the_same_fit_and_a_moved_one_a_new_one(clip, arm):
+    from sar_addon.blender import rig as rigging
+    model = clip[2]
+    first = fill.Rig(arm, model)
+    first.align[:] = 0.0  # a caller's own copy: the kept fit must not change with it
+    again = fill.Rig(arm, model)
+    rigging._FITS.clear()
+    fresh = fill.Rig(arm, model)
+    assert np.array_equal(again.align, fresh.align) and again.scale == fresh.scale
+    assert np.abs(fresh.align).max() > 0.5
+    bpy.ops.object.mode_set(mode="EDIT")
+    arm.data.edit_bones["LowerLeg_L"].head.y -= 5.0
+    bpy.ops.object.mode_set(mode="OBJECT")
+    moved = fill.Rig(arm, model)
+    assert not np.array_equal(moved.align, fresh.align)

@@ -178,3 +178,33 @@ def test_continuity_in_runs_equals_each_run_on_its_own():
         want_q = rot.quat_continuity(np.concatenate([qref[s:s + 1], q[at]]))[1:]
         np.testing.assert_array_equal(got_q[at], want_q)
         assert np.array_equal(got_e[at], rot.euler_continuity_sequence(angles[at], eref[s]))
+
+
+@pytest.mark.parametrize("q_shape,v_shape", [((31, 4), (3,)), ((5, 31, 4), (5, 31, 3)),
+                                             ((4,), (7, 3)), ((2, 1, 4), (1, 6, 3))])
+def test_quat_rotate_and_mul_are_numpys_arithmetic_bit_for_bit(q_shape, v_shape):
+    """The rewrites without np.cross and np.moveaxis (for speed) must change no bit."""
+    rng = np.random.default_rng(3)
+    q, v = rot.normalize(rng.normal(size=q_shape)), rng.normal(size=v_shape)
+    u = q[..., 1:]
+    t = 2.0 * np.cross(u, v)
+    assert np.array_equal(rot.quat_rotate(q, v), v + q[..., :1] * t + np.cross(u, t))
+    p = rot.normalize(rng.normal(size=q_shape))
+    aw, ax, ay, az = np.moveaxis(q, -1, 0)
+    bw, bx, by, bz = np.moveaxis(p, -1, 0)
+    ref = np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                    aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
+    assert np.array_equal(rot.quat_mul(q, p), ref)
+
+
+@pytest.mark.parametrize("angle", [0.3, np.float32(-1.2), np.array([0.3, 2.0], np.float32),
+                                   np.arange(3), np.zeros((2, 5))])
+def test_axis_matrices_are_the_rotations_about_x_y_z(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    o, z = np.ones_like(c), np.zeros_like(c)
+    ref = {0: [o, z, z, z, c, -s, z, s, c], 1: [c, z, s, z, o, z, -s, z, c],
+           2: [c, -s, z, s, c, z, z, z, o]}
+    for axis, rows in ref.items():
+        m = np.stack(rows, -1).reshape(np.shape(c) + (3, 3))
+        got = rot._axis_matrix(axis, angle)
+        assert got.dtype == m.dtype and np.array_equal(got, m)

@@ -214,7 +214,7 @@ def knowledge(rig, keys, only=None, staggered=True):
     keyed = [k for k, f in zip(per, filled) if f and len(k)]
     common = np.asarray(keys)
     for ks in keyed:
-        common = common[np.isin(common, ks)]
+        common = common[_among(common, ks)]
     whole = np.union1d(common, [keys[0], keys[-1]])
     if only is None:
         frames = np.setdiff1d(keys, whole)
@@ -225,7 +225,7 @@ def knowledge(rig, keys, only=None, staggered=True):
     for b, ks, f in zip(rig.bones, per, filled):
         cols = [b.joint] + ([J] if b.is_root else [])
         mapped.add(b.joint)
-        known[:, cols] |= (np.isin(frames, ks) if f else np.ones(len(frames), bool))[:, None]
+        known[:, cols] |= (_among(frames, ks) if f else np.ones(len(frames), bool))[:, None]
     unmapped = [j for j in range(J) if j not in mapped]  # turn with their parents: as given
     known[:, unmapped] = True
     own = [np.intersect1d(ks, frames) if f else None for ks, f in zip(per, filled)]
@@ -240,7 +240,7 @@ def _write_curve(fc, frames, values, drop, generated=(), fill_in=None):
     removal, twice): on a long curve each read costs tens of microseconds."""
     kp = fc.keyframe_points
     co = _co(kp)
-    gone = np.flatnonzero(np.isin(np.round(co[:, 0]), list(drop))) if drop else ()
+    gone = np.flatnonzero(_among(np.round(co[:, 0]), list(drop))) if drop else ()
     for i in gone[::-1]:
         kp.remove(kp[int(i)], fast=True)
     if len(gone):
@@ -249,14 +249,14 @@ def _write_curve(fc, frames, values, drop, generated=(), fill_in=None):
     frames, values = np.asarray(frames).astype(np.int64), np.asarray(values, dtype=np.float32)
     have = np.round(co[:, 0]).astype(np.int64)
     if fill_in is not None:
-        lack = ~np.isin(fill_in[0], have)
+        lack = ~_among(fill_in[0], have)
         frames = np.concatenate([frames, np.asarray(fill_in[0], np.int64)[lack]])
         values = np.concatenate([values, np.asarray(fill_in[1], np.float32)[lack]])
     order = np.argsort(have, kind="stable")  # the last key of a frame, should there be two
     at = np.searchsorted(have[order], frames, side="right") - 1
     hit = (at >= 0) & (have[order][np.maximum(at, 0)] == frames) if n else np.zeros(len(frames), bool)
     if hit.all() and 8 * len(frames) < n:  # a few keys of a long curve (a refill): one by one
-        _set_keys(fc, order[at], values, np.isin(frames, np.asarray(generated)))
+        _set_keys(fc, order[at], values, _among(frames, generated))
         return
     sel = _selected(fc)
     co[order[at[hit]], 1] = values[hit]
@@ -268,11 +268,21 @@ def _write_curve(fc, frames, values, drop, generated=(), fill_in=None):
     if len(generated):
         types = np.empty(len(kp), dtype=np.int32)
         kp.foreach_get("type", types)
-        types[np.isin(np.round(co[:, 0]), np.asarray(generated))] = GENERATED
+        types[_among(np.round(co[:, 0]), generated)] = GENERATED
         kp.foreach_set("type", types)
     if n * len(new) > SORT_WORK:
         _in_time_order(kp, co[:, 0])
     fc.update()
+
+
+def _among(a, b):
+    """np.isin(a, b) for frame numbers, by a binary search: np.isin sorts both arrays, which on
+    a curve's few dozen keys costs three times as much, and it runs several times per curve."""
+    b = np.sort(np.asarray(b, dtype=np.float64).ravel())
+    a = np.asarray(a)
+    if not len(b):
+        return np.zeros(a.shape, dtype=bool)
+    return b[np.minimum(np.searchsorted(b, a), len(b) - 1)] == a
 
 
 def _in_time_order(kp, times):
@@ -390,7 +400,7 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
                                       model.offsets, model.joint_names)
         span = slice(keys[0] - seen[0], keys[-1] - seen[0] + 1)  # back to the chosen keys' frames
         quats, root = quats[span], root[span]
-        known_vals = [v[np.isin(seen, keys)] for v in seen_vals]
+        known_vals = [v[_among(seen, keys)] for v in seen_vals]
         spent["model"] = time.perf_counter() - start
         start = time.perf_counter()
         frames, values = to_channels(rig, keys, known_vals, quats, root)
@@ -483,7 +493,7 @@ def write_keys(rig, keys, known_vals, frames, values, *, step=1, tolerance=None,
     # metres per armature unit: the rig's legs against the model's, else the scene's Unit Scale
     metres = rig.scale if rig.model.offsets is not None else bpy.context.scene.unit_settings.scale_length
     for b, bone in enumerate(rig.bones):
-        mine = np.ones(len(frames), bool) if own is None else ~np.isin(frames, own[b]) \
+        mine = np.ones(len(frames), bool) if own is None else ~_among(frames, own[b]) \
             if own[b] is not None else np.zeros(len(frames), bool)
         if not mine.any():
             continue

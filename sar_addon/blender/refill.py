@@ -132,7 +132,7 @@ def _promote(rig, frames):
     fill.stale(rig)  # `reading` read them as generated
     for fc in fill._bone_curves(rig):
         times = fill._key_times(fc, generated=True)
-        mine = fill._generated(fc) & np.isin(np.round(times), frames)
+        mine = fill._generated(fc) & fill._among(np.round(times), frames)
         if mine.any():
             types = np.empty(len(times), dtype=np.int32)
             fc.keyframe_points.foreach_get("type", types)

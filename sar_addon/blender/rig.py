@@ -172,7 +172,7 @@ class Rig:
         order = sorted(needed, key=lambda n: (len(bones[n].parent_recursive), bones.find(n)))  # parents first
         index = {n: i for i, n in enumerate(order)}
         self.axes = _G.T @ rot.quat_to_matrix(np.array(obj.matrix_world.to_quaternion()))  # armature -> canonical
-        rests = {n: _rigid(bones[n].matrix_local) for n in order}
+        rests = dict(zip(order, _rigids(bones, order)))
         self.chain = []
         for name in order:
             bone, pb = bones[name], obj.pose.bones[name]
@@ -340,13 +340,30 @@ def euler_continuity(out, modes, previous, segment):
         out[i][:, x] = angles[:, k]
 
 
+_FITS = {}  # fit_skeleton's last FITS results by their inputs: a refill opens the same rig again
+FITS = 8
+
+
 def fit_skeleton(model, heads, bone_of):
     """(alignments (J, 3, 3), metres per armature unit) of a rig whose mapped joints have their
     heads at `heads` ({joint index: (3,) canonical axes}); `bone_of` {joint name: bone} names
-    the bones in errors. SLERP has no canonical skeleton to align with: identities and 1."""
+    the bones in errors. SLERP has no canonical skeleton to align with: identities and 1.
+    A fit depends on the skeletons alone, so the fit of a rig opened again is not redone."""
     names = model.joint_names
     if model.offsets is None:
         return np.repeat(np.eye(3)[None], len(names), axis=0), 1.0
+    key = (tuple(names), tuple(model.parents), np.asarray(model.offsets).tobytes(),
+           tuple((j, np.asarray(h).tobytes()) for j, h in sorted(heads.items())))
+    if key not in _FITS:
+        _FITS[key] = _fit(model, heads, bone_of)
+        while len(_FITS) > FITS:
+            _FITS.pop(next(iter(_FITS)))
+    align, scale = _FITS[key]
+    return align.copy(), scale
+
+
+def _fit(model, heads, bone_of):
+    names = model.joint_names
     mapped = np.zeros(len(names), dtype=bool)
     at = np.zeros((len(names), 3))
     for j, h in heads.items():
@@ -375,6 +392,16 @@ def _rigid(matrix):
     rests are off by up to 1e-5, which would spoil exact round trips."""
     m = np.array(matrix, dtype=np.float64)
     m[:3, :3] = rot.quat_to_matrix(rot.matrix_to_quat(m[:3, :3]))
+    return m
+
+
+def _rigids(bones, names):
+    """_rigid of the named bones' rests, (n, 4, 4), read in one call: a bone's matrix_local
+    read alone costs tens of microseconds."""
+    flat = np.empty(len(bones) * 16, dtype=np.float32)
+    bones.foreach_get("matrix_local", flat)
+    m = flat.reshape(-1, 4, 4).transpose(0, 2, 1)[[bones.find(n) for n in names]].astype(np.float64)
+    m[:, :3, :3] = rot.quat_to_matrix(rot.matrix_to_quat(m[:, :3, :3]))
     return m
 
 

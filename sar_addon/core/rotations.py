@@ -28,8 +28,8 @@ def quat_identity(shape=()):
 
 
 def quat_mul(a, b):
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]  # not np.moveaxis: it costs
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]  # more than the products here
     return np.stack([aw * bw - ax * bx - ay * by - az * bz,
                      aw * bx + ax * bw + ay * bz - az * by,
                      aw * by - ax * bz + ay * bw + az * bx,
@@ -44,8 +44,16 @@ def quat_rotate(q, v):
     """Rotate vectors v (..., 3) by unit quaternions q (..., 4)."""
     w = q[..., :1]
     u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * _cross(u, v)
+    return v + w * t + _cross(u, t)
+
+
+def _cross(a, b):
+    """np.cross of (..., 3) vectors, the same arithmetic without its axis shuffles, which cost
+    more than the products on the few joints of a forward kinematics step."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
 
 
 def quat_canonical(q):
@@ -185,12 +193,11 @@ _AXES = {"X": 0, "Y": 1, "Z": 2}
 
 def _axis_matrix(axis, angle):
     c, s = np.cos(angle), np.sin(angle)
-    o, z = np.ones_like(angle), np.zeros_like(angle)
-    rows = {0: [o, z, z, z, c, -s, z, s, c],
-            1: [c, z, s, z, o, z, -s, z, c],
-            2: [c, -s, z, s, c, z, z, z, o]}[axis]
-    m = np.stack(rows, axis=-1)
-    return m.reshape(m.shape[:-1] + (3, 3))
+    i, k = ((1, 2), (2, 0), (0, 1))[axis]  # the plane it turns, from i towards k
+    m = np.zeros(np.shape(angle) + (3, 3), dtype=np.result_type(np.asarray(angle).dtype, np.float32))
+    m[..., axis, axis] = 1.0
+    m[..., i, i], m[..., k, k], m[..., i, k], m[..., k, i] = c, c, -s, s
+    return m
 
 
 def _check_order(order):
