@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-PREVIOUS = "e101181"  # the previous release: BENCH.md for v15, before the speed work
+PREVIOUS = "0b7e66e"  # the previous release: v15 on the pipeline, a frame a step
 ROOT = Path(__file__).resolve().parents[2]
 # rounds: the small figures' processes, the two codes taking turns, each figure from the round
 # where it was fastest: this VM's speed drifts by up to 2 x within minutes, which one process
