@@ -38,6 +38,10 @@ def limit_holds(quats, root, known, parents, offsets, names, hold=HOLD):
     keys = np.flatnonzero(known)
     if len(keys) < 2:
         return quats, root
+    at_keys = forward_kinematics(quats[keys], root[keys], skeleton)[1]
+    reaches = np.linalg.norm(at_keys[1:] - at_keys[:-1], axis=-1).max(-1)
+    if not ((reaches <= hold) & (np.diff(keys) > 1)).any():
+        return quats, root  # no hold: the usual fill, and no pass over its frames
     # every frame's SLERP between its keys, and both motions' joints, in one pass each
     frames = np.arange(keys[0], keys[-1] + 1)
     gap = np.clip(np.searchsorted(keys, frames, side="right") - 1, 0, len(keys) - 2)
