@@ -117,12 +117,13 @@ def dirty(memory, keys, hashes, now):
     return out
 
 
-def _curves(rig):
+def _curves(rig, written=False):
     """Every mapped F-curve's keys as (times, values), in one fixed order (fill._read: inside
-    fill.reading, the reads that the fill itself then uses)."""
+    fill.reading, the reads that the fill itself then uses). `written`: the curves as a fill
+    has just written them, their frames and values read alone (a checksum needs no key types)."""
     out = []
     for fc in sorted(fill._bone_curves(rig), key=lambda fc: (fc.data_path, fc.array_index)):
-        times, values, _ = fill._read(rig, fc)
+        times, values = fill._co(fc.keyframe_points).T if written else fill._read(rig, fc)[:2]
         out.append((times.astype(np.float64), values.astype(np.float64)))
     return out
 
@@ -198,7 +199,7 @@ def refill_action(obj, *, model, fps=None, timings=None, **options):
     if incremental and todo:
         start = time.perf_counter()
         spans = [np.arange(keys[i] + 1, keys[i + 1]) for i in todo]
-        sums = np.split(frame_sums(_curves(rig), np.concatenate(spans)),
+        sums = np.split(frame_sums(_curves(rig, written=True), np.concatenate(spans)),
                         np.cumsum([len(f) for f in spans])[:-1])
         remember(action, {(int(keys[i]), int(keys[i + 1])): (hashes[i], f, s)
                           for i, f, s in zip(todo, spans, sums)})
