@@ -388,10 +388,11 @@ def _fit(model, heads, bone_of):
 
 
 def _rigid(matrix):
-    """A bone's rest matrix (4, 4) with its rotation made exactly orthonormal: Blender's float32
-    rests are off by up to 1e-5, which would spoil exact round trips."""
+    """A bone's rest matrix (4, 4), or several (..., 4, 4), with its rotation made exactly
+    orthonormal: Blender's float32 rests are off by up to 1e-5, which would spoil exact round
+    trips."""
     m = np.array(matrix, dtype=np.float64)
-    m[:3, :3] = rot.quat_to_matrix(rot.matrix_to_quat(m[:3, :3]))
+    m[..., :3, :3] = rot.quat_to_matrix(rot.matrix_to_quat(m[..., :3, :3]))
     return m
 
 
@@ -400,9 +401,7 @@ def _rigids(bones, names):
     read alone costs tens of microseconds."""
     flat = np.empty(len(bones) * 16, dtype=np.float32)
     bones.foreach_get("matrix_local", flat)
-    m = flat.reshape(-1, 4, 4).transpose(0, 2, 1)[[bones.find(n) for n in names]].astype(np.float64)
-    m[:, :3, :3] = rot.quat_to_matrix(rot.matrix_to_quat(m[:, :3, :3]))
-    return m
+    return _rigid(flat.reshape(-1, 4, 4).transpose(0, 2, 1)[[bones.find(n) for n in names]])
 
 
 def _rigid_inverse(m):

@@ -39,8 +39,9 @@ def limit_holds(quats, root, known, parents, offsets, names, hold=HOLD):
     if len(keys) < 2:
         return quats, root
     at_keys = forward_kinematics(quats[keys], root[keys], skeleton)[1]
-    reaches = np.linalg.norm(at_keys[1:] - at_keys[:-1], axis=-1).max(-1)
-    if not ((reaches <= hold) & (np.diff(keys) > 1)).any():
+    reaches = np.linalg.norm(at_keys[1:] - at_keys[:-1], axis=-1).max(-1)  # per gap: its keys apart
+    held = (reaches <= hold) & (np.diff(keys) > 1)  # gaps that may be limited
+    if not held.any():
         return quats, root  # no hold: the usual fill, and no pass over its frames
     # every frame's SLERP between its keys, and both motions' joints, in one pass each
     frames = np.arange(keys[0], keys[-1] + 1)
@@ -52,10 +53,9 @@ def limit_holds(quats, root, known, parents, offsets, names, hold=HOLD):
     pos = forward_kinematics(quats, root, skeleton)[1]
     ref = forward_kinematics(sq, sr, skeleton)[1]
     apart = np.linalg.norm(pos[frames] - ref, axis=-1).max(-1)  # (F,)
-    for a, b in zip(keys[:-1], keys[1:]):
+    for a, b, reach, may in zip(keys[:-1], keys[1:], reaches, held):
         inside, mine = slice(a + 1, b), slice(a + 1 - keys[0], b - keys[0])  # in quats, in sq
-        reach = np.linalg.norm(pos[b] - pos[a], axis=-1).max()
-        if b - a < 2 or reach > hold or apart[mine].max() <= reach:
+        if not may or apart[mine].max() <= reach:
             continue
         q, r, gq, gr, gp = quats[inside], root[inside], sq[mine], sr[mine], ref[mine]
         weight, lo = reach / apart[mine].max(), 0.0

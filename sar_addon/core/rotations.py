@@ -194,7 +194,7 @@ _AXES = {"X": 0, "Y": 1, "Z": 2}
 def _axis_matrix(axis, angle):
     c, s = np.cos(angle), np.sin(angle)
     i, k = ((1, 2), (2, 0), (0, 1))[axis]  # the plane it turns, from i towards k
-    m = np.zeros(np.shape(angle) + (3, 3), dtype=np.result_type(np.asarray(angle).dtype, np.float32))
+    m = np.zeros(np.shape(c) + (3, 3), dtype=np.result_type(c))
     m[..., axis, axis] = 1.0
     m[..., i, i], m[..., k, k], m[..., i, k], m[..., k, i] = c, c, -s, s
     return m
