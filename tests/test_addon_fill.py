@@ -4,7 +4,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, model_file, slerp_reference, synthetic_bvh, thin  # noqa: E402
-from sar_addon.blender import fill  # noqa: E402
+from sar_addon.blender import fcurves, fill  # noqa: E402
 from sar_addon.core import rotations as rot  # noqa: E402
 
 KEYS = [1, 31, 61]  # Blender frames; the clip's frame 0 is frame 1
@@ -304,3 +304,39 @@ def test_a_rig_opened_again_gets_the_same_fit_and_a_moved_one_a_new_one(clip, ar
     bpy.ops.object.mode_set(mode="OBJECT")
     moved = fill.Rig(arm, model)
     assert not np.array_equal(moved.align, fresh.align)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_curve_values_at_frames_are_what_evaluate_gives(seed):
+    """fcurves.values_at, which reads a key's own value on its frame instead of calling
+    FCurve.evaluate there: the same number to the bit, for every interpolation, handle type and
+    extrapolation, between keys, on a curve with a modifier and on one with two keys on a frame."""
+    from sar_addon.blender.fcurves import values_at
+    rng = np.random.default_rng(seed)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    obj = bpy.data.objects.new("e", None)
+    bpy.context.scene.collection.objects.link(obj)
+    for j in range(3):
+        obj.keyframe_insert("location", index=j, frame=1)
+    curves = list(fill.channelbag(obj).fcurves)
+    for n, fc in enumerate(curves):
+        times = np.unique(rng.integers(1, 400, 60)).astype(np.float32)
+        if n == 2:
+            times[5] = times[4]  # two keys on one frame
+        kp = fc.keyframe_points
+        kp.add(len(times) - len(kp))
+        kp.foreach_set("co", np.stack([times, rng.normal(size=len(times)) * 50], -1)
+                       .astype(np.float32).ravel())
+        for i, k in enumerate(kp):
+            k.interpolation = ("BEZIER", "LINEAR", "CONSTANT", "BACK", "ELASTIC")[i % 5]
+            k.handle_left_type = k.handle_right_type = ("AUTO_CLAMPED", "AUTO", "VECTOR")[i % 3]
+        fc.extrapolation = ("CONSTANT", "LINEAR", "CONSTANT")[n]
+        if n == 1:
+            fc.modifiers.new("NOISE")
+        fc.update()
+        frames = np.concatenate([fcurves.key_co(kp)[:, 0], rng.uniform(-20, 420, 40),
+                                 rng.integers(-20, 420, 40)])
+        want = np.array([fc.evaluate(float(f)) for f in frames])
+        assert np.array_equal(values_at(fc, frames, keys=fcurves.key_co(kp).T), want)
+        assert np.array_equal(values_at(fc, frames), want)
+    assert np.array_equal(values_at(None, [1.0, 2.0], 0.25), [0.25, 0.25])

@@ -8,7 +8,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, model_file, synthetic_bvh, thin  # noqa: E402
-from sar_addon.blender import fill, refill  # noqa: E402
+from sar_addon.blender import fcurves, fill, refill  # noqa: E402
 from sar_addon.blender.fcurves import GENERATED  # noqa: E402
 
 KEYS = [1, 11, 21, 31, 41, 51, 61]
@@ -78,7 +78,7 @@ def test_filled_keys_are_typed_generated_and_the_animators_stay_as_they_were(cli
     refill.refill_action(arm, model=model)
     for fc in fill.channelbag(arm).fcurves:
         co = curves_co(arm)[fc.data_path, fc.array_index]
-        gen = fill._generated(fc)
+        gen = fcurves.is_generated(fc)
         np.testing.assert_array_equal(np.round(co[~gen, 0]), KEYS)
         np.testing.assert_array_equal(co[~gen], user[fc.data_path, fc.array_index])
         assert all(k.type == 'GENERATED' for k, g in zip(fc.keyframe_points, gen) if g)
@@ -131,5 +131,5 @@ def test_a_missing_generated_key_fills_its_gap_again(clip):
     fc.update()
     res = refill.refill_action(arm, model=model)
     assert res.windows == 1 and 46 in np.round(curves_co(arm)[fc.data_path, fc.array_index][:, 0])
-    assert fill._generated(fc).sum() == len(kp) - len(KEYS)
+    assert fcurves.is_generated(fc).sum() == len(kp) - len(KEYS)
     assert GENERATED == 5

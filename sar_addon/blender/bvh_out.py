@@ -18,7 +18,7 @@ from bpy_extras.io_utils import axis_conversion
 from ..core import rotations as rot
 from ..core.bvh import split_lines
 from ..core.sequence import FillError
-from .fcurves import channelbag
+from .fcurves import channelbag, key_co, values_at
 
 _G = np.array(axis_conversion(from_forward="-Z", from_up="Y"), dtype=np.float64)  # file -> Blender
 _POS = ("Xposition", "Yposition", "Zposition")
@@ -28,21 +28,6 @@ def file_rest(bone):
     """A bone's rest rotation (3, 3) in the BVH file's axes, as Blender's importer built it (the
     import's axis conversion is applied to the rests), made exactly orthonormal."""
     return rot.quat_to_matrix(rot.matrix_to_quat(_G.T @ np.array(bone.matrix_local)[:3, :3]))
-
-
-def _curve_values(fc, frames, default):
-    """fc's values at integer `frames`: the key there where there is one (exact), else evaluated."""
-    if fc is None:
-        return np.full(len(frames), default, dtype=np.float64)
-    co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
-    fc.keyframe_points.foreach_get("co", co)
-    keyed = np.round(co[0::2]).astype(int)  # sorted: fc.update() keeps keys in frame order
-    at = np.minimum(np.searchsorted(keyed, frames), max(len(keyed) - 1, 0))
-    hit = keyed[at] == frames if len(keyed) else np.zeros(len(frames), bool)
-    out = np.where(hit, co[1::2][at] if len(keyed) else 0.0, 0.0).astype(np.float64)
-    for i in np.flatnonzero(~hit):
-        out[i] = fc.evaluate(float(frames[i]))
-    return out
 
 
 def channel_values(obj, bvh, frames, reference):
@@ -62,8 +47,10 @@ def channel_values(obj, bvh, frames, reference):
 
         def curves(prop, n):
             path = f'pose.bones["{bpy.utils.escape_identifier(name)}"].{prop}'
-            return np.stack([_curve_values(cbag.fcurves.find(path, index=i), frames,
-                                           getattr(pb, prop)[i]) for i in range(n)], axis=1)
+            found = [cbag.fcurves.find(path, index=i) for i in range(n)]
+            return np.stack([values_at(fc, frames, getattr(pb, prop)[i],
+                                       fc and key_co(fc.keyframe_points).T)
+                             for i, fc in enumerate(found)], axis=1)
 
         pos = [i for i, c in enumerate(chans) if c in _POS]
         rots = [i for i, c in enumerate(chans) if c not in _POS]

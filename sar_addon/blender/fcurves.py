@@ -1,5 +1,8 @@
 """The F-curves of an armature's action: its channelbag (5.0 layered actions and 4.5's), new curves,
-and every stored field of a key, which a failed fill, strength and Key Reduction read and put back."""
+every stored field of a key, which a failed fill, strength and Key Reduction read and put back, and
+a fill's reads of its keys (each curve once while `reading`) and of its values at given frames."""
+from contextlib import contextmanager
+
 import numpy as np
 from bpy_extras import anim_utils
 
@@ -14,6 +17,7 @@ KEY_FIELDS = (("co", 2, np.float32), ("handle_left", 2, np.float32), ("handle_ri
               ("select_right_handle", 1, bool))
 KEY_TYPES = ("KEYFRAME", "BREAKDOWN", "MOVING_HOLD", "EXTREME", "JITTER", "GENERATED")
 GENERATED = KEY_TYPES.index("GENERATED")  # the type of the keys a fill writes (Blender's own)
+MEMO = "_keys_read"  # a rig's attribute while `reading` it
 
 
 def snapshot(cbag):
@@ -67,6 +71,80 @@ def channelbag(obj):
         raise FillError(f"action {action.name!r} has no channels for {obj.name!r}'s slot; "
                         f"key at least two poses first")
     return cbag
+
+
+def is_generated(fc):
+    """(n,) True on the keys of fc that a fill wrote."""
+    types = np.empty(len(fc.keyframe_points), dtype=np.int32)
+    fc.keyframe_points.foreach_get("type", types)
+    return types == GENERATED
+
+
+@contextmanager
+def reading(rig):
+    """Inside it, read_keys reads each of rig's curves from Blender once, until the fill writes (`stale`): a
+    fill reads each curve for its key set, its per-bone keys and its context, and on a long
+    action each read of every curve costs milliseconds. Outside it every read is fresh."""
+    mine = MEMO not in rig.__dict__
+    if mine:
+        setattr(rig, MEMO, {})
+    try:
+        yield rig
+    finally:
+        if mine:
+            rig.__dict__.pop(MEMO, None)
+
+
+def stale(rig):
+    """What `reading` has read of rig's curves is out of date (they were written): from here
+    every read is fresh."""
+    rig.__dict__.pop(MEMO, None)
+
+
+def read_keys(rig, fc):
+    """(frames, values, generated) of fc's keys, one read of each field (see `reading`)."""
+    memo = rig.__dict__.get(MEMO)
+    got = None if memo is None else memo.get(fc.as_pointer())
+    if got is None:
+        co = key_co(fc.keyframe_points)
+        got = (co[:, 0], co[:, 1], is_generated(fc))
+        if memo is not None:
+            memo[fc.as_pointer()] = got
+    return got
+
+
+def key_co(kp):
+    """(n, 2) frames and values of the keys `kp`, float32 as Blender keeps them."""
+    co = np.empty(2 * len(kp), dtype=np.float32)
+    kp.foreach_get("co", co)
+    return co.reshape(-1, 2)
+
+
+def values_at(fc, frames, default=0.0, keys=None):
+    """fc.evaluate at each of `frames` (float64; `default` throughout where fc is None). Given
+    fc's keys (frames, values), a frame with a key on it takes that key's own value, which is what
+    evaluate returns there to the bit (tests/test_addon_fill.py), without a call: a fill reads
+    every curve at its keys' frames, and a call per frame and curve was most of that read. A curve
+    with modifiers, or with two keys on one frame, is evaluated throughout."""
+    frames = np.asarray(frames, dtype=np.float64)
+    if fc is None:
+        return np.full(len(frames), default, dtype=np.float64)
+    out = np.empty(len(frames))
+    hit = np.zeros(len(frames), dtype=bool)
+    times = None if keys is None else np.asarray(keys[0], dtype=np.float64)
+    if times is not None and len(times) and not len(fc.modifiers) and (np.diff(times) > 0).all():
+        at = np.minimum(np.searchsorted(times, frames), len(times) - 1)
+        hit = times[at] == frames
+        out[hit] = keys[1][at[hit]]
+    for i in np.flatnonzero(~hit):
+        out[i] = fc.evaluate(frames[i])
+    return out
+
+
+def read_now(rig, fc):
+    """(frames, values) of fc's keys as `reading` has them, or None outside it (a read of its own
+    costs more than evaluating a few frames)."""
+    return read_keys(rig, fc)[:2] if MEMO in rig.__dict__ else None
 
 
 def new_curve(cbag, path, index, group):

@@ -6,7 +6,6 @@ rig's channels and writes the keys, each phase a function.
 """
 import math
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass
 
 import bpy
@@ -21,14 +20,14 @@ from ..core.pins import LIMBS, meet_pins
 from ..core.skeleton import Skeleton, forward_kinematics
 from ..core.sequence import DEFAULT_GRAPH, GRAPHS, FillError, SlerpModel, TorchModel, load_model  # noqa: F401 (API)
 from . import keyreduce
-from .fcurves import GENERATED, KEY_FIELDS, channelbag, new_curve  # noqa: F401 (channelbag: API)
+from .fcurves import (GENERATED, KEY_FIELDS, channelbag, is_generated, key_co, new_curve,  # noqa: F401 (channelbag: API)
+                      read_keys, reading, stale)
 from .controls import open_rig
 from .rig import Rig  # noqa: F401 (API)
 from .strength import blend as blend_strength
 
 MAX_RANGE = 100_000          # frames; beyond this a fill is surely a typo
 KEYFRAME_SETS = ("KEYED", "SELECTED", "MARKERS", "EVERY")
-MEMO = "_keys_read"          # a rig's attribute while `reading` it
 SORT_WORK = 100_000          # old keys x new keys above which a write sorts them (_in_time_order)
 
 # ---- keys, ranges and windows --------------------------------------------------------------
@@ -43,54 +42,7 @@ def _key_times(fc, generated=False):
     """The frames of fc's keys; those a fill wrote (type GENERATED) only with `generated`."""
     co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
     fc.keyframe_points.foreach_get("co", co)
-    return co[0::2] if generated else co[0::2][~_generated(fc)]
-
-
-def _generated(fc):
-    """(n,) True on the keys of fc that a fill wrote."""
-    types = np.empty(len(fc.keyframe_points), dtype=np.int32)
-    fc.keyframe_points.foreach_get("type", types)
-    return types == GENERATED
-
-
-@contextmanager
-def reading(rig):
-    """Inside it, _read reads each of rig's curves from Blender once, until write_keys writes: a
-    fill reads each curve for its key set, its per-bone keys and its context, and on a long
-    action each read of every curve costs milliseconds. Outside it every read is fresh."""
-    mine = MEMO not in rig.__dict__
-    if mine:
-        setattr(rig, MEMO, {})
-    try:
-        yield rig
-    finally:
-        if mine:
-            rig.__dict__.pop(MEMO, None)
-
-
-def stale(rig):
-    """What `reading` has read of rig's curves is out of date (they were written): from here
-    every read is fresh."""
-    rig.__dict__.pop(MEMO, None)
-
-
-def _read(rig, fc):
-    """(frames, values, generated) of fc's keys, one read of each field (see `reading`)."""
-    memo = rig.__dict__.get(MEMO)
-    got = None if memo is None else memo.get(fc.as_pointer())
-    if got is None:
-        co = _co(fc.keyframe_points)
-        got = (co[:, 0], co[:, 1], _generated(fc))
-        if memo is not None:
-            memo[fc.as_pointer()] = got
-    return got
-
-
-def _co(kp):
-    """(n, 2) frames and values of the keys `kp`, float32 as Blender keeps them."""
-    co = np.empty(2 * len(kp), dtype=np.float32)
-    kp.foreach_get("co", co)
-    return co.reshape(-1, 2)
+    return co[0::2] if generated else co[0::2][~is_generated(fc)]
 
 
 def _selected(fc):
@@ -102,7 +54,7 @@ def _selected(fc):
 
 def keyed_times(rig, fc):
     """The frames of fc's keys but those a fill wrote (_read)."""
-    times, _, generated = _read(rig, fc)
+    times, _, generated = read_keys(rig, fc)
     return times[~generated]
 
 
@@ -136,7 +88,7 @@ def key_frames(rig, *, keyframes="KEYED", frame_range=None, key_every=10, marker
         raise FillError(f"keyframes must be one of {', '.join(KEYFRAME_SETS)}, not {keyframes!r}")
     keyed, selected = [], []
     for fc in _bone_curves(rig):
-        times, _, generated = _read(rig, fc)
+        times, _, generated = read_keys(rig, fc)
         keyed.append((fc, times[~generated]))
         if keyframes == "SELECTED":
             selected.append(times[_selected(fc)])
@@ -239,12 +191,12 @@ def _write_curve(fc, frames, values, drop, generated=(), fill_in=None):
     fill can tell them from the animator's. Each of the curve's fields is read once (after a
     removal, twice): on a long curve each read costs tens of microseconds."""
     kp = fc.keyframe_points
-    co = _co(kp)
+    co = key_co(kp)
     gone = np.flatnonzero(_among(np.round(co[:, 0]), list(drop))) if drop else ()
     for i in gone[::-1]:
         kp.remove(kp[int(i)], fast=True)
     if len(gone):
-        co = _co(kp)
+        co = key_co(kp)
     n = len(kp)
     frames, values = np.asarray(frames).astype(np.int64), np.asarray(values, dtype=np.float32)
     have = np.round(co[:, 0]).astype(np.int64)

@@ -18,7 +18,7 @@ import time
 import bpy
 import numpy as np
 
-from . import fill
+from . import fcurves, fill
 from .fcurves import KEY_TYPES
 
 MEMORY = "sar_fill"  # the action's custom property
@@ -118,22 +118,22 @@ def dirty(memory, keys, hashes, now):
 
 
 def _curves(rig, written=False):
-    """Every mapped F-curve's keys as (times, values), in one fixed order (fill._read: inside
-    fill.reading, the reads that the fill itself then uses). `written`: the curves as a fill
+    """Every mapped F-curve's keys as (times, values), in one fixed order (fcurves.read_keys: inside
+    fcurves.reading, the reads that the fill itself then uses). `written`: the curves as a fill
     has just written them, their frames and values read alone (a checksum needs no key types)."""
     out = []
     for fc in sorted(fill._bone_curves(rig), key=lambda fc: (fc.data_path, fc.array_index)):
-        times, values = fill._co(fc.keyframe_points).T if written else fill._read(rig, fc)[:2]
+        times, values = fcurves.key_co(fc.keyframe_points).T if written else fcurves.read_keys(rig, fc)[:2]
         out.append((times.astype(np.float64), values.astype(np.float64)))
     return out
 
 
 def _promote(rig, frames):
     """Type the generated keys at `frames` as the animator's (KEYFRAME): poses they set."""
-    fill.stale(rig)  # `reading` read them as generated
+    fcurves.stale(rig)  # `reading` read them as generated
     for fc in fill._bone_curves(rig):
         times = fill._key_times(fc, generated=True)
-        mine = fill._generated(fc) & fill._among(np.round(times), frames)
+        mine = fcurves.is_generated(fc) & fill._among(np.round(times), frames)
         if mine.any():
             types = np.empty(len(times), dtype=np.int32)
             fc.keyframe_points.foreach_get("type", types)
@@ -167,7 +167,7 @@ def refill_action(obj, *, model, fps=None, timings=None, **options):
     action = obj.animation_data.action
     incremental = options.get("tolerance") is None and options.get("step", 1) == 1
     memory = recall(action) if incremental else {}
-    with fill.reading(rig):  # its reads serve the fills below until the first one writes
+    with fcurves.reading(rig):  # its reads serve the fills below until the first one writes
         now = current_sums(memory, _curves(rig))  # promoting a key changes its type alone
         edited = edited_frames(memory, now)
         if len(edited):

@@ -17,7 +17,7 @@ from bpy_extras.io_utils import axis_conversion
 
 from ..core import mapping, retarget, rotations as rot
 from ..core.sequence import FillError
-from .fcurves import channelbag
+from .fcurves import channelbag, read_now, values_at
 
 _G = np.array(axis_conversion(from_forward="-Z", from_up="Y"), dtype=np.float64)  # canonical -> Blender
 LEGS = (("UpperLeg_L", "LowerLeg_L", "Foot_L"), ("UpperLeg_R", "LowerLeg_R", "Foot_R"))
@@ -216,7 +216,7 @@ class Rig:
     def _evaluate(self, b, curves, frames):
         vals = np.empty((len(frames), len(curves)))
         for c, (path, i, fc, default) in enumerate(curves):
-            vals[:, c] = [fc.evaluate(f) for f in frames] if fc else default
+            vals[:, c] = values_at(fc, frames, default, fc and read_now(self, fc))
         bad = ~np.isfinite(vals).all(axis=1)
         if bad.any():
             raise FillError(f"bone {b.name!r} has a NaN or infinite value at frame "
