@@ -225,6 +225,30 @@ def test_fill_is_mirror_symmetric_and_mirrors_as_the_numpy_code_does():
     assert quat_angle(model.mirror(one_q, root)[0].double().numpy(), one_m.double().numpy()).max() > 1e-2
 
 
+def test_the_mirror_averages_two_halves_run_apart_give_the_fill():
+    """fill_side 0 and 1, joined, are `fill` (mirrored) up to float rounding, per-joint keys and
+    the scripted file included; a window longer than max_frames is refused."""
+    model = random_model(5)
+    scripted = script(model)
+    rot, root = motion(2, 30, seed=4)
+    known = torch.zeros(2, 30, 8, dtype=torch.bool)
+    known[:, [0, 29]] = True
+    known[1, 12, :3] = True  # part of a pose
+    for m in (model, scripted):
+        for kind in ("pairs", "pipeline"):
+            want = m.fill(rot, root, known, kind)
+            halves = [m.fill_side(rot, root, known, kind, 8, k) for k in (0, 1)]
+            got = m.join_sides(rot, root, known, *halves[0], *halves[1])
+            assert (got[0] - want[0]).abs().max() < 1e-5 and (got[1] - want[1]).abs().max() < 1e-5
+            assert torch.equal(got[0][known[..., :-1]], rot[known[..., :-1]])
+        assert (halves[0][0] - halves[1][0]).abs().max() > 1e-3  # the halves differ
+    long_rot, long_root = motion(1, 70)
+    long_known = torch.zeros(1, 70, dtype=torch.bool)
+    long_known[0, [0, 69]] = True
+    with pytest.raises(Exception, match="at most max_frames"):
+        scripted.fill_side(long_rot, long_root, long_known, "pairs", 8, 0)
+
+
 @pytest.mark.parametrize("bad, message", [
     (lambda r, t, k: (r[..., :2], t, k), "axis-angle"),
     (lambda r, t, k: (r, t[:, :-1], k), "root must be"),

@@ -179,10 +179,11 @@ def test_model_grid_and_resample():
 
 
 class _Calls:
-    """A TorchScript model that notes each call's windows and thread."""
+    """A TorchScript model that notes each call's windows and thread: `calls` those of fill,
+    `halves` those of fill_side (a lone window's two halves of the mirror average)."""
 
     def __init__(self, module):
-        self.module, self.calls = module, []
+        self.module, self.calls, self.halves = module, [], []
 
     def __getattr__(self, name):
         return getattr(self.module, name)
@@ -191,6 +192,11 @@ class _Calls:
         import threading
         self.calls.append((len(rotations), threading.current_thread().name))
         return self.module.fill(rotations, *args)
+
+    def fill_side(self, rotations, *args):
+        import threading
+        self.halves.append((len(rotations), threading.current_thread().name))
+        return self.module.fill_side(rotations, *args)
 
 
 @pytest.mark.parametrize("mirrored", [True, False])
@@ -214,6 +220,7 @@ def test_a_call_shares_its_windows_out_over_workers_and_fills_them_as_one_call(m
         assert spy.module.calls == [(3, spy.module.calls[0][1])]  # one worker: the call itself
         torch.set_num_threads(2)
         spy.module.calls.clear()
+        spy.module.halves.clear()
         spy.windows.clear()  # not from the fills before
         split = spy.fill(aa, root, known, "pipeline", 8, mirrored)
         assert torch.get_num_threads() == 2  # given back
@@ -221,8 +228,12 @@ def test_a_call_shares_its_windows_out_over_workers_and_fills_them_as_one_call(m
         alone = spy.fill(aa[2:], root[2:], known[2:], "pipeline", 8, mirrored)
     finally:
         torch.set_num_threads(threads)
-    assert sorted(n for n, _ in spy.module.calls) == [1, 1, 2]
+    # the lone window: its two halves side by side, or, not mirror-averaged, one call
+    assert sorted(n for n, _ in spy.module.calls) == ([1, 2] if mirrored else [1, 1, 2])
+    assert [n for n, _ in spy.module.halves] == ([1, 1] if mirrored else [])
+    assert len({name for _, name in spy.module.halves}) == (2 if mirrored else 0)
     assert all(name.startswith("sar-fill") for n, name in spy.module.calls if n == 2)
+    assert all(name.startswith("sar-fill") for _, name in spy.module.halves)
     for a, b in zip(one, split):
         np.testing.assert_allclose(b, a, atol=1e-5)
     for a, b in zip(alone, split):
@@ -241,11 +252,13 @@ def test_a_window_filled_before_is_not_filled_again():
     spy = sequence.TorchModel(_Calls(model.module), model.path)
     spy.unmirrored = True
     first = spy.fill(aa, root, known, "pipeline", 8, True)
-    windows = lambda: sum(n for n, _ in spy.module.calls)  # over the workers' calls
+    windows = lambda: (sum(n for n, _ in spy.module.calls)  # over the workers' calls
+                       + sum(n for n, _ in spy.module.halves) // 2)
     assert windows() == 3
     spy.module.calls.clear()
+    spy.module.halves.clear()
     again = spy.fill(aa[[2, 0]], root[[2, 0]], known[[2, 0]], "pipeline", 8, True)
-    assert spy.module.calls == []
+    assert windows() == 0
     np.testing.assert_array_equal(again[0], first[0][[2, 0]])
     aa[2, 11] += 0.1  # a key moved: that window is filled again, alone
     edited = spy.fill(aa, root, known, "pipeline", 8, True)

@@ -362,10 +362,10 @@ class Inbetween(nn.Module):
 
     def fill_both(self, quats: Tensor, root: Tensor, known: Tensor, kind: str,
                   spacing: int, mirrored: bool) -> Tuple[Tensor, Tensor]:
-        """The fill of the poses and of their mirror image in one batch, the second mirrored
-        back, averaged (or, without `mirrored`, the first alone). Trained on both sides, the
-        model errs differently on each; the average is more accurate and smoother, and the fill
-        is exactly mirror-symmetric (docs/MODEL.md)."""
+        """The fill of the poses and of their mirror image in one batch, averaged (`join`), or,
+        without `mirrored`, the first alone. Trained on both sides, the model errs differently
+        on each; the average is more accurate and smoother, and the fill is exactly
+        mirror-symmetric (docs/MODEL.md)."""
         if not mirrored:
             return self.fill_quats(quats, root, known, kind, spacing)
         b = quats.shape[0]
@@ -373,10 +373,15 @@ class Inbetween(nn.Module):
         known = self.per_joint(known)
         q, r = self.fill_quats(torch.cat([quats, mq]), torch.cat([root, mr]),
                                torch.cat([known, self.mirror_known(known)]), kind, spacing)
-        back, back_r = self.mirror(q[b:], r[b:])
-        back = torch.where((q[:b] * back).sum(-1, keepdim=True) < 0, -back, back)
-        q = q[:b] + back
-        return q / q.norm(p=2, dim=-1, keepdim=True), 0.5 * (r[:b] + back_r)
+        return self.join(q[:b], r[:b], q[b:], r[b:])
+
+    def join(self, q: Tensor, r: Tensor, mq: Tensor, mr: Tensor) -> Tuple[Tensor, Tensor]:
+        """The average of a fill (quats (B, N, J, 4), root) and its mirror image's fill, which
+        is mirrored back first."""
+        back, back_r = self.mirror(mq, mr)
+        back = torch.where((q * back).sum(-1, keepdim=True) < 0, -back, back)
+        q = q + back
+        return q / q.norm(p=2, dim=-1, keepdim=True), 0.5 * (r + back_r)
 
     def fill_long(self, quats: Tensor, root: Tensor, known: Tensor, kind: str,
                   spacing: int, mirrored: bool) -> Tuple[Tensor, Tensor]:
@@ -414,14 +419,8 @@ class Inbetween(nn.Module):
             out_r.append(r)
         return torch.cat(out_q), torch.cat(out_r)
 
-    @torch.jit.export
-    def fill(self, rotations: Tensor, root: Tensor, known: Tensor, graph: str = "pipeline",
-             spacing: int = 8, mirrored: bool = True) -> Tuple[Tensor, Tensor]:
-        """rotations (B, N, J, 3) axis-angle, root (B, N, 3) metres, known (B, N) bool, or
-        (B, N, J + 1) for knowledge per joint (the root's position last);
-        `spacing` is the pipeline's stage-one keyframe spacing in frames; `mirrored` averages
-        the fill with its mirror image's (fill_both). Every graph reads only the known frames
-        but "smoothing", which refines the unknown frames as given."""
+    def _checked(self, rotations: Tensor, root: Tensor, known: Tensor, graph: str) -> Tensor:
+        """known as (B, N, J + 1), once the inputs are found to be what `fill` takes."""
         if graph not in self.graph_kinds:
             raise ValueError("graph must be one of " + ", ".join(self.graph_kinds))
         if rotations.dim() != 4 or rotations.shape[2] != len(self.joint_names) or rotations.shape[3] != 3:
@@ -434,14 +433,55 @@ class Inbetween(nn.Module):
         known = self.per_joint(known)
         if not bool(known[:, 0].all()) or not bool(known[:, -1].all()):
             raise ValueError("the first and last frames of every window must be wholly known")
+        return known
+
+    def _output(self, rotations: Tensor, root: Tensor, known: Tensor, q: Tensor,
+                r: Tensor) -> Tuple[Tensor, Tensor]:
+        """The fill (quats, root) as `fill` returns it: axis-angle, the known values as given."""
+        return (torch.where(known[..., :-1, None], rotations, quat_to_aa(q)),
+                torch.where(known[..., -1:], root, r))
+
+    @torch.jit.export
+    def fill(self, rotations: Tensor, root: Tensor, known: Tensor, graph: str = "pipeline",
+             spacing: int = 8, mirrored: bool = True) -> Tuple[Tensor, Tensor]:
+        """rotations (B, N, J, 3) axis-angle, root (B, N, 3) metres, known (B, N) bool, or
+        (B, N, J + 1) for knowledge per joint (the root's position last);
+        `spacing` is the pipeline's stage-one keyframe spacing in frames; `mirrored` averages
+        the fill with its mirror image's (fill_both). Every graph reads only the known frames
+        but "smoothing", which refines the unknown frames as given."""
+        known = self._checked(rotations, root, known, graph)
         with torch.no_grad():
             if rotations.shape[1] > self.max_frames:
                 q, r = self.fill_long(aa_to_quat(rotations), root, known, graph, spacing, mirrored)
             else:
                 q, r = self.fill_both(aa_to_quat(rotations), root, known, graph, spacing, mirrored)
-            aa = quat_to_aa(q)
-        return (torch.where(known[..., :-1, None], rotations, aa),
-                torch.where(known[..., -1:], root, r))
+        return self._output(rotations, root, known, q, r)
+
+    @torch.jit.export
+    def fill_side(self, rotations: Tensor, root: Tensor, known: Tensor, graph: str = "pipeline",
+                  spacing: int = 8, side: int = 0) -> Tuple[Tensor, Tensor]:
+        """One half of `fill`'s mirror average, for windows of at most max_frames frames: side 0
+        the windows' fill, side 1 their mirror image's (quats (B, N, J, 4), root), to be averaged
+        by `join_sides`. The two halves of one window run as two calls side by side
+        (sar_addon.core.sequence.TorchModel), where one call of both is a chain of steps that a
+        second thread cannot share."""
+        known = self._checked(rotations, root, known, graph)
+        if rotations.shape[1] > self.max_frames:
+            raise ValueError("fill_side takes windows of at most max_frames frames; use fill")
+        quats = aa_to_quat(rotations)
+        with torch.no_grad():
+            if side == 0:
+                return self.fill_quats(quats, root, known, graph, spacing)
+            mq, mr = self.mirror(quats, root)
+            return self.fill_quats(mq, mr, self.mirror_known(known), graph, spacing)
+
+    @torch.jit.export
+    def join_sides(self, rotations: Tensor, root: Tensor, known: Tensor, q: Tensor, r: Tensor,
+                   mq: Tensor, mr: Tensor) -> Tuple[Tensor, Tensor]:
+        """`fill`'s result from its two halves (fill_side 0 and 1) of the same inputs."""
+        known = self.per_joint(known)
+        q, r = self.join(q, r, mq, mr)
+        return self._output(rotations, root, known, q, r)
 
 
 # weights that models from before per-joint knowledge lack; they start at zero (network.py)

@@ -64,6 +64,7 @@ class TorchModel:
                             f"export it with `python3 build.py export`") from None
         self.graph_kinds = tuple(getattr(module, "graph_kinds", ()))  # older files lack it
         self.per_joint = bool(getattr(module, "known_per_joint", False))  # and this
+        self.sides = hasattr(module, "fill_side")  # and this
         self.windows = OrderedDict()  # the last WINDOWS windows' fills, by their inputs
 
     def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
@@ -94,23 +95,33 @@ class TorchModel:
         call of its own on one torch thread. A generation is a chain of small sequential steps:
         a second torch thread cannot split their ops (they are too small, and it slowed the
         calls down), but a second worker runs another share of the windows side by side
-        (docs/BENCH.md, "Threads"). Which windows share a call changes a fill by float rounding
-        alone (docs/BENCH.md, "Throughput")."""
+        (docs/BENCH.md, "Threads"); a lone window's two halves of the mirror average
+        (`fill_side`) run side by side the same way. Which windows share a call changes a fill
+        by float rounding alone (docs/BENCH.md, "Throughput")."""
         import torch
         extra = [] if mirrored or not self.unmirrored else [False]
+        inputs = [torch.from_numpy(a) for a in (rotations, root, known)]
 
         def run(part):
             with torch.jit.optimized_execution(False):  # the profiling passes cost seconds per call
-                out = self.module.fill(torch.from_numpy(rotations[part]),
-                                       torch.from_numpy(root[part]),
-                                       torch.from_numpy(known[part]), graph, spacing, *extra)
+                out = self.module.fill(*(a[part] for a in inputs), graph, spacing, *extra)
             return out[0].numpy(), out[1].numpy()
 
+        def side(k):
+            with torch.jit.optimized_execution(False):
+                return self.module.fill_side(*inputs, graph, spacing, k)
+
         threads = torch.get_num_threads()
+        halves = (mirrored and len(rotations) == 1 and threads > 1 and self.sides
+                  and rotations.shape[1] <= self.max_frames)
         cuts = np.linspace(0, len(rotations), min(threads, len(rotations)) + 1).round().astype(int)
         parts = [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
         torch.set_num_threads(1)
         try:
+            if halves:
+                (q, r), (mq, mr) = _workers(2).map(side, (0, 1))
+                out = self.module.join_sides(*inputs, q, r, mq, mr)
+                return out[0].numpy(), out[1].numpy()
             outs = [run(parts[0])] if len(parts) == 1 else list(_workers(len(parts)).map(run, parts))
         finally:
             torch.set_num_threads(threads)
