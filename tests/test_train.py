@@ -101,6 +101,28 @@ def test_a_fine_tune_starts_from_an_exported_model_file_as_from_its_run(clips, t
         run(clips, "--name", "other2", "--init", "no-such-run")
 
 
+def test_a_fine_tune_can_keep_some_temporal_blocks_of_a_deeper_network(clips):
+    """--init-blocks: the kept blocks' weights, renumbered in the order given, every other
+    weight as it was, the config's layers to match; a block that is not there is refused."""
+    deep, _ = run(clips, "--steps", "2", "--net-layers", "3")
+    (T.RUNS / "tiny").rename(T.RUNS / "deep")
+    init = T.read_init("deep")
+    cut = T.keep_blocks(init, [2, 0])
+    assert cut["config"]["net"] == {**init["config"]["net"], "layers": 2}
+    for k, v in init["model"].items():
+        if k.startswith("net.blocks.1."):
+            continue
+        new = k.replace("net.blocks.2.", "net.blocks.X.").replace("net.blocks.0.", "net.blocks.1.")
+        assert torch.equal(cut["model"][new.replace("net.blocks.X.", "net.blocks.0.")], v), k
+    assert len(cut["model"]) == len(init["model"]) - sum(k.startswith("net.blocks.1.")
+                                                         for k in init["model"])
+    shallow, _ = run(clips, "--steps", "2", "--init", "deep", "--init-blocks", "2,0")
+    assert shallow["config"]["net"]["layers"] == 2
+    for bad in ([3], [0, 0], []):
+        with pytest.raises(SystemExit, match="--init-blocks"):
+            T.keep_blocks(init, bad)
+
+
 def test_one_list_of_graph_kinds():
     """sar_addon.sequence.GRAPHS is the list: the trainer draws each of its graphs, build_graph
     knows it and names it, and the model accepts it, "parallel" and "smoothing"."""

@@ -249,6 +249,27 @@ def read_init(name):
     return read_checkpoint(path)
 
 
+def keep_blocks(init, blocks):
+    """`init` (read_init) with only the temporal blocks `blocks` (indices, in order) of its
+    weights, renumbered from 0, and its config's layers to match: a shallower network that starts
+    from a deeper one's weights (docs/MODEL.md, "Runs not shipped: v23 and v24")."""
+    layers = init["config"]["net"]["layers"]
+    if not blocks or len(set(blocks)) != len(blocks) or not all(0 <= b < layers for b in blocks):
+        raise SystemExit(f"train: --init-blocks: give distinct temporal blocks of the --init "
+                         f"weights, 0 to {layers - 1}")
+    new = {b: i for i, b in enumerate(blocks)}
+    state = {}
+    for k, v in init["model"].items():
+        if k.startswith("net.blocks."):
+            b, rest = k[len("net.blocks."):].split(".", 1)
+            if int(b) not in new:
+                continue
+            k = f"net.blocks.{new[int(b)]}.{rest}"
+        state[k] = v
+    return {**init, "model": state,
+            "config": {**init["config"], "net": {**init["config"]["net"], "layers": len(blocks)}}}
+
+
 def read_checkpoint(path):
     return torch.load(path, map_location="cpu", weights_only=False)
 
@@ -273,6 +294,9 @@ def main(argv=None):
                         + " and ".join(f"--net-{f}" for f in FINE_TUNE_NET) + ", as given), or from an "
                         "exported model file's, such as sar_addon/sar_model.pt (a fine-tune: "
                         "fresh optimiser and schedule); ignored when resuming")
+    p.add_argument("--init-blocks", metavar="I,J,...", default=None,
+                   help="with --init: keep only these temporal blocks of its weights, in this "
+                        "order (a shallower network)")
     distributed.add_launch_options(p)
     args = p.parse_args(argv)
     world = distributed.init(args.device)
@@ -313,6 +337,8 @@ def main(argv=None):
     init = None
     if state is None and args.init:
         init = world.from_main(read_init(args.init) if world.main else None)
+        if args.init_blocks:
+            init = keep_blocks(init, [int(b) for b in args.init_blocks.split(",")])
         cfg = SARConfig(**{**init["config"]["net"],
                            **{f: v for f, v in net.items() if f in FINE_TUNE_NET}})
     tc = TrainConfig(**{**base, **given})
