@@ -82,9 +82,9 @@ def is_generated(fc):
 
 @contextmanager
 def reading(rig):
-    """Inside it, read_keys reads each of rig's curves from Blender once, until the fill writes (`stale`): a
-    fill reads each curve for its key set, its per-bone keys and its context, and on a long
-    action each read of every curve costs milliseconds. Outside it every read is fresh."""
+    """Inside it, read_keys reads each of rig's curves from Blender once, until the fill writes
+    (`stale`): a fill reads each curve for its key set, its per-bone keys and its context, and on
+    a long action each read of every curve costs milliseconds. Outside it every read is fresh."""
     mine = MEMO not in rig.__dict__
     if mine:
         setattr(rig, MEMO, {})

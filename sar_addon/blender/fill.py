@@ -20,8 +20,8 @@ from ..core.pins import LIMBS, meet_pins
 from ..core.skeleton import Skeleton, forward_kinematics
 from ..core.sequence import DEFAULT_GRAPH, GRAPHS, FillError, SlerpModel, TorchModel, load_model  # noqa: F401 (API)
 from . import keyreduce
-from .fcurves import (GENERATED, KEY_FIELDS, channelbag, is_generated, key_co, new_curve,  # noqa: F401 (channelbag: API)
-                      read_keys, reading, stale)
+from .fcurves import (GENERATED, KEY_FIELDS, channelbag,  # noqa: F401 (channelbag: API)
+                      is_generated, key_co, new_curve, read_keys, reading, stale)
 from .controls import open_rig
 from .rig import Rig  # noqa: F401 (API)
 from .strength import blend as blend_strength
@@ -40,9 +40,8 @@ def _bone_curves(rig):
 
 def _key_times(fc, generated=False):
     """The frames of fc's keys; those a fill wrote (type GENERATED) only with `generated`."""
-    co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
-    fc.keyframe_points.foreach_get("co", co)
-    return co[0::2] if generated else co[0::2][~is_generated(fc)]
+    times = key_co(fc.keyframe_points)[:, 0]
+    return times if generated else times[~is_generated(fc)]
 
 
 def _selected(fc):
@@ -53,7 +52,7 @@ def _selected(fc):
 
 
 def keyed_times(rig, fc):
-    """The frames of fc's keys but those a fill wrote (_read)."""
+    """The frames of fc's keys but those a fill wrote (read_keys)."""
     times, _, generated = read_keys(rig, fc)
     return times[~generated]
 

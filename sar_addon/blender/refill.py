@@ -123,7 +123,8 @@ def _curves(rig, written=False):
     has just written them, their frames and values read alone (a checksum needs no key types)."""
     out = []
     for fc in sorted(fill._bone_curves(rig), key=lambda fc: (fc.data_path, fc.array_index)):
-        times, values = fcurves.key_co(fc.keyframe_points).T if written else fcurves.read_keys(rig, fc)[:2]
+        times, values = (fcurves.key_co(fc.keyframe_points).T if written
+                         else fcurves.read_keys(rig, fc)[:2])
         out.append((times.astype(np.float64), values.astype(np.float64)))
     return out
 

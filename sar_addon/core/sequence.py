@@ -114,14 +114,14 @@ class TorchModel:
         threads = torch.get_num_threads()
         halves = (mirrored and len(rotations) == 1 and threads > 1 and self.sides
                   and rotations.shape[1] <= self.max_frames)
-        cuts = np.linspace(0, len(rotations), min(threads, len(rotations)) + 1).round().astype(int)
-        parts = [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
         torch.set_num_threads(1)
         try:
             if halves:
                 (q, r), (mq, mr) = _workers(2).map(side, (0, 1))
                 out = self.module.join_sides(*inputs, q, r, mq, mr)
                 return out[0].numpy(), out[1].numpy()
+            cuts = np.linspace(0, len(rotations), min(threads, len(rotations)) + 1).round().astype(int)
+            parts = [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
             outs = [run(parts[0])] if len(parts) == 1 else list(_workers(len(parts)).map(run, parts))
         finally:
             torch.set_num_threads(threads)
