@@ -157,7 +157,7 @@ def run_blender_ext(*args) -> None:
 def shipped_model() -> Path:
     """The model file the add-on looks for (sar_addon.sequence.DEFAULT_MODEL; numpy, so only
     once this runs in the venv)."""
-    from sar_addon.core.sequence import DEFAULT_MODEL
+    from sar_addon.core.models import DEFAULT_MODEL
     return DEFAULT_MODEL
 
 

@@ -34,11 +34,12 @@ if __name__ == "__main__" and not __package__:  # run as a file by `blender --py
 import bpy
 import numpy as np
 
-from .blender import bvh_in, bvh_out, controls, fill, keyreduce, refill, rig as rigging, strength
+from .blender import bvh_in, bvh_out, controls, fcurves, fill, keyreduce, refill, rig as rigging, strength
 from .blender.fcurves import KEY_FIELDS
 from .core import mapping
+from .core.frames import consecutive_runs
 from .core.bvh import BVHError, parse_bvh, read_text
-from .core.sequence import DEFAULT_MODEL
+from .core.models import DEFAULT_GRAPH, DEFAULT_MODEL, FILL_GRAPHS
 
 _KEY = bpy.types.Keyframe.bl_rna.properties
 _BEZIER = _KEY["interpolation"].enum_items["BEZIER"].value
@@ -69,7 +70,7 @@ def parse_args(argv):
                       help="keep every Kth frame from the start of the clip or of --frames")
     p.add_argument("--frames", metavar="START:END", help="inclusive frame range, clipped to the clip")
     p.add_argument("--method", choices=("sar", "slerp", "bezier"), default="sar")
-    p.add_argument("--graph", choices=fill.GRAPHS, default=fill.DEFAULT_GRAPH)
+    p.add_argument("--graph", choices=FILL_GRAPHS, default=DEFAULT_GRAPH)
     p.add_argument("--model", default=str(DEFAULT_MODEL))
     p.add_argument("--map", metavar="FILE.json",
                    help='bone mapping {"joint": "bone", ...}, the form the panel saves')
@@ -241,7 +242,7 @@ def check_animator_options(args):
 def key_table(rig):
     """(clip (first, last) keyed frame of the mapped bones, frames holding a key on every channel
     the fill reads): the frames a run may keep."""
-    curves = [fc for fc in fill._bone_curves(rig)]
+    curves = [fc for fc in fcurves.bone_curves(rig)]
     read = [fc for b in rig.bones for _, _, fc, _ in b.curves if fc is not None]
     frames = {}
     for fc in curves:
@@ -307,7 +308,7 @@ def thin(rig, keep, only=None):
     default for new keys. Each curve is rebuilt in bulk (removing keys one by one costs minutes on
     a long clip)."""
     lo, hi = keep[0], keep[-1]
-    for fc in fill._bone_curves(rig):
+    for fc in fcurves.bone_curves(rig):
         if only is not None and fc.data_path.split('"')[1] not in only:
             continue
         kp = fc.keyframe_points
@@ -406,7 +407,7 @@ def run(args):
     reuse, runs = None, [(0, len(keep) - 2)]
     if previous is not None:  # fill only the runs of gaps whose keys changed
         same = set(unchanged_gaps(keep, bvh_input[0], previous))
-        runs = refill._runs([i for i in range(len(keep) - 1) if i not in same])
+        runs = consecutive_runs([i for i in range(len(keep) - 1) if i not in same])
         gap = lambda i: np.arange(keep[i] + 1, keep[i + 1])
         reuse = (previous, np.concatenate([gap(i) for i in sorted(same)] or [np.zeros(0, int)]))
         filled = np.setdiff1d(filled, reuse[1])

@@ -33,7 +33,7 @@ for fc in curves:
     fc.update()
 kept = {f"{fc.data_path}[{fc.array_index}]": [list(k.co) for k in fc.keyframe_points] for fc in curves}
 result = bpy.ops.anim.sar_fill()  # no model path: the model bundled in the extension
-model = pkg.blender.fill.load_model(pkg.core.sequence.DEFAULT_MODEL)
+model = pkg.blender.fill.load_model(pkg.core.models.DEFAULT_MODEL)
 quats, root = pkg.blender.fill.Rig(arm, model).pose(np.arange(1, 62, dtype=np.float64))
 torch = sys.modules["torch"]
 found = pkg.ui.preferences.torch_found()
@@ -44,7 +44,7 @@ print(json.dumps({
     "modules": modules,
     "outside": [m for m in sys.modules if m.split(".")[0] == "sar_addon"],
     "repo_importable": importlib.util.find_spec("sar_addon") is not None,
-    "model": str(pkg.core.sequence.DEFAULT_MODEL),
+    "model": str(pkg.core.models.DEFAULT_MODEL),
     "package_dir": pkg.__path__[0],
     "wheels_site": bpy.utils.user_resource("EXTENSIONS", path=".local/lib/python3.11/site-packages"),
     "torch_file": torch.__file__,

@@ -56,7 +56,7 @@ def key_poses(rig, keys, ik=(), seed=0, spine=0.12, limbs=0.3, pole=False):
     the IK limbs aim their knees and elbows at pole targets."""
     import bpy
     from sar_addon.blender import controls
-    from sar_addon.core.sequence import SlerpModel
+    from sar_addon.core.models import SlerpModel
     rng = np.random.default_rng(seed)
     pose, scene = rig.pose.bones, bpy.context.scene
     rig.animation_data_create()
@@ -108,7 +108,7 @@ def chain_heads(rig, keys):
     chains at `keys` (armature axes), the rig's bones in between from their own deform bone."""
     import bpy
     from sar_addon.blender import controls
-    from sar_addon.core.sequence import SlerpModel
+    from sar_addon.core.models import SlerpModel
     control = controls.ControlRig(rig, SlerpModel(), *controls.find_table(rig))
     out = {}
     for f in keys:

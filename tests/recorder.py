@@ -1,10 +1,10 @@
 """A SLERP model that records its calls, and random key chains: for the windowing tests."""
 import numpy as np
 
-from sar_addon.core import sequence
+from sar_addon.core import models
 
 
-class Recorder(sequence.SlerpModel):
+class Recorder(models.SlerpModel):
     """SLERP, with every call's inputs kept and the generated hips lifted by the call's number,
     so that a later window's context shows which call made it."""
 

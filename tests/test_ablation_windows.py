@@ -6,7 +6,7 @@ import pytest
 
 from model.eval import ablation_windows as A
 from recorder import Recorder, chain
-from sar_addon.core import rotations as rot, sequence
+from sar_addon.core import errors, models, rotations as rot, sequence
 
 
 def test_each_gap_sees_the_frames_before_it():
@@ -47,7 +47,7 @@ def test_span_windows_hold_the_gaps_around_each_gap_and_keep_only_it():
         want_q = rot.quat_slerp(rot.aa_to_quat(aa[ka]), rot.aa_to_quat(aa[kb]), w[:, None])
         assert rot.quat_angle(rot.aa_to_quat(r[a + 1:b]), want_q).max() < 1e-4
     np.testing.assert_array_equal(t[at], root)
-    with pytest.raises(sequence.FillError, match="span must be an odd number"):
+    with pytest.raises(errors.FillError, match="span must be an odd number"):
         A.fill_ablation(model, [(aa, root, at)], span=2)
 
 
@@ -78,7 +78,7 @@ def test_each_key_between_two_gaps_gets_their_window_faded_in_near_it():
     aa, root, at = chain([0, 10, 20, 30])
     [(r, t)] = A.fill_ablation(model, [(aa, root, at)], overlap=True)
     assert [c[2].shape for c in model.calls] == [(3, 11), (2, 21)]
-    assert model.kinds == [(sequence.DEFAULT_GRAPH, True), ("smoothing", False)]  # the key pass, once
+    assert model.kinds == [(models.DEFAULT_GRAPH, True), ("smoothing", False)]  # the key pass, once
     for j, first in enumerate((0, 10)):  # the keys at 10 and 20: from the key before to the key after
         np.testing.assert_array_equal(np.flatnonzero(model.calls[1][2][j]), [0, 10, 20])
         np.testing.assert_array_equal(model.calls[1][1][j, [0, 10, 20]], root[[first // 10, first // 10 + 1, first // 10 + 2]])
@@ -99,5 +99,5 @@ def test_each_key_between_two_gaps_gets_their_window_faded_in_near_it():
     model.max_frames = 20  # the two gaps around a key do not fit one window: no key windows
     A.fill_ablation(model, [(aa, root, at)], overlap=True)
     assert len(model.calls) == 1
-    with pytest.raises(sequence.FillError, match="overlap needs one gap per window"):
+    with pytest.raises(errors.FillError, match="overlap needs one gap per window"):
         A.fill_ablation(model, [(aa, root, at)], span=3, overlap=True)

@@ -18,9 +18,9 @@ from model.eval.baselines import slerp  # noqa: E402
 from model.eval.blender_baseline import blender_default_fill, extracted  # noqa: E402
 from model.train.data import split_names  # noqa: E402
 from model.eval.evaluate import clip_sources, load_model as eval_model  # noqa: E402
-from model.eval.long_sequences import finished, sequence_fill  # noqa: E402
+from model.eval.long_sequences import addon_fill, finished  # noqa: E402
 from sar_addon.blender import fill  # noqa: E402
-from sar_addon.core import sequence  # noqa: E402
+from sar_addon.core import models  # noqa: E402
 from sar_addon.core.bvh import read_bvh, write_bvh  # noqa: E402
 from sar_addon.core.skeleton import Skeleton, forward_kinematics  # noqa: E402
 
@@ -68,16 +68,16 @@ def read_back(obj):
 
 
 def eval_path(path, bvh):
-    """The same fills through build.py eval's code: sequence_fill finished as its "SAR + foot
+    """The same fills through build.py eval's code: addon_fill finished as its "SAR + foot
     lock" row (the add-on's default: Foot Lock, then the limit on holds), SLERP,
     blender_default_fill."""
     sk = Skeleton.from_bvh(bvh)
     q, r = bvh.rotations[None, :FRAMES], bvh.positions[None, :FRAMES, sk.root] * 0.01
     known = np.zeros((1, FRAMES), bool)
     known[0, [k - 1 for k in KEYS]] = True
-    model = sequence.TorchModel(eval_model(MODEL))
-    [sar] = sequence_fill(model, q, r, [np.array(KEYS) - 1], "pipeline")
-    return {"sar": finished(model, *sar, np.array(KEYS) - 1, foot_lock=True), "slerp": tuple(a[0] for a in slerp(q, r, known)),
+    model = models.TorchModel(eval_model(MODEL))
+    [sar] = finished(model, *addon_fill(model, q, r, [np.array(KEYS) - 1], "pipeline"), True)
+    return {"sar": sar, "slerp": tuple(a[0] for a in slerp(q, r, known)),
             "bezier": tuple(a[0] for a in blender_default_fill(path, [(0, known[0])]))}
 
 

@@ -367,8 +367,8 @@ def test_operator_failure_leaves_the_action_exactly_as_before(files, keyed, monk
         if len(calls) == 5:
             raise IndexError("simulated")
         return real(fc, *args, **kwargs)
-    real = fill._write_curve
-    monkeypatch.setattr(fill, "_write_curve", crash)
+    real = fcurves.write_curve
+    monkeypatch.setattr(fill, "write_curve", crash)
     with pytest.raises(RuntimeError, match=r"the fill failed \(IndexError: simulated\); the action is unchanged"):
         bpy.ops.anim.sar_fill(model_path=str(files["model"]))
     assert len(calls) == 5 and key_state(keyed) == before

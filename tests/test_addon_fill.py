@@ -6,6 +6,7 @@ bpy = pytest.importorskip("bpy")
 from addon_clip import curves_co, import_bvh, model_file, slerp_reference, synthetic_bvh, thin  # noqa: E402
 from sar_addon.blender import fcurves, fill  # noqa: E402
 from sar_addon.core import rotations as rot  # noqa: E402
+from sar_addon.core.frames import among  # noqa: E402
 
 KEYS = [1, 31, 61]  # Blender frames; the clip's frame 0 is frame 1
 
@@ -273,20 +274,21 @@ def test_a_range_fill_sees_the_keys_beside_it_and_writes_only_inside(tmp_path):
 
 @pytest.mark.parametrize("seed", range(6))
 def test_frame_membership_is_numpys_isin(seed):
-    """fill._among, the write path's faster np.isin for frame numbers."""
+    """frames.among, the write path's faster np.isin for frame numbers."""
     rng = np.random.default_rng(seed)
     a = np.round(rng.uniform(-5, 60, size=rng.integers(0, 40))).astype(np.float32)
     b = rng.integers(-5, 60, size=rng.integers(0, 12))
-    got = fill._among(a, b)
+    got = among(a, b)
     assert got.dtype == bool and np.array_equal(got, np.isin(a, b))
-    assert np.array_equal(fill._among(a, list(b)), np.isin(a, b))
+    assert np.array_equal(among(a, list(b)), np.isin(a, b))
 
 
 def test_rests_read_at_once_are_each_bones_own(arm):
     from sar_addon.blender import rig as rigging
+    from sar_addon.core.channels import rigid
     names = [b.name for b in arm.data.bones][::-1]
-    each = np.stack([rigging._rigid(arm.data.bones[n].matrix_local) for n in names])
-    assert np.array_equal(rigging._rigids(arm.data.bones, names), each)
+    each = np.stack([rigid(arm.data.bones[n].matrix_local) for n in names])
+    assert np.array_equal(rigging.rigids(arm.data.bones, names), each)
 
 
 def test_a_rig_opened_again_gets_the_same_fit_and_a_moved_one_a_new_one(clip, arm):

@@ -14,6 +14,7 @@ from sar_addon import batch  # noqa: E402
 from sar_addon.blender import fcurves, fill  # noqa: E402
 from sar_addon.core import footlock, rotations as rot  # noqa: E402
 from sar_addon.core.mapping import CANONICAL  # noqa: E402
+from sar_addon.core.pipeline import skeleton_of  # noqa: E402
 from sar_addon.core.skeleton import forward_kinematics  # noqa: E402
 
 CLIP = "data/dataset-1_walk_normal_001.bvh"  # a held-out walk
@@ -53,7 +54,7 @@ def test_fill_locks_feet_in_canonical_space(walk):
     fcurves.restore(cbag, saved)
     fill.fill_action(arm, model=model, foot_lock=True)
     q1, r1 = fill.Rig(arm, model).pose(frames)
-    ref_q, ref_r = footlock.lock_feet(q0, r0, known, model.parents, model.offsets, CANONICAL, 30)
+    ref_q, ref_r = footlock.lock_feet(q0, r0, known, skeleton_of(model), 30)
     assert rot.quat_angle(q1, ref_q).max() < 1e-4  # what the numpy module gives, through the rig
     np.testing.assert_allclose(r1, ref_r, atol=1e-5)
     assert rot.quat_angle(q1, q0).max() > 0.05  # it did lock something

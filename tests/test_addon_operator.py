@@ -10,7 +10,7 @@ from addon_clip import curves_co, import_bvh, model_file, slerp_reference, synth
 import sar_addon  # noqa: E402
 from sar_addon import batch  # noqa: E402
 from sar_addon.blender import fill  # noqa: E402
-from sar_addon.core import rotations as rot, sequence  # noqa: E402
+from sar_addon.core import models, rotations as rot  # noqa: E402
 from sar_addon.ui import operators  # noqa: E402
 from sar_addon.core.bvh import read_bvh  # noqa: E402
 
@@ -38,7 +38,8 @@ def test_register_unregister_twice():
         sar_addon.register()
         assert hasattr(bpy.ops.anim, "sar_fill") and hasattr(bpy.types, "VIEW3D_PT_sar")
         s = bpy.context.scene.sar
-        assert operators.graph_name(s.graph, s.smooth) == sequence.DEFAULT_GRAPH == "pairs"
+        assert s.graph.lower() == models.DEFAULT_GRAPH == "pairs"
+        assert {i[0].lower() for i in operators.GRAPH_ITEMS} == set(models.FILL_GRAPHS)
         sar_addon.unregister()
         assert not hasattr(bpy.types, "VIEW3D_PT_sar")
 
@@ -53,7 +54,7 @@ def test_operator_fills_with_the_model(clip, registered):
     arm = import_bvh(path)
     thin(arm, [1, 31, 61])
     before = curves_co(arm)
-    assert bpy.ops.anim.sar_fill(model_path=str(model), graph="PIPELINE", smooth=True,
+    assert bpy.ops.anim.sar_fill(model_path=str(model), graph="PIPELINE",
                                  use_foot_lock=False) == {"FINISHED"}
     rig = fill.Rig(arm, fill.load_model(model))
     q, r = rig.pose(np.arange(1, 62.0))

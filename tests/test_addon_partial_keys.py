@@ -13,6 +13,8 @@ from sar_addon.blender import fill  # noqa: E402
 from sar_addon.core import rotations as rot  # noqa: E402
 from sar_addon.core.bvh import read_bvh  # noqa: E402
 from sar_addon.core.mapping import CANONICAL, PARTS  # noqa: E402
+from sar_addon.core.pins import pin_targets  # noqa: E402
+from sar_addon.core.pipeline import skeleton_of  # noqa: E402
 from sar_addon.core.skeleton import forward_kinematics  # noqa: E402
 
 MODEL = Path(__file__).resolve().parents[1] / "sar_addon" / "sar_model.pt"
@@ -138,8 +140,8 @@ def test_a_pin_is_one_limb_keyed_alone_and_staggered_limbs_are_not():
     frames = np.arange(5) + 10
     q = np.tile(np.array([1.0, 0, 0, 0]), (5, J, 1))
     r = np.tile([0.0, 0.9, 0.0], (5, 1))
-    pins = fill.pin_targets(model, None, (frames, q, r, known), 10)
-    assert [(f, end) for f, end, _ in pins] == [(0, "Foot_L"), (4, "Hand_R")]
+    pins = pin_targets(skeleton_of(model), frames, q, r, known)
+    assert [(f, end) for f, end, _ in pins] == [(10, "Foot_L"), (14, "Hand_R")]
 
 
 def test_staggered_keys_and_a_pin_through_the_operator_undo_in_one_step(clip):

@@ -9,8 +9,9 @@ bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, synthetic_bvh  # noqa: E402
 from addon_rigs import _MIXAMO, key_random_poses, mixamo_armature, rigify_metarig  # noqa: E402
-from sar_addon.blender import fill, rig as rigging  # noqa: E402
+from sar_addon.blender import fill  # noqa: E402
 from sar_addon.core import retarget, rotations as rot  # noqa: E402
+from sar_addon.core.channels import channels_to_quat  # noqa: E402
 
 MODEL = Path(__file__).resolve().parents[1] / "sar_addon" / "sar_model.pt"
 CMU_CLIP = Path(__file__).resolve().parent / "fixtures" / "cmu" / "131_02.bvh"
@@ -116,8 +117,8 @@ def test_round_trip_reproduces_the_channels(rig_obj, model):
     back = rig.from_canonical(quats, root, [v[0] for v in vals], frames)
     for b, v, w in zip(rig.bones, vals, back):
         n = b.n_rot
-        q0 = rigging._channels_to_quat(v[:, :n], b.mode)
-        q1 = rigging._channels_to_quat(w[:, :n], b.mode)
+        q0 = channels_to_quat(v[:, :n], b.mode)
+        q1 = channels_to_quat(w[:, :n], b.mode)
         assert rot.quat_angle(q0, q1).max() < 1e-6, b.name
         np.testing.assert_allclose(w[:, n:], v[:, n:], atol=1e-5)  # armature units (cm, m)
 

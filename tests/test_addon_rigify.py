@@ -14,6 +14,7 @@ import sar_addon  # noqa: E402
 from sar_addon import batch  # noqa: E402
 from sar_addon.blender import controls, fill, rig as rigging  # noqa: E402
 from sar_addon.blender.fcurves import snapshot  # noqa: E402
+from sar_addon.core.models import DEFAULT_MODEL  # noqa: E402
 
 KEYS = [1, 9, 17]
 
@@ -66,7 +67,7 @@ def test_the_rig_reads_as_the_metarig_with_its_deform_poses(rig_file):
     rig, meta = rigify.open_rig(rig_file)
     rigify.key_poses(rig, KEYS, ik=("leg_l", "leg_r"))
     rigify.copy_to_metarig(rig, meta, KEYS)
-    model = fill.load_model(fill.sequence.DEFAULT_MODEL)  # the canonical skeleton's axes matter
+    model = fill.load_model(DEFAULT_MODEL)  # the canonical skeleton's axes matter
     frames = np.array(KEYS, dtype=np.float64)
     got_q, got_r = controls.open_rig(rig, model).pose(frames)
     want_q, want_r = fill.Rig(meta, model).pose(frames)
@@ -127,7 +128,7 @@ def test_foot_lock_key_reduction_and_strength_work_on_the_controls(rig_file):
     rigify.key_poses(rig, KEYS, ik=("leg_l", "leg_r"))
     joints, deform = _deform(rig)
     before = rigify.heads(rig, deform, KEYS)
-    fill.fill_action(rig, model=fill.load_model(fill.sequence.DEFAULT_MODEL), foot_lock=True,
+    fill.fill_action(rig, model=fill.load_model(DEFAULT_MODEL), foot_lock=True,
                      tolerance=(0.5, 2.0), strength={"arm_l": 0.0})
     np.testing.assert_allclose(rigify.heads(rig, deform, KEYS), before, atol=1e-5)
     bag = fill.channelbag(rig).fcurves

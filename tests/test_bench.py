@@ -6,9 +6,9 @@ import pytest
 bpy = pytest.importorskip("bpy")
 torch = pytest.importorskip("torch")
 
-from model.tools import bench, bench_report  # noqa: E402
+from model.tools import bench, bench_fill, bench_report  # noqa: E402
 from model.net.network import SARConfig  # noqa: E402
-from sar_addon.core.sequence import GRAPHS  # noqa: E402
+from sar_addon.core.models import GRAPHS  # noqa: E402
 
 TINY = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2)
 
@@ -95,7 +95,7 @@ def test_flops_by_hand():
 
 
 def test_bulk_write_and_keyframe_insert_give_identical_curves():
-    obj = bench.demo_rig(2, bench.GAP + 1)
+    obj = bench_fill.demo_rig(2, bench.GAP + 1)
     bones = bench.curve_values(obj, 12)
     frames = np.arange(1, 13, dtype=np.float64)
     bulk, naive = bench.empty_copy(obj, "bulk"), bench.empty_copy(obj, "naive")

@@ -61,7 +61,7 @@ def test_model_rows_score_another_model_file(tmp_path, capsys):
     """An untrained copy of the shipped model (decoder's last layer zeroed, on the SLERP base)
     fills as SLERP."""
     torch = pytest.importorskip("torch")
-    from sar_addon.core.sequence import DEFAULT_MODEL, load_torchscript
+    from sar_addon.core.models import DEFAULT_MODEL, load_torchscript
     model = load_torchscript(str(DEFAULT_MODEL))
     last = getattr(model.net.decoder, "2")
     with torch.no_grad():

@@ -10,6 +10,7 @@ from model.tools import demo  # noqa: E402
 from model.tools.canonical import canonical_bvh, skeleton  # noqa: E402
 from sar_addon.blender.fill import Rig, channelbag, load_model  # noqa: E402
 from sar_addon.core import footlock, rotations as rot  # noqa: E402
+from sar_addon.core.pipeline import skeleton_of  # noqa: E402
 from sar_addon.core.mapping import CANONICAL  # noqa: E402
 from sar_addon.core.skeleton import forward_kinematics  # noqa: E402
 
@@ -77,7 +78,7 @@ def test_untrained_model_fills_with_slerp_and_foot_lock(reopened):
     # the legs as the panel's default Foot Lock bends them (its IK on nearly straight legs turns
     # float32 differences of the fill into a tenth of a degree)
     lock_q, _ = footlock.lock_feet(want_q, want_r, np.isin(np.arange(len(FRAMES)), KEYS),
-                                   model.parents, model.offsets, CANONICAL, demo.FPS)
+                                   skeleton_of(model), demo.FPS)
     assert np.degrees(rot.quat_angle(got_q[:, legs], lock_q[:, legs])).max() < 0.5
     assert np.degrees(rot.quat_angle(lock_q[:, legs], want_q[:, legs])).max() > 1.0  # it locked
     np.testing.assert_allclose(got_r, want_r, atol=1e-5)

@@ -15,7 +15,7 @@ LEG = [CANONICAL.index(n) for n in footlock.LEGS[0][:3] + footlock.LEGS[1][:3]]
 
 
 def lock(quats, root, known):
-    return footlock.lock_feet(quats, root, known, SK.parents, SK.offsets, CANONICAL, 30)
+    return footlock.lock_feet(quats, root, known, SK, 30)
 
 
 def standing(frames, sway):
@@ -100,8 +100,7 @@ def test_a_lock_takes_the_same_time_at_any_frame_rate():
         quats, root = standing(len(f), np.zeros((len(f), 3)))
         lift = np.clip(np.abs(f - 30) - 6, 0, None) * 0.02
         root = root + np.stack([0.01 * (f - 30), lift, 0 * f], -1)
-        q2, r2 = footlock.lock_feet(quats, root, np.isin(f, [0, 59]), SK.parents, SK.offsets,
-                                    CANONICAL, rate)
+        q2, r2 = footlock.lock_feet(quats, root, np.isin(f, [0, 59]), SK, rate)
         out.append(forward_kinematics(q2, r2, SK)[1][:, TOE])
     assert np.abs(out[1][::4] - out[0]).max() < 0.01 < np.abs(out[0] - out[0][30]).max()
 

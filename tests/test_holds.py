@@ -20,7 +20,7 @@ def wavy(n=61, seed=0, amp=0.5, speed=0.5):
 
 
 def limited(q, r, known):
-    return limit_holds(q, r, known, SK.parents, SK.offsets, SK.names)
+    return limit_holds(q, r, known, SK)
 
 
 def positions(q, r):

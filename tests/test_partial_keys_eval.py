@@ -12,10 +12,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 from test_libraries import CANON, canonical_bvh, canonical_clip  # noqa: E402
 
 from model.eval import evaluate as E  # noqa: E402
-from model.eval import long_sequences as L  # noqa: E402
 from model.eval import partial_keys as P  # noqa: E402
 from model.train import data  # noqa: E402
-from sar_addon.core import rotations as rot, sequence  # noqa: E402
+from sar_addon.core import models, pipeline, rotations as rot  # noqa: E402
 from sar_addon.core.bvh import format_bvh  # noqa: E402
 from sar_addon.core.mapping import CANONICAL, PARTS  # noqa: E402
 from sar_addon.core.pins import LIMBS  # noqa: E402
@@ -105,7 +104,8 @@ def test_the_slerp_row_is_each_joint_between_its_own_keys():
     mask = case.mask(91)
     noise = (np.tile([0.5, 0.5, 0.5, 0.5], (91, J, 1)), np.full((91, 3), 7.0))  # never read
     seen = P.shown(q, r, noise, mask)
-    [(fq, fr)] = P.fill(sequence.SlerpModel(), [seen], [case], "pipeline", "per joint")
+    [(fq, fr)] = pipeline.generate(models.SlerpModel(), P.clips_of([seen], [case], "per joint"),
+                                   fps=30, graph="pipeline")
     for j in range(J + 1):
         own = np.flatnonzero(mask[:, j])
         for k0, k1 in zip(own[:-1], own[1:]):
@@ -119,7 +119,7 @@ def test_the_slerp_row_is_each_joint_between_its_own_keys():
                     assert miss < 1e-4  # through float32 axis-angle
 
 
-class SkeletonSlerp(sequence.SlerpModel):
+class SkeletonSlerp(models.SlerpModel):
     """SLERP with the canonical skeleton, so that it is finished as the model is (pins, holds)."""
     offsets = CANON.offsets
 
@@ -131,10 +131,11 @@ def test_a_fill_finished_as_the_addon_meets_its_pins_and_the_scores_see_only_gen
     mask = case.mask(91)
     seen = P.shown(q, r, (q[::-1], r[::-1]), mask)  # the body where the capture is not
     model = SkeletonSlerp()
-    [(fq, fr)] = P.fill(model, [seen], [case], "pipeline", "per joint")
+    [clip] = P.clips_of([seen], [case], "per joint")
+    [(fq, fr)] = pipeline.generate(model, [clip], fps=30, graph="pipeline")
     plain = forward_kinematics(fq, fr, CANON)[1]
     assert min(P.pin_errors(plain, case, NAMES)) > 0.01  # SLERP alone misses
-    met = P.finish(model, fq, fr, case, "per joint", False)
+    met = pipeline.finish(model, clip, fq, fr, fps=30)
     assert max(P.pin_errors(forward_kinematics(*met, CANON)[1], case, NAMES)) < 1e-6
     # a fill wrong only on known joints has no error on the generated ones
     wrong = pos + 0.5 * mask[:, :J, None]
@@ -150,10 +151,14 @@ def test_finished_keeps_the_partly_known_frames_as_fill_action_does():
     noisy[case.keys] = q[case.keys[0]]  # one pose keyed throughout: every gap a hold
     r = r.copy()
     r[case.keys] = r[case.keys[0]]
-    plain = L.finished(SkeletonSlerp(), noisy, r, case.keys, True)
-    kept = L.finished(SkeletonSlerp(), noisy, r, case.keys, True, (case.frames, case.known))
-    assert rot.quat_angle(plain[0][case.frames], noisy[case.frames]).max() > 0.1  # held in
-    assert rot.quat_angle(kept[0][case.frames], noisy[case.frames]).max() < 1e-9
+    k, f = case.keys, case.frames
+    alone = pipeline.Clip(k, noisy[k], r[k])
+    partly = pipeline.Clip(k, noisy[k], r[k], pipeline.Partial(f, noisy[f], r[f], case.known))
+    plain = pipeline.finish(SkeletonSlerp(), alone, noisy, r, fps=30, foot_lock=True)
+    kept = pipeline.finish(SkeletonSlerp(), partly, noisy, r, fps=30, foot_lock=True)
+    mine = case.known[:, :J]  # the joints keyed on each partly known frame
+    assert rot.quat_angle(plain[0][f], noisy[f]).max() > 0.1  # held in
+    assert rot.quat_angle(kept[0][f][mine], noisy[f][mine]).max() < 1e-9
 
 
 @pytest.fixture
@@ -198,7 +203,9 @@ def test_the_section_runs_on_synthetic_clips_and_the_slerp_row_scores_as_recompu
             q, r = (x[:91] for x in motion.clip(c))
             pos = forward_kinematics(q, r, CANON)[1]
             case = make(KEYS[:4], NAMES, pos, P.rng_for(name, s))
-            [(fq, fr)] = P.fill(sequence.SlerpModel(), [(q, r)], [case], "pipeline", "per joint")
+            [(fq, fr)] = pipeline.generate(models.SlerpModel(), P.clips_of([(q, r)], [case],
+                                                                          "per joint"),
+                                           fps=30, graph="pipeline")
             t, n = P.mpjpe_generated(forward_kinematics(fq, fr, CANON)[1], pos,
                                      case.mask(91), CANON.body)
             total, count = total + t, count + n

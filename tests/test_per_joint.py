@@ -8,7 +8,7 @@ from model.net.export import script
 from model.net.inbetween import PER_JOINT_WEIGHTS, config_of, load_weights
 from model.train import tasks
 from model.train import trainer as T
-from sar_addon.core.sequence import DEFAULT_MODEL, load_torchscript
+from sar_addon.core.models import DEFAULT_MODEL, load_torchscript
 from test_network import motion, random_model
 
 J = 7  # the test skeleton of test_network
@@ -153,13 +153,13 @@ def test_the_loss_ignores_known_joints_of_generated_frames():
 
 
 def test_a_model_file_from_before_per_joint_keys_says_so_in_one_line():
-    from sar_addon.core import sequence
-    old = sequence.SlerpModel()
+    from sar_addon.core import errors, models, sequence
+    old = models.SlerpModel()
     old.per_joint, old.path, old.version = False, "old.pt", "0.1.0+sar-v15.800"
     aa = np.zeros((3, 22, 3), np.float32)
     partial = (np.array([5]), np.zeros((1, 22, 3), np.float32), np.zeros((1, 3), np.float32),
                np.eye(23, dtype=bool)[[14]])
-    with pytest.raises(sequence.FillError, match=r"takes whole-pose keys only.*re-export it"):
+    with pytest.raises(errors.FillError, match=r"takes whole-pose keys only.*re-export it"):
         sequence.fill_chains(old, [(aa, np.zeros((3, 3), np.float32), np.array([0, 10, 20]), partial)])
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from recorder import Recorder, chain
-from sar_addon.core import rotations as rot, sequence
+from sar_addon.core import errors, models, rotations as rot, sequence
 
 
 def test_without_a_second_pass_every_gap_is_filled_on_its_own_and_equal_gaps_batched():
@@ -39,7 +39,7 @@ def test_a_second_pass_fills_each_gap_again_between_the_first_fills_frames():
                                                   (17, (0, 1, 2, 3, 13, 14, 15, 16))],
                5: [(28, (0, 1, 2, 17))]}
     assert len(model.calls) == 5
-    assert model.kinds == [(sequence.DEFAULT_GRAPH, True)] * 5  # every pass mirror-averaged
+    assert model.kinds == [(models.DEFAULT_GRAPH, True)] * 5  # every pass mirror-averaged
     for call, members in windows.items():
         _, t_in, known = model.calls[call - 1]
         for j, (s, rows) in enumerate(members):
@@ -56,7 +56,7 @@ def test_a_second_pass_fills_each_gap_again_between_the_first_fills_frames():
     np.testing.assert_array_equal(r[at], aa)
     model = Recorder()  # a lone gap has no second window: its one pass is mirror-averaged
     sequence.fill_chains(model, [chain([0, 10])], around=3)
-    assert model.kinds == [(sequence.DEFAULT_GRAPH, True)]
+    assert model.kinds == [(models.DEFAULT_GRAPH, True)]
 
 
 def test_a_long_gap_keeps_its_second_pass_near_the_keys_and_its_first_fill_in_the_middle():
@@ -107,7 +107,7 @@ def test_windows_of_one_length_share_a_call_whatever_their_known_rows():
                                                                        (0, 1, 2, 3, 13)}
 
 
-class Context(sequence.SlerpModel):
+class Context(models.SlerpModel):
     """SLERP with the generated hips raised by a tenth of the window's mean known hips, so that
     a fill depends on the frames known around its gap; every window counted."""
 
@@ -137,7 +137,7 @@ def test_some_gaps_alone_get_what_a_fill_of_every_gap_gives_them():
     np.testing.assert_array_equal(part[1][1], t)
 
 
-class Broken(sequence.SlerpModel):
+class Broken(models.SlerpModel):
     path = "broken.pt"
 
     def __init__(self, how):
@@ -162,13 +162,13 @@ class Broken(sequence.SlerpModel):
     ("huge", "model file broken.pt returned a hip 1e\\+30 m away from every key"),
 ])
 def test_bad_model_output_is_refused_naming_the_model(how, message):
-    with pytest.raises(sequence.FillError, match=message):
+    with pytest.raises(errors.FillError, match=message):
         sequence.fill_chains(Broken(how), [chain([0, 10])])
 
 
 def test_model_grid_and_resample():
     np.testing.assert_array_equal(sequence.model_grid(np.array([1, 25, 49]), 30 / 24), [0, 30, 60])
-    with pytest.raises(sequence.FillError, match="keys at frames 10 and 11 are closer than one model frame"):
+    with pytest.raises(errors.FillError, match="keys at frames 10 and 11 are closer than one model frame"):
         sequence.model_grid(np.array([1, 10, 11]), 0.4)
     aa, root, _ = chain([0, 1, 2])
     q, t = sequence.resample(aa, root, np.array([0.0, 1.0, 1.5, 2.0]))
@@ -202,7 +202,7 @@ class _Calls:
 @pytest.mark.parametrize("mirrored", [True, False])
 def test_a_call_shares_its_windows_out_over_workers_and_fills_them_as_one_call(mirrored):
     torch = pytest.importorskip("torch")
-    model = sequence.load_model(sequence.DEFAULT_MODEL)
+    model = models.load_model(models.DEFAULT_MODEL)
     rng = np.random.default_rng(3)
     aa = (rng.normal(size=(3, 20, 22, 3)) * 0.3).astype(np.float32)
     root = np.zeros((3, 20, 3), np.float32)
@@ -211,7 +211,7 @@ def test_a_call_shares_its_windows_out_over_workers_and_fills_them_as_one_call(m
     known[:, [0, 19]] = True
     known[1, 7] = True
     threads = torch.get_num_threads()
-    spy = sequence.TorchModel(_Calls(model.module), model.path)
+    spy = models.TorchModel(_Calls(model.module), model.path)
     assert model.unmirrored
     spy.unmirrored = True  # read from the schema of fill, which the spy's lacks
     try:
@@ -243,13 +243,13 @@ def test_a_call_shares_its_windows_out_over_workers_and_fills_them_as_one_call(m
 
 def test_a_window_filled_before_is_not_filled_again():
     pytest.importorskip("torch")
-    model = sequence.load_model(sequence.DEFAULT_MODEL)
+    model = models.load_model(models.DEFAULT_MODEL)
     rng = np.random.default_rng(5)
     aa = (rng.normal(size=(3, 12, 22, 3)) * 0.3).astype(np.float32)
     root = np.zeros((3, 12, 3), np.float32)
     known = np.zeros((3, 12), bool)
     known[:, [0, 11]] = True
-    spy = sequence.TorchModel(_Calls(model.module), model.path)
+    spy = models.TorchModel(_Calls(model.module), model.path)
     spy.unmirrored = True
     first = spy.fill(aa, root, known, "pipeline", 8, True)
     windows = lambda: (sum(n for n, _ in spy.module.calls)  # over the workers' calls
@@ -267,4 +267,4 @@ def test_a_window_filled_before_is_not_filled_again():
     assert np.abs(edited[0][2, 1:11] - first[0][2, 1:11]).max() > 1e-3
     spy.fill(aa[:1], root[:1], known[:1], "pipeline", 8, False)  # other options: filled anew
     assert windows() == 2
-    assert len(spy.windows) <= sequence.WINDOWS
+    assert len(spy.windows) <= models.WINDOWS

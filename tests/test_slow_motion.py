@@ -4,7 +4,7 @@ import pytest
 
 from model.eval import slow_motion as S
 from model.tools.canonical import skeleton
-from sar_addon.core import sequence
+from sar_addon.core import models
 from sar_addon.core.rotations import aa_to_quat, quat_slerp
 
 SK = skeleton()
@@ -29,13 +29,13 @@ def test_interpolation_is_exact_on_motion_that_is_interpolation_at_every_pace():
     a, b = aa_to_quat(np.random.default_rng(1).normal(scale=0.5, size=(2, 22, 3)))
     clips = [(quat_slerp(a, b, t), np.c_[t, 0.9 + 0 * t, 2 * t])]
 
-    class Hold(sequence.SlerpModel):
+    class Hold(models.SlerpModel):
         """Every generated frame is its window's first key."""
         def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
             return (np.repeat(rotations[:, :1], rotations.shape[1], 1),
                     np.repeat(root[:, :1], root.shape[1], 1))
 
-    methods = {"SLERP": (sequence.SlerpModel(), "pipeline"), "hold": (Hold(), "pipeline")}
+    methods = {"SLERP": (models.SlerpModel(), "pipeline"), "hold": (Hold(), "pipeline")}
     res = S.evaluate(clips, methods, SK, paces=(1.0, 0.5))
     assert sorted(res) == [0.5, 1.0]
     for pace in (1.0, 0.5):

@@ -129,7 +129,7 @@ def test_one_list_of_graph_kinds():
     from model.net import graph as G
     from model.net.network import SARConfig
     from model.tools.canonical import skeleton
-    from sar_addon.core.sequence import GRAPHS
+    from sar_addon.core.models import GRAPHS
     assert set(T.GRAPH_SHARES) | {"pipeline_nosmooth", "pairs"} == set(GRAPHS)  # pairs: --pairs-share
     assert abs(sum(T.GRAPH_SHARES.values()) - 1) < 1e-12 and G.KINDS is GRAPHS
     with pytest.raises(ValueError, match="; use one of " + ", ".join(GRAPHS) + "$"):

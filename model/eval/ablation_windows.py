@@ -9,7 +9,9 @@ holding the gaps on either side of its own (`span`). None of them has a second p
 import numpy as np
 
 from sar_addon.core import rotations as rot
-from sar_addon.core.sequence import DEFAULT_GRAPH, GRAPHS, FillError, _trimmed, batches, call
+from sar_addon.core.errors import FillError
+from sar_addon.core.models import DEFAULT_GRAPH, GRAPHS
+from sar_addon.core.sequence import trimmed, batches, call
 
 FADE = 7.0     # model frames from the key over which the key's window fades out
 # A graph's pass over a key's window: SAR's smoothing stage over the gaps' fills, or the
@@ -27,7 +29,7 @@ def _window(at, g, context, span, max_frames):
     if context > 1:
         s = max(0, at[g] - (context - 1))
         return s, tuple(range(at[g] - s + 1)) + (at[g + 1] - s,), (at[g] - s, at[g + 1] - s)
-    lo, hi = _trimmed(max(0, g - span // 2), min(len(at) - 1, g + 1 + span // 2), g, g + 1,
+    lo, hi = trimmed(max(0, g - span // 2), min(len(at) - 1, g + 1 + span // 2), g, g + 1,
                       lambda lo, hi: at[hi] - at[lo] >= max_frames)
     s = at[lo]
     return s, tuple(int(a - s) for a in at[lo:hi + 1]), (at[g] - s, at[g + 1] - s)

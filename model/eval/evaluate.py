@@ -34,7 +34,7 @@ from model.train.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_mo
 from model.train.trainer import hip_pair
 from sar_addon.core.rotations import aa_to_quat, quat_to_aa
 from sar_addon.core.skeleton import forward_kinematics
-from sar_addon.core.sequence import DEFAULT_GRAPH, DEFAULT_MODEL, load_torchscript
+from sar_addon.core.models import DEFAULT_GRAPH, DEFAULT_MODEL, load_torchscript
 
 TABLE1_GAPS = (15, 29, 45)
 FIGURE_GAP = 29  # the setting the pictures show

@@ -11,7 +11,7 @@ import numpy as np
 
 from model.eval import long_sequences as L
 from model.eval import metrics as M
-from sar_addon.core import sequence
+from sar_addon.core.models import SlerpModel, TorchModel
 from sar_addon.core.bvh import BVH, write_bvh
 from sar_addon.core.skeleton import forward_kinematics
 
@@ -62,8 +62,8 @@ def evaluate_holds(test, models, skeleton, log=print):
     log(f"evaluate: holds: {len(clips)} clips", flush=True)
     if not clips:
         return {"clips": 0, "results": {}}
-    wrapped = {k: sequence.TorchModel(m) for k, m in models.items()}
-    wrapped["slerp"] = sequence.SlerpModel()
+    wrapped = {k: TorchModel(m) for k, m in models.items()}
+    wrapped["slerp"] = SlerpModel()
     quats, roots = [c[0] for c in clips], [c[1] for c in clips]
     keys = [c[2] for c in clips]
     fills = {}
@@ -81,13 +81,9 @@ def evaluate_holds(test, models, skeleton, log=print):
         if how is None:
             filled = blender
         elif how[0] in wrapped:
-            if how[:6] not in fills:
-                fills[how[:6]] = L.sequence_fill(wrapped[how[0]], [q[:k[-1] + 1] for q, k in
-                                                                   zip(quats, keys)],
-                                                 [r[:k[-1] + 1] for r, k in zip(roots, keys)],
-                                                 keys, *how[1:6])
-            filled = [L.finished(wrapped[how[0]], q, r, k, how[6:] == ("foot lock",))
-                      for (q, r), k in zip(fills[how[:6]], keys)]
+            filled = L.method_fills(how, wrapped[how[0]], [q[:k[-1] + 1] for q, k in
+                                                           zip(quats, keys)],
+                                    [r[:k[-1] + 1] for r, k in zip(roots, keys)], keys, fills)
         else:
             continue
         drifts, errs, counts = [], [], []

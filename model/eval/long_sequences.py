@@ -1,6 +1,6 @@
-"""The animator's case: whole test clips with a key every K frames, filled the way the add-on
-fills a sequence (sar_addon.core.sequence.fill_chains, the same calls), beside the windowings
-that lost to it (model/eval/ablation_windows.py), and scored on accuracy and smoothness. Part of `build.py eval`; see docs/METRICS.md for the metrics.
+"""The animator's case: whole test clips with a key every K frames, filled as the add-on fills
+them (sar_addon.core.pipeline) beside the windowings that lost to it (ablation_windows), and
+scored on accuracy, smoothness and the feet. Part of `build.py eval`; docs/METRICS.md.
 """
 import contextlib
 
@@ -8,11 +8,8 @@ import numpy as np
 
 from model.eval import metrics as M
 from model.eval.ablation_windows import fill_ablation
-from sar_addon.core import sequence
-from sar_addon.core.sequence import DEFAULT_GRAPH
-from sar_addon.core.footlock import lock_feet
-from sar_addon.core.holds import limit_holds
-from sar_addon.core.mapping import PARTS
+from sar_addon.core import pipeline, sequence
+from sar_addon.core.models import DEFAULT_GRAPH, SlerpModel, TorchModel
 from sar_addon.core.rotations import aa_to_quat, quat_to_aa
 from sar_addon.core.skeleton import forward_kinematics
 
@@ -22,10 +19,9 @@ FIGURE_KEY_EVERY = 30
 FIGURE_JOINTS = ("Hips", "Hand_L", "Toes_R")
 SPAN_ROW = 3  # gaps per window in the row that gives each window the gaps on either side
 # Row label -> (model kind, graph, context frames, gaps per window, key windows, second pass's
-# frames around a gap[, "foot lock"]); None for Blender's own interpolation. Foot lock is the
-# add-on's (sar_addon.core.footlock), on the fill's canonical poses. The add-on's own windows:
-# one gap each, then the second pass over sequence.AROUND frames, finished as fill_action
-# finishes them (`finished`: Foot Lock, then the limit on holds).
+# frames around a gap[, "foot lock"]); None for Blender's own interpolation. The add-on's own
+# windows (ADDON) are filled and finished by its pipeline, Foot Lock where the row says so; the
+# others are windowings that lost to it (ablation_windows), scored as the model leaves them.
 ADDON = (1, 1, False, sequence.AROUND)
 METHODS = {
     "Blender default (auto-clamped Bezier)": None,
@@ -48,37 +44,38 @@ def clip_keys(length, every):
     return keys if len(keys) >= 2 else None
 
 
-def sequence_fill(model, quats, roots, keys, graph, context=1, span=1, overlap=False,
-                  around=sequence.AROUND):
-    """Each clip's frames 0..keys[-1] filled from its keys by the add-on's sequence code, or,
-    with `context`, `span` or `overlap`, by a windowing that lost to it (ablation_windows)."""
+def addon_fill(model, quats, roots, keys, graph):
+    """Each clip's keys (frames 0..keys[-1] of quats, roots) as the add-on's pipeline reads them,
+    and the model's fill of them before it is finished: (clips, [(quats, root)])."""
+    clips = [pipeline.Clip(k, q[k], r[k]) for q, r, k in zip(quats, roots, keys)]
+    return clips, pipeline.generate(model, clips, fps=M.FPS, graph=graph)
+
+
+def finished(model, clips, fills, foot_lock=False):
+    """`addon_fill`'s fills finished as the add-on finishes them."""
+    return [pipeline.finish(model, c, q, r, fps=M.FPS, foot_lock=foot_lock)
+            for c, (q, r) in zip(clips, fills)]
+
+
+def ablation_fill(model, quats, roots, keys, graph, context=1, span=1, overlap=False):
+    """Each clip's frames 0..keys[-1] filled from its keys by a windowing that lost to the
+    add-on's (ablation_windows), unfinished."""
     chains = [(quat_to_aa(q[k]).astype(np.float32), r[k].astype(np.float32), k)
               for q, r, k in zip(quats, roots, keys)]
-    if context > 1 or span > 1 or overlap:
-        out = fill_ablation(model, chains, graph=graph, context=context, span=span,
-                            overlap=overlap)
-    else:
-        out = sequence.fill_chains(model, chains, graph=graph, around=around)
+    out = fill_ablation(model, chains, graph=graph, context=context, span=span, overlap=overlap)
     return [(aa_to_quat(a), t) for a, t in out]
 
 
-def finished(model, quats, root, keys, foot_lock=False, partial=None):
-    """A sequence fill as fill_action finishes it: the add-on's Foot Lock when on, then its
-    limit on holds (a model with a skeleton). `partial` (frames (P,), known (P, J + 1)): the
-    partly known frames, as fill_action takes them: Foot Lock holds those with a leg known,
-    the limit on holds keeps them all."""
-    known = np.isin(np.arange(len(root)), keys)
-    held, kept = known.copy(), known.copy()
-    if partial is not None:
-        legs = [model.joint_names.index(j) for p in ("leg_l", "leg_r") for j in PARTS[p]]
-        held[partial[0][partial[1][:, legs].any(1)]] = True
-        kept[partial[0]] = True
-    if foot_lock:
-        quats, root = lock_feet(quats, root, held, model.parents, model.offsets,
-                                model.joint_names, M.FPS)
-    if model.offsets is None:
-        return quats, root
-    return limit_holds(quats, root, kept, model.parents, model.offsets, model.joint_names)
+def method_fills(how, model, quats, roots, keys, cache):
+    """A row's fills [(quats, root)] (`how`: a METHODS entry), the model run once per windowing
+    in `cache`."""
+    if how[2:6] != ADDON:
+        if how[:6] not in cache:
+            cache[how[:6]] = ablation_fill(model, quats, roots, keys, *how[1:5])
+        return cache[how[:6]]
+    if how[:2] not in cache:
+        cache[how[:2]] = addon_fill(model, quats, roots, keys, how[1])
+    return finished(model, *cache[how[:2]], how[6:] == ("foot lock",))
 
 
 def padded(seqs, n):
@@ -184,8 +181,8 @@ def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print,
     uneven = placement is not None
     placement = placement or regular(test)
     blender = blender or blender_fills(test, sources, root_joint, key_every, placement)
-    wrapped = {k: sequence.TorchModel(m) for k, m in models.items()}
-    wrapped["slerp"] = sequence.SlerpModel()
+    wrapped = {k: TorchModel(m) for k, m in models.items()}
+    wrapped["slerp"] = SlerpModel()
     report, figure = {}, None
     for every in key_every:
         clips = [c for c in range(len(lengths)) if placement(c, every) is not None]
@@ -204,12 +201,7 @@ def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print,
             if how is None:
                 filled = [blender[every][c] for c in clips]
             elif how[0] in wrapped:
-                if how[:6] not in fills:
-                    fills[how[:6]] = sequence_fill(wrapped[how[0]], quats, roots, keys, *how[1:6])
-                filled = fills[how[:6]]
-                if how[2:6] == ADDON:  # the add-on's own windows: finished as it finishes them
-                    filled = [finished(wrapped[how[0]], q, r, k, how[6:] == ("foot lock",))
-                              for (q, r), k in zip(filled, keys)]
+                filled = method_fills(how, wrapped[how[0]], quats, roots, keys, fills)
             else:
                 continue
             pos = padded([forward_kinematics(q, r, skeleton)[1] for q, r in filled], n)

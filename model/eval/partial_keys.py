@@ -3,31 +3,28 @@ KEY_EVERY frames and, between those, joints known apart from the rest of the pos
 
 - staggered: in each gap one body part (mapping.PARTS, picked at random) keyed on 1 to 3 frames
   of its own (an animator offsetting the arms from the legs); an arm or a leg keyed so is a pin
-  to the add-on (fill.pin_targets), aimed where the poses shown put its end, and so it is here;
+  to the add-on (pins.pin_targets), aimed where the poses shown put its end, and so it is here;
 - pin: in each gap one foot or hand (pins.LIMBS: the limb's three joints) keyed on one frame,
   its end joint's target where the capture has it then;
 - upper body: the spine and both arms known on every frame, the legs and the root (the hips'
   rotation and position) filled with them, as an animator keeping mocap arms over new legs.
 
-Every method gets the same knowledge; the add-on's rows are finished as fill_action finishes
-them (pins.meet_pins, then long_sequences.finished: Foot Lock, the limit on holds). Part of
-`build.py eval` (`--section partial`); docs/RESULTS.md, "Keys on some bones only".
+Every method gets the same knowledge; the add-on's rows are filled and finished by its pipeline
+(sar_addon.core.pipeline). Part of `build.py eval` (`--section partial`); docs/RESULTS.md, "Keys
+on some bones only".
 """
 import contextlib
 import zlib
 from dataclasses import dataclass
-from types import SimpleNamespace
 
 import numpy as np
 
 from model.eval import long_sequences as L
 from model.eval import metrics as M
-from sar_addon.core import sequence
-from sar_addon.core.sequence import DEFAULT_GRAPH
+from sar_addon.core import pipeline
 from sar_addon.core.mapping import PARTS
-from sar_addon.core.joint_keys import meet_joint_keys
-from sar_addon.core.pins import LIMBS, meet_pins
-from sar_addon.core.rotations import aa_to_quat, quat_to_aa
+from sar_addon.core.models import DEFAULT_GRAPH, SlerpModel, TorchModel
+from sar_addon.core.pins import LIMBS, pin_targets
 from sar_addon.core.skeleton import forward_kinematics
 
 KEY_EVERY = 30
@@ -147,48 +144,28 @@ def shown(quats, root, bezier, mask):
 
 
 def addon_pins(skeleton, case, quats, root):
-    """The pins fill_action finds among a case's partly known frames (fill.pin_targets: a limb
+    """The pins the add-on finds among a case's partly known frames (pins.pin_targets: a limb
     keyed where the hips are not), aimed where the shown poses (quats, root (n, ...)) put
     its end."""
-    from sar_addon.blender.fill import pin_targets
-    body = SimpleNamespace(joint_names=skeleton.names, parents=skeleton.parents,
-                           offsets=skeleton.offsets)
     f = case.frames
-    return pin_targets(body, None, (f, quats[f], root[f], case.known), 0)
+    return pin_targets(skeleton, f, quats[f], root[f], case.known)
 
 
-def fill(model, clips, cases, graph, knowledge):
-    """The add-on's sequence fill of each clip (quats (n, J, 4), root (n, 3): the shown poses)
-    with `knowledge` "per joint" (each case's partly known frames given per joint), "full"
-    (each keyed frame a whole key) or "keys only" (the whole keys alone); [(quats, root)] over
-    frames 0..last key."""
-    chains = []
-    for (q, r), c in zip(clips, cases):
-        aa = quat_to_aa(q).astype(np.float32)
-        r = r.astype(np.float32)
-        if knowledge != "per joint":
-            at = np.union1d(c.keys, c.frames) if knowledge == "full" else c.keys
-            chains.append((aa[at], r[at], at))
+def clips_of(shown_poses, cases, knowledge, pins=True):
+    """The pipeline's clips of the shown poses [(quats (n, J, 4), root (n, 3))] with `knowledge`
+    "per joint" (each case's partly known frames given per joint, its pins met unless not
+    `pins`), "full" (each keyed frame a whole key) or "keys only" (the whole keys alone)."""
+    out = []
+    for (q, r), c in zip(shown_poses, cases):
+        if knowledge == "per joint":
+            f = c.frames
+            out.append(pipeline.Clip(c.keys, q[c.keys], r[c.keys],
+                                     pipeline.Partial(f, q[f], r[f], c.known),
+                                     pins=c.pins if pins else ()))
         else:
-            chains.append((aa[c.keys], r[c.keys], c.keys,
-                           (c.frames, aa[c.frames], r[c.frames], c.known)))
-    return [(aa_to_quat(a), t) for a, t in sequence.fill_chains(model, chains, graph=graph)]
-
-
-def finish(model, q, r, case, knowledge, foot_lock, pins=True):
-    """A fill as fill_action finishes it: joints met on their partly known frames, pins met
-    (per-joint knowledge, a model with a skeleton, unless not `pins`), then Foot Lock when on
-    and the limit on holds."""
-    if knowledge == "full":
-        return L.finished(model, q, r, np.union1d(case.keys, case.frames), foot_lock)
-    if knowledge == "keys only":
-        return L.finished(model, q, r, case.keys, foot_lock)
-    if model.offsets is not None:  # as fill_action: SLERP keeps its corners at every key
-        q, r = meet_joint_keys(q, r, case.keys, case.frames, case.known)
-    if pins and case.pins and model.offsets is not None:
-        q, r = meet_pins(q, r, case.keys, case.pins, model.parents, model.offsets,
-                         model.joint_names)
-    return L.finished(model, q, r, case.keys, foot_lock, (case.frames, case.known))
+            at = np.union1d(c.keys, c.frames) if knowledge == "full" else c.keys
+            out.append(pipeline.Clip(at, q[at], r[at]))
+    return out
 
 
 def mpjpe_generated(pred, gt, mask, body):
@@ -247,8 +224,8 @@ def evaluate_partial(test, sources, models, skeleton, log=print, bezier=None, ro
     if bezier is None:
         bezier = bezier_fills(test.subset([test.names[c] for c in clips]), sources,
                               names[skeleton.root], masks)
-    wrapped = {k: sequence.TorchModel(m) for k, m in models.items()}
-    wrapped["slerp"] = sequence.SlerpModel()
+    wrapped = {k: TorchModel(m) for k, m in models.items()}
+    wrapped["slerp"] = SlerpModel()
     n = max(len(p) for p in gt_pos)
     whole = L.padded_known([len(p) for p in gt_pos], keys, n)
     gt_padded = L.padded(gt_pos, n)
@@ -267,10 +244,13 @@ def evaluate_partial(test, sources, models, skeleton, log=print, bezier=None, ro
                 kind, graph, knowledge, finishing = how
                 if how[:3] not in fills:
                     log(f"evaluate: {s}: {kind} ({knowledge})", flush=True)
-                    fills[how[:3]] = fill(wrapped[kind], seen, cases[s], graph, knowledge)
-                filled = [finish(wrapped[kind], q, r, c, knowledge, finishing == "foot lock",
-                                 finishing != "no pins")
-                          for (q, r), c in zip(fills[how[:3]], cases[s])]
+                    fills[how[:3]] = pipeline.generate(wrapped[kind],
+                                                       clips_of(seen, cases[s], knowledge),
+                                                       fps=M.FPS, graph=graph)
+                clips = clips_of(seen, cases[s], knowledge, finishing != "no pins")
+                filled = [pipeline.finish(wrapped[kind], c, q, r, fps=M.FPS,
+                                          foot_lock=finishing == "foot lock")
+                          for c, (q, r) in zip(clips, fills[how[:3]])]
             else:
                 continue
             pos = [forward_kinematics(q, r, skeleton)[1] for q, r in filled]

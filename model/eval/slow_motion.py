@@ -10,9 +10,9 @@ import numpy as np
 
 from model.eval import metrics as M
 from model.eval.evaluate import DEFAULT_BERT, load_model
-from model.eval.long_sequences import clip_keys, padded, padded_known, sequence_fill
+from model.eval.long_sequences import addon_fill, clip_keys, padded, padded_known
 from model.train.data import DEFAULT_DATA, load_motion, split_names
-from sar_addon.core import sequence
+from sar_addon.core import models, sequence
 from sar_addon.core.skeleton import forward_kinematics
 
 PACES = (1.0, 0.5, 0.3)  # times the capture's speed
@@ -41,7 +41,7 @@ def evaluate(clips, methods, skeleton, paces=PACES, every=EVERY):
         known = padded_known([len(r) for _, r, _ in slow], [k for _, _, k in slow], n)
         out[pace] = {}
         for label, (model, graph) in methods.items():
-            fills = sequence_fill(model, [q for q, _, _ in slow], [r for _, r, _ in slow],
+            _, fills = addon_fill(model, [q for q, _, _ in slow], [r for _, r, _ in slow],
                                   [k for _, _, k in slow], graph)
             pred = padded([forward_kinematics(q, r, skeleton)[1] for q, r in fills], n)
             out[pace][label] = (M.mpjpe(pred, gt, known, body), M.jerk_ratio(pred, gt, known))
@@ -52,7 +52,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--split", default="test", choices=["train", "val", "test"])
     p.add_argument("--limit", type=int, help="only the first N clips of the split")
-    p.add_argument("--sar", default=str(sequence.DEFAULT_MODEL))
+    p.add_argument("--sar", default=str(models.DEFAULT_MODEL))
     p.add_argument("--bert", default=str(DEFAULT_BERT))
     args = p.parse_args(argv)
     motion = load_motion(DEFAULT_DATA)
@@ -60,10 +60,10 @@ def main(argv=None):
     index = {n: i for i, n in enumerate(motion.names)}
     clips = [tuple(np.asarray(x[:FRAMES], np.float64) for x in motion.clip(index[n]))
              for n in names]
-    sar, bert = (sequence.TorchModel(load_model(m), m) for m in (args.sar, args.bert))
-    methods = {"SLERP": (sequence.SlerpModel(), "pipeline"),
+    sar, bert = (models.TorchModel(load_model(m), m) for m in (args.sar, args.bert))
+    methods = {"SLERP": (models.SlerpModel(), "pipeline"),
                f"BERT-like ({bert.version})": (bert, "parallel"),
-               f"SAR ({sar.version})": (sar, sequence.DEFAULT_GRAPH)}
+               f"SAR ({sar.version})": (sar, models.DEFAULT_GRAPH)}
     res = evaluate(clips, methods, motion.skeleton)
     print(f"{len(clips)} {args.split} clips, their first {FRAMES} frames, a key every {EVERY} "
           f"frames at each pace; MPJPE (m) / jerk ratio on the generated frames\n")

@@ -17,7 +17,7 @@ from model.net.inbetween import config_of, load_weights
 from model.net.network import SARConfig
 from model.net.rotations import quat_to_aa
 from model.train.trainer import RUNS, make_model
-from sar_addon.core.sequence import DEFAULT_MODEL, GRAPHS, load_torchscript
+from sar_addon.core.models import DEFAULT_MODEL, GRAPHS, load_torchscript
 
 VERSION = "0.1.0"
 

@@ -13,7 +13,7 @@ import torch
 from torch import Tensor
 
 from model.net.network import partly
-from sar_addon.core.sequence import GRAPHS
+from sar_addon.core.models import GRAPHS
 
 KINDS = GRAPHS  # the built-in kinds; build_graph's error repeats them (TorchScript reads no globals)
 

@@ -14,7 +14,7 @@ from model.net import graph as G
 from model.net.network import SARConfig, SARNet, per_joint
 from model.net.rotations import (aa_to_quat, matrix_to_6d, matrix_to_quat, quat_conj, quat_mul,
                                    quat_slerp, quat_to_aa, quat_to_matrix, sixd_to_matrix)
-from sar_addon.core.sequence import GRAPHS
+from sar_addon.core.models import GRAPHS
 
 
 def _rotate(q: Tensor, v: Tensor) -> Tensor:

@@ -14,6 +14,7 @@ bulk F-curve writes against a keyframe_insert loop, memory, model file size and 
 the forward pass's FLOPs against the CPU's peak. `--quick` runs tiny sizes, for tests only.
 """
 import argparse
+import hashlib
 import json
 import os
 import platform
@@ -28,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from model.tools import bench_fill, bench_report
-from sar_addon.core.sequence import DEFAULT_GRAPH, DEFAULT_MODEL, GRAPHS, load_torchscript
+from sar_addon.core.models import DEFAULT_GRAPH, DEFAULT_MODEL, GRAPHS, load_torchscript
 
 ROOT = Path(__file__).resolve().parents[2]
 GAP = 30                     # frames to fill between two keys: N = 32
@@ -136,21 +137,23 @@ def load(path, loads):
     from model.net.inbetween import config_of, load_weights
     from model.tools.canonical import skeleton
     from model.train.trainer import make_model
-    from sar_addon.core import sequence
+    from sar_addon.core import models
     times = []
     for _ in range(max(loads, 1)):
         t = time.perf_counter()
         scripted = load_torchscript(path)
         times.append(time.perf_counter() - t)
-    sequence._MODELS.pop(Path(path), None)
+    models.forget(path)
     t = time.perf_counter()
-    sequence.load_model(path)
+    models.load_model(path)
     addon_s = time.perf_counter() - t
     cfg = config_of(scripted)
     eager = make_model(cfg, skeleton()).eval()
     load_weights(eager, scripted.state_dict())
     params = sum(p.numel() for p in eager.parameters())
-    return scripted, eager, cfg, {"size_mib": Path(path).stat().st_size / 2**20, "load_first_s": times[0],
+    return scripted, eager, cfg, {"size_mib": Path(path).stat().st_size / 2**20,
+                                  "sha256": hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16],
+                                  "version": str(scripted.version), "load_first_s": times[0],
                                   "load_median_s": statistics.median(times), "addon_load_s": addon_s,
                                   "params": params}
 
@@ -211,9 +214,9 @@ def throughput(scripted, batch, reps):
 def thread_times(scripted, batch, reps):
     """Median ms of one mirror-averaged model call of `batch` gaps on 1 and on 2 torch threads,
     and of the add-on's way, the gaps shared out over 2 workers of one thread each
-    (sequence.TorchModel.fill): {"1": ms, "2": ms, "workers": ms}, keyed as the JSON keeps them."""
+    (models.TorchModel.fill): {"1": ms, "2": ms, "workers": ms}, keyed as the JSON keeps them."""
     import torch
-    from sar_addon.core.sequence import TorchModel
+    from sar_addon.core.models import TorchModel
     aa, root, known = gap_inputs(batch)
     arrays = [x.numpy() for x in (aa, root, known)]
     was, out = torch.get_num_threads(), {}
@@ -312,38 +315,6 @@ def counted_flops(eager):
 
 # ---- Blender -------------------------------------------------------------------------------
 
-def demo_rig(n_keys, every):
-    """The demo's canonical-skeleton armature in a fresh scene, keyed at 1, 1 + every, ... with
-    the demo's key poses in turn, walking forward."""
-    import contextlib
-    import io
-    import addon_utils
-    import bpy
-    from model.tools.canonical import canonical_bvh
-    from model.tools.demo import key_poses
-    from sar_addon.blender.fill import channelbag
-    from sar_addon.core.bvh import write_bvh
-    q, r = key_poses()
-    idx = np.arange(n_keys) % len(q)
-    root = r[idx] + np.outer(np.arange(n_keys) // len(q), [0.0, 0.0, r[-1, 2] - r[0, 2] + 0.3])
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    addon_utils.enable("io_anim_bvh", default_set=True)
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "keys.bvh"
-        write_bvh(path, canonical_bvh(q[idx], root * 100.0))
-        with contextlib.redirect_stdout(io.StringIO()):
-            bpy.ops.import_anim.bvh(filepath=str(path), rotate_mode="NATIVE", global_scale=0.01,
-                                    frame_start=1, use_fps_scale=False, update_scene_fps=True)
-    obj = bpy.context.object
-    for fc in channelbag(obj).fcurves:
-        co = np.empty(2 * len(fc.keyframe_points), np.float32)
-        fc.keyframe_points.foreach_get("co", co)
-        co[0::2] = 1 + every * np.arange(len(co) // 2)
-        fc.keyframe_points.foreach_set("co", co)
-        fc.update()
-    return obj
-
-
 def fill_times(model, frames, every=GAP + 1):
     """fill_action on the demo rig with `frames` frames to fill, a key every `every` frames (gaps
     of every - 1 frames) and the panel's defaults (Foot Lock on): total and the read / model /
@@ -352,7 +323,7 @@ def fill_times(model, frames, every=GAP + 1):
     from sar_addon.blender import fill, keyreduce
     out = {}
     for tolerance in (None, (keyreduce.DEGREES, keyreduce.MILLIMETRES)):
-        obj = demo_rig(frames // (every - 1) + 1, every)
+        obj = bench_fill.demo_rig(frames // (every - 1) + 1, every)
         getattr(model, "windows", {}).clear()  # from cold: the demo rigs share their keys
         spent = {}
         t = time.perf_counter()
@@ -401,11 +372,11 @@ def curve_values(obj, n_frames, seed=0):
 def write_bulk(obj, frames, bones):
     """The add-on's write: new F-curves, keyframe_points.add + foreach_set("co") + update()."""
     from bpy_extras.anim_utils import action_ensure_channelbag_for_slot
-    from sar_addon.blender import fill
+    from sar_addon.blender import fcurves
     cbag = action_ensure_channelbag_for_slot(obj.animation_data.action, obj.animation_data.action_slot)
     for name, _, _, curves, vals in bones:
         for c, (path, i) in enumerate(curves):
-            fill._write_curve(fill.new_curve(cbag, path, i, name), frames, vals[:, c], set())
+            fcurves.write_curve(fcurves.new_curve(cbag, path, i, name), frames, vals[:, c], set())
 
 
 def write_naive(obj, frames, bones):
@@ -447,7 +418,7 @@ def same_curves(a, b):
 def write_speed(n_frames):
     """Keys per second of write_bulk and write_naive into equal empty actions of the demo rig,
     and whether they produce identical F-curves."""
-    obj = demo_rig(2, GAP + 1)
+    obj = bench_fill.demo_rig(2, GAP + 1)
     bones = curve_values(obj, n_frames)
     frames = np.arange(1, n_frames + 1, dtype=np.float64)
     keys = n_frames * sum(len(b[3]) for b in bones)

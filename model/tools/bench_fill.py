@@ -10,9 +10,10 @@ a lone 30-frame gap (fill_action: total and its read / model / convert / write s
 REPS fills); a refill after one key of a 3,000-frame action is changed (refill_action, median
 over EDITS keys; the previous release has no refill, so its figure is a fill of the whole action
 again); 3,000 and 30,000 frames filled at once, with the process's peak memory above bpy's own.
-`bench.run_all` runs it and bench_report renders the table.
+`bench.run_all` runs it and bench_report renders the table; `demo_rig` is both benches' rig.
 """
 import argparse
+import hashlib
 import json
 import resource
 import statistics
@@ -21,6 +22,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 PREVIOUS = "0b7e66e"  # the previous release: v15 on the pipeline, a frame a step
 ROOT = Path(__file__).resolve().parents[2]
@@ -31,22 +34,22 @@ SIZES = {"full": dict(reps=10, edits=3, refill=3000, big=(3000, 30000), rounds=2
          "quick": dict(reps=1, edits=1, refill=124, big=(60, 120), rounds=1)}
 GAP = 30
 STAGES = ("read", "model", "convert", "write", "check")
+MODEL_ID = ("model_version", "model_sha256")  # which file each code's figures were measured with
 
 
 def _modules(root):
-    """bpy, the root's fill module, its bench (demo_rig) and its refill module, or None."""
+    """bpy, the root's fill module and its refill module, or None."""
     sys.path.insert(0, str(root))
     import bpy
     try:
         from sar_addon.blender import fill
     except ImportError:  # the layout before the add-on's core/blender/ui folders
         from sar_addon import fill
-    from model.tools import bench
     try:
         from sar_addon.blender import refill
     except ImportError:
         refill = None
-    return bpy, fill, bench, refill
+    return bpy, fill, refill
 
 
 def _peak_mib():
@@ -56,6 +59,38 @@ def _peak_mib():
 def _rss_mib():
     import os
     return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def demo_rig(n_keys, every):
+    """The demo's canonical-skeleton armature in a fresh scene, keyed at 1, 1 + every, ... with
+    the demo's key poses in turn, walking forward."""
+    import contextlib
+    import io
+    import addon_utils
+    import bpy
+    from model.tools.canonical import canonical_bvh
+    from model.tools.demo import key_poses
+    from sar_addon.blender.fill import channelbag
+    from sar_addon.core.bvh import write_bvh
+    q, r = key_poses()
+    idx = np.arange(n_keys) % len(q)
+    root = r[idx] + np.outer(np.arange(n_keys) // len(q), [0.0, 0.0, r[-1, 2] - r[0, 2] + 0.3])
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    addon_utils.enable("io_anim_bvh", default_set=True)
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "keys.bvh"
+        write_bvh(path, canonical_bvh(q[idx], root * 100.0))
+        with contextlib.redirect_stdout(io.StringIO()):
+            bpy.ops.import_anim.bvh(filepath=str(path), rotate_mode="NATIVE", global_scale=0.01,
+                                    frame_start=1, use_fps_scale=False, update_scene_fps=True)
+    obj = bpy.context.object
+    for fc in channelbag(obj).fcurves:
+        co = np.empty(2 * len(fc.keyframe_points), np.float32)
+        fc.keyframe_points.foreach_get("co", co)
+        co[0::2] = 1 + every * np.arange(len(co) // 2)
+        fc.keyframe_points.foreach_set("co", co)
+        fc.update()
+    return obj
 
 
 def _timed_fill(fill, obj, model, **kwargs):
@@ -85,19 +120,20 @@ def _edit_key(fill, obj, frame):
 
 def measure(root, model_path, size, only=None):
     """The figures of this process's code (`root`)."""
-    _, fill, bench, refill = _modules(root)
+    _, fill, refill = _modules(root)
     rss_bpy = _rss_mib()
     model = fill.load_model(model_path)
     sz = SIZES[size]
-    out = {"rss_bpy_mib": rss_bpy}
+    out = {"rss_bpy_mib": rss_bpy, "model_version": str(model.version),
+           "model_sha256": hashlib.sha256(Path(model_path).read_bytes()).hexdigest()[:16]}
     if only != "big":
-        _timed_fill(fill, bench.demo_rig(2, GAP + 1), model)  # warm-up: first calls of bpy, torch
-        out["lone"] = _median([_timed_fill(fill, bench.demo_rig(2, GAP + 1), model)
+        _timed_fill(fill, demo_rig(2, GAP + 1), model)  # warm-up: first calls of bpy, torch
+        out["lone"] = _median([_timed_fill(fill, demo_rig(2, GAP + 1), model)
                                for _ in range(sz["reps"])])
         n_keys = sz["refill"] // GAP + 1
-        obj = bench.demo_rig(n_keys, GAP + 1)
+        obj = demo_rig(n_keys, GAP + 1)
         if refill is None:  # no refill: the whole action again
-            out["refill"] = _median([_timed_fill(fill, bench.demo_rig(n_keys, GAP + 1), model)
+            out["refill"] = _median([_timed_fill(fill, demo_rig(n_keys, GAP + 1), model)
                                      for _ in range(sz["edits"])])
             out["refill"]["gaps"] = n_keys - 1
         else:
@@ -113,7 +149,7 @@ def measure(root, model_path, size, only=None):
                 runs.append(spent)
             out["refill"] = _median(runs)
     for frames in {None: sz["big"], "small": sz["big"][:-1], "big": sz["big"][-1:]}[only]:
-        out[f"fill_{frames}"] = _timed_fill(fill, bench.demo_rig(frames // GAP + 1, GAP + 1), model)
+        out[f"fill_{frames}"] = _timed_fill(fill, demo_rig(frames // GAP + 1, GAP + 1), model)
     out["peak_above_bpy_mib"] = _peak_mib() - rss_bpy
     return out
 
@@ -146,10 +182,11 @@ def figures(model_path, size):
         for i, (name, root, path) in enumerate(codes):
             runs = [r[i] for r in rounds]
             small = {k: min((r[k] for r in runs), key=lambda f: f["total"])
-                     for k in runs[0] if k not in ("rss_bpy_mib", "peak_above_bpy_mib")}
+                     for k in runs[0] if k not in ("rss_bpy_mib", "peak_above_bpy_mib", *MODEL_ID)}
             big = _run(root, path, size, "big")
             big_frames = max(SIZES[size]["big"])
             small["rss_bpy_mib"] = runs[0]["rss_bpy_mib"]
+            small.update({k: runs[0][k] for k in MODEL_ID})
             small["peak_3000_mib"] = max(r["peak_above_bpy_mib"] for r in runs)
             small[f"fill_{big_frames}"] = big[f"fill_{big_frames}"]
             small["peak_big_mib"] = big["peak_above_bpy_mib"]

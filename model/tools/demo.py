@@ -192,7 +192,7 @@ def save_curves(path, roots, positions):
 # ---- command line --------------------------------------------------------------------------
 
 def parse_args(argv):
-    from sar_addon.core.sequence import DEFAULT_MODEL
+    from sar_addon.core.models import DEFAULT_MODEL
     p = argparse.ArgumentParser(prog="python -m model.tools.demo", description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out/)")
     p.add_argument("--model", type=Path, default=DEFAULT_MODEL,

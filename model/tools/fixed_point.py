@@ -22,7 +22,7 @@ from model.tools import bench
 from model.tools.canonical import skeleton
 from model.train.data import gather_windows, load_motion, split_names, window_starts
 from sar_addon.core import rotations as rot
-from sar_addon.core.sequence import DEFAULT_MODEL
+from sar_addon.core.models import DEFAULT_MODEL
 from sar_addon.core.skeleton import forward_kinematics
 
 PASSES = (2, 4, 6, 8, 10, 12, 15)

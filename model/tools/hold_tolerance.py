@@ -4,7 +4,7 @@ sar_addon.core.holds.HOLD.
     python -m model.tools.hold_tolerance [--clips 150] [--tolerances 0,0.01,0.02,0.03,inf]
 
 The first CLIPS test clips of the Bandai split, a key every 30 and every 60 frames, filled by the
-shipped SAR file as the add-on fills a sequence (long_sequences.sequence_fill) with Foot Lock; then
+shipped SAR file as the add-on fills a sequence (long_sequences.addon_fill) with Foot Lock; then
 the limit on holds applied to gaps whose keys lie within each tolerance (0: none, inf: every gap).
 Prints the MPJPE over the frames between keys and how many clips the limit changed. Keys in
 motion capture repeat a pose only by chance, so what the limit changes here is what it costs.
@@ -15,9 +15,10 @@ import numpy as np
 
 from model.eval import long_sequences as L
 from model.train.data import DEFAULT_DATA, load_motion, parse_sources, split_names
-from sar_addon.core import sequence
+from sar_addon.core import models
 from sar_addon.core.footlock import lock_feet
 from sar_addon.core.holds import limit_holds
+from sar_addon.core.pipeline import skeleton_of
 from sar_addon.core.skeleton import forward_kinematics
 
 
@@ -25,13 +26,13 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--clips", type=int, default=150)
     p.add_argument("--tolerances", default="0,0.01,0.02,0.03,inf")
-    p.add_argument("--model", default=str(sequence.DEFAULT_MODEL))
+    p.add_argument("--model", default=str(models.DEFAULT_MODEL))
     args = p.parse_args(argv)
     tolerances = [float(t) for t in args.tolerances.split(",")]
     motion = load_motion(parse_sources([str(DEFAULT_DATA)])[0])
     test = motion.subset(split_names(motion.names)["test"])
-    model = sequence.TorchModel(sequence.load_torchscript(args.model))
-    body = (model.parents, model.offsets, model.joint_names)
+    model = models.TorchModel(models.load_torchscript(args.model))
+    body = skeleton_of(model)
     lengths = np.diff(test.starts)[:args.clips]
     for every in (30, 60):
         clips = [c for c in range(len(lengths)) if L.clip_keys(lengths[c], every) is not None]
@@ -39,14 +40,14 @@ def main(argv=None):
         spans = [slice(test.starts[c], test.starts[c] + k[-1] + 1) for c, k in zip(clips, keys)]
         quats, roots = [test.quats[s] for s in spans], [test.root[s] for s in spans]
         known = [np.isin(np.arange(len(r)), k) for r, k in zip(roots, keys)]
-        locked = [lock_feet(q, r, kn, *body, model.fps) for (q, r), kn in
-                  zip(L.sequence_fill(model, quats, roots, keys, sequence.DEFAULT_GRAPH, *L.ADDON), known)]
+        locked = [lock_feet(q, r, kn, body, model.fps) for (q, r), kn in
+                  zip(L.addon_fill(model, quats, roots, keys, models.DEFAULT_GRAPH)[1], known)]
         truth = [forward_kinematics(q, r, motion.skeleton)[1] for q, r in zip(quats, roots)]
         for hold in tolerances:
             total, count, changed = 0.0, 0, 0
             for (q, r), kn, gt in zip(locked, known, truth):
                 if hold > 0:
-                    lq, lr = limit_holds(q, r, kn, *body, hold)
+                    lq, lr = limit_holds(q, r, kn, body, hold)
                     changed += int(not np.array_equal(lq, q))
                     q, r = lq, lr
                 err = np.linalg.norm(forward_kinematics(q, r, motion.skeleton)[1] - gt, axis=-1)

@@ -45,7 +45,7 @@ def compare(path, keys, model, ik, pole):
 def main(argv=None):
     import bpy  # noqa: F401 (before the add-on's modules)
     from sar_addon.blender import fill
-    from sar_addon.core.sequence import DEFAULT_MODEL
+    from sar_addon.core.models import DEFAULT_MODEL
     p = argparse.ArgumentParser(prog="python -m model.tools.rigify_compare")
     p.add_argument("--keys", default="1,9,17")
     p.add_argument("--methods", default="slerp,sar")

@@ -70,7 +70,7 @@ def main(argv=None):
     import bpy
     import addon_utils  # after bpy, which provides it
     from sar_addon.blender import fill
-    from sar_addon.core.sequence import DEFAULT_MODEL
+    from sar_addon.core.models import DEFAULT_MODEL
     p = argparse.ArgumentParser(prog="python -m model.tools.rigify_demo")
     p.add_argument("--out", type=Path, default=Path("docs"))
     p.add_argument("--model", type=Path, default=DEFAULT_MODEL)

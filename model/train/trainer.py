@@ -26,7 +26,7 @@ from model.net import graph as G
 from model.net.inbetween import PER_JOINT_WEIGHTS, Inbetween, config_of, load_weights
 from model.net.network import SARConfig
 from model.net.rotations import matrix_to_6d, quat_to_matrix, sixd_to_matrix
-from sar_addon.core import sequence
+from sar_addon.core import models
 from sar_addon.core.skeleton import mirror_map
 from model.train.tasks import (extreme_keys, joint_parts, sample_batch, sample_parts,
                                sample_task)
@@ -237,7 +237,7 @@ def read_init(name):
         if not Path(name).is_file():
             raise SystemExit(f"train: --init {name}: no such model file; give an exported .pt "
                              f"or a run under {RUNS}")
-        scripted = sequence.load_torchscript(name)
+        scripted = models.load_torchscript(name)
         step = str(scripted.version).rpartition(".")[2]  # 0.1.0+sar-v12.800: run sar-v12, step 800
         return {"model": scripted.state_dict(), "step": int(step) if step.isdigit() else 0,
                 "config": {"net": asdict(config_of(scripted))},

@@ -18,7 +18,7 @@ import numpy as np
 from . import bvh_out
 from ..core import rotations as rot
 from ..core.bvh import split_lines
-from ..core.sequence import FillError
+from ..core.errors import FillError
 from .fcurves import channelbag
 
 _POS = ("Xposition", "Yposition", "Zposition")

@@ -13,21 +13,20 @@ from pathlib import Path
 
 import bpy
 import numpy as np
-from bpy_extras.io_utils import axis_conversion
 
 from ..core import rotations as rot
 from ..core.bvh import split_lines
-from ..core.sequence import FillError
+from ..core.errors import FillError
 from .fcurves import channelbag, key_co, values_at
+from .rig import AXES
 
-_G = np.array(axis_conversion(from_forward="-Z", from_up="Y"), dtype=np.float64)  # file -> Blender
 _POS = ("Xposition", "Yposition", "Zposition")
 
 
 def file_rest(bone):
     """A bone's rest rotation (3, 3) in the BVH file's axes, as Blender's importer built it (the
     import's axis conversion is applied to the rests), made exactly orthonormal."""
-    return rot.quat_to_matrix(rot.matrix_to_quat(_G.T @ np.array(bone.matrix_local)[:3, :3]))
+    return rot.quat_to_matrix(rot.matrix_to_quat(AXES.T @ np.array(bone.matrix_local)[:3, :3]))
 
 
 def channel_values(obj, bvh, frames, reference):

@@ -28,7 +28,9 @@ import numpy as np
 from mathutils import Matrix
 
 from ..core import mapping, retarget, rotations as rot
-from ..core.sequence import FillError
+from ..core.channels import (euler_continuity, matrix_to_channels, quat_to_channels, rigid,
+                             rotation_channels)
+from ..core.errors import FillError
 from . import rig as rigging
 from .fcurves import channelbag
 
@@ -231,7 +233,7 @@ class ControlRig(rigging.Rig):
         self.obj, self.model, self.table_path, self.table = obj, model, path, table
         self.cbag = channelbag(obj)
         names, bones = model.joint_names, obj.data.bones
-        self.axes = rigging._G.T @ rot.quat_to_matrix(np.array(obj.matrix_world.to_quaternion()))
+        self.axes = rigging.AXES.T @ rot.quat_to_matrix(np.array(obj.matrix_world.to_quaternion()))
         deform = {j: e["deform"] for j, e in table["joints"].items() if j in names}
         try:
             mapping.check_core(deform)
@@ -247,7 +249,7 @@ class ControlRig(rigging.Rig):
             chain = mapping.twist_chain(deform[j], parent, taken)
             first, last = bones[chain[0]], bones[chain[-1]]
             twist = table["joints"][j].get("twist") or chain[-1]
-            rest = _aim(rigging._rigid(bones[twist].matrix_local)[:3, :3],
+            rest = _aim(rigid(bones[twist].matrix_local)[:3, :3],
                         np.array(last.tail_local) - np.array(first.head_local))
             p = mapping.CANONICAL_PARENTS[mapping.CANONICAL.index(j)]
             while p >= 0 and mapping.CANONICAL[p] not in index:
@@ -300,7 +302,7 @@ class ControlRig(rigging.Rig):
 
     def _control(self, name, joint, kind, limb=None, ik=False):
         mode = self.obj.pose.bones[name].rotation_mode
-        path, n = rigging._rotation_channels(mode)
+        path, n = rotation_channels(mode)
         chans = [(path, i) for i in range(n)]
         if kind in _PLACED:
             chans += [("location", i) for i in range(3)]
@@ -388,11 +390,11 @@ class ControlRig(rigging.Rig):
                     loc[b, i] = basis.to_translation()
         out = []
         for b, c in enumerate(self.bones):
-            vals = rigging._quat_to_channels(quat[b], c.mode, previous[b], segment) \
+            vals = quat_to_channels(quat[b], c.mode, previous[b], segment) \
                 if c.mode in ("QUATERNION", "AXIS_ANGLE") else \
-                rigging._matrix_to_channels(rot.quat_to_matrix(quat[b]), c.mode, None)
+                matrix_to_channels(rot.quat_to_matrix(quat[b]), c.mode, None)
             out.append(np.concatenate([vals, loc[b]], axis=1) if c.n_rot < len(c.curves) else vals)
-        rigging.euler_continuity(out, [c.mode for c in self.bones], previous, segment)
+        euler_continuity(out, [c.mode for c in self.bones], previous, segment)
         return out
 
     def _offset(self, k):
@@ -490,7 +492,7 @@ class ControlRig(rigging.Rig):
             return _angle(delta) / ANGLE_TOL
         if c.kind == "root":
             M[:3, 3] += self._deltas[-2][:3, 3]
-            path = rigging._rotation_channels(c.mode)[0]
+            path = rotation_channels(c.mode)[0]
             rotation = tuple(getattr(pb, path))
             pb.matrix = Matrix(M)
             setattr(pb, path, rotation)

@@ -3,10 +3,12 @@ every stored field of a key, which a failed fill, strength and Key Reduction rea
 a fill's reads of its keys (each curve once while `reading`) and of its values at given frames."""
 from contextlib import contextmanager
 
+import bpy
 import numpy as np
 from bpy_extras import anim_utils
 
-from ..core.sequence import FillError
+from ..core.errors import FillError
+from ..core.frames import among
 
 # Every stored property of a key, (name, values per key, dtype): what a failed fill puts back.
 KEY_FIELDS = (("co", 2, np.float32), ("handle_left", 2, np.float32), ("handle_right", 2, np.float32),
@@ -18,6 +20,7 @@ KEY_FIELDS = (("co", 2, np.float32), ("handle_left", 2, np.float32), ("handle_ri
 KEY_TYPES = ("KEYFRAME", "BREAKDOWN", "MOVING_HOLD", "EXTREME", "JITTER", "GENERATED")
 GENERATED = KEY_TYPES.index("GENERATED")  # the type of the keys a fill writes (Blender's own)
 MEMO = "_keys_read"  # a rig's attribute while `reading` it
+SORT_WORK = 100_000  # old keys x new keys above which a write sorts them (in_time_order)
 
 
 def snapshot(cbag):
@@ -155,3 +158,90 @@ def new_curve(cbag, path, index, group):
         grp = cbag.groups.get(group) or cbag.groups.new(group)
         fc.group = grp
         return fc
+
+
+def bone_curves(rig):
+    """Every F-curve of a mapped bone (any channel), which decides the keyed frames."""
+    prefixes = tuple(f'pose.bones["{bpy.utils.escape_identifier(b.name)}"].' for b in rig.bones)
+    return [fc for fc in rig.cbag.fcurves if fc.data_path.startswith(prefixes)]
+
+
+def key_times(fc, generated=False):
+    """The frames of fc's keys; those a fill wrote (type GENERATED) only with `generated`."""
+    times = key_co(fc.keyframe_points)[:, 0]
+    return times if generated else times[~is_generated(fc)]
+
+
+def selected_keys(fc):
+    """(n,) True on the keys of fc whose key point is selected."""
+    sel = np.empty(len(fc.keyframe_points), dtype=bool)
+    fc.keyframe_points.foreach_get("select_control_point", sel)
+    return sel
+
+
+def write_curve(fc, frames, values, drop, generated=(), fill_in=None):
+    """Set keys (frames (n,), values (n,)) in bulk; overwrite keys at those frames, remove keys at
+    `drop` frames; every other key keeps its exact values. `fill_in` (frames, values): keys set
+    only where fc has none. The keys at `generated` frames are typed GENERATED, so that the next
+    fill can tell them from the animator's. Each of the curve's fields is read once (after a
+    removal, twice): on a long curve each read costs tens of microseconds."""
+    kp = fc.keyframe_points
+    co = key_co(kp)
+    gone = np.flatnonzero(among(np.round(co[:, 0]), list(drop))) if drop else ()
+    for i in gone[::-1]:
+        kp.remove(kp[int(i)], fast=True)
+    if len(gone):
+        co = key_co(kp)
+    n = len(kp)
+    frames, values = np.asarray(frames).astype(np.int64), np.asarray(values, dtype=np.float32)
+    have = np.round(co[:, 0]).astype(np.int64)
+    if fill_in is not None:
+        lack = ~among(fill_in[0], have)
+        frames = np.concatenate([frames, np.asarray(fill_in[0], np.int64)[lack]])
+        values = np.concatenate([values, np.asarray(fill_in[1], np.float32)[lack]])
+    order = np.argsort(have, kind="stable")  # the last key of a frame, should there be two
+    at = np.searchsorted(have[order], frames, side="right") - 1
+    hit = (at >= 0) & (have[order][np.maximum(at, 0)] == frames) if n else np.zeros(len(frames), bool)
+    if hit.all() and 8 * len(frames) < n:  # a few keys of a long curve (a refill): one by one
+        set_keys(fc, order[at], values, among(frames, generated))
+        return
+    sel = selected_keys(fc)
+    co[order[at[hit]], 1] = values[hit]
+    new = np.stack([frames[~hit], values[~hit]], -1).astype(np.float32)
+    kp.add(len(new))
+    co = np.concatenate([co, new])
+    kp.foreach_set("co", co.ravel())
+    kp.foreach_set("select_control_point", np.concatenate([sel, np.zeros(len(new), bool)]))
+    if len(generated):
+        types = np.empty(len(kp), dtype=np.int32)
+        kp.foreach_get("type", types)
+        types[among(np.round(co[:, 0]), generated)] = GENERATED
+        kp.foreach_set("type", types)
+    if n * len(new) > SORT_WORK:
+        in_time_order(kp, co[:, 0])
+    fc.update()
+
+
+def in_time_order(kp, times):
+    """Put the keys (their frames `times`) in time order, every stored field with its key: keys
+    added at the end are out of order, and F-Curve.update() sorts them by swaps, about one per
+    old key and new key (0.1 s on a 30,000-key curve against 0.03 s here)."""
+    order = np.argsort(times, kind="stable")
+    if (order == np.arange(len(order))).all():
+        return
+    for name, width, dtype in KEY_FIELDS:
+        values = np.empty(len(kp) * width, dtype=dtype)
+        kp.foreach_get(name, values)
+        kp.foreach_set(name, values.reshape(len(kp), width)[order].ravel())
+
+
+def set_keys(fc, index, values, generated):
+    """Set the values of fc's keys at `index` (and type GENERATED where `generated`) one by one:
+    for a few keys of a long curve, cheaper than reading and writing all of it."""
+    kp = fc.keyframe_points
+    for i, v, g in zip(index.tolist(), values.tolist(), generated.tolist()):
+        k = kp[i]
+        k.co[1] = v
+        if g and k.type != 'GENERATED':
+            k.type = 'GENERATED'
+    fc.update()

@@ -19,6 +19,7 @@ import bpy
 import numpy as np
 
 from . import fcurves, fill
+from ..core.frames import among, consecutive_runs
 from .fcurves import KEY_TYPES
 
 MEMORY = "sar_fill"  # the action's custom property
@@ -122,7 +123,7 @@ def _curves(rig, written=False):
     fcurves.reading, the reads that the fill itself then uses). `written`: the curves as a fill
     has just written them, their frames and values read alone (a checksum needs no key types)."""
     out = []
-    for fc in sorted(fill._bone_curves(rig), key=lambda fc: (fc.data_path, fc.array_index)):
+    for fc in sorted(fcurves.bone_curves(rig), key=lambda fc: (fc.data_path, fc.array_index)):
         times, values = (fcurves.key_co(fc.keyframe_points).T if written
                          else fcurves.read_keys(rig, fc)[:2])
         out.append((times.astype(np.float64), values.astype(np.float64)))
@@ -132,25 +133,14 @@ def _curves(rig, written=False):
 def _promote(rig, frames):
     """Type the generated keys at `frames` as the animator's (KEYFRAME): poses they set."""
     fcurves.stale(rig)  # `reading` read them as generated
-    for fc in fill._bone_curves(rig):
-        times = fill._key_times(fc, generated=True)
-        mine = fcurves.is_generated(fc) & fill._among(np.round(times), frames)
+    for fc in fcurves.bone_curves(rig):
+        times = fcurves.key_times(fc, generated=True)
+        mine = fcurves.is_generated(fc) & among(np.round(times), frames)
         if mine.any():
             types = np.empty(len(times), dtype=np.int32)
             fc.keyframe_points.foreach_get("type", types)
             types[mine] = KEY_TYPES.index("KEYFRAME")
             fc.keyframe_points.foreach_set("type", types)
-
-
-def _runs(gaps):
-    """[(first, last)] of the runs of consecutive gap indices in sorted `gaps`."""
-    runs = []
-    for g in gaps:
-        if runs and g == runs[-1][1] + 1:
-            runs[-1][1] = g
-        else:
-            runs.append([g, g])
-    return runs
 
 
 def refill_action(obj, *, model, fps=None, timings=None, **options):
@@ -186,7 +176,7 @@ def refill_action(obj, *, model, fps=None, timings=None, **options):
         spent["check"] = time.perf_counter() - start
         result = fill.FillResult(keys=poses.tolist(), written=0, windows=len(todo),
                                  bones=len(rig.bones))
-        runs = _runs(sorted({int(within[g]) for g in todo}))
+        runs = consecutive_runs(sorted({int(within[g]) for g in todo}))
         whole = runs == [[0, len(poses) - 2]]
         for g0, g1 in runs:
             done = {}

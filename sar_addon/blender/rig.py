@@ -16,10 +16,12 @@ import numpy as np
 from bpy_extras.io_utils import axis_conversion
 
 from ..core import mapping, retarget, rotations as rot
-from ..core.sequence import FillError
+from ..core.channels import (channels_to_matrix, euler_continuity, matrix_to_channels,
+                             rigid, rigid_inverse, rotation_channels)
+from ..core.errors import FillError
 from .fcurves import channelbag, read_now, values_at
 
-_G = np.array(axis_conversion(from_forward="-Z", from_up="Y"), dtype=np.float64)  # canonical -> Blender
+AXES = np.array(axis_conversion(from_forward="-Z", from_up="Y"), dtype=np.float64)  # canonical -> Blender
 LEGS = (("UpperLeg_L", "LowerLeg_L", "Foot_L"), ("UpperLeg_R", "LowerLeg_R", "Foot_R"))
 
 
@@ -27,7 +29,7 @@ LEGS = (("UpperLeg_L", "LowerLeg_L", "Foot_L"), ("UpperLeg_R", "LowerLeg_R", "Fo
 def armature_bones(obj):
     """(name, parent name, head, tail) of every bone at rest, in canonical axes, for
     `mapping.auto_map`."""
-    axes = _G.T @ rot.quat_to_matrix(np.array(obj.matrix_world.to_quaternion()))
+    axes = AXES.T @ rot.quat_to_matrix(np.array(obj.matrix_world.to_quaternion()))
     return [(b.name, b.parent.name if b.parent else None, axes @ np.array(b.head_local),
              axes @ np.array(b.tail_local)) for b in obj.data.bones]
 
@@ -122,14 +124,6 @@ def read_map_file(path, obj):
     return {j: data[j] for j in mapping.CANONICAL if data.get(j)}
 
 
-def _rotation_channels(mode):
-    if mode == "QUATERNION":
-        return "rotation_quaternion", 4
-    if mode == "AXIS_ANGLE":
-        return "rotation_axis_angle", 4
-    return "rotation_euler", 3
-
-
 @dataclass
 class _Bone:
     joint: int            # canonical joint index, -1 for a bone only posed through
@@ -171,8 +165,8 @@ class Rig:
         needed = {b.name for name in self.map.values() for b in [bones[name], *bones[name].parent_recursive]}
         order = sorted(needed, key=lambda n: (len(bones[n].parent_recursive), bones.find(n)))  # parents first
         index = {n: i for i, n in enumerate(order)}
-        self.axes = _G.T @ rot.quat_to_matrix(np.array(obj.matrix_world.to_quaternion()))  # armature -> canonical
-        rests = dict(zip(order, _rigids(bones, order)))
+        self.axes = AXES.T @ rot.quat_to_matrix(np.array(obj.matrix_world.to_quaternion()))  # armature -> canonical
+        rests = dict(zip(order, rigids(bones, order)))
         self.chain = []
         for name in order:
             bone, pb = bones[name], obj.pose.bones[name]
@@ -180,8 +174,8 @@ class Rig:
                 raise FillError(f"bone {name!r} does not inherit its parent's rotation; turn on "
                                 f"Inherit Rotation (Bone > Relations) to fill this rig")
             rest, parent = rests[name], bone.parent
-            rel = _rigid_inverse(rests[parent.name]) @ rest if parent else rest
-            path, n = _rotation_channels(pb.rotation_mode)
+            rel = rigid_inverse(rests[parent.name]) @ rest if parent else rest
+            path, n = rotation_channels(pb.rotation_mode)
             chans = [(path, i) for i in range(n)]
             loc = [("location", i) for i in range(3)]
             if (name in above_hips or name == hips.name) and not bone.use_local_location:
@@ -226,7 +220,7 @@ class Rig:
     def _basis(self, b, vals, loc):
         """(F, 4, 4) basis matrices from rotation channels and a location (F, 3) or None."""
         out = np.zeros((len(vals), 4, 4))
-        out[:, :3, :3] = _channels_to_matrix(vals, b.mode)
+        out[:, :3, :3] = channels_to_matrix(vals, b.mode)
         out[:, 3, 3] = 1.0
         if loc is not None:
             out[:, :3, 3] = loc
@@ -314,7 +308,7 @@ class Rig:
             W = self.axes.T @ G[:, b.joint] @ self.align[b.joint].T @ b.rest  # armature space
             T_inv = np.swapaxes(T[:, :3, :3], -1, -2)
             basis = T_inv @ W
-            vals = _matrix_to_channels(basis, b.mode, prev[id(b)], segment)
+            vals = matrix_to_channels(basis, b.mode, prev[id(b)], segment)
             if b.is_root:
                 loc = np.einsum("fij,fj->fi", T_inv, head - T[:, :3, 3])
                 M[i] = T @ self._basis(b, vals, loc)
@@ -324,21 +318,6 @@ class Rig:
             out.append(vals)
         euler_continuity(out, [b.mode for b in self.bones], previous, segment)
         return out
-
-def euler_continuity(out, modes, previous, segment):
-    """Make the Euler channels of `out` (per bone (F, C)) continuous in place, every Euler bone
-    at once, frame after frame from previous[bone][segment[f]] ((S, C)), each in its own axis
-    order (the flipped solution changes the middle angle)."""
-    euler = [i for i, m in enumerate(modes) if m not in ("QUATERNION", "AXIS_ANGLE")]
-    if not euler:
-        return
-    idx = [["XYZ".index(a) for a in modes[i][::-1]] for i in euler]
-    angles = np.stack([out[i][:, x] for i, x in zip(euler, idx)], axis=1)  # (F, E, 3)
-    refs = np.stack([previous[i][:, x] for i, x in zip(euler, idx)], axis=1)  # (S, E, 3)
-    angles = rot.euler_continuity_runs(angles, refs, segment)
-    for k, (i, x) in enumerate(zip(euler, idx)):
-        out[i][:, x] = angles[:, k]
-
 
 _FITS = {}  # fit_skeleton's last FITS results by their inputs: a refill opens the same rig again
 FITS = 8
@@ -387,74 +366,9 @@ def _fit(model, heads, bone_of):
     return align, canon / rig
 
 
-def _rigid(matrix):
-    """A bone's rest matrix (4, 4), or several (..., 4, 4), with its rotation made exactly
-    orthonormal: Blender's float32 rests are off by up to 1e-5, which would spoil exact round
-    trips."""
-    m = np.array(matrix, dtype=np.float64)
-    m[..., :3, :3] = rot.quat_to_matrix(rot.matrix_to_quat(m[..., :3, :3]))
-    return m
-
-
-def _rigids(bones, names):
+def rigids(bones, names):
     """_rigid of the named bones' rests, (n, 4, 4), read in one call: a bone's matrix_local
     read alone costs tens of microseconds."""
     flat = np.empty(len(bones) * 16, dtype=np.float32)
     bones.foreach_get("matrix_local", flat)
-    return _rigid(flat.reshape(-1, 4, 4).transpose(0, 2, 1)[[bones.find(n) for n in names]])
-
-
-def _rigid_inverse(m):
-    """The inverse of a rigid (4, 4) matrix (_rigid): its rotation transposed, without a LAPACK
-    call, which took a millisecond or more per bone beside a busy core."""
-    out = np.eye(4)
-    out[:3, :3] = m[:3, :3].T
-    out[:3, 3] = -m[:3, :3].T @ m[:3, 3]
-    return out
-
-
-def _channels_to_quat(vals, mode):
-    if mode == "QUATERNION":
-        return rot.normalize(vals[:, :4])
-    if mode == "AXIS_ANGLE":
-        return rot.aa_to_quat(rot.normalize(vals[:, 1:4]) * vals[:, :1])
-    order = mode[::-1]  # Blender 'XYZ' applies X first: R = Rz Ry Rx, our "ZYX"
-    return rot.matrix_to_quat(rot.euler_to_matrix(vals[:, ["XYZ".index(a) for a in order]], order))
-
-
-def _channels_to_matrix(vals, mode):
-    """(F, C) rotation channels -> (F, 3, 3); Euler straight to the matrix, without a quaternion."""
-    if mode in ("QUATERNION", "AXIS_ANGLE"):
-        return rot.quat_to_matrix(_channels_to_quat(vals, mode))
-    order = mode[::-1]
-    return rot.euler_to_matrix(vals[:, ["XYZ".index(a) for a in order]], order)
-
-
-def _matrix_to_channels(m, mode, prev, segment=None):
-    """(F, 3, 3) -> (F, C) as _quat_to_channels; Euler straight from the matrix."""
-    if mode in ("QUATERNION", "AXIS_ANGLE"):
-        return _quat_to_channels(rot.matrix_to_quat(m), mode, prev, segment)
-    order = mode[::-1]
-    out = np.empty((len(m), 3))
-    out[:, ["XYZ".index(a) for a in order]] = rot.matrix_to_euler(m, order)
-    return out
-
-
-def _quat_to_channels(q, mode, prev, segment=None):
-    """(F, 4) -> (F, C) in `mode`; quaternion and axis-angle continuous with `prev` (C,) and
-    frame to frame, or in runs from prev[segment[f]] ((S, C)) as in Rig.from_canonical (Euler
-    angles are made continuous by the caller)."""
-    if mode in ("QUATERNION", "AXIS_ANGLE"):
-        prev = np.asarray(prev, dtype=np.float64)
-        if segment is None:
-            segment, prev = np.zeros(len(q), dtype=int), prev[None]
-        ref = _channels_to_quat(prev[:, :4], mode) if mode == "AXIS_ANGLE" else prev[:, :4]
-        q = rot.quat_continuity_from(q, ref, segment)
-        if mode == "QUATERNION":
-            return q
-        s = np.linalg.norm(q[:, 1:], axis=1, keepdims=True)
-        angle = 2.0 * np.arctan2(s, q[:, :1])
-        axis = np.where(s > 1e-9, q[:, 1:] / np.maximum(s, 1e-12), rot.normalize(prev[segment, 1:4]))
-        return np.concatenate([angle, axis], axis=1)
-    return _matrix_to_channels(rot.quat_to_matrix(q), mode, prev)  # Euler: continuity is the
-    # caller's (Rig.from_canonical, for all bones at once)
+    return rigid(flat.reshape(-1, 4, 4).transpose(0, 2, 1)[[bones.find(n) for n in names]])

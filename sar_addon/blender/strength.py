@@ -9,9 +9,9 @@ import bpy
 import numpy as np
 
 from ..core import rotations as rot
+from ..core.channels import channels_to_quat, quat_to_channels
 from ..core.mapping import PARTS
-from ..core.sequence import FillError
-from . import rig as rigging
+from ..core.errors import FillError
 from .fcurves import KEY_FIELDS
 
 GROUPS = {"arms": ("arm_l", "arm_r"), "legs": ("leg_l", "leg_r"), "all": tuple(PARTS)}
@@ -59,11 +59,11 @@ def _mix(bone, keys, known, frames, base, fill, s):
     """SLERP of the bone's rotation and lerp of its location from `base` to `fill` by `s`,
     back in the bone's channels continuous with the key before each gap."""
     n = bone.n_rot
-    q0 = rigging._channels_to_quat(base[:, :n], bone.mode)
-    q1 = rigging._channels_to_quat(fill[:, :n], bone.mode)
+    q0 = channels_to_quat(base[:, :n], bone.mode)
+    q1 = channels_to_quat(fill[:, :n], bone.mode)
     q = rot.quat_slerp(q0, q1, np.full(len(frames), s))
     gap = np.searchsorted(keys, frames) - 1  # the key before each frame
-    rotation = rigging._quat_to_channels(q, bone.mode, known, gap)
+    rotation = quat_to_channels(q, bone.mode, known, gap)
     if bone.mode not in ("QUATERNION", "AXIS_ANGLE"):
         idx = ["XYZ".index(a) for a in bone.mode[::-1]]
         rotation[:, idx] = rot.euler_continuity_runs(rotation[:, idx], known[:, idx], gap)

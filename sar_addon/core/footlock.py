@@ -21,7 +21,7 @@ on the canonical skeleton, it works on every rig the add-on maps.
 import numpy as np
 
 from . import rotations as rot
-from .skeleton import Skeleton, forward_kinematics
+from .skeleton import forward_kinematics
 
 # Chosen with 0.1.0+sar-v2.1200, a key every 30 frames, gaps filled on their own: on the first 40
 # held-out clips skating on the fill's own contacts 2.8 -> 1.45 x the capture's, MPJPE -2.3 %,
@@ -212,13 +212,14 @@ def ankle_target(hip, knee, ankle, shift):
     return ankle + lift + within_reach(hip, knee, ankle, shift - lift, start=ankle + lift)
 
 
-def lock_feet(quats, root, known, parents, offsets, names, fps, blend=BLEND,
-              height=CONTACT_HEIGHT, speed=CONTACT_SPEED):
-    """Canonical poses (quats (F, J, 4), root (F, 3)) with both feet locked over their contacts;
-    `known` (F,) marks the keys, which come back unchanged. Only the legs' rotations change."""
+def lock_feet(quats, root, known, sk, fps, blend=BLEND, height=CONTACT_HEIGHT,
+              speed=CONTACT_SPEED):
+    """Canonical poses (quats (F, J, 4), root (F, 3)) of the Skeleton `sk` with both feet locked
+    over their contacts; `known` (F,) marks the keys, which come back unchanged. Only the legs'
+    rotations change."""
     quats = np.array(quats, dtype=np.float64)
     known = np.asarray(known, dtype=bool)
-    sk = Skeleton.of_model(names, parents, offsets)
+    names, parents = sk.names, sk.parents
     g, p = forward_kinematics(quats, root, sk)
     floor = key_floor(p[:, [names.index(leg[3]) for leg in LEGS]], known)
     for leg in LEGS:

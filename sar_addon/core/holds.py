@@ -14,7 +14,7 @@ place), and limiting those cost accuracy.
 import numpy as np
 
 from . import rotations as rot
-from .skeleton import Skeleton, forward_kinematics
+from .skeleton import forward_kinematics
 
 ROUNDS = 4  # a blend's reach is nearly linear in its weight: a few corrections settle it
 # metres: keys whose joints all lie this close are a hold. On the first 150 test clips with Foot
@@ -29,12 +29,11 @@ def _blend(sq, sr, q, r, w):
     return rot.quat_slerp(sq, q, np.full(q.shape[:-1], w)), sr + w * (r - sr)
 
 
-def limit_holds(quats, root, known, parents, offsets, names, hold=HOLD):
-    """Canonical poses (quats (F, J, 4), root (F, 3)) of the skeleton (parents, offsets, names)
-    with each gap between the `known` (F,) frames whose keys lie within `hold` (m) limited as
-    above; the known frames come back unchanged."""
+def limit_holds(quats, root, known, skeleton, hold=HOLD):
+    """Canonical poses (quats (F, J, 4), root (F, 3)) of the Skeleton `skeleton` with each gap
+    between the `known` (F,) frames whose keys lie within `hold` (m) limited as above; the known
+    frames come back unchanged."""
     quats, root = np.array(quats, dtype=np.float64), np.array(root, dtype=np.float64)
-    skeleton = Skeleton.of_model(names, parents, offsets)
     keys = np.flatnonzero(known)
     if len(keys) < 2:
         return quats, root

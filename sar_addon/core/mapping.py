@@ -217,6 +217,42 @@ def _limb(tree, chain, lead):
     return out
 
 
+def _upper_body(tree, paths, spine, side):
+    """map_structure's arms, chest, spine, neck and head: {joint: bone index}, from the path
+    `spine` from the hips to the head and `side` (bones -> "L" or "R"); nothing without two arms."""
+    out = {}
+    on_spine = set(spine)
+    branches = [(k, i) for i in spine for k in tree.children[i] if k not in on_spine]
+    reach = {k: np.linalg.norm(tree.head[tree.below(k)] - tree.head[k], axis=1).max()
+             for k, _ in branches}
+    arms = {}
+    for k, i in sorted(branches, key=lambda b: -reach[b[0]]):
+        s = side(tree.below(k))
+        if s not in arms:
+            arms[s] = (k, i)
+    if len(arms) == 2:
+        for s, (k, i) in arms.items():
+            below = tree.below(k)
+            tip = below[int(np.argmax(np.linalg.norm(tree.head[below] - tree.head[k], axis=1)))]
+            chain = paths[tip][paths[tip].index(k):]
+            out.update({f"{j}_{s}": b for j, b in _limb(
+                tree, chain, ("Shoulder", "UpperArm", "LowerArm", "Hand", None)).items()})
+        chest = min((spine.index(i) for _, i in arms.values()))
+        out["Chest"] = spine[chest]
+        if chest > 0:
+            out["Spine"] = spine[0]
+        after = spine[chest + 1:]
+        if after:
+            out["Neck"] = after[0]
+        if len(after) == 2:
+            out["Head"] = after[1]
+        elif len(after) > 2:  # the skull is the longest segment after the neck's first
+            pts = tree.points(after)
+            lengths = {p[1]: np.linalg.norm(q[0] - p[0]) for p, q in zip(pts[:-1], pts[1:])}
+            out["Head"] = max(after[1:], key=lambda b: lengths.get(b, 0.0))
+    return out
+
+
 def map_structure(bones):
     """{canonical joint: bone name} from the armature's tree and rest geometry alone.
 
@@ -270,35 +306,7 @@ def map_structure(bones):
     if sides[0] != sides[1]:
         for s, f in zip(sides, found):
             out.update({f"{j}_{s}": b for j, b in f.items()})
-    on_spine = set(spine)
-    branches = [(k, i) for i in spine for k in tree.children[i] if k not in on_spine]
-    reach = {k: np.linalg.norm(tree.head[tree.below(k)] - tree.head[k], axis=1).max()
-             for k, _ in branches}
-    arms = {}
-    for k, i in sorted(branches, key=lambda b: -reach[b[0]]):
-        s = side(tree.below(k))
-        if s not in arms:
-            arms[s] = (k, i)
-    if len(arms) == 2:
-        for s, (k, i) in arms.items():
-            below = tree.below(k)
-            tip = below[int(np.argmax(np.linalg.norm(tree.head[below] - tree.head[k], axis=1)))]
-            chain = paths[tip][paths[tip].index(k):]
-            out.update({f"{j}_{s}": b for j, b in _limb(
-                tree, chain, ("Shoulder", "UpperArm", "LowerArm", "Hand", None)).items()})
-        chest = min((spine.index(i) for _, i in arms.values()))
-        out["Chest"] = spine[chest]
-        if chest > 0:
-            out["Spine"] = spine[0]
-        after = spine[chest + 1:]
-        if after:
-            out["Neck"] = after[0]
-        if len(after) == 2:
-            out["Head"] = after[1]
-        elif len(after) > 2:  # the skull is the longest segment after the neck's first
-            pts = tree.points(after)
-            lengths = {p[1]: np.linalg.norm(q[0] - p[0]) for p, q in zip(pts[:-1], pts[1:])}
-            out["Head"] = max(after[1:], key=lambda b: lengths.get(b, 0.0))
+    out.update(_upper_body(tree, paths, spine, side))
     return {j: tree.names[out[j]] for j in CANONICAL if j in out}
 
 

@@ -11,7 +11,8 @@ through no key.
 import numpy as np
 
 from . import rotations as rot
-from .skeleton import Skeleton, forward_kinematics
+from .mapping import PARTS
+from .skeleton import forward_kinematics
 
 # the joint whose place a pin holds -> the limb's joints that must be keyed for a pin
 LIMBS = {f"{end}_{s}": tuple(f"{j}_{s}" for j in chain) for s in "LR" for end, chain in
@@ -27,15 +28,15 @@ def eased(anchors, values, frames):
     return values[i] + s * (values[i + 1] - values[i])
 
 
-def meet_pins(quats, root, keys, pins, parents, offsets, names):
+def meet_pins(quats, root, keys, pins, sk):
     """Canonical poses (quats (F, J, 4), root (F, 3)) with the hips shifted so that each pin's
     joint reaches its target. `keys` are the frames (indices into F) of the whole-pose keys,
     where nothing moves; `pins` [(frame, joint name, target (3,))]; pins on one frame share
-    their mean miss. Only the root changes."""
+    their mean miss; `sk` the Skeleton. Only the root changes."""
     root = np.array(root, dtype=np.float64)
     if not pins:
         return np.asarray(quats, dtype=np.float64), root
-    sk = Skeleton.of_model(names, parents, offsets)
+    names = sk.names
     g, p = forward_kinematics(quats, root, sk)
     miss = {}
     for f, joint, target in pins:
@@ -48,3 +49,24 @@ def meet_pins(quats, root, keys, pins, parents, offsets, names):
     anchors = np.array(sorted(at))
     root += eased(anchors, np.array([at[a] for a in anchors]), np.arange(len(root)))
     return np.asarray(quats, dtype=np.float64), root
+
+
+def pin_targets(sk, frames, quats, root, known, fixed=()):
+    """[(frame, end joint, target)] of each limb (LIMBS) keyed alone on one of the partly known
+    `frames` (P,) whose hips' place is not known: the limb's end where the pose shown then
+    (quats (P, J, 4), root (P, 3) of the Skeleton `sk`) puts it. Alone: no bone outside the
+    limb's part (mapping.PARTS) is keyed there, so two arms keyed together, or an arm with the
+    spine, are staggered keys (timing), not a pin (a place). `known` (P, J + 1); the `fixed`
+    joints (given on every frame) are not keys."""
+    names = list(sk.names)
+    part_of = {j: set(js) for js in PARTS.values() for j in js}
+    pos = forward_kinematics(quats, root, sk)[1]
+    out = []
+    for i, f in enumerate(frames):
+        if known[i, -1]:
+            continue
+        keyed = {names[j] for j in np.flatnonzero(known[i, :-1]) if j not in set(fixed)}
+        for end, limb in LIMBS.items():
+            if set(limb) <= keyed <= part_of[end]:
+                out.append((int(f), end, pos[i, names.index(end)]))
+    return out

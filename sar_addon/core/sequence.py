@@ -1,222 +1,26 @@
-"""Fill whole sequences between their keys with a model: the windowing that the add-on and
-`build.py eval` share, in numpy (torch is imported only to load a TorchScript model).
+"""The windowing of a sequence fill, shared by the add-on and `build.py eval`, in numpy.
 
 Each gap between two keys is one model window, and every window of one length runs in one
-batch. Then each gap is filled again (`around`) in a window that also holds AROUND frames of
-that first fill on either side of it, the neighbouring keys among them, as known frames: the
-model, trained on context after a gap as well as before it, takes the speed into and out of
-the gap from its neighbours, so the motion carries through each key. The middle of each gap,
-away from its keys, eases back onto the first fill (MIDDLE), which was the more accurate there.
-The cuts that lost to it (key windows, span windows, chained context) live in
-model/eval/ablation_windows.py, for their rows in docs/RESULTS.md.
-
-A fill can be asked for some gaps only (`only`): every gap's first pass runs, the second pass
-of those gaps alone, which gives them what a fill of every gap gives them. The add-on's fill of
-a range asks for the gaps inside it, and its context gaps beside it keep their first fill.
+batch. Then each gap is filled again in a window that also holds AROUND frames of that first
+fill on either side of it as known frames, so that the speed carries through each key; the
+middle of each gap, away from its keys, eases back onto the first fill (MIDDLE), the more
+accurate there. A fill can be asked for some gaps only (`only`): they get what a fill of every
+gap gives them.
 """
-import hashlib
-import warnings
-from collections import OrderedDict
-from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
-
 import numpy as np
 
-from . import mapping
 from . import rotations as rot
+from .errors import FillError
+from .models import DEFAULT_GRAPH, GRAPHS, per_joint
 
 AROUND = 5     # frames of the first fill known on either side of a gap in its second pass
 BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at once cost 0.4 GB more
-WINDOWS = 2048  # windows' fills a TorchModel keeps (TorchModel.fill): 2,000 gaps, 50 MB at most
-GRAPHS = ("pipeline", "pipeline_nosmooth", "pairs", "binary", "ar")  # the SAR graph kinds, everywhere
-# what a fill runs unless told: the pipeline's order two frames a step, half its sequential
-# steps for the same accuracy (docs/MODEL.md, run v21)
-DEFAULT_GRAPH = "pairs"
-DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "sar_model.pt"  # the model the extension ships
 ANGLE_LIMIT = 4 * np.pi  # radians of axis-angle; the model's own output stays within pi
 ROOT_REACH = 10.0        # metres a filled hip may stray beyond its window's known hips
 # where a gap keeps its second pass: within MIDDLE[0] model frames of a key, eased onto the
 # first fill over the next MIDDLE[1] (_middle). The second pass carries the motion through the
 # keys; in the middle of a gap the first fill was the more accurate (docs/MODEL.md)
 MIDDLE = (3, 16)
-
-
-class FillError(ValueError):
-    """A fill that cannot go ahead; the message says why and what to do."""
-
-
-class TorchModel:
-    """The TorchScript SAR model behind the numpy interface of `fill_chains`."""
-
-    def __init__(self, module, path=""):
-        self.module, self.path = module, str(path)
-        schema = str(getattr(module.fill, "schema", ""))  # older files have no `mirrored`
-        self.unmirrored = "mirrored" in schema
-        try:
-            self.joint_names = tuple(module.joint_names)
-            self.parents = tuple(int(p) for p in module.parent_list)
-            self.offsets = np.asarray(module.offsets, dtype=np.float64)  # (J, 3) metres
-            self.max_frames = int(module.max_frames)
-            self.version = str(module.version)
-            self.fps = float(module.fps)
-        except (AttributeError, RuntimeError) as e:
-            raise FillError(f"model file {self.path} lacks the SAR interface ({e}); "
-                            f"export it with `python3 build.py export`") from None
-        self.graph_kinds = tuple(getattr(module, "graph_kinds", ()))  # older files lack it
-        self.per_joint = bool(getattr(module, "known_per_joint", False))  # and this
-        self.sides = hasattr(module, "fill_side")  # and this
-        self.windows = OrderedDict()  # the last WINDOWS windows' fills, by their inputs
-
-    def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
-        """`mirrored` is the module's own default; a model file older than it takes no such
-        argument and always runs mirror-averaged. A window filled before, with the same inputs
-        and options, is not filled again: a refill's first pass reads the gaps beside the
-        edited key, which the fill before it filled already."""
-        ids = [hashlib.sha1(b"".join([rotations[i].tobytes(), root[i].tobytes(),
-                                      known[i].tobytes(), repr((rotations.shape[1:],
-                                      known.shape[1:], graph, spacing, mirrored)).encode()])
-                            ).digest() for i in range(len(rotations))]
-        todo = [i for i, k in enumerate(ids) if k not in self.windows]
-        if todo:
-            r, t = self._run(rotations[todo], root[todo], known[todo], graph, spacing, mirrored)
-            for j, i in enumerate(todo):
-                self.windows[ids[i]] = (r[j].copy(), t[j].copy())  # not views of the call's batch
-        for k in ids:
-            self.windows.move_to_end(k)
-        out = [self.windows[k] for k in ids]
-        while len(self.windows) > WINDOWS:
-            self.windows.popitem(last=False)
-        return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
-
-    def _run(self, rotations, root, known, graph, spacing, mirrored):
-        """The model's fill of every window (the arrays contiguous).
-
-        The windows are shared out over as many workers as torch has threads, each a model
-        call of its own on one torch thread. A generation is a chain of small sequential steps:
-        a second torch thread cannot split their ops (they are too small, and it slowed the
-        calls down), but a second worker runs another share of the windows side by side
-        (docs/BENCH.md, "Threads"); a lone window's two halves of the mirror average
-        (`fill_side`) run side by side the same way. Which windows share a call changes a fill
-        by float rounding alone (docs/BENCH.md, "Throughput")."""
-        import torch
-        extra = [] if mirrored or not self.unmirrored else [False]
-        inputs = [torch.from_numpy(a) for a in (rotations, root, known)]
-
-        def run(part):
-            with torch.jit.optimized_execution(False):  # the profiling passes cost seconds per call
-                out = self.module.fill(*(a[part] for a in inputs), graph, spacing, *extra)
-            return out[0].numpy(), out[1].numpy()
-
-        def side(k):
-            with torch.jit.optimized_execution(False):
-                return self.module.fill_side(*inputs, graph, spacing, k)
-
-        threads = torch.get_num_threads()
-        halves = (mirrored and len(rotations) == 1 and threads > 1 and self.sides
-                  and rotations.shape[1] <= self.max_frames)
-        torch.set_num_threads(1)
-        try:
-            if halves:
-                (q, r), (mq, mr) = _workers(2).map(side, (0, 1))
-                out = self.module.join_sides(*inputs, q, r, mq, mr)
-                return out[0].numpy(), out[1].numpy()
-            cuts = np.linspace(0, len(rotations), min(threads, len(rotations)) + 1).round().astype(int)
-            parts = [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
-            outs = [run(parts[0])] if len(parts) == 1 else list(_workers(len(parts)).map(run, parts))
-        finally:
-            torch.set_num_threads(threads)
-        return np.concatenate([o[0] for o in outs]), np.concatenate([o[1] for o in outs])
-
-
-_POOL = {}  # the workers of TorchModel.fill ("size", "pool"), kept: a new thread's first model
-# call costs more than the next ones
-
-
-def _workers(n):
-    """A thread pool of at least n workers, made once (and again should more be asked for)."""
-    if _POOL.get("size", 0) < n:
-        if "pool" in _POOL:
-            _POOL["pool"].shutdown(wait=False)
-        _POOL.update(size=n, pool=ThreadPoolExecutor(n, thread_name_prefix="sar-fill"))
-    return _POOL["pool"]
-
-
-class SlerpModel:
-    """SLERP of local rotations and linear root between keys; needs no model file."""
-    joint_names, parents, offsets, version = mapping.CANONICAL, mapping.CANONICAL_PARENTS, None, "slerp"
-    fps = None  # SLERP has no frame rate of its own: it runs on the scene's frames
-    path = ""
-
-    def __init__(self, max_frames=10_000):
-        self.max_frames = max_frames
-
-    def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
-        """known (B, N), or (B, N, J + 1) per joint and the root last: each joint between its
-        own known frames."""
-        quats = rot.aa_to_quat(rotations)  # (B, N, J, 4)
-        joints = rotations.shape[2]
-        known = per_joint(known, joints)
-        n = known.shape[1]
-        at = np.arange(n)[None, :, None]
-        prev = np.maximum.accumulate(np.where(known, at, -1), axis=1)  # (B, N, J + 1)
-        nxt = np.minimum.accumulate(np.where(known, at, n)[:, ::-1], axis=1)[:, ::-1]
-        inside = (prev >= 0) & (nxt < n)  # between two of its known frames (or on one)
-        prev, nxt = np.where(inside, prev, at), np.where(inside, nxt, at)
-        t = (at - prev) / np.maximum(nxt - prev, 1)
-        q = rot.quat_slerp(np.take_along_axis(quats, prev[..., :-1, None], 1),
-                           np.take_along_axis(quats, nxt[..., :-1, None], 1), t[..., :-1])
-        r0 = np.take_along_axis(root, prev[..., -1:], 1)
-        r = r0 + (np.take_along_axis(root, nxt[..., -1:], 1) - r0) * t[..., -1:]
-        out_q = np.where(inside[..., :-1, None], q, quats)
-        out_r = np.where(inside[..., -1:], r, root)
-        aa = rot.quat_to_aa(out_q).astype(np.float32)
-        return (np.where(known[..., :-1, None], rotations, aa),
-                np.where(known[..., -1:], root, out_r.astype(np.float32)))
-
-
-def per_joint(known, joints):
-    """known (B, N), one flag a frame, as (B, N, J + 1), one a joint and the root's position
-    last; (B, N, J + 1) as it is (the model's own rule, model/net/network.py)."""
-    known = np.asarray(known, dtype=bool)
-    return np.repeat(known[..., None], joints + 1, -1) if known.ndim == 2 else known
-
-
-_MODELS = {}  # path -> (mtime, TorchModel)
-
-
-def load_torchscript(path):
-    """The TorchScript module at `path`, on the CPU, without torch's deprecation warning for
-    TorchScript (a user cannot act on it)."""
-    import torch
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FutureWarning)
-        return torch.jit.load(str(path), map_location="cpu")
-
-
-def load_model(path):
-    """The TorchScript model at `path`, cached until the file changes."""
-    path = Path(path)
-    try:
-        import torch  # noqa: F401  (is PyTorch there at all)
-    except ImportError:
-        raise FillError("PyTorch is not installed in Blender's Python; install torch "
-                        "(see the add-on's README) and restart Blender") from None
-    if not path.is_file():
-        raise FillError(f"model file {path} does not exist; set the model path in the SAR panel")
-    mtime = path.stat().st_mtime
-    if path in _MODELS and _MODELS[path][0] == mtime:
-        return _MODELS[path][1]
-    try:
-        module = load_torchscript(path)
-    except Exception as e:  # torch raises RuntimeError, pickle and zip errors for corrupt files
-        raise FillError(f"model file {path} is not a TorchScript model ({type(e).__name__}); "
-                        f"re-download or re-export it") from None
-    model = TorchModel(module, path)
-    if model.joint_names != mapping.CANONICAL:
-        raise FillError(f"model file {path} is for joints {model.joint_names[:3]}..., not the "
-                        f"canonical skeleton; use a SAR Inbetween model")
-    _MODELS[path] = (mtime, model)
-    return model
 
 
 def model_grid(keys, ratio):
@@ -259,7 +63,7 @@ def _checked(model, rotations, root, root_in, known, expect, where):
     return rotations, root
 
 
-def _trimmed(lo, hi, a, b, too_long):
+def trimmed(lo, hi, a, b, too_long):
     """The span lo..hi around a..b shortened while `too_long(lo, hi)`, one step at a time from the
     side that reaches further past a..b (the end at a tie), never into a..b itself."""
     while too_long(lo, hi) and (lo < a or hi > b):
@@ -275,7 +79,7 @@ def _around_window(at, g, around, max_frames):
     with up to `around` frames of the first fill known on either side (fewer at the chain's ends
     or where the window would exceed max_frames); None where not one fits."""
     a, b = int(at[g]), int(at[g + 1])
-    lo, hi = _trimmed(max(0, a - around), min(int(at[-1]), b + around), a, b,
+    lo, hi = trimmed(max(0, a - around), min(int(at[-1]), b + around), a, b,
                       lambda lo, hi: hi - lo >= max_frames)
     if (lo, hi) == (a, b) or hi - lo >= max_frames:
         return None

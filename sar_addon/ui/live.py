@@ -15,8 +15,8 @@ from bpy.app.handlers import persistent
 from bpy.props import BoolProperty, StringProperty
 
 from ..blender import fill, refill
-from ..blender.fcurves import channelbag
-from ..core.sequence import FillError
+from ..blender.fcurves import channelbag, key_times
+from ..core.errors import FillError
 from . import operators
 
 RETRY = 0.2  # seconds between looks while an edit is still running
@@ -90,7 +90,7 @@ def live_fill(scene, obj):
 
 def _fillable(obj):
     """Whether obj's action has two keys of the animator's with a frame between them."""
-    times = [fill._key_times(fc) for fc in channelbag(obj).fcurves]
+    times = [key_times(fc) for fc in channelbag(obj).fcurves]
     frames = np.unique(np.round(np.concatenate(times))) if times else np.zeros(0)
     return len(frames) >= 2 and frames[-1] - frames[0] + 1 > len(frames)
 

@@ -5,7 +5,7 @@ import bpy
 import numpy as np
 
 from ..blender import controls, rig
-from ..core.sequence import FillError
+from ..core.errors import FillError
 
 FILL = "anim.sar_fill"
 MENUS = ("DOPESHEET_MT_key", "GRAPH_MT_key", "DOPESHEET_MT_context_menu", "GRAPH_MT_context_menu",

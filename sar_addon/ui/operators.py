@@ -1,13 +1,12 @@
 """The "Fill with SAR" operator, which reads its options, calls `fill.fill_action` and reports;
 and "Auto-Map Bones", which saves an editable bone mapping on the armature."""
 import bpy
-import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from ..blender import fill, keyreduce, refill, rig
 from ..blender.fcurves import restore, snapshot
 from ..core import mapping
-from ..core.sequence import DEFAULT_GRAPH, DEFAULT_MODEL
+from ..core.models import DEFAULT_GRAPH, DEFAULT_MODEL
 from .menus import selected_bones, selected_gap
 
 KEYFRAME_ITEMS = (
@@ -50,12 +49,6 @@ def armature_poll(cls, context, message):
     return True
 
 
-def graph_name(graph, smooth):
-    if graph == "PIPELINE":
-        return "pipeline" if smooth else "pipeline_nosmooth"
-    return graph.lower()
-
-
 def options(flags=frozenset()):
     """The fill's options, defined once: the scene's settings (the panel) and the operator's
     properties, which override a setting only where a caller sets them (`flags`: the operator's
@@ -71,8 +64,6 @@ def options(flags=frozenset()):
                                  "Nth Frame", default=10, min=1, **f),
         "spacing": IntProperty(name="Keyframe Spacing", description="Frames between the "
                                "pipeline's first-stage keyframes", default=8, min=1, max=64, **f),
-        "smooth": BoolProperty(name="Smooth", description="Run the smoothing pass after "
-                               "generation", default=True, **f),
         "graph": EnumProperty(name="Graph", items=GRAPH_ITEMS, default=DEFAULT_GRAPH.upper(), **f),
         "step": IntProperty(name="Step", description="Key every Nth generated frame", default=1,
                             min=1, **f),
@@ -110,7 +101,7 @@ STRENGTH_LABELS = {"root": "Root", "spine": "Spine and Head", "arm_l": "Left Arm
 def fill_kwargs(o):
     """fill_action's keyword arguments from an object carrying the options (settings or op)."""
     return {"keyframes": o.keyframes, "key_every": o.key_every, "step": o.step,
-            "graph": graph_name(o.graph, o.smooth), "spacing": o.spacing,
+            "graph": o.graph.lower(), "spacing": o.spacing,
             "tolerance": (o.tolerance_degrees, o.tolerance_mm) if o.use_key_reduction else None,
             "foot_lock": o.use_foot_lock, "bake": o.use_bake,
             "strength": {p: getattr(o, f"strength_{p}") / 100.0 for p in STRENGTH_LABELS}}

@@ -86,8 +86,6 @@ class VIEW3D_PT_sar(bpy.types.Panel):
         layout.prop(s, "graph")
         if s.graph in {"PAIRS", "PIPELINE"}:
             layout.prop(s, "spacing")
-        if s.graph == "PIPELINE":
-            layout.prop(s, "smooth")
         layout.prop(s, "use_foot_lock")
         layout.prop(s, "use_key_reduction")
         if s.use_key_reduction:
