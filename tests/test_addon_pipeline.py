@@ -29,6 +29,9 @@ def filled(tmp_path):
         thin(arm, KEYS.tolist())
         bpy.context.scene.render.fps, bpy.context.scene.render.fps_base = 30, 1.0
         bpy.context.view_layer.objects.active = arm
+        # from cold: windows the add-on's model kept from earlier fills were filled in other
+        # batches, which changes them by float rounding (docs/BENCH.md, "Throughput")
+        fill.load_model(models.DEFAULT_MODEL).windows.clear()
         assert bpy.ops.anim.sar_fill(keyframes="KEYED", range="KEYS") == {"FINISHED"}
         yield arm
     finally:
