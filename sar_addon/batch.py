@@ -19,6 +19,7 @@ outside the kept keys' span changes.
 """
 import argparse
 import contextlib
+import errno
 import io
 import os
 import shutil
@@ -39,6 +40,8 @@ from .blender.fcurves import KEY_FIELDS
 from .core import mapping
 from .core.frames import consecutive_runs
 from .core.bvh import BVHError, parse_bvh, read_text
+from .core.files import replacing
+from .core.progress import TerminalProgress
 from .core.models import DEFAULT_GRAPH, DEFAULT_MODEL, FILL_GRAPHS
 
 _KEY = bpy.types.Keyframe.bl_rna.properties
@@ -355,31 +358,43 @@ def unchanged_gaps(keep, text, previous):
 
 
 def save_output(path, obj, filled, bvh_input=None, reuse=None):
-    """Write the result to a temporary file beside `path`, then rename it over `path`; `reuse`
-    (an earlier output's text, frames) keeps those frames' lines of it."""
+    """Write the result to `path`, whole or not at all (core.files); `reuse` (an earlier output's
+    text, frames) keeps those frames' lines of it."""
     if bvh_input is not None and path.suffix.lower() == ".bvh":
         text, bvh = bvh_input
         bvh_out.write_filled(path, text, bvh, obj, filled, reuse)
         return
-    fd, tmp = tempfile.mkstemp(dir=path.resolve().parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        if path.suffix.lower() == ".blend":
-            bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True)
-        else:
-            import addon_utils
-            addon_utils.enable("io_anim_bvh", default_set=True)
-            bpy.context.view_layer.objects.active = obj
-            obj.select_set(True)
-            start, end = obj.animation_data.action.frame_range
-            with contextlib.redirect_stdout(io.StringIO()):
-                bpy.ops.export_anim.bvh(filepath=tmp, frame_start=int(start), frame_end=int(end),
-                                        rotate_mode="NATIVE")
-        os.replace(tmp, path)
-    except RuntimeError as e:
-        raise fill.FillError(f"could not write {path}: {_last_line(e)}") from None
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    with replacing(path) as tmp:
+        try:
+            if path.suffix.lower() == ".blend":
+                bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True)
+                whole_blend(tmp)
+            else:
+                import addon_utils
+                addon_utils.enable("io_anim_bvh", default_set=True)
+                bpy.context.view_layer.objects.active = obj
+                obj.select_set(True)
+                start, end = obj.animation_data.action.frame_range
+                with contextlib.redirect_stdout(io.StringIO()):
+                    bpy.ops.export_anim.bvh(filepath=str(tmp), frame_start=int(start),
+                                            frame_end=int(end), rotate_mode="NATIVE")
+        except RuntimeError as e:
+            raise fill.FillError(f"could not write {path}: {_last_line(e)}; nothing was "
+                                 f"written") from None
+
+
+def whole_blend(path):
+    """Raise ENOSPC where the .blend at `path` lacks its end: Blender reports a save that a full
+    disk cut short as saved (seen with bpy 5.0 on a full tmpfs). An uncompressed file ends in its
+    ENDB block, a compressed one in the footer of zstd's seekable format."""
+    with open(path, "rb") as f:
+        head = f.read(7)
+        f.seek(max(0, os.path.getsize(path) - 64))
+        tail = f.read()
+    whole = b"ENDB" in tail if head == b"BLENDER" else \
+        tail.endswith(b"\xb1\xea\x92\x8f") if head.startswith(b"\x28\xb5\x2f\xfd") else True
+    if not whole:
+        raise OSError(errno.ENOSPC, "Blender wrote an incomplete file")
 
 
 def run(args):
@@ -416,10 +431,16 @@ def run(args):
     if len(filled):
         if not as_keyed:
             thin(rig, keep, only)
-        for g0, g1 in runs if args.method != "bezier" else ():
-            fill.fill_action(obj, model=model, keyframes="KEYED" if as_keyed else "MARKERS",
-                             markers=keep.tolist(), frame_range=(int(keep[g0]), int(keep[g1 + 1])),
-                             graph=args.graph, bones_map=bones_map, only=only, **animator)
+        shown = TerminalProgress(sys.stderr, f"sar_addon.batch: filling {len(filled)} frames")
+        try:
+            for i, (g0, g1) in enumerate(runs if args.method != "bezier" else ()):
+                fill.fill_action(obj, model=model, keyframes="KEYED" if as_keyed else "MARKERS",
+                                 markers=keep.tolist(),
+                                 frame_range=(int(keep[g0]), int(keep[g1 + 1])), graph=args.graph,
+                                 bones_map=bones_map, only=only,
+                                 progress=lambda x, i=i: shown((i + x) / len(runs)), **animator)
+        finally:
+            shown.done()
     if out.exists() and os.path.samefile(src, out):
         shutil.copy2(src, backup_path(src))
     save_output(out, obj, filled, bvh_input, reuse)

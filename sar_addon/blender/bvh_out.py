@@ -7,16 +7,13 @@ line is recomputed from the armature Blender's importer built from that file, un
 conversion exactly: importer bone b with rest rotation R_b (file axes) has basis
 B = R_b^T E R_b for the file's local rotation E, and location R_b^T (p - offset).
 """
-import os
-import tempfile
-from pathlib import Path
-
 import bpy
 import numpy as np
 
 from ..core import rotations as rot
 from ..core.bvh import split_lines
 from ..core.errors import FillError
+from ..core.files import replacing
 from .fcurves import channelbag, key_co, values_at
 from .rig import AXES
 
@@ -83,8 +80,8 @@ def motion_rows(lines):
 def write_filled(path, text, bvh, obj, frames, reuse=None):
     """Write `text` (the input BVH) to `path` with the lines of Blender `frames` recomputed from
     obj's action, and with `reuse` (text of an earlier output of this input, Blender frames) those
-    frames' lines as it has them; every other byte is the input's. Written to a temporary file,
-    then renamed."""
+    frames' lines as it has them; every other byte is the input's. Replaced whole or not at all
+    (core.files)."""
     lines = split_lines(text)
     rows = motion_rows(lines)
     if reuse is not None:
@@ -101,12 +98,6 @@ def write_filled(path, text, bvh, obj, frames, reuse=None):
         for f, row in zip(frames.tolist(), values.tolist()):
             line = lines[rows[f - 1]]
             lines[rows[f - 1]] = fmt % tuple(row) + line[len(line.rstrip("\r\n")):]
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+    with replacing(path) as tmp:
+        with open(tmp, "w", encoding="utf-8", newline="") as f:
             f.write("".join(lines))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
