@@ -169,21 +169,55 @@ class FillResult:
     partial: int = 0         # frames where only some bones are known
 
 
-def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10, step=1,
-                graph=DEFAULT_GRAPH, spacing=8, markers=(), fps=None, bones_map=None, timings=None,
-                progress=None, tolerance=None, strength=None, foot_lock=False,
-                bake=False, only=None, rig=None):
-    """Generate the frames between the chosen keys of obj's action and key them in place.
+def fill_action(obj, **options):
+    """Generate the frames between the chosen keys of obj's action and key them in place, here
+    and now: fill_steps' steps run in turn on this thread. Returns the FillResult."""
+    return run_steps(fill_steps(obj, **options))
+
+
+class Work:
+    """The part of a fill that runs off Blender's main thread (numpy and torch, no bpy): `run()`
+    returns what the fill's steps are sent back; `gaps` says how long it takes."""
+
+    def __init__(self, run, gaps):
+        self.run, self.gaps = run, gaps
+
+
+WRITING = "writing"  # what fill_steps yields just before its first change to the action
+
+
+def run_steps(steps):
+    """Run a fill's steps (fill_steps, refill.refill_steps) to the end on this thread: each Work
+    at once. Returns the steps' result."""
+    reply = None
+    try:
+        while True:
+            item = steps.send(reply)
+            reply = item.run() if isinstance(item, Work) else None
+    except StopIteration as done:
+        return done.value
+    finally:
+        steps.close()
+
+
+def fill_steps(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10, step=1,
+               graph=DEFAULT_GRAPH, spacing=8, markers=(), fps=None, bones_map=None, timings=None,
+               progress=None, tolerance=None, strength=None, foot_lock=False,
+               bake=False, only=None, rig=None):
+    """fill_action as a generator of steps, so that Blender can run between them: it yields None
+    after each short slice of work on Blender's data, WRITING before its first change to it, and
+    one Work, the model's fill, whose result it is sent back (run_steps runs it at once, a
+    background job on a worker thread). Returns the FillResult.
 
     Nothing changes unless everything checks out: the keys are read and the whole fill made
     (core.pipeline) before any key is written. `timings` receives the seconds spent reading
     ("read"), filling ("model"), converting to channels ("convert") and writing ("write"), for
-    model/tools/bench. `progress` gets the share of windows done. `bones_map` ({joint: bone})
-    overrides the saved mapping; `tolerance` (degrees, millimetres) turns on Key Reduction;
-    `strength` ({part: 0..1}) blends parts toward Blender's interpolation; `only` (bone names):
-    Fill Selected Bones; `rig`: obj's rig as open_rig opened it with these options (refill).
-    Another frame rate than the model's (`fps`, default the scene's) is resampled; the keys
-    themselves are never rewritten.
+    model/tools/bench. `progress` gets the share of windows done (on the Work's thread).
+    `bones_map` ({joint: bone}) overrides the saved mapping; `tolerance` (degrees, millimetres)
+    turns on Key Reduction; `strength` ({part: 0..1}) blends parts toward Blender's
+    interpolation; `only` (bone names): Fill Selected Bones; `rig`: obj's rig as open_rig opened
+    it with these options (refill). Another frame rate than the model's (`fps`, default the
+    scene's) is resampled; the keys themselves are never rewritten.
     """
     if graph not in FILL_GRAPHS:
         raise FillError(f"graph must be one of {', '.join(FILL_GRAPHS)}, not {graph!r}")
@@ -206,21 +240,22 @@ def fill_action(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10
         kn = knowledge(rig, keys, only, staggered=keyframes == "KEYED")
         clip, seen_vals = read_clip(rig, kn, pipeline.ratio(model, fps), only)
         keys = kn.keys
-        spent = {"read": time.perf_counter() - start}
+        spent = {"read": time.perf_counter() - start, "convert": 0.0, "write": 0.0}
         start = time.perf_counter()
-        [(quats, root)] = pipeline.fill(model, [clip], fps=fps, graph=graph, spacing=spacing,
-                                        foot_lock=foot_lock, progress=progress)
+        [(quats, root)] = yield Work(lambda: pipeline.fill(
+            model, [clip], fps=fps, graph=graph, spacing=spacing, foot_lock=foot_lock,
+            progress=progress), gaps=len(keys) - 1)
         known_vals = [v[among(clip.frames, keys)] for v in seen_vals]
         spent["model"] = time.perf_counter() - start
-        start = time.perf_counter()
-        frames, values = to_channels(rig, keys, known_vals, quats, root)
+        frames, values = yield from convert_steps(rig, keys, known_vals, quats, root, spent)
         if strength:
+            start = time.perf_counter()
             values = blend_strength(rig, keys, known_vals, frames, values, strength)
-        spent["convert"] = time.perf_counter() - start
-        start = time.perf_counter()
-        written, generated = write_keys(rig, keys, known_vals, frames, values, step=step,
-                                        tolerance=tolerance, own=kn.own)
-        spent["write"] = time.perf_counter() - start
+            spent["convert"] += time.perf_counter() - start
+        yield WRITING
+        written, generated = yield from write_steps(rig, keys, known_vals, frames, values,
+                                                    step=step, tolerance=tolerance, own=kn.own,
+                                                    spent=spent)
         if timings is not None:
             timings.update(spent)
         return FillResult(keys=keys.tolist(), written=written, windows=len(keys) - 1,
@@ -244,6 +279,26 @@ def read_clip(rig, kn, ratio, only=None):
     return clip, seen_vals
 
 
+CONVERT_GAPS = 16  # gaps converted to channels in one step of fill_steps (~12 ms of 30 frames)
+
+
+def convert_steps(rig, keys, known_vals, quats, root, spent):
+    """to_channels over CONVERT_GAPS gaps at a time, yielding between them; returns (frames,
+    values) as to_channels of all the gaps gives them. `spent["convert"]` gets the seconds."""
+    frames, values = [], []
+    for g in range(0, len(keys) - 1, CONVERT_GAPS):
+        start = time.perf_counter()
+        ks = keys[g:g + CONVERT_GAPS + 1]
+        at = slice(ks[0] - keys[0], ks[-1] - keys[0] + 1)
+        f, v = to_channels(rig, ks, [k[g:g + CONVERT_GAPS + 1] for k in known_vals],
+                           quats[at], root[at])
+        frames.append(f)
+        values.append(v)
+        spent["convert"] += time.perf_counter() - start
+        yield
+    return np.concatenate(frames), [np.concatenate(b) for b in zip(*values)]
+
+
 def to_channels(rig, keys, known_vals, quats, root):
     """The generated frames strictly between keys and, per mapped bone, their channel values
     (F, C), each gap continuous with the key before it (Euler and quaternion signs): all gaps
@@ -255,13 +310,20 @@ def to_channels(rig, keys, known_vals, quats, root):
     return frames, values
 
 
-def write_keys(rig, keys, known_vals, frames, values, *, step=1, tolerance=None, own=None):
+def write_keys(rig, keys, known_vals, frames, values, **options):
+    """write_steps run to the end: (frames keyed, generated keys written over all channels)."""
+    return run_steps(write_steps(rig, keys, known_vals, frames, values, **options))
+
+
+def write_steps(rig, keys, known_vals, frames, values, *, step=1, tolerance=None, own=None,
+                spent=None):
     """Key every `step`th generated frame (counted from the first key) in bulk; keys of mapped
     bones at the dropped generated frames are removed, and a channel without a key on one of
     `keys` gets one there. With `tolerance` (degrees, millimetres), Key Reduction: each channel
     gets as few Bezier keys as keep it within the tolerance (keyreduce). `own` (per bone, the
     frames of its own keys among `frames`, or None: a bone not filled) leaves those alone.
-    Returns (frames keyed, generated keys written over all channels)."""
+    Yields after each bone (`spent["write"]` gets the seconds); returns (frames keyed, generated
+    keys written over all channels)."""
     every = (frames - keys[0]) % step == 0 if tolerance is None else np.zeros(len(frames), bool)
     written = 0
     stale(rig)
@@ -272,6 +334,9 @@ def write_keys(rig, keys, known_vals, frames, values, *, step=1, tolerance=None,
             if own[b] is not None else np.zeros(len(frames), bool)
         if not mine.any():
             continue
+        if b:
+            yield
+        start = time.perf_counter()
         keep = every & mine
         drop = set(frames[mine & ~keep].tolist())
         vals = values[b][keep]
@@ -285,4 +350,6 @@ def write_keys(rig, keys, known_vals, frames, values, *, step=1, tolerance=None,
                 continue
             tol = keyreduce.channel_tolerance(path, *tolerance, metres)
             written += len(keyreduce.reduce_curve(fc, frames[mine], values[b][mine, c], tol))
+        if spent is not None:
+            spent["write"] += time.perf_counter() - start
     return (int(every.sum()) if tolerance is None else len(frames)), written

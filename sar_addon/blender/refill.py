@@ -143,13 +143,19 @@ def _promote(rig, frames):
             fc.keyframe_points.foreach_set("type", types)
 
 
-def refill_action(obj, *, model, fps=None, timings=None, **options):
-    """fill.fill_action of every gap between obj's keys (its keyed frames but the generated
+def refill_action(obj, **options):
+    """refill_steps run to the end on this thread: the FillResult."""
+    return fill.run_steps(refill_steps(obj, **options))
+
+
+def refill_steps(obj, *, model, fps=None, timings=None, **options):
+    """fill.fill_steps of every gap between obj's keys (its keyed frames but the generated
     ones), recomputing only the gaps whose inputs changed since the fills remembered on the
     action (see above): each run of such gaps is filled as a range, which sees the keys beside
     it, and the others keep their keys bit for bit. With Key Reduction, a Step other than 1 or
-    no memory every gap is filled (and remembered, where the keys are one a frame). Returns the
-    FillResult, `windows` counting the gaps filled; `timings` gets the seconds per phase."""
+    no memory every gap is filled (and remembered, where the keys are one a frame). Yields as
+    fill_steps does; returns the FillResult, `windows` counting the gaps filled; `timings` gets
+    the seconds per phase."""
     if fps is None:
         fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
     spent = {"check": 0.0}
@@ -180,9 +186,9 @@ def refill_action(obj, *, model, fps=None, timings=None, **options):
         whole = runs == [[0, len(poses) - 2]]
         for g0, g1 in runs:
             done = {}
-            res = fill.fill_action(obj, model=model, fps=fps, timings=done, keyframes="KEYED",
-                                   frame_range=None if whole else (poses[g0], poses[g1 + 1]),
-                                   rig=rig, **options)
+            res = yield from fill.fill_steps(
+                obj, model=model, fps=fps, timings=done, keyframes="KEYED",
+                frame_range=None if whole else (poses[g0], poses[g1 + 1]), rig=rig, **options)
             result.written += res.written
             result.generated_keys += res.generated_keys
             for k, v in done.items():
