@@ -44,20 +44,27 @@ class TorchModel:
         self.graph_kinds = tuple(getattr(module, "graph_kinds", ()))  # older files lack it
         self.per_joint = bool(getattr(module, "known_per_joint", False))  # and this
         self.sides = hasattr(module, "fill_side")  # and this
+        self.latent = int(getattr(module, "latent", 0))  # the variation code's width; older: none
         self.windows = OrderedDict()  # the last WINDOWS windows' fills, by their inputs
 
-    def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
+    def fill(self, rotations, root, known, graph, spacing=8, mirrored=True, z=None):
         """`mirrored` is the module's own default; a model file older than it takes no such
-        argument and always runs mirror-averaged. A window filled before, with the same inputs
+        argument and always runs mirror-averaged. `z` (B, latent) float32: each window's
+        variation code, for a model with one. A window filled before, with the same inputs
         and options, is not filled again: a refill's first pass reads the gaps beside the
         edited key, which the fill before it filled already."""
+        if z is not None and not self.latent:
+            raise FillError(f"model file {self.path} ({self.version}) has no variation code; "
+                            f"leave z out")
         ids = [hashlib.sha1(b"".join([rotations[i].tobytes(), root[i].tobytes(),
                                       known[i].tobytes(), repr((rotations.shape[1:],
-                                      known.shape[1:], graph, spacing, mirrored)).encode()])
+                                      known.shape[1:], graph, spacing, mirrored)).encode()]
+                                     + ([] if z is None else [z[i].tobytes()]))
                             ).digest() for i in range(len(rotations))]
         todo = [i for i, k in enumerate(ids) if k not in self.windows]
         if todo:
-            r, t = self._run(rotations[todo], root[todo], known[todo], graph, spacing, mirrored)
+            r, t = self._run(rotations[todo], root[todo], known[todo], graph, spacing, mirrored,
+                             None if z is None else z[todo])
             for j, i in enumerate(todo):
                 self.windows[ids[i]] = (r[j].copy(), t[j].copy())  # not views of the call's batch
         for k in ids:
@@ -67,7 +74,7 @@ class TorchModel:
             self.windows.popitem(last=False)
         return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
 
-    def _run(self, rotations, root, known, graph, spacing, mirrored):
+    def _run(self, rotations, root, known, graph, spacing, mirrored, z=None):
         """The model's fill of every window (the arrays contiguous).
 
         The windows are shared out over as many workers as torch has threads, each a model
@@ -79,16 +86,21 @@ class TorchModel:
         by float rounding alone (docs/BENCH.md, "Throughput")."""
         import torch
         extra = [] if mirrored or not self.unmirrored else [False]
+        code = None if z is None else torch.from_numpy(np.ascontiguousarray(z, dtype=np.float32))
+        if code is not None:
+            extra = [mirrored]  # z comes after mirrored
         inputs = [torch.from_numpy(a) for a in (rotations, root, known)]
 
         def run(part):
             with torch.jit.optimized_execution(False):  # the profiling passes cost seconds per call
-                out = self.module.fill(*(a[part] for a in inputs), graph, spacing, *extra)
+                tail = extra + ([] if code is None else [code[part]])
+                out = self.module.fill(*(a[part] for a in inputs), graph, spacing, *tail)
             return out[0].numpy(), out[1].numpy()
 
         def side(k):
             with torch.jit.optimized_execution(False):
-                return self.module.fill_side(*inputs, graph, spacing, k)
+                return self.module.fill_side(*inputs, graph, spacing, k,
+                                             *([] if code is None else [code]))
 
         threads = torch.get_num_threads()
         halves = (mirrored and len(rotations) == 1 and threads > 1 and self.sides
@@ -123,15 +135,16 @@ def _workers(n):
 class SlerpModel:
     """SLERP of local rotations and linear root between keys; needs no model file."""
     joint_names, parents, offsets, version = mapping.CANONICAL, mapping.CANONICAL_PARENTS, None, "slerp"
+    latent = 0  # one fill for given keys: a seed draws its order, which SLERP ignores
     fps = None  # SLERP has no frame rate of its own: it runs on the scene's frames
     path = ""
 
     def __init__(self, max_frames=10_000):
         self.max_frames = max_frames
 
-    def fill(self, rotations, root, known, graph, spacing=8, mirrored=True):
+    def fill(self, rotations, root, known, graph, spacing=8, mirrored=True, z=None):
         """known (B, N), or (B, N, J + 1) per joint and the root last: each joint between its
-        own known frames."""
+        own known frames (one fill: `z` changes nothing)."""
         quats = rot.aa_to_quat(rotations)  # (B, N, J, 4)
         joints = rotations.shape[2]
         known = per_joint(known, joints)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import rotations as rot, sequence
+from . import rotations as rot, sequence, variation
 from .errors import FillError
 from .footlock import lock_feet
 from .holds import limit_holds
@@ -59,12 +59,16 @@ def skeleton_of(model):
     return Skeleton.of_model(model.joint_names, model.parents, model.offsets)
 
 
-def fill(model, clips, *, fps, graph=DEFAULT_GRAPH, spacing=8, foot_lock=False, progress=None):
+def fill(model, clips, *, fps, graph=DEFAULT_GRAPH, spacing=8, foot_lock=False, progress=None,
+         seed=0, source=None):
     """Each clip's finished poses [(quats (F, J, 4), root (F, 3))] on every frame of its span.
-    `fps` is the clips' frame rate; clips filled together share the model's calls."""
+    `fps` is the clips' frame rate; clips filled together share the model's calls. `seed`: the
+    variation (core.variation; 0 the one fill), drawn from `source` (default its choice for
+    the model); every seed is finished alike, so it keeps the keys, holds, pins and Foot Lock."""
     if foot_lock and model.offsets is None:
         raise FillError("Foot Lock needs the SAR model's skeleton; turn it off to fill by SLERP")
-    raw = generate(model, clips, fps=fps, graph=graph, spacing=spacing, progress=progress)
+    raw = generate(model, clips, fps=fps, graph=graph, spacing=spacing, progress=progress,
+                   seed=seed, source=source)
     return [finish(model, c, q, r, fps=fps, foot_lock=foot_lock) for c, (q, r) in zip(clips, raw)]
 
 
@@ -73,10 +77,13 @@ def ratio(model, fps):
     return 1.0 if model.fps is None else model.fps / fps
 
 
-def generate(model, clips, *, fps, graph=DEFAULT_GRAPH, spacing=8, progress=None):
+def generate(model, clips, *, fps, graph=DEFAULT_GRAPH, spacing=8, progress=None, seed=0,
+             source=None):
     """The model's fill of each clip, before it is finished: [(quats, root)] on every frame from
     its first key to its last. The model runs on its own time grid, one window per gap; the gaps
-    outside a clip's span are context, which their first fill alone serves."""
+    outside a clip's span are context, which their first fill alone serves. Each gap's variation
+    under `seed` is drawn from its first key's frame in the clip (core.variation)."""
+    draws = [variation.draws(model, c.frames, seed, graph, spacing, source) for c in clips]
     step = [ratio(model, fps) for _ in clips]
     chains, only = [], []
     for c, k in zip(clips, step):
@@ -94,7 +101,7 @@ def generate(model, clips, *, fps, graph=DEFAULT_GRAPH, spacing=8, progress=None
         keys = c.frames
         only.append(np.flatnonzero((keys[:-1] >= c.span[0]) & (keys[1:] <= c.span[1])).tolist())
     outs = sequence.fill_chains(model, chains, graph=graph, spacing=spacing, progress=progress,
-                                only=only)
+                                only=only, draws=None if seed == 0 else draws)
     return [sequence.resample(r, t, np.arange(c.frames[-1] - c.frames[0] + 1) * k)
             for (r, t), c, k in zip(outs, clips, step)]
 

@@ -86,11 +86,12 @@ def _around_window(at, g, around, max_frames):
     return lo, tuple(range(a - lo + 1)) + tuple(range(b - lo, hi - lo + 1)), (a - lo, b - lo)
 
 
-def call(model, source, members, graph, spacing, mirrored=True, joints=None):
+def call(model, source, members, graph, spacing, mirrored=True, joints=None, z=None):
     """One model call over windows of one length (chain, first frame, known rows from it): the
     checked rotations (B, n, J, 3) and root (B, n, 3). `source` holds each chain's frames;
     `joints`, where given, each chain's knowledge per joint (M, J + 1) besides the known rows
-    (partly known frames), or None for a chain without."""
+    (partly known frames), or None for a chain without; `z` (B, latent) the windows' variation
+    codes (core.variation), or None."""
     n = members[0][2][-1] + 1
     known = np.zeros((len(members), n), dtype=bool)
     for j, (_, _, rows) in enumerate(members):
@@ -108,19 +109,21 @@ def call(model, source, members, graph, spacing, mirrored=True, joints=None):
     t_in = np.stack([source[c][1][s:s + n] for c, s, _ in members])
     where = f"a window of {n} frames"
     try:
-        r_out, t_out = model.fill(r_in, t_in, known, graph, spacing, mirrored)
+        code = {} if z is None else {"z": z}  # models without a variation code take no z
+        r_out, t_out = model.fill(r_in, t_in, known, graph, spacing, mirrored, **code)
     except Exception as e:
         raise FillError(f"the model failed on {where}: {e}") from None
     return _checked(model, r_out, t_out, t_in, known, r_in.shape[:3], where)
 
 
 def batches(windows):
-    """Model calls for `windows` [(chain, first frame, known rows, gap's key rows)]: one per
-    window length (a call holds windows of different known rows), at most BATCH windows each,
-    windows with the same known rows side by side (the model builds each graph once)."""
+    """Model calls for `windows` [(chain, first frame, known rows, gap's key rows[, Draw])]: one
+    per window length and Draw's options (a call holds windows of different known rows), at
+    most BATCH windows each, windows with the same known rows side by side (the model builds
+    each graph once)."""
     by_length = {}
     for w in sorted(windows, key=lambda w: (w[2][-1], w[2], w[0], w[1])):
-        by_length.setdefault(w[2][-1], []).append(w)
+        by_length.setdefault((w[2][-1],) + tuple(d.options() for d in w[4:] if d), []).append(w)
     return [ws[i:i + BATCH] for ws in by_length.values() for i in range(0, len(ws), BATCH)]
 
 
@@ -138,7 +141,7 @@ def second_windows(chains, around=AROUND, max_frames=None):
 
 
 def fill_chains(model, chains, *, graph=DEFAULT_GRAPH, spacing=8, around=AROUND, only=None,
-                progress=None):
+                progress=None, draws=None):
     """Fill each chain's gaps; `chains` are (rotations (K, J, 3) axis-angle, root (K, 3), at (K,)
     model frames of the keys, from 0, increasing), and optionally a fourth item, the chain's
     partly known frames between its keys: (at (P,), rotations (P, J, 3), root (P, 3), known
@@ -151,7 +154,9 @@ def fill_chains(model, chains, *, graph=DEFAULT_GRAPH, spacing=8, around=AROUND,
     every gap from the same first fill, and keeps it near the keys (_middle). `only` (per chain,
     gap indices g: at[g]..at[g + 1]) fills those gaps as a fill of every gap would, and the
     others with their first fill alone (the context that a fill of a range shows Foot Lock
-    beside it). `progress` gets the share of windows done.
+    beside it). `progress` gets the share of windows done. `draws` (per chain, per gap, a
+    core.variation Draw, or None for the chain: the fill's own `graph` and `spacing`) fills
+    both passes of each gap with its Draw.
     """
     if graph not in GRAPHS + ("parallel",):
         raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
@@ -176,12 +181,18 @@ def fill_chains(model, chains, *, graph=DEFAULT_GRAPH, spacing=8, around=AROUND,
     again = {cg: w for cg, w in again.items() if cg in want}
     total, done = len(gaps) + len(again), 0
 
+    def drawn(c, g):
+        return () if draws is None or draws[c] is None else (draws[c][g],)
+
     def run(windows, source):
         nonlocal done
         for members in batches(windows):
-            r_out, t_out = call(model, source, [m[:3] for m in members], graph, spacing,
-                                joints=joints)
-            for j, (c, s, _, (a, b)) in enumerate(members):
+            d = members[0][4] if len(members[0]) > 4 else None
+            options = (graph, spacing, True) if d is None else d.options()
+            z = None if d is None or d.z is None else np.stack([m[4].z for m in members])
+            r_out, t_out = call(model, source, [m[:3] for m in members], *options,
+                                joints=joints, z=z)
+            for j, (c, s, _, (a, b), *_) in enumerate(members):
                 outs[c][0][s + a + 1:s + b] = r_out[j, a + 1:b]
                 outs[c][1][s + a + 1:s + b] = t_out[j, a + 1:b]
             done += len(members)
@@ -191,11 +202,11 @@ def fill_chains(model, chains, *, graph=DEFAULT_GRAPH, spacing=8, around=AROUND,
     windows = []
     for c, g in gaps:
         a, b = int(chains[c][2][g]), int(chains[c][2][g + 1])
-        windows.append((c, a, (0, b - a), (0, b - a)))
+        windows.append((c, a, (0, b - a), (0, b - a), *drawn(c, g)))
     run(windows, outs)
     if again:
         first = [(r.copy(), t.copy()) for r, t in outs]
-        run([(c, *w) for (c, _), w in again.items()], first)
+        run([(c, *w, *drawn(c, g)) for (c, g), w in again.items()], first)
         for c, g in again:
             _middle(outs[c], first[c], int(chains[c][2][g]), int(chains[c][2][g + 1]))
     return [(r.astype(np.float64), t.astype(np.float64)) for r, t in outs]
