@@ -26,8 +26,10 @@ from model.eval import metrics as M
 from model.eval.extremes import evaluate_extremes
 from model.eval.holds import evaluate_holds
 from model.eval.long_sequences import evaluate_long
-from model.eval.other_libraries import LIBRARIES, evaluate_other, library_clips
+from model.eval.frame_rates import evaluate_rates
+from model.eval.other_libraries import HDM05, LIBRARIES, evaluate_other, library_clips
 from model.eval.partial_keys import evaluate_partial
+from model.eval.sparse_keys import evaluate_sparse
 from model.eval.report import LAFAN_ROWS, render, write_figures, write_long_figure
 from model.eval.baselines import BASELINES
 from model.train.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_motion, split_names, window_starts
@@ -46,7 +48,8 @@ CHUNK = 256            # windows per model call
 STATS_WINDOWS = 4096   # training windows behind L2P's (mean, std)
 STATS_SEED = 0
 FOOT_NAMES = ("foot", "toe")
-SECTIONS = ("tables", "long", "extremes", "other", "holds", "partial")  # --section: what a run scores
+# --section: what a run scores
+SECTIONS = ("tables", "long", "extremes", "other", "holds", "partial", "sparse", "hdm05", "fps60")
 
 # Row label -> (source, argument[, mirror-averaged]): a BASELINES key, Blender's importer, or a
 # TorchScript graph (the model's fill averages with its mirror image unless the third is False).
@@ -273,6 +276,51 @@ def _model_info(path):
             "sha256": hashlib.sha256(p.read_bytes()).hexdigest()[:16]}
 
 
+def splits_all(motion, split, splits):
+    """The names of the clips of `split` ("all" or a split's name), unlimited."""
+    return motion.names if split == "all" else splits[split]
+
+
+def score_sections(sections, data, split, whole, test, models, feet, limit):
+    """{section: (result, seconds)} of the sections named besides the tables, and the long
+    section's figure (None where it did not run). `test` is the split's clips as --limit cuts
+    them, `whole` all of them (keys far apart take the first long ones)."""
+    sk = test.skeleton
+    sources, root, label = clip_sources(data), sk.names[sk.root], f"{_show(data)}, {split} split"
+
+    def long():
+        report, figure = evaluate_long(test, sources, models, sk, feet, root)
+        return {str(k): v for k, v in report.items()}, figure
+
+    def holds():
+        out = {label: evaluate_holds(test, models, sk)}
+        for name, (source, part, _) in LIBRARIES.items():
+            if Path(source).exists():
+                out[name] = evaluate_holds(library_clips(data, source, part, limit), models, sk)
+        return out
+
+    runs = {
+        "extremes": lambda: evaluate_extremes(test, sources, models, feet, root),
+        "other": lambda: evaluate_other(data, clip_sources, models, feet, limit),
+        "holds": holds,
+        "partial": lambda: dict(evaluate_partial(test, sources, models, sk), limit=limit),
+        "sparse": lambda: evaluate_sparse(whole, label, sources, data, clip_sources, models, feet,
+                                          limit),
+        "hdm05": lambda: evaluate_other(data, clip_sources, models, feet, limit, libraries=HDM05),
+        "fps60": lambda: evaluate_rates(test, label, sources, data, clip_sources, models, feet,
+                                        limit),
+    }
+    out, figure = {}, None
+    for section in (s for s in SECTIONS[1:] if s in sections):
+        t0 = time.perf_counter()
+        if section == "long":
+            result, figure = long()
+        else:
+            result = runs[section]()
+        out[section] = (result, time.perf_counter() - t0)
+    return out, figure
+
+
 def evaluate(args, argv):
     t_start = time.perf_counter()
     import torch
@@ -282,7 +330,7 @@ def evaluate(args, argv):
     motion = load_motion(data)
     sk = motion.skeleton
     splits = split_names(motion.names)
-    names = motion.names if split == "all" else splits[split]
+    names = splits_all(motion, split, splits)
     names = names[:args.limit] if args.limit else names
     if not names:
         raise SystemExit(f"evaluate: the {split!r} split of {data} has no clips; pass --split all")
@@ -365,37 +413,9 @@ def evaluate(args, argv):
                 w = slice(strip_window, strip_window + 1)
                 strip[m] = canonical_positions(forward_kinematics(pq[w], pr[w], sk)[1], 0, sk.root,
                                                hip_pair(sk))[0]
-    long_report, long_figure, long_s = None, None, 0.0
     plain = {k: m for k, (m, _) in models.items()}
-    if "long" in sections:
-        t0 = time.perf_counter()
-        long_report, long_figure = evaluate_long(test, clip_sources(data), plain, sk, feet,
-                                                 sk.names[sk.root])
-        long_s = time.perf_counter() - t0
-    extremes, extremes_s = None, 0.0
-    if "extremes" in sections:
-        t0 = time.perf_counter()
-        extremes = evaluate_extremes(test, clip_sources(data), plain, feet, sk.names[sk.root])
-        extremes_s = time.perf_counter() - t0
-    other, other_s = None, 0.0
-    if "other" in sections:
-        t0 = time.perf_counter()
-        other = evaluate_other(data, clip_sources, plain, feet, args.limit)
-        other_s = time.perf_counter() - t0
-    holds, holds_s = None, 0.0
-    if "holds" in sections:
-        t0 = time.perf_counter()
-        holds = {f"{_show(data)}, {split} split": evaluate_holds(test, plain, sk)}
-        for label, (source, part, _) in LIBRARIES.items():
-            if Path(source).exists():
-                holds[label] = evaluate_holds(library_clips(data, source, part, args.limit),
-                                              plain, sk)
-        holds_s = time.perf_counter() - t0
-    partial, partial_s = None, 0.0
-    if "partial" in sections:
-        t0 = time.perf_counter()
-        partial = dict(evaluate_partial(test, clip_sources(data), plain, sk), limit=args.limit)
-        partial_s = time.perf_counter() - t0
+    scored, long_figure = score_sections(sections, data, split, motion.subset(splits_all(
+        motion, split, splits)), test, plain, feet, args.limit)
     for t in timing.values():
         t["ms_per_window"] = 1000 * t["seconds"] / t["windows"] if t["windows"] else None
     timing = {m: t for m, t in timing.items() if t["windows"]}
@@ -410,11 +430,10 @@ def evaluate(args, argv):
         "settings": [{"key": s.key, "table": s.table, "context": s.context, "gap": s.gap, "frames": s.n,
                       "windows": len(jobs[s]), "results": results[s]} for s in settings],
         "sections": [x for x in SECTIONS if x in sections],
-        "long": long_report and {str(k): v for k, v in long_report.items()},
-        "extremes": extremes, "other": other, "holds": holds, "partial": partial,
+        **{x: scored.get(x, (None, 0.0))[0] for x in SECTIONS[1:]},
         "timings": {"total_s": time.perf_counter() - t_start, "position_stats_s": stats_s,
-                    "scoring_s": score_s, "long_s": long_s, "extremes_s": extremes_s, "other_s": other_s,
-                    "holds_s": holds_s, "partial_s": partial_s, "methods": timing},
+                    "scoring_s": score_s, "methods": timing,
+                    **{f"{x}_s": scored.get(x, (None, 0.0))[1] for x in SECTIONS[1:]}},
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -449,7 +468,8 @@ def main(argv=None):
     p.add_argument("--section", action="append", choices=SECTIONS,
                    help="score only this section (repeatable): tables (Table 1 and LaFAN1), long, "
                         "extremes (keys at the motion's extremes), other (other libraries and rigs), holds, partial (keys on some bones "
-                        "only); default all")
+                        "only), sparse (a key every 120 and 240 frames), hdm05 (the HDM05 test "
+                        "split), fps60 (60 fps scenes beside 30); default all")
     p.add_argument("--stride", type=int, default=20, help="frames between window starts")
     p.add_argument("--sar", default=str(DEFAULT_MODEL), help="SAR TorchScript file")
     p.add_argument("--bert", default=str(DEFAULT_BERT), help="BERT-like TorchScript file")

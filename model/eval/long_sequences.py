@@ -44,16 +44,16 @@ def clip_keys(length, every):
     return keys if len(keys) >= 2 else None
 
 
-def addon_fill(model, quats, roots, keys, graph):
-    """Each clip's keys (frames 0..keys[-1] of quats, roots) as the add-on's pipeline reads them,
-    and the model's fill of them before it is finished: (clips, [(quats, root)])."""
+def addon_fill(model, quats, roots, keys, graph, fps=M.FPS):
+    """Each clip's keys (frames 0..keys[-1] of quats, roots, at `fps`) as the add-on's pipeline
+    reads them, and the model's fill of them before it is finished: (clips, [(quats, root)])."""
     clips = [pipeline.Clip(k, q[k], r[k]) for q, r, k in zip(quats, roots, keys)]
-    return clips, pipeline.generate(model, clips, fps=M.FPS, graph=graph)
+    return clips, pipeline.generate(model, clips, fps=fps, graph=graph)
 
 
-def finished(model, clips, fills, foot_lock=False):
+def finished(model, clips, fills, foot_lock=False, fps=M.FPS):
     """`addon_fill`'s fills finished as the add-on finishes them."""
-    return [pipeline.finish(model, c, q, r, fps=M.FPS, foot_lock=foot_lock)
+    return [pipeline.finish(model, c, q, r, fps=fps, foot_lock=foot_lock)
             for c, (q, r) in zip(clips, fills)]
 
 
@@ -66,16 +66,16 @@ def ablation_fill(model, quats, roots, keys, graph, context=1, span=1, overlap=F
     return [(aa_to_quat(a), t) for a, t in out]
 
 
-def method_fills(how, model, quats, roots, keys, cache):
+def method_fills(how, model, quats, roots, keys, cache, fps=M.FPS):
     """A row's fills [(quats, root)] (`how`: a METHODS entry), the model run once per windowing
-    in `cache`."""
+    in `cache`; the add-on's windows at the clips' `fps`, the others at the model's."""
     if how[2:6] != ADDON:
         if how[:6] not in cache:
             cache[how[:6]] = ablation_fill(model, quats, roots, keys, *how[1:5])
         return cache[how[:6]]
     if how[:2] not in cache:
-        cache[how[:2]] = addon_fill(model, quats, roots, keys, how[1])
-    return finished(model, *cache[how[:2]], how[6:] == ("foot lock",))
+        cache[how[:2]] = addon_fill(model, quats, roots, keys, how[1], fps)
+    return finished(model, *cache[how[:2]], how[6:] == ("foot lock",), fps)
 
 
 def padded(seqs, n):
@@ -95,25 +95,29 @@ def padded_known(lengths, keys, n):
     return known
 
 
-def score(pred_pos, gt_pos, known, skeleton, feet, threshold, every, walks=None):
-    """One method's row: pred_pos/gt_pos (B, N, J, 3) NaN-padded, known (B, N) True on keys and
-    padding; the feet against the floor each clip's keys stand on (metrics.capture_floor), the steps of
-    the clips marked in `walks` (B,) bool. NPSS, over gaps of one length, needs keys `every`
-    frames (None: keys placed otherwise, no NPSS)."""
+def score(pred_pos, gt_pos, known, skeleton, feet, threshold, every, walks=None, fps=M.FPS):
+    """One method's row: pred_pos/gt_pos (B, N, J, 3) NaN-padded at `fps`, known (B, N) True on
+    keys and padding; the feet against the floor each clip's keys stand on
+    (metrics.capture_floor), the steps (recall and precision) of the clips marked in `walks` (B,)
+    bool, their window as long in seconds at any rate. NPSS, over gaps of one length, needs keys
+    `every` frames (None: keys placed otherwise, no NPSS)."""
     body = skeleton.body
     b, n = known.shape
     gaps = [(i, s) for i in range(b) for s in range(0, n - every, every)
             if known[i, s] and known[i, s + every] and np.isfinite(gt_pos[i, s + every]).all()] \
         if every else []
     cut = lambda x: np.stack([x[i, s + 1:s + every] for i, s in gaps]).reshape(len(gaps), every - 1, -1)
-    fs = M.foot_skating(pred_pos, gt_pos, known, feet)
+    fs = M.foot_skating(pred_pos, gt_pos, known, feet, fps)
     toes = [j for j in feet if "toe" in skeleton.names[j].lower()] or list(feet)
     floor = M.capture_floor(gt_pos, known, toes)
     low, low_gt = (M.below_floor(p, known, toes, floor) for p in (pred_pos, gt_pos))
-    steps = M.Steps(None, 0, 0)
+    floating, floating_gt = (M.floating_toes(p, gt_pos, known, toes, floor) for p in (pred_pos, gt_pos))
+    steps = precision = M.Steps(None, 0, 0)
     if walks is not None and np.any(walks):
         w = np.asarray(walks, dtype=bool)
-        steps = M.step_share(pred_pos[w], gt_pos[w], known[w], toes, floor[w])
+        step = (pred_pos[w], gt_pos[w], known[w], toes, floor[w], M.LIFT_HEIGHT,
+                round(M.STEP_WINDOW * fps / M.FPS))
+        steps, precision = M.step_share(*step), M.step_precision(*step)
     return {
         "mpjpe": M.mpjpe(pred_pos, gt_pos, known, body),
         "npss": M.npss(cut(pred_pos[:, :, body]), cut(gt_pos[:, :, body])) if gaps else None,
@@ -121,13 +125,16 @@ def score(pred_pos, gt_pos, known, skeleton, feet, threshold, every, walks=None)
         "pop_rate": M.pop_rate(pred_pos, gt_pos, known, threshold),
         "key_hitch": M.key_hitch(pred_pos, gt_pos, known),
         "foot_skating": fs.pred, "foot_skating_gt": fs.gt,
-        "skating_own": M.foot_skating_own(pred_pos, known, toes),
-        "skating_own_gt": M.foot_skating_own(gt_pos, known, toes),
-        "skating_floor": M.floor_skating(pred_pos, known, toes, floor),
-        "skating_floor_gt": M.floor_skating(gt_pos, known, toes, floor),
+        "skating_own": M.foot_skating_own(pred_pos, known, toes, fps),
+        "skating_own_gt": M.foot_skating_own(gt_pos, known, toes, fps),
+        "skating_floor": M.floor_skating(pred_pos, known, toes, floor, fps),
+        "skating_floor_gt": M.floor_skating(gt_pos, known, toes, floor, fps),
         "below_depth": low.depth, "below_share": low.share,
         "below_depth_gt": low_gt.depth, "below_share_gt": low_gt.share,
+        "floating_share": floating.share, "floating_height": floating.height,
+        "floating_height_gt": floating_gt.height, "floating_contacts": floating.count,
         "steps": steps.share, "steps_count": steps.count,
+        "steps_precision": precision.share, "steps_lifts": precision.count,
     }
 
 
@@ -169,14 +176,15 @@ def is_walk(name):
 
 def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print,
                   key_every=KEY_EVERY, methods=METHODS, blender=None, walks=is_walk,
-                  by_clip=False, placement=None):
+                  by_clip=False, placement=None, fps=M.FPS):
     """{K: {"clips", "frames", "results": {method: row}}} and the figure's curves.
 
     `models` maps "sar"/"bert" to TorchScript modules (missing ones skip their rows); `sources`
     maps clip names to BVH files for Blender's baseline (model.evaluate.clip_sources), unless
     `blender` gives its fills ({K: {clip: (quats, root)}}); `walks(name)` picks the clips whose
     steps are counted. `by_clip` adds each method's MPJPE on each clip ("mpjpe_by_clip").
-    `placement(c, K)` gives clip c's keys for K (by default `regular`: a key every K frames)."""
+    `placement(c, K)` gives clip c's keys for K (by default `regular`: a key every K frames).
+    `fps` is the clips' rate, at which the add-on's pipeline fills and the feet are scored."""
     lengths = np.diff(test.starts)
     uneven = placement is not None
     placement = placement or regular(test)
@@ -186,6 +194,8 @@ def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print,
     report, figure = {}, None
     for every in key_every:
         clips = [c for c in range(len(lengths)) if placement(c, every) is not None]
+        if not clips:  # no clip is long enough for two keys
+            continue
         keys = [placement(c, every) for c in clips]
         quats = [test.quats[test.starts[c]:test.starts[c] + k[-1] + 1] for c, k in zip(clips, keys)]
         roots = [test.root[test.starts[c]:test.starts[c] + k[-1] + 1] for c, k in zip(clips, keys)]
@@ -201,12 +211,12 @@ def evaluate_long(test, sources, models, skeleton, feet, root_joint, log=print,
             if how is None:
                 filled = [blender[every][c] for c in clips]
             elif how[0] in wrapped:
-                filled = method_fills(how, wrapped[how[0]], quats, roots, keys, fills)
+                filled = method_fills(how, wrapped[how[0]], quats, roots, keys, fills, fps)
             else:
                 continue
             pos = padded([forward_kinematics(q, r, skeleton)[1] for q, r in filled], n)
             rows[label] = score(pos, gt_pos, known, skeleton, feet, threshold,
-                                None if uneven else every, walking)
+                                None if uneven else every, walking, fps)
             curves[label] = pos
         report[every] = {"clips": len(clips), "frames": int(sum(len(q) for q in quats)),
                          "results": rows}

@@ -33,6 +33,7 @@ STEP_WINDOW = 4
 FootSkating = namedtuple("FootSkating", "pred gt count")
 BelowFloor = namedtuple("BelowFloor", "depth share")
 Steps = namedtuple("Steps", "share matched count")
+Floating = namedtuple("Floating", "share height count")
 
 
 def _check(pred, gt, known, last):
@@ -232,6 +233,25 @@ def _lifts(h, lift):
     return out
 
 
+def _step_match(h_ref, h_other, known, lift, window):
+    """(matched, count): the lifts of heights h_ref (B, N, T) whose highest frame is generated,
+    each matched to at most one lift of the same toe in h_other whose highest frame is within
+    `window` frames of it, in time order."""
+    matched = count = 0
+    for b in range(known.shape[0]):
+        for t in range(h_ref.shape[2]):
+            theirs = [pk for _, _, pk in _lifts(np.nan_to_num(h_other[b, :, t], nan=-1.0), lift)]
+            for _, _, peak in _lifts(np.nan_to_num(h_ref[b, :, t], nan=-1.0), lift):
+                if known[b, peak]:
+                    continue
+                count += 1
+                near = [i for i, pk in enumerate(theirs) if abs(pk - peak) <= window]
+                if near:
+                    matched += 1
+                    theirs.pop(near[0])
+    return matched, count
+
+
 def step_share(pred_pos, gt_pos, known, toes, floor, lift=LIFT_HEIGHT, window=STEP_WINDOW):
     """The share of the capture's toe lifts that the fill also has: Steps(share, matched, count).
     A lift runs from a frame with the toe more than `lift` above `floor` (B,) to the next less
@@ -240,20 +260,36 @@ def step_share(pred_pos, gt_pos, known, toes, floor, lift=LIFT_HEIGHT, window=ST
     frames of it, in time order. share is NaN when the capture lifts no toe."""
     pred_pos, gt_pos, known = _check(pred_pos, gt_pos, known, 3)
     hp = _heights(_with_known(pred_pos, gt_pos, known), toes, floor)
-    hg = _heights(gt_pos, toes, floor)
-    matched = count = 0
-    for b in range(known.shape[0]):
-        for t in range(hg.shape[2]):
-            theirs = [pk for _, _, pk in _lifts(np.nan_to_num(hp[b, :, t], nan=-1.0), lift)]
-            for _, _, peak in _lifts(np.nan_to_num(hg[b, :, t], nan=-1.0), lift):
-                if known[b, peak]:
-                    continue
-                count += 1
-                near = [i for i, pk in enumerate(theirs) if abs(pk - peak) <= window]
-                if near:
-                    matched += 1
-                    theirs.pop(near[0])
+    matched, count = _step_match(_heights(gt_pos, toes, floor), hp, known, lift, window)
     return Steps(matched / count if count else float("nan"), matched, count)
+
+
+def step_precision(pred_pos, gt_pos, known, toes, floor, lift=LIFT_HEIGHT, window=STEP_WINDOW):
+    """The share of the fill's toe lifts that the capture also has, step_share with the roles
+    swapped, so that a fill which invents lifts pays for them: Steps(share, matched, count), count
+    the fill's lifts whose highest frame is generated. NaN when the fill lifts no toe there (a
+    glide: step_share shows it)."""
+    pred_pos, gt_pos, known = _check(pred_pos, gt_pos, known, 3)
+    hp = _heights(_with_known(pred_pos, gt_pos, known), toes, floor)
+    matched, count = _step_match(hp, _heights(gt_pos, toes, floor), known, lift, window)
+    return Steps(matched / count if count else float("nan"), matched, count)
+
+
+def floating_toes(pred_pos, gt_pos, known, toes, floor, height=FLOOR_HEIGHT):
+    """Toes held above the floor where the capture stands on it: Floating(share, height, count).
+    The capture's contacts are the (window, generated frame, toe) where its toe is down, less
+    than `height` above `floor` (B,) (or below it), the floor of the keys (capture_floor), which
+    the fill cannot move. share: those where the fill's toe is `height` or more above it (not
+    down); height: the fill's mean height over it there (metres, a toe below it counting 0).
+    Pass gt_pos as pred_pos for the capture's own height. NaN when the capture stands nowhere."""
+    pred_pos, gt_pos, known = _check(pred_pos, gt_pos, known, 3)
+    hp, hg = _heights(pred_pos, toes, floor), _heights(gt_pos, toes, floor)
+    contact = (hg < height) & ~known[..., None] & np.isfinite(hp)
+    count = int(contact.sum())
+    if not count:
+        return Floating(float("nan"), float("nan"), 0)
+    up = hp[contact]
+    return Floating(float((up >= height).mean()), float(np.maximum(up, 0.0).mean()), count)
 
 
 def align_quats(pred_gq, gt_gq):

@@ -1,7 +1,7 @@
 """Other libraries and rigs: the long-sequence setting (a key every 15 and 30 frames: 0.5 and 1 s)
 on clips that are not Bandai's, carried to the canonical skeleton as training carries them
 (model/train/libraries.py): the dance set's test split and CMU 131_02 and 131_03
-(tests/fixtures/cmu, a third rig). Blender's default interpolates each file's own rig, as Blender
+(tests/fixtures/cmu, a third rig); HDM05's test split, a section of its own. Blender's default interpolates each file's own rig, as Blender
 does for a user who imports the file, and its fill is carried the same way as the capture (the
 same retarget, rate and floor), so every row is scored on the canonical skeleton in metres.
 Part of `build.py eval`.
@@ -18,13 +18,18 @@ from model.train.libraries import Retarget, carry
 from sar_addon.core.bvh import parse_bvh
 
 KEY_EVERY = (15, 30)
-# label -> (BVH folder or zip, split scored, clips whose steps are counted)
+SHARED = ROOT.parent / "shared" / "data"
+# label -> (BVH folder or zip, split scored, words in the file names of the clips whose steps
+# are counted)
 LIBRARIES = {
-    "CMU dance, test split": (ROOT.parent / "shared" / "data" / "cmu-dance" / "cmu-dance.zip",
-                              "test", ()),
+    "CMU dance, test split": (SHARED / "cmu-dance" / "cmu-dance.zip", "test", ()),
     "CMU 131_02 (walk) and 131_03 (hop)": (ROOT / "tests" / "fixtures" / "cmu", "all",
-                                           ("131_02.bvh",)),
+                                           ("131_02",)),
 }
+DANCE = "CMU dance, test split"
+# HDM05's actions on CMU-style names, split by subject and action (data.take_of); the steps of
+# its hops, jogs and sneaks are counted
+HDM05 = {"HDM05, test split": (SHARED / "hdm05" / "hdm05.zip", "test", ("hop", "jog", "sneak"))}
 ROWS = ("Blender default (auto-clamped Bezier)", "SLERP", "BERT-like (full attention)",
         "SAR (ours)", "SAR + foot lock")
 
@@ -38,9 +43,10 @@ def library_clips(canonical_source, source, split, limit=None):
     return motion.subset(names[:limit] if limit else names)
 
 
-def blender_carried(test, sources, key_every=KEY_EVERY):
+def blender_carried(test, sources, key_every=KEY_EVERY, fps=FPS):
     """Blender's default fill of each clip's own file for every K ({K: {clip: (quats, root)}}),
-    keyed on the file frames of the canonical keys and carried as the capture is."""
+    keyed on the file frames of the canonical keys (`test` at `fps`) and carried as the capture
+    is."""
     from model.eval.blender_baseline import blender_default_fill, extracted
     sk = test.skeleton
     lengths = np.diff(test.starts)
@@ -49,8 +55,8 @@ def blender_carried(test, sources, key_every=KEY_EVERY):
         path, member = sources[name]
         with extracted(path, member) if member else contextlib.nullcontext(str(path)) as f:
             bvh = parse_bvh(Path(f).read_text(), source=name)
-            _, _, lift = carry(bvh, sk, FPS, name)
-            lead, step = Retarget(bvh, sk, name).lead_in, FPS * bvh.frame_time
+            _, _, lift = carry(bvh, sk, fps, name)
+            lead, step = Retarget(bvh, sk, name).lead_in, fps * bvh.frame_time
             keys = {e: L.clip_keys(lengths[c], e) for e in key_every}
             keys = {e: k for e, k in keys.items() if k is not None}
             masks = []
@@ -64,17 +70,23 @@ def blender_carried(test, sources, key_every=KEY_EVERY):
             positions = bvh.positions.copy()
             positions[:, 0] = r[i] * 100.0  # blender_default_fill's metres: the file's units
             filled = dataclasses.replace(bvh, rotations=q[i], positions=positions)
-            cq, cr, _ = carry(filled, sk, FPS, name, lift)
+            cq, cr, _ = carry(filled, sk, fps, name, lift)
             out[e][c] = (cq[:k[-1] + 1], cr[:k[-1] + 1])
     return out
 
 
-def evaluate_other(canonical_source, clip_sources, models, feet, limit=None, log=print):
+def walk_names(words):
+    """Whether a clip's steps are counted: a word of `words` in its file name."""
+    return lambda name: any(w in Path(name).name for w in words)
+
+
+def evaluate_other(canonical_source, clip_sources, models, feet, limit=None, log=print,
+                   libraries=LIBRARIES, key_every=KEY_EVERY):
     """{label: {"source", "split", "skipped" or K: {"clips", "frames", "results"}}} for each of
-    LIBRARIES; `clip_sources(source)` names each clip's file (evaluate.clip_sources)."""
+    `libraries`; `clip_sources(source)` names each clip's file (evaluate.clip_sources)."""
     methods = {m: L.METHODS[m] for m in ROWS}
     out = {}
-    for label, (source, split, walks) in LIBRARIES.items():
+    for label, (source, split, walks) in libraries.items():
         entry = {"source": str(source), "split": split}
         out[label] = entry
         if not Path(source).exists():
@@ -83,9 +95,9 @@ def evaluate_other(canonical_source, clip_sources, models, feet, limit=None, log
             continue
         test = library_clips(canonical_source, source, split, limit)
         log(f"evaluate: {label}: {len(test.names)} clips", flush=True)
-        blender = blender_carried(test, clip_sources(source))
+        blender = blender_carried(test, clip_sources(source), key_every)
         report, _ = L.evaluate_long(test, None, models, test.skeleton, feet, None, log=log,
-                                    key_every=KEY_EVERY, methods=methods, blender=blender,
-                                    walks=lambda n: Path(n).name in walks, by_clip=True)
+                                    key_every=key_every, methods=methods, blender=blender,
+                                    walks=walk_names(walks), by_clip=True)
         entry.update({str(k): v for k, v in report.items()})
     return out

@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 
 from model.eval import figures
+from model.eval.frame_rates import JERK_RANGE, RATES
 from model.eval.holds import DRIFT_LIMIT_MM, HOLD_EVERY
 from model.eval.long_sequences import FIGURE_JOINTS
 from model.eval.partial_keys import render_partial
@@ -75,8 +76,8 @@ def _long_table(heading, rows, npss=True):
     lines = ["", f"### {heading}", "",
              "| Method | MPJPE (m) |" + (" NPSS |" if npss else "") + " Jerk ratio | Pop rate | "
              "Key hitch | Foot skating (m/s) | Skating, own contacts (m/s) | Skating on the floor "
-             "(m/s) | Toes below the floor | Steps |",
-             "|---|---|" + ("---|" if npss else "") + "---|---|---|---|---|---|---|---|"]
+             f"(m/s) | {FEET_COLUMNS} |",
+             "|---|---|" + ("---|" if npss else "") + "---|---|---|---|---|---|---|---|---|"]
     for m, r in rows.items():
         lines.append(f"| {m} | {_f(r['mpjpe'], '.4f')} | " + (f"{_f(r['npss'], '.4f')} | " if npss else "")
                      + f"{_f(r['jerk_ratio'], '.2f')} | {_f(r['pop_rate'] and 100 * r['pop_rate'], '.1f')} % | "
@@ -103,17 +104,31 @@ def render_extremes(ext):
 
 FEET = ("skating on the floor is the toes' speed while within 2.5 cm of the floor the keys stand on "
         "(the capture's, one reference for every row), toes below the floor the deepest dip under "
-        "it (cm) and the share of generated frames with a toe more than 1 cm under it; steps are "
-        "the share of the capture's toe lifts (over 3 cm) that the fill also has within 4 frames, "
-        "on the walks (docs/METRICS.md).")
+        "it (cm) and the share of generated frames with a toe more than 1 cm under it; floating "
+        "toes are the share of the capture's toe contacts (its toe within 2.5 cm of that floor) "
+        "where the fill's toe is 2.5 cm or more above it, and the fill's mean toe height there "
+        "(cm); steps are the share of the capture's toe lifts (over 3 cm) that the fill also has "
+        "within 4 frames (recall) and the share of the fill's lifts that the capture has "
+        "(precision), on the walks (docs/METRICS.md).")
+FEET_COLUMNS = "Toes below the floor | Floating toes | Steps (recall / precision)"
+
+
+def _pct(x, fmt=".1f"):
+    """A share in per cent; n/a where it is undefined (None or NaN: nothing to count)."""
+    return _f(None if x is None or x != x else 100 * x, fmt)
 
 
 def _floor_cells(r):
-    """The cells: skating on the floor | toes below it | steps (of how many)."""
+    """The cells: skating on the floor | toes below it | floating toes | steps, recall and
+    precision (of how many)."""
     steps = "" if not r.get("steps_count") else \
-        f"{_f(r['steps'] and 100 * r['steps'], '.0f')} % of {r['steps_count']}"
-    return (f"{_f(r.get('skating_floor'), '.3f')} | {_f(r.get('below_depth') and 100 * r['below_depth'], '.1f')} cm, "
-            f"{_f(r.get('below_share') and 100 * r['below_share'], '.1f')} % | {steps}")
+        f"{_pct(r['steps'], '.0f')} % of {r['steps_count']}"
+    if steps and "steps_lifts" in r:
+        steps += f" / {_pct(r['steps_precision'], '.0f')} % of {r['steps_lifts']}"
+    floating = "n/a" if r.get("floating_share") is None else \
+        f"{_pct(r['floating_share'])} %, {_pct(r['floating_height'])} cm"
+    return (f"{_f(r.get('skating_floor'), '.3f')} | {_pct(r.get('below_depth'))} cm, "
+            f"{_pct(r.get('below_share'))} % | {floating} | {steps}")
 
 
 def _capture_feet(rows):
@@ -122,7 +137,9 @@ def _capture_feet(rows):
             f"contacts, {_f(r['skating_own_gt'], '.3f')} m/s by the own-contact rule, "
             f"{_f(r.get('skating_floor_gt'), '.3f')} m/s on the floor; deepest toe "
             f"{_f(r.get('below_depth_gt') and 100 * r['below_depth_gt'], '.1f')} cm below it, "
-            f"{_f(r.get('below_share_gt') and 100 * r['below_share_gt'], '.1f')} % of frames over 1 cm.")
+            f"{_f(r.get('below_share_gt') and 100 * r['below_share_gt'], '.1f')} % of frames over 1 cm"
+            + ("" if r.get("floating_height_gt") is None else
+               f"; toes {_pct(r['floating_height_gt'])} cm over it on its contacts") + ".")
 
 
 def _versus(rows, method, base=BEZIER):
@@ -134,13 +151,21 @@ def _versus(rows, method, base=BEZIER):
 def render_other(other):
     """The other-libraries section of RESULTS.md, each table with a sentence on whether SAR is
     ahead of Blender's default there."""
-    lines = ["", "## Other libraries and rigs", "",
-             "Whole clips of libraries the Bandai model was not trained on, with a key every K frames, "
-             "filled as in the long-sequence setting. The clips are carried to the canonical skeleton as "
-             "training carries them (`model/train/libraries.py`: the add-on's bone mapping and rest "
-             "alignment, 30 fps, the Bandai floor); Blender's default interpolates each file's own rig "
-             "and is carried the same way. x Bezier is the MPJPE over Blender default's. " + FEET]
-    for label, entry in other.items():
+    return ["", "## Other libraries and rigs", "", CARRIED] + library_tables(other)
+
+
+CARRIED = ("Whole clips of libraries the Bandai model was not trained on, with a key every K frames, "
+           "filled as in the long-sequence setting. The clips are carried to the canonical skeleton as "
+           "training carries them (`model/train/libraries.py`: the add-on's bone mapping and rest "
+           "alignment, 30 fps, the Bandai floor); Blender's default interpolates each file's own rig "
+           "and is carried the same way. x Bezier is the MPJPE over Blender default's. " + FEET)
+
+
+def library_tables(entries):
+    """A table per library and K of {label: {"skipped" or K: {"clips", "frames", "results"}}},
+    each with the capture's feet and a sentence on SAR against Bezier."""
+    lines = []
+    for label, entry in entries.items():
         if "skipped" in entry:
             lines += ["", f"### {label}", "", f"Skipped: {entry['skipped']}."]
             continue
@@ -148,14 +173,100 @@ def render_other(other):
             rows = v["results"]
             lines += ["", f"### {label}: a key every {k} frames ({v['clips']} clips, {v['frames']} frames)",
                       "", "| Method | MPJPE (m) | x Bezier | NPSS | Jerk ratio | Foot skating (m/s) | "
-                      "Skating on the floor (m/s) | Toes below the floor | Steps |",
-                      "|---|---|---|---|---|---|---|---|---|"]
+                      f"Skating on the floor (m/s) | {FEET_COLUMNS} |",
+                      "|---|---|---|---|---|---|---|---|---|---|"]
             for m, r in rows.items():
                 lines.append(f"| {m} | {_f(r['mpjpe'], '.4f')} | {_f(_versus(rows, m), '.2f')} | "
                              f"{_f(r['npss'], '.4f')} | {_f(r['jerk_ratio'], '.2f')} | "
                              f"{_f(r['foot_skating'], '.3f')} | {_floor_cells(r)} |")
-            lines += ["", _capture_feet(rows), "", _plainly(rows)] + _by_clip(v)
+            lines += ["", _capture_feet(rows), "", _plainly(rows) + _behind(rows)] + _by_clip(v)
     return lines
+
+
+def _behind(rows, key="mpjpe", ours="SAR (ours)"):
+    """" SAR is not ahead of ...", naming every row (not SAR's own) whose `key` is below SAR's,
+    or "" where none is."""
+    mine = rows.get(ours, {}).get(key)
+    if mine is None:
+        return ""
+    ahead = [f"{m} ({r[key]:.4f} against {mine:.4f})" for m, r in rows.items()
+             if not m.startswith("SAR") and r.get(key) is not None and r[key] < mine]
+    return f" SAR is not ahead of {', '.join(ahead)} on {key.upper()} here." if ahead else ""
+
+
+def render_sparse(sparse):
+    """The keys-far-apart section of RESULTS.md."""
+    return ["", "## Keys far apart: a key every 120 and 240 frames", "",
+            "The Bandai test clips long enough for two keys 240 frames (8 s) apart, one set of "
+            "clips for both rows, and the CMU dance test split (carried as in \"Other libraries\" "
+            "below), with a key every 120 and every 240 frames, filled as in the long-sequence "
+            "setting; each gap is longer than the model's window, which the model fills as the "
+            "add-on does. x Bezier is the MPJPE over Blender default's. " + FEET] + library_tables(sparse)
+
+
+def render_hdm05(hdm05):
+    """The HDM05 section of RESULTS.md."""
+    return (["", "## HDM05", "",
+             "HDM05's test split (`../shared/data/hdm05/hdm05.zip`: short actions on CMU-style "
+             "names at 30 fps, split by subject and action), whole clips with a key every K frames, "
+             "filled as in the long-sequence setting. The clips are carried to the canonical "
+             "skeleton as training carries them (`model/train/libraries.py`); Blender's default "
+             "interpolates each file's own rig and is carried the same way. x Bezier is the MPJPE "
+             "over Blender default's; steps are counted on its hops, jogs and sneaks. " + FEET]
+            + library_tables(hdm05))
+
+
+def render_rates(rates):
+    """The 60 fps section of RESULTS.md: each method at 30 and 60 fps on the same clips, keys at
+    the same times."""
+    lines = ["", "## 60 fps scenes", "",
+             "The add-on fills a 60 fps scene on the model's 30 fps grid and resamples its frames to "
+             "the scene's (`sar_addon/core/sequence.py`, a Catmull-Rom cubic between model frames); "
+             "each method here fills the same clips at 30 and at 60 fps, keys at the same times, "
+             "and is scored against the capture at that rate. The CMU dance clips are captured at "
+             "120 fps and carried to each rate; the Bandai clips are captured at 30, so their 60 fps "
+             "capture is the 30 fps one through the same cubic: the Bandai rows test the pipeline at "
+             "60 fps, the dance rows also what the cubic misses between model frames. 60 / 30 is the "
+             "MPJPE at 60 fps over that at 30 (no worse: at most 1); jerk ratio nearest 1 "
+             f"({JERK_RANGE[0]:g} to {JERK_RANGE[1]:g} is the target)."]
+    for label, entry in rates.items():
+        if "skipped" in entry:
+            lines += ["", f"### {label}", "", f"Skipped: {entry['skipped']}."]
+            continue
+        low, high = (entry.get(str(fps)) or {} for fps in RATES)
+        for (k, a), (k60, b) in zip(low.items(), high.items()):
+            lines += ["", f"### {label}: a key every {int(k) / RATES[0]:g} s ({k} frames at "
+                      f"{RATES[0]} fps, {k60} at {RATES[1]}; {b['clips']} clips, {b['frames']} "
+                      f"frames at {RATES[1]})", "",
+                      "| Method | MPJPE 30 fps (m) | MPJPE 60 fps (m) | 60 / 30 | x Bezier at 60 | "
+                      "Jerk ratio 30 | Jerk ratio 60 | Pop rate 60 | Key hitch 60 |",
+                      "|---|---|---|---|---|---|---|---|---|"]
+            for m, r in b["results"].items():
+                r30 = a["results"].get(m, {})
+                lines.append(f"| {m} | {_f(r30.get('mpjpe'), '.4f')} | {_f(r['mpjpe'], '.4f')} | "
+                             f"{_f(_ratio(r['mpjpe'], r30.get('mpjpe')), '.2f')} | "
+                             f"{_f(_versus(b['results'], m), '.2f')} | "
+                             f"{_f(r30.get('jerk_ratio'), '.2f')} | {_f(r['jerk_ratio'], '.2f')} | "
+                             f"{_pct(r['pop_rate'])} % | {_f(r['key_hitch'], '.2f')} |")
+            lines += ["", _plainly(b["results"]) + _behind(b["results"]) + _at_rate(a, b)]
+    return lines
+
+
+def _ratio(a, b):
+    return None if a is None or not b else a / b
+
+
+def _at_rate(low, high, method="SAR + foot lock"):
+    """" At 60 fps SAR + foot lock's jerk ratio is ... (within or outside JERK_RANGE) and its
+    MPJPE ... x its 30 fps one (no worse or worse)", or "" without its rows."""
+    r, r30 = high["results"].get(method), low["results"].get(method)
+    if r is None or r30 is None:
+        return ""
+    jerk, worse = r["jerk_ratio"], _ratio(r["mpjpe"], r30["mpjpe"])
+    inside = "within" if JERK_RANGE[0] <= jerk <= JERK_RANGE[1] else "outside"
+    return (f" At {RATES[1]} fps {method}'s jerk ratio is {jerk:.2f} ({inside} "
+            f"{JERK_RANGE[0]:g} to {JERK_RANGE[1]:g}) and its MPJPE {worse:.2f} x its {RATES[0]} "
+            f"fps one ({'no worse' if worse <= 1 else 'worse'}).")
 
 
 def _by_clip(entry):
@@ -237,8 +348,9 @@ def render(report):
             lines += ["", f"Heights of the hips, the left hand and the right toes over "
                           f"{fig['clip']} ({fig['frames']} frames): motion capture, SAR and "
                           "Blender's default.", "", f"![Joint heights over a long clip]({fig['file']})"]
-    for section, draw in (("extremes", render_extremes), ("other", render_other), ("holds", render_holds),
-                          ("partial", render_partial)):
+    for section, draw in (("extremes", render_extremes), ("sparse", render_sparse),
+                          ("other", render_other), ("hdm05", render_hdm05), ("fps60", render_rates),
+                          ("holds", render_holds), ("partial", render_partial)):
         if report.get(section):
             lines += _noted(report, section, draw(report[section]))
     t1 = [s for s in report["settings"] if s["table"] == "table1"]
@@ -297,7 +409,8 @@ def render(report):
               f"scoring {t['scoring_s']:.1f} s, long sequences {t['long_s']:.1f} s, keys at the extremes "
               f"{t.get('extremes_s', 0.0):.1f} s, other libraries "
               f"{t.get('other_s', 0.0):.1f} s, holds {t.get('holds_s', 0.0):.1f} s, partial keys "
-              f"{t.get('partial_s', 0.0):.1f} s). Filling the windows, per method over all settings "
+              f"{t.get('partial_s', 0.0):.1f} s, keys far apart {t.get('sparse_s', 0.0):.1f} s, "
+              f"HDM05 {t.get('hdm05_s', 0.0):.1f} s, 60 fps {t.get('fps60_s', 0.0):.1f} s). Filling the windows, per method over all settings "
               "(Blender's includes importing each clip once):", "",
               "| Method | Seconds | Windows | ms per window |", "|---|---|---|---|"]
     for m, v in t["methods"].items():
