@@ -7,18 +7,20 @@ preferences); `batch` is the command line on top of `blender`.
 
 
 def register():
-    from .ui import live, menus, operators, panels, preferences  # bpy only once Blender loads it
+    from .ui import live, menus, operators, panels, preferences, variation  # bpy once loaded
     preferences.register()
     operators.register()
+    variation.register()
     panels.register()
     menus.register()
     live.register()
 
 
 def unregister():
-    from .ui import live, menus, operators, panels, preferences
+    from .ui import live, menus, operators, panels, preferences, variation
     live.unregister()
     menus.unregister()
     panels.unregister()
+    variation.unregister()
     operators.unregister()
     preferences.unregister()

@@ -3,7 +3,7 @@
     python -m sar_addon.batch INPUT [--armature NAME] [--keys 1,31,61 | --key-every K]
         [--frames START:END] [--method sar|slerp|bezier] [--graph KIND] [--model PATH]
         [--map FILE.json] [--tolerance [DEG,MM]] [--strength PART=PCT,...] [--[no-]foot-lock]
-        [--bake] [--previous OUT.bvh] --output OUT [--overwrite]
+        [--bake] [--seed N] [--previous OUT.bvh] --output OUT [--overwrite]
     python -m sar_addon.batch INPUT [--armature NAME] [--map FILE.json] --show-map
     blender --background --python sar_addon/batch.py -- INPUT ... --output OUT
 
@@ -74,6 +74,9 @@ def parse_args(argv):
     p.add_argument("--frames", metavar="START:END", help="inclusive frame range, clipped to the clip")
     p.add_argument("--method", choices=("sar", "slerp", "bezier"), default="sar")
     p.add_argument("--graph", choices=FILL_GRAPHS, default=DEFAULT_GRAPH)
+    p.add_argument("--seed", metavar="N", default="0",
+                   help="the variation: 0 (default) is the one fill, each other whole number "
+                        "another plausible fill of the same keys, the same on every run")
     p.add_argument("--model", default=str(DEFAULT_MODEL))
     p.add_argument("--map", metavar="FILE.json",
                    help='bone mapping {"joint": "bone", ...}, the form the panel saves')
@@ -220,8 +223,8 @@ def check_key_options(args):
 
 
 def check_animator_options(args):
-    """fill_action's keyword arguments for --tolerance, --strength and --foot-lock, or the
-    one-line error."""
+    """fill_action's keyword arguments for --tolerance, --strength, --foot-lock and --seed, or
+    the one-line error."""
     lock = args.method == "sar" if args.foot_lock is None else args.foot_lock
     out = {"strength": strength.parse(args.strength), "foot_lock": lock, "bake": args.bake}
     if args.foot_lock and args.method != "sar":
@@ -239,6 +242,11 @@ def check_animator_options(args):
         if not (degrees > 0 and mm > 0):
             raise fill.FillError(f"--tolerance {args.tolerance} must be above 0 degrees and 0 mm")
         out["tolerance"] = (degrees, mm)
+    seed = args.seed.strip()
+    if not seed.isdigit():
+        raise fill.FillError(f"--seed {args.seed!r} must be a whole number, 0 or more, e.g. "
+                             f"--seed 3 (0 is the one fill)")
+    out["seed"] = int(seed)
     return out
 
 

@@ -11,11 +11,11 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from ..core import pipeline, sequence
+from ..core import pipeline, sequence, variation
 from ..core.errors import FillError
 from ..core.frames import among
 from ..core.models import DEFAULT_GRAPH, FILL_GRAPHS, SlerpModel, TorchModel, load_model  # noqa: F401 (API)
-from . import keyreduce
+from . import keyreduce, seeds
 from .controls import open_rig
 from .fcurves import (bone_curves, channelbag, new_curve,  # noqa: F401 (channelbag: API)
                       read_keys, reading, selected_keys, stale, write_curve)
@@ -203,7 +203,7 @@ def run_steps(steps):
 def fill_steps(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10, step=1,
                graph=DEFAULT_GRAPH, spacing=8, markers=(), fps=None, bones_map=None, timings=None,
                progress=None, tolerance=None, strength=None, foot_lock=False,
-               bake=False, only=None, rig=None):
+               bake=False, only=None, rig=None, seed=0):
     """fill_action as a generator of steps, so that Blender can run between them: it yields None
     after each short slice of work on Blender's data, WRITING before its first change to it, and
     one Work, the model's fill, whose result it is sent back (run_steps runs it at once, a
@@ -216,8 +216,9 @@ def fill_steps(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10,
     `bones_map` ({joint: bone}) overrides the saved mapping; `tolerance` (degrees, millimetres)
     turns on Key Reduction; `strength` ({part: 0..1}) blends parts toward Blender's
     interpolation; `only` (bone names): Fill Selected Bones; `rig`: obj's rig as open_rig opened
-    it with these options (refill). Another frame rate than the model's (`fps`, default the
-    scene's) is resampled; the keys themselves are never rewritten.
+    it with these options (refill); `seed`: the variation (core.variation; 0 the one fill),
+    remembered per gap on the action (seeds). Another frame rate than the model's (`fps`,
+    default the scene's) is resampled; the keys themselves are never rewritten.
     """
     if graph not in FILL_GRAPHS:
         raise FillError(f"graph must be one of {', '.join(FILL_GRAPHS)}, not {graph!r}")
@@ -225,6 +226,7 @@ def fill_steps(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10,
         raise FillError(f"step must be at least 1 frame, not {step}")
     if spacing < 1:
         raise FillError(f"keyframe spacing must be at least 1 frame, not {spacing}")
+    variation.check_seed(seed)
     start = time.perf_counter()
     rig = rig or open_rig(obj, model, bones_map, bake)
     if fps is None:
@@ -244,7 +246,7 @@ def fill_steps(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10,
         start = time.perf_counter()
         [(quats, root)] = yield Work(lambda: pipeline.fill(
             model, [clip], fps=fps, graph=graph, spacing=spacing, foot_lock=foot_lock,
-            progress=progress), gaps=len(keys) - 1)
+            progress=progress, seed=seed), gaps=len(keys) - 1)
         known_vals = [v[among(clip.frames, keys)] for v in seen_vals]
         spent["model"] = time.perf_counter() - start
         frames, values = yield from convert_steps(rig, keys, known_vals, quats, root, spent)
@@ -256,6 +258,7 @@ def fill_steps(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10,
         written, generated = yield from write_steps(rig, keys, known_vals, frames, values,
                                                     step=step, tolerance=tolerance, own=kn.own,
                                                     spent=spent)
+        seeds.store(obj.animation_data.action, keys, seed)
         if timings is not None:
             timings.update(spent)
         return FillResult(keys=keys.tolist(), written=written, windows=len(keys) - 1,

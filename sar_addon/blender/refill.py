@@ -18,7 +18,8 @@ import time
 import bpy
 import numpy as np
 
-from . import fcurves, fill
+from . import fcurves, fill, seeds
+from ..core import variation
 from ..core.frames import among, consecutive_runs
 from .fcurves import KEY_TYPES
 
@@ -34,16 +35,18 @@ def options_hash(model, **options):
     return hashlib.sha1(text.encode()).hexdigest()
 
 
-def gap_hashes(seen, seen_vals, options):
+def gap_hashes(seen, seen_vals, options, gap_seeds=None):
     """Per gap of the chain of `seen` frames (gap i: seen[i]..seen[i + 1]), the hash of what its
-    fill reads: `options` and the frames and values (per bone (F, C)) of seen[i - REACH] to
-    seen[i + 1 + REACH]."""
+    fill reads: `options`, its seed (`gap_seeds`, where not 0) and the frames and values (per
+    bone (F, C)) of seen[i - REACH] to seen[i + 1 + REACH]."""
     vals = np.ascontiguousarray(np.concatenate(seen_vals, axis=1), dtype=np.float64)
     seen = np.asarray(seen, dtype=np.int64)
     out = []
     for i in range(len(seen) - 1):
         lo, hi = max(0, i - REACH), min(len(seen), i + 2 + REACH)
         h = hashlib.sha1(options.encode())
+        if gap_seeds is not None and gap_seeds[i]:
+            h.update(f"seed {gap_seeds[i]}".encode())
         h.update(seen[lo:hi].tobytes())
         h.update(vals[lo:hi].tobytes())
         out.append(h.hexdigest())
@@ -148,14 +151,27 @@ def refill_action(obj, **options):
     return fill.run_steps(refill_steps(obj, **options))
 
 
-def refill_steps(obj, *, model, fps=None, timings=None, **options):
+def seed_runs(runs, gap_seeds):
+    """`runs` [(first, last) gap] cut where the gaps' seeds change: a fill takes one seed."""
+    out = []
+    for g0, g1 in runs:
+        for g in range(g0, g1 + 1):
+            if g == g0 or gap_seeds[g] != gap_seeds[g - 1]:
+                out.append([g, g])
+            else:
+                out[-1][1] = g
+    return out
+
+
+def refill_steps(obj, *, model, fps=None, timings=None, seed=None, **options):
     """fill.fill_steps of every gap between obj's keys (its keyed frames but the generated
     ones), recomputing only the gaps whose inputs changed since the fills remembered on the
     action (see above): each run of such gaps is filled as a range, which sees the keys beside
     it, and the others keep their keys bit for bit. With Key Reduction, a Step other than 1 or
     no memory every gap is filled (and remembered, where the keys are one a frame). Yields as
     fill_steps does; returns the FillResult, `windows` counting the gaps filled; `timings` gets
-    the seconds per phase."""
+    the seconds per phase. `seed` fills every gap with that variation; None, each gap with the
+    seed stored for it (seeds; a gap changed since takes its old gap's, a new one 0)."""
     if fps is None:
         fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
     spent = {"check": 0.0}
@@ -173,7 +189,10 @@ def refill_steps(obj, *, model, fps=None, timings=None, **options):
         values = rig.sample(keys.astype(np.float64))
         ohash = options_hash(model, fps=fps,
                              **{k: v for k, v in options.items() if k != "progress"})
-        hashes = gap_hashes(keys, values, ohash)
+        kept = seeds.stored(action)
+        gap_seeds = [variation.seed_at(kept, int(a), int(b)) if seed is None else seed
+                     for a, b in zip(keys[:-1], keys[1:])]
+        hashes = gap_hashes(keys, values, ohash, gap_seeds)
         todo = dirty(memory, keys, hashes, now) if memory else list(range(len(keys) - 1))
         # a fill runs from whole-pose key to whole-pose key (fill.knowledge): the gaps between
         # them that hold a changed gap between keyed frames are filled again
@@ -182,13 +201,15 @@ def refill_steps(obj, *, model, fps=None, timings=None, **options):
         spent["check"] = time.perf_counter() - start
         result = fill.FillResult(keys=poses.tolist(), written=0, windows=len(todo),
                                  bones=len(rig.bones))
-        runs = consecutive_runs(sorted({int(within[g]) for g in todo}))
+        pose_seeds = [gap_seeds[int(np.searchsorted(keys, p))] for p in poses[:-1]]
+        runs = seed_runs(consecutive_runs(sorted({int(within[g]) for g in todo})), pose_seeds)
         whole = runs == [[0, len(poses) - 2]]
         for g0, g1 in runs:
             done = {}
             res = yield from fill.fill_steps(
                 obj, model=model, fps=fps, timings=done, keyframes="KEYED",
-                frame_range=None if whole else (poses[g0], poses[g1 + 1]), rig=rig, **options)
+                frame_range=None if whole else (poses[g0], poses[g1 + 1]), rig=rig,
+                seed=pose_seeds[g0], **options)
             result.written += res.written
             result.generated_keys += res.generated_keys
             for k, v in done.items():

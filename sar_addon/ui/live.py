@@ -74,6 +74,7 @@ def live_fill(scene, obj):
                                 else operators.DEFAULT_MODEL)
         kwargs = operators.fill_kwargs(s)
         kwargs.pop("keyframes")
+        kwargs.pop("seed")  # each gap keeps the seed stored for it (refill.refill_steps)
         _state["busy"] = True
         try:
             result = refill.refill_action(obj, model=model, **kwargs)

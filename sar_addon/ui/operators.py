@@ -65,6 +65,9 @@ def options(flags=frozenset()):
         "spacing": IntProperty(name="Keyframe Spacing", description="Frames between the "
                                "pipeline's first-stage keyframes", default=8, min=1, max=64, **f),
         "graph": EnumProperty(name="Graph", items=GRAPH_ITEMS, default=DEFAULT_GRAPH.upper(), **f),
+        "seed": IntProperty(name="Variation Seed", description="Which of the plausible fills of "
+                            "the same keys: 0 is the one fill, each other seed another "
+                            "(Next Variation counts them up)", default=0, min=0, **f),
         "step": IntProperty(name="Step", description="Key every Nth generated frame", default=1,
                             min=1, **f),
         "model_path": StringProperty(name="Model", description="TorchScript model; empty for the "
@@ -101,7 +104,7 @@ STRENGTH_LABELS = {"root": "Root", "spine": "Spine and Head", "arm_l": "Left Arm
 def fill_kwargs(o):
     """fill_action's keyword arguments from an object carrying the options (settings or op)."""
     return {"keyframes": o.keyframes, "key_every": o.key_every, "step": o.step,
-            "graph": o.graph.lower(), "spacing": o.spacing,
+            "graph": o.graph.lower(), "spacing": o.spacing, "seed": o.seed,
             "tolerance": (o.tolerance_degrees, o.tolerance_mm) if o.use_key_reduction else None,
             "foot_lock": o.use_foot_lock, "bake": o.use_bake,
             "strength": {p: getattr(o, f"strength_{p}") / 100.0 for p in STRENGTH_LABELS}}

@@ -100,6 +100,10 @@ class VIEW3D_PT_sar(bpy.types.Panel):
             col.prop(s, f"strength_{part}", slider=True)
         layout.operator(operators.ANIM_OT_sar_fill.bl_idname, icon='IPO_EASE_IN_OUT')
         layout.operator(operators.ANIM_OT_sar_fill.bl_idname, text="Fill Selected Gap").selected_gap = True
+        layout.prop(s, "seed")
+        row = layout.row(align=True)
+        row.operator("anim.sar_next_variation", icon='FILE_REFRESH')
+        row.operator("anim.sar_next_variation", text="Selected Gap").selected_gap = True
         layout.prop(s, "live_fill", icon='REC')
         if s.live_message:
             layout.label(text=s.live_message, icon='ERROR')

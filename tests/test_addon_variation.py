@@ -1,0 +1,156 @@
+"""Variations in Blender: Next Variation refills the gaps (or the selected gap) with the next seed
+and keeps the keys, one undo takes it back, the seed is kept on the action so that a file
+reopened refills with the same choice, seed 0 is the one fill, and the batch command's --seed
+fills the same and refuses a bad seed in one line before it writes anything."""
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from addon_clip import curves_co, import_bvh, synthetic_bvh, thin  # noqa: E402
+from variation_model import latent_model_file  # noqa: E402
+import sar_addon  # noqa: E402
+from sar_addon import batch  # noqa: E402
+from sar_addon.blender import fill, refill, seeds  # noqa: E402
+from sar_addon.ui import variation  # noqa: E402
+
+KEYS = [1, 31, 61, 91]
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("variation")
+    bvh = synthetic_bvh(d / "clip.bvh", n_frames=91)
+    return d / "clip.bvh", latent_model_file(d / "latent.pt", bvh)
+
+
+@pytest.fixture
+def arm(files):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    sar_addon.register()
+    try:
+        obj = import_bvh(files[0])
+        thin(obj, KEYS)
+        bpy.context.view_layer.objects.active = obj
+        bpy.context.scene.sar.model_path = str(files[1])
+        bpy.context.scene.sar.use_foot_lock = False
+        fill.load_model(files[1]).windows.clear()
+        yield obj
+    finally:
+        sar_addon.unregister()
+
+
+def same(a, b, frames=None):
+    """Whether two curves_co agree bit for bit (on `frames` only, where given)."""
+    def cut(co):
+        return co if frames is None else co[np.isin(co[:, 0], frames)]
+    return a.keys() == b.keys() and all(np.array_equal(cut(a[k]), cut(b[k])) for k in a)
+
+
+def keyed_values(obj):
+    return {k: co[np.isin(co[:, 0], KEYS)] for k, co in curves_co(obj).items()}
+
+
+def test_next_variation_refills_with_the_next_seed_keeps_the_keys_and_one_undo_takes_it_back(arm):
+    keys = keyed_values(arm)
+    assert bpy.ops.anim.sar_fill() == {"FINISHED"}
+    one = curves_co(arm)
+    bpy.ops.ed.undo_push(message="filled")
+    assert bpy.ops.anim.sar_next_variation() == {"FINISHED"}
+    assert bpy.context.scene.sar.seed == 1
+    action = arm.animation_data.action
+    assert seeds.stored(action) == {(1, 31): 1, (31, 61): 1, (61, 91): 1}
+    assert set(action.keys()) >= {seeds.SEEDS}
+    other = curves_co(arm)
+    assert not same(other, one) and same(keyed_values(arm), keys)
+    name = arm.name
+    bpy.ops.ed.undo()
+    assert same(curves_co(bpy.data.objects[name]), one)
+
+
+def test_next_variation_of_the_selected_gap_leaves_the_other_gaps_as_they_are(arm):
+    assert bpy.ops.anim.sar_fill() == {"FINISHED"}
+    one = curves_co(arm)
+    for fc in fill.channelbag(arm).fcurves:
+        for kp in fc.keyframe_points:
+            kp.select_control_point = round(kp.co[0]) in (31, 61)
+    assert bpy.ops.anim.sar_next_variation(selected_gap=True) == {"FINISHED"}
+    assert seeds.stored(arm.animation_data.action) == {(1, 31): 0, (31, 61): 1, (61, 91): 0}
+    now = curves_co(arm)
+    assert same(now, one, np.r_[1:31, 62:92]) and not same(now, one, np.arange(32, 61))
+
+
+def test_seed_0_after_a_variation_is_the_one_fill_again_bit_for_bit(arm, files):
+    assert bpy.ops.anim.sar_fill() == {"FINISHED"}
+    one = curves_co(arm)
+    assert bpy.ops.anim.sar_next_variation() == {"FINISHED"}
+    assert bpy.ops.anim.sar_fill(seed=0) == {"FINISHED"}
+    assert same(curves_co(arm), one)
+
+
+def test_the_seed_kept_on_the_action_refills_the_reopened_file_with_the_same_choice(arm, files,
+                                                                                     tmp_path):
+    assert bpy.ops.anim.sar_fill(seed=3) == {"FINISHED"}
+    three = curves_co(arm)
+    path, name = tmp_path / "filled.blend", arm.name
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    obj = bpy.data.objects[name]
+    action = obj.animation_data.action
+    assert seeds.stored(action) == {(1, 31): 3, (31, 61): 3, (61, 91): 3}
+    del action[refill.MEMORY]  # every gap filled again, as Live Fill would after an edit
+    fill.load_model(files[1]).windows.clear()
+    model = fill.load_model(files[1])
+    assert refill.refill_action(obj, model=model, foot_lock=False).windows == 3  # stored seeds
+    assert same(curves_co(obj), three)
+
+
+def test_a_failed_next_variation_leaves_the_action_and_its_seeds_as_they_were(arm):
+    assert bpy.ops.anim.sar_fill(seed=2) == {"FINISHED"}
+    before, stored = curves_co(arm), seeds.stored(arm.animation_data.action)
+    with pytest.raises(RuntimeError, match="Fill Selected Gap needs keys selected"):
+        for fc in fill.channelbag(arm).fcurves:
+            for kp in fc.keyframe_points:
+                kp.select_control_point = False
+        bpy.ops.anim.sar_next_variation(selected_gap=True)
+    with pytest.raises(fill.FillError, match="seed must be a whole number"):
+        fill.fill_action(arm, model=fill.SlerpModel(), seed=-1)
+    assert same(curves_co(arm), before) and seeds.stored(arm.animation_data.action) == stored
+    assert bpy.context.scene.sar.seed == 0
+
+
+def test_next_variation_as_a_function_counts_the_panel_seed_up(arm, files):
+    s = bpy.context.scene.sar
+    s.seed = 5
+    seed, result = variation.next_variation(arm, s, fill.load_model(files[1]))
+    assert seed == 6 == s.seed and result.windows == 3
+
+
+def test_the_batch_seed_fills_as_the_add_on_and_a_bad_seed_is_one_line(files, tmp_path, capsys):
+    src, model = files
+    run = lambda out, *more: batch.main([str(src), "--keys", ",".join(map(str, KEYS)),
+                                         "--model", str(model), "--no-foot-lock",
+                                         "--output", str(out), *more])
+    assert run(tmp_path / "zero.blend") == 0 and run(tmp_path / "two.blend", "--seed", "2") == 0
+    got = {}
+    for name in ("zero", "two"):
+        bpy.ops.wm.open_mainfile(filepath=str(tmp_path / f"{name}.blend"))
+        obj = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+        got[name] = curves_co(obj)
+        assert set(seeds.stored(obj.animation_data.action).values()) == {2 if name == "two" else 0}
+    assert not same(got["zero"], got["two"])
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    obj = import_bvh(src)
+    thin(obj, KEYS)
+    fill.fill_action(obj, model=fill.load_model(model), seed=2)
+    mine = curves_co(obj)  # the batch thins its keys to Bezier first: float rounding apart
+    assert mine.keys() == got["two"].keys()
+    for k, co in mine.items():  # degrees and centimetres
+        np.testing.assert_allclose(co, got["two"][k], rtol=0, atol=1e-3)
+    capsys.readouterr()
+    for bad in ("-1", "1.5", "x"):
+        out = tmp_path / f"bad{bad}.bvh"
+        assert run(out, "--seed", bad) == 1
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and "--seed" in err and "whole number" in err
+        assert not out.exists()
