@@ -30,6 +30,7 @@ from model.eval.frame_rates import evaluate_rates
 from model.eval.other_libraries import HDM05, LIBRARIES, evaluate_other, library_clips
 from model.eval.partial_keys import evaluate_partial
 from model.eval.sparse_keys import evaluate_sparse
+from model.eval.variations import evaluate_variations
 from model.eval.report import LAFAN_ROWS, render, write_figures, write_long_figure
 from model.eval.baselines import BASELINES
 from model.train.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_motion, split_names, window_starts
@@ -49,7 +50,8 @@ STATS_WINDOWS = 4096   # training windows behind L2P's (mean, std)
 STATS_SEED = 0
 FOOT_NAMES = ("foot", "toe")
 # --section: what a run scores
-SECTIONS = ("tables", "long", "extremes", "other", "holds", "partial", "sparse", "hdm05", "fps60")
+SECTIONS = ("tables", "long", "extremes", "other", "holds", "partial", "sparse", "hdm05", "fps60",
+            "variations")
 
 # Row label -> (source, argument[, mirror-averaged]): a BASELINES key, Blender's importer, or a
 # TorchScript graph (the model's fill averages with its mirror image unless the third is False).
@@ -309,6 +311,8 @@ def score_sections(sections, data, split, whole, test, models, feet, limit):
         "hdm05": lambda: evaluate_other(data, clip_sources, models, feet, limit, libraries=HDM05),
         "fps60": lambda: evaluate_rates(test, label, sources, data, clip_sources, models, feet,
                                         limit),
+        "variations": lambda: evaluate_variations(test, data, models["sar"], feet, limit)
+        if "sar" in models else None,
     }
     out, figure = {}, None
     for section in (s for s in SECTIONS[1:] if s in sections):
@@ -469,7 +473,8 @@ def main(argv=None):
                    help="score only this section (repeatable): tables (Table 1 and LaFAN1), long, "
                         "extremes (keys at the motion's extremes), other (other libraries and rigs), holds, partial (keys on some bones "
                         "only), sparse (a key every 120 and 240 frames), hdm05 (the HDM05 test "
-                        "split), fps60 (60 fps scenes beside 30); default all")
+                        "split), fps60 (60 fps scenes beside 30), variations (8 seeds of the "
+                        "same keys); default all")
     p.add_argument("--stride", type=int, default=20, help="frames between window starts")
     p.add_argument("--sar", default=str(DEFAULT_MODEL), help="SAR TorchScript file")
     p.add_argument("--bert", default=str(DEFAULT_BERT), help="BERT-like TorchScript file")

@@ -312,6 +312,48 @@ def render_holds(holds):
     return lines
 
 
+def _span(values, fmt):
+    """"lo to hi" of the values that are there (a metric with nothing to score is None)."""
+    got = [x for x in values if x is not None and x == x]
+    return f"{min(got):{fmt}} to {max(got):{fmt}}" if got else "n/a"
+
+
+def render_variations(var):
+    """The variations section of RESULTS.md: per data set, a row per variation source, with the
+    issue's targets (issue 41) said plainly."""
+    lines = ["", "## Variations", "",
+             "Other fills of the same keys, one seed each (`sar_addon/core/variation.py`): 8 seeds "
+             f"(0 is the one fill), a key every 30 frames (gaps of 29), each seed filled and "
+             "finished by the add-on's pipeline (`model/eval/variations.py`). Variety is the mean "
+             "body-joint distance between every two seeds on the generated frames; against seed 0, "
+             "each seed's MPJPE from seed 0's fill (the mean of seeds 1-7); the worst seed's MPJPE "
+             "over seed 0's; best of 8 is the lowest error of the 8 seeds gap by gap, over seed "
+             "0's; jerk ratio and skating on the floor span seeds 0-7 (docs/METRICS.md). Targets: "
+             "variety at least 5 cm, every seed's MPJPE at most 1.15 x seed 0's, jerk ratio 0.8 to "
+             "1.3, best of 8 at most 0.8 x seed 0's."]
+    for label, v in var.items():
+        if "skipped" in v:
+            lines += ["", f"{label}: skipped, {v['skipped']}."]
+            continue
+        lines += ["", f"### {label} ({v['clips']} clips, {v['frames']} frames, {v['gaps']} gaps)", "",
+                  "| Source | Variety (m) | Seed 0 MPJPE (m) | From seed 0 (m) | Worst / seed 0 "
+                  "| Best of 8 / seed 0 | Jerk ratio | Skating on the floor (m/s) |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for m, r in v["results"].items():
+            worst = max(r["mpjpe"][1:]) / r["mpjpe"][0]
+            name = f"{m} (shipped)" if m == v["shipped"] else m
+            lines.append(f"| {name} | {r['variety']:.4f} | {r['mpjpe'][0]:.4f} | "
+                         f"{np.mean(r['vs_seed0'][1:]):.4f} | {worst:.2f} | "
+                         f"{r['best_of'] / r['seed0_gaps']:.2f} | "
+                         f"{_span(r['jerk_ratio'], '.2f')} | "
+                         f"{_span(r['skating_floor'], '.3f')} |")
+        best = max(v["results"].items(), key=lambda kv: kv[1]["variety"])
+        met = best[1]["variety"] >= 0.05
+        lines += ["", f"The most varied source, {best[0]}, gives {100 * best[1]['variety']:.1f} cm "
+                      f"between seeds: {'at or above' if met else 'short of'} the 5 cm target."]
+    return lines
+
+
 def _noted(report, section, lines):
     """A section's lines with, under its heading, the command that scored it where another run
     than the page's made it (merged)."""
@@ -350,7 +392,8 @@ def render(report):
                           "Blender's default.", "", f"![Joint heights over a long clip]({fig['file']})"]
     for section, draw in (("extremes", render_extremes), ("sparse", render_sparse),
                           ("other", render_other), ("hdm05", render_hdm05), ("fps60", render_rates),
-                          ("holds", render_holds), ("partial", render_partial)):
+                          ("holds", render_holds), ("partial", render_partial),
+                          ("variations", render_variations)):
         if report.get(section):
             lines += _noted(report, section, draw(report[section]))
     t1 = [s for s in report["settings"] if s["table"] == "table1"]
