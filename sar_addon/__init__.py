@@ -7,7 +7,9 @@ preferences); `batch` is the command line on top of `blender`.
 
 
 def register():
-    from .ui import live, menus, operators, panels, preferences, variation  # bpy once loaded
+    from .blender import background  # bpy only once Blender loads it
+    from .ui import live, menus, operators, panels, preferences, variation
+    background.register()
     preferences.register()
     operators.register()
     variation.register()
@@ -17,6 +19,7 @@ def register():
 
 
 def unregister():
+    from .blender import background
     from .ui import live, menus, operators, panels, preferences, variation
     live.unregister()
     menus.unregister()
@@ -24,3 +27,4 @@ def unregister():
     variation.unregister()
     operators.unregister()
     preferences.unregister()
+    background.unregister()

@@ -1,6 +1,7 @@
 """The F-curves of an armature's action: its channelbag (5.0 layered actions and 4.5's), new curves,
 every stored field of a key, which a failed fill, strength and Key Reduction read and put back, and
 a fill's reads of its keys (each curve once while `reading`) and of its values at given frames."""
+import hashlib
 from contextlib import contextmanager
 
 import bpy
@@ -74,6 +75,26 @@ def channelbag(obj):
         raise FillError(f"action {action.name!r} has no channels for {obj.name!r}'s slot; "
                         f"key at least two poses first")
     return cbag
+
+
+def fingerprint(obj):
+    """A hash of every key of obj's action (frames, values, types), or None without one: what
+    tells that the keys changed since it was taken."""
+    try:
+        cbag = channelbag(obj)
+    except FillError:
+        return None
+    h = hashlib.sha1()
+    for fc in cbag.fcurves:
+        kp = fc.keyframe_points
+        co = np.empty(2 * len(kp), dtype=np.float32)
+        types = np.empty(len(kp), dtype=np.int32)
+        kp.foreach_get("co", co)
+        kp.foreach_get("type", types)
+        h.update(f"{fc.data_path}{fc.array_index}".encode())
+        h.update(co.tobytes())
+        h.update(types.tobytes())
+    return h.hexdigest()
 
 
 def is_generated(fc):

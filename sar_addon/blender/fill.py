@@ -176,11 +176,11 @@ def fill_action(obj, **options):
 
 
 class Work:
-    """The part of a fill that runs off Blender's main thread (numpy and torch, no bpy): `run()`
-    returns what the fill's steps are sent back; `gaps` says how long it takes."""
+    """The part of a fill that may run off Blender's main thread (numpy and torch, no bpy):
+    `run()` returns what the fill's steps are sent back."""
 
-    def __init__(self, run, gaps):
-        self.run, self.gaps = run, gaps
+    def __init__(self, run):
+        self.run = run
 
 
 WRITING = "writing"  # what fill_steps yields just before its first change to the action
@@ -246,7 +246,7 @@ def fill_steps(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10,
         start = time.perf_counter()
         [(quats, root)] = yield Work(lambda: pipeline.fill(
             model, [clip], fps=fps, graph=graph, spacing=spacing, foot_lock=foot_lock,
-            progress=progress, seed=seed), gaps=len(keys) - 1)
+            progress=progress, seed=seed))
         known_vals = [v[among(clip.frames, keys)] for v in seen_vals]
         spent["model"] = time.perf_counter() - start
         frames, values = yield from convert_steps(rig, keys, known_vals, quats, root, spent)

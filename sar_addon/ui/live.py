@@ -7,15 +7,14 @@ own, so one undo takes back the edit and the refill together (Blender saved the 
 fill ran; a redo brings back the edit, and Live Fill refills it again). An error turns Live Fill
 off with the reason in the panel.
 """
-import hashlib
-
 import bpy
 import numpy as np
 from bpy.app.handlers import persistent
 from bpy.props import BoolProperty, StringProperty
 
 from ..blender import fill, refill
-from ..blender.fcurves import channelbag, key_times
+from ..blender import background
+from ..blender.fcurves import channelbag, fingerprint, key_times
 from ..core.errors import FillError
 from . import operators
 
@@ -24,25 +23,6 @@ RETRY = 0.2  # seconds between looks while an edit is still running
 EDITING = ("TRANSFORM_OT", "ACTION_OT", "GRAPH_OT", "ANIM_OT", "POSE_OT")
 _seen = {}        # action name -> fingerprint of its keys when Live Fill last looked
 _state = {"busy": False, "waiting": False}
-
-
-def fingerprint(obj):
-    """A hash of every key of obj's action (frames, values, types), or None without one."""
-    try:
-        cbag = channelbag(obj)
-    except FillError:
-        return None
-    h = hashlib.sha1()
-    for fc in cbag.fcurves:
-        kp = fc.keyframe_points
-        co = np.empty(2 * len(kp), dtype=np.float32)
-        types = np.empty(len(kp), dtype=np.int32)
-        kp.foreach_get("co", co)
-        kp.foreach_get("type", types)
-        h.update(f"{fc.data_path}{fc.array_index}".encode())
-        h.update(co.tobytes())
-        h.update(types.tobytes())
-    return h.hexdigest()
 
 
 def busy():
@@ -119,8 +99,9 @@ def _retry():
 
 @persistent
 def on_depsgraph(scene, depsgraph):
-    if _state["busy"] or not scene.sar.live_fill or not depsgraph.id_type_updated('ACTION'):
-        return
+    if (_state["busy"] or background.running() or not scene.sar.live_fill
+            or not depsgraph.id_type_updated('ACTION')):
+        return  # a background fill writes its own keys, and owns the model meanwhile
     _look()
 
 

@@ -3,7 +3,7 @@ and "Auto-Map Bones", which saves an editable bone mapping on the armature."""
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from ..blender import fill, keyreduce, refill, rig
+from ..blender import background, fill, keyreduce, refill, rig
 from ..blender.fcurves import restore, snapshot
 from ..core import mapping
 from ..core.models import DEFAULT_GRAPH, DEFAULT_MODEL
@@ -138,10 +138,32 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
+        if background.running():
+            cls.poll_message_set("A fill is running; wait for it, or press Esc to cancel it")
+            return False
         return armature_poll(cls, context, "Select an armature with an action")
 
+    def steps(self, context):
+        """A function of `progress` that makes the fill's steps (fill.fill_steps, or
+        refill.refill_steps for the whole action), the model loaded and the options read now."""
+        scene, obj = context.scene, context.active_object
+        o = _Options(self, scene.sar)
+        model = fill.load_model(bpy.path.abspath(o.model_path) if o.model_path else DEFAULT_MODEL)
+        kwargs = fill_kwargs(o)
+        span = frame_range(scene, o.range, o.frame_start, o.frame_end)
+        if self.selected_gap:
+            kwargs["keyframes"], span = "SELECTED", selected_gap(obj)
+        if self.selected_bones:
+            kwargs["only"] = selected_bones(obj)
+        if span is None and kwargs["keyframes"] == "KEYED":  # the whole action: what changed
+            del kwargs["keyframes"]
+            return lambda progress: refill.refill_steps(obj, model=model, progress=progress,
+                                                        **kwargs)
+        markers = [m.frame for m in scene.timeline_markers]
+        return lambda progress: fill.fill_steps(obj, model=model, frame_range=span,
+                                                progress=progress, markers=markers, **kwargs)
+
     def execute(self, context):
-        scene = context.scene
         wm = context.window_manager
         try:
             cbag = rig.channelbag(context.active_object)
@@ -149,26 +171,9 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
         saved = snapshot(cbag)
-        o = _Options(self, scene.sar)
         wm.progress_begin(0.0, 1.0)
         try:
-            model = fill.load_model(bpy.path.abspath(o.model_path) if o.model_path
-                                    else DEFAULT_MODEL)
-            kwargs = fill_kwargs(o)
-            span = frame_range(scene, o.range, o.frame_start, o.frame_end)
-            if self.selected_gap:
-                kwargs["keyframes"], span = "SELECTED", selected_gap(context.active_object)
-            if self.selected_bones:
-                kwargs["only"] = selected_bones(context.active_object)
-            if span is None and kwargs["keyframes"] == "KEYED":  # the whole action: what changed
-                del kwargs["keyframes"]
-                result = refill.refill_action(context.active_object, model=model,
-                                              progress=wm.progress_update, **kwargs)
-            else:
-                result = fill.fill_action(context.active_object, model=model, frame_range=span,
-                                          progress=wm.progress_update,
-                                          markers=[m.frame for m in scene.timeline_markers],
-                                          **kwargs)
+            result = fill.run_steps(self.steps(context)(wm.progress_update))
         except Exception as e:  # a FillError is expected; anything else is a bug, still undone
             restore(cbag, saved)
             self.report({'ERROR'}, str(e) if isinstance(e, fill.FillError) else
@@ -177,8 +182,52 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
             return {'CANCELLED'}
         finally:
             wm.progress_end()
+        return self.finished(context, result)
+
+    def invoke(self, context, event):
+        """From the UI: the fill in the background (blender.background), Esc cancels it."""
+        if context.window is None:  # no event loop (bpy as a module): at once
+            return self.execute(context)
+        try:
+            rig.channelbag(context.active_object)
+            self.job = background.FillJob(context.active_object, self.steps(context))
+        except fill.FillError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        wm = context.window_manager
+        self.timer = wm.event_timer_add(background.TICK, window=context.window)
+        wm.modal_handler_add(self)
+        wm.progress_begin(0.0, 1.0)
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        job = self.job
+        if event.type == 'ESC' and event.value == 'PRESS':
+            job.cancel()
+        elif event.type != 'TIMER':  # Blender's own while the model runs; held while writing
+            return {'RUNNING_MODAL'} if job.writing else {'PASS_THROUGH'}
+        elif not job.tick():
+            context.window_manager.progress_update(job.share)
+            context.workspace.status_text_set(
+                f"Fill with SAR: {100 * job.share:.0f}%   Esc to cancel")
+            return {'RUNNING_MODAL'}
+        self.cancel(context)
+        if job.state == "done":
+            return self.finished(context, job.result)
+        self.report({'ERROR'} if job.state == "failed" else {'WARNING'}, job.message)
+        return {'CANCELLED'}
+
+    def cancel(self, context):
+        """The operator ends (or Blender ends it, as when another file is opened)."""
+        self.job.drop("Blender stopped the fill")
+        context.window_manager.event_timer_remove(self.timer)
+        context.window_manager.progress_end()
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+
+    def finished(self, context, result):
         baked = "; keys baked on the deform bones show once their constraints are muted" \
-            if kwargs["bake"] else ""
+            if _Options(self, context.scene.sar).use_bake else ""
         self.report({'INFO'}, f"Filled {result.written} frames between {len(result.keys)} keys "
                               f"on {result.bones} bones{baked}")
         return {'FINISHED'}
