@@ -30,7 +30,10 @@ class Source:
     graphs: tuple = ()
 
 
-# what a seed other than 0 draws, per kind of model (model/eval/variations.py measures them)
+# what a seed other than 0 draws, per kind of model (model/eval/variations.py measures them).
+# Not mirror-averaged: the mirror image's fill draws the same variation mirrored, and the
+# average cancels it (the shipped model's spacing, 2 clips: 0.04 cm between seeds unmirrored,
+# 0.00 cm averaged on Bandai; 0.16 and 0.02 cm on CMU dance); the graph kind adds nothing.
 SOURCES = {"latent": Source("latent", mirrored=False), "order": Source("order", mirrored=False)}
 
 
