@@ -118,13 +118,18 @@ def _pct(x, fmt=".1f"):
     return _f(None if x is None or x != x else 100 * x, fmt)
 
 
+def _of(share, count):
+    """"80 % of 5", or "n/a of 0" where there is nothing to count."""
+    cell = _pct(share, ".0f")
+    return f"{cell} % of {count}" if cell != "n/a" else f"n/a of {count}"
+
+
 def _floor_cells(r):
     """The cells: skating on the floor | toes below it | floating toes | steps, recall and
     precision (of how many)."""
-    steps = "" if not r.get("steps_count") else \
-        f"{_pct(r['steps'], '.0f')} % of {r['steps_count']}"
+    steps = "" if not r.get("steps_count") else _of(r["steps"], r["steps_count"])
     if steps and "steps_lifts" in r:
-        steps += f" / {_pct(r['steps_precision'], '.0f')} % of {r['steps_lifts']}"
+        steps += " / " + _of(r["steps_precision"], r["steps_lifts"])
     floating = "n/a" if r.get("floating_share") is None else \
         f"{_pct(r['floating_share'])} %, {_pct(r['floating_height'])} cm"
     return (f"{_f(r.get('skating_floor'), '.3f')} | {_pct(r.get('below_depth'))} cm, "
