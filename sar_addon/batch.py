@@ -1,7 +1,8 @@
 """Fill a clip from the command line, for scripts and evaluation.
 
     python -m sar_addon.batch INPUT [--armature NAME] [--keys 1,31,61 | --key-every K]
-        [--frames START:END] [--method sar|slerp|bezier] [--graph KIND] [--model PATH]
+        [--frames START:END] [--method sar|slerp|bezier] [--graph KIND] [--quality final|draft]
+        [--model PATH]
         [--map FILE.json] [--tolerance [DEG,MM]] [--strength PART=PCT,...] [--[no-]foot-lock]
         [--bake] [--seed N] [--previous OUT.bvh] --output OUT [--overwrite]
     python -m sar_addon.batch INPUT [--armature NAME] [--map FILE.json] --show-map
@@ -37,7 +38,7 @@ import numpy as np
 
 from .blender import bvh_in, bvh_out, controls, fcurves, fill, keyreduce, refill, rig as rigging, strength
 from .blender.fcurves import KEY_FIELDS
-from .core import mapping
+from .core import mapping, quality
 from .core.frames import consecutive_runs
 from .core.bvh import BVHError, parse_bvh, read_text
 from .core.files import replacing
@@ -74,6 +75,9 @@ def parse_args(argv):
     p.add_argument("--frames", metavar="START:END", help="inclusive frame range, clipped to the clip")
     p.add_argument("--method", choices=("sar", "slerp", "bezier"), default="sar")
     p.add_argument("--graph", choices=FILL_GRAPHS, default=DEFAULT_GRAPH)
+    p.add_argument("--quality", choices=quality.QUALITIES, default="final",
+                   help="final: SAR's fill (--graph); draft: one pass of the network over each "
+                        "gap, fast, for a preview")
     p.add_argument("--seed", metavar="N", default="0",
                    help="the variation: 0 (default) is the one fill, each other whole number "
                         "another plausible fill of the same keys, the same on every run")
@@ -417,7 +421,8 @@ def run(args):
     animator = check_animator_options(args)
     bvh_input = read_bvh_input(src) if src.suffix.lower() == ".bvh" else None
     previous = read_previous(args.previous, src, out, bvh_input) if args.previous else None
-    model = fill.SlerpModel() if args.method != "sar" else fill.load_model(args.model)
+    model_path, graph = quality.choose(args.quality, args.model, args.graph)
+    model = fill.SlerpModel() if args.method != "sar" else fill.load_model(model_path)
     load_input(src, bvh_input)
     obj = find_armature(args.armature)
     bones_map = rigging.read_map_file(args.map, obj) if args.map else None
@@ -444,7 +449,7 @@ def run(args):
             for i, (g0, g1) in enumerate(runs if args.method != "bezier" else ()):
                 fill.fill_action(obj, model=model, keyframes="KEYED" if as_keyed else "MARKERS",
                                  markers=keep.tolist(),
-                                 frame_range=(int(keep[g0]), int(keep[g1 + 1])), graph=args.graph,
+                                 frame_range=(int(keep[g0]), int(keep[g1 + 1])), graph=graph,
                                  bones_map=bones_map, only=only,
                                  progress=lambda x, i=i: shown((i + x) / len(runs)), **animator)
         finally:

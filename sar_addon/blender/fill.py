@@ -14,6 +14,7 @@ import numpy as np
 from ..core import pipeline, sequence, variation
 from ..core.errors import FillError
 from ..core.frames import among
+from ..core.quality import DRAFT_GRAPH
 from ..core.models import DEFAULT_GRAPH, FILL_GRAPHS, SlerpModel, TorchModel, load_model  # noqa: F401 (API)
 from . import keyreduce, seeds
 from .controls import open_rig
@@ -220,7 +221,7 @@ def fill_steps(obj, *, model, keyframes="KEYED", frame_range=None, key_every=10,
     remembered per gap on the action (seeds). Another frame rate than the model's (`fps`,
     default the scene's) is resampled; the keys themselves are never rewritten.
     """
-    if graph not in FILL_GRAPHS:
+    if graph not in FILL_GRAPHS + (DRAFT_GRAPH,):
         raise FillError(f"graph must be one of {', '.join(FILL_GRAPHS)}, not {graph!r}")
     if step < 1:
         raise FillError(f"step must be at least 1 frame, not {step}")
