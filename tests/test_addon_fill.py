@@ -201,7 +201,9 @@ def test_missing_torch(monkeypatch, tmp_path):
 @pytest.mark.parametrize("fps, keys", [(24, [1, 25, 49]), (60, [1, 31, 61])])
 def test_other_frame_rates_run_on_the_model_grid_and_come_back_on_scene_frames(clip, arm, fps, keys):
     """Keys 24 (or 30) scene frames apart are 30 (or 15) model frames apart at 30 fps. The
-    untrained model is SLERP on its grid; read back at the scene's frames it is SLERP there too."""
+    untrained model is SLERP on its grid; read back at the scene's frames through a cubic
+    (sequence.resample) it is SLERP there too, but within one model frame of a key between two
+    gaps, whose corner the cubic rounds (the speed carries through it)."""
     _, bvh, model = clip
     thin(arm, keys)
     bpy.context.scene.render.fps, bpy.context.scene.render.fps_base = fps, 1.0
@@ -211,8 +213,11 @@ def test_other_frame_rates_run_on_the_model_grid_and_come_back_on_scene_frames(c
     frames = [f for f in range(keys[0], keys[-1] + 1) if f not in keys]
     q, r = canonical(arm, model, frames)
     rq, rr = slerp_reference(bvh.rotations, bvh.positions[:, 1] * 0.01, [k - 1 for k in keys])
-    assert rot.quat_angle(q, rq[[f - 1 for f in frames]]).max() < 1e-4
-    np.testing.assert_allclose(r, rr[[f - 1 for f in frames]], atol=1e-5)
+    step = 30.0 / fps  # model frames a scene frame
+    corner = np.abs(np.array(frames) - keys[1]) * step < 1  # beside the middle key
+    angle = rot.quat_angle(q, rq[[f - 1 for f in frames]]).max(-1)
+    assert angle[~corner].max() < 1e-4 and (angle[corner] < 0.02).all()
+    np.testing.assert_allclose(r[~corner], rr[[f - 1 for f in frames]][~corner], atol=1e-5)
     after = curves_co(arm)
     for key, co in before.items():  # the keys themselves are never rewritten
         np.testing.assert_array_equal(after[key][np.isin(after[key][:, 0], co[:, 0])], co)

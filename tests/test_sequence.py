@@ -173,9 +173,15 @@ def test_model_grid_and_resample():
     aa, root, _ = chain([0, 1, 2])
     q, t = sequence.resample(aa, root, np.array([0.0, 1.0, 1.5, 2.0]))
     assert rot.quat_angle(q[[0, 1, 3]], rot.aa_to_quat(aa)).max() < 1e-6
-    np.testing.assert_allclose(t[2], (root[1] + root[2]) / 2, atol=1e-6)
-    mid = rot.quat_slerp(rot.aa_to_quat(aa[1]), rot.aa_to_quat(aa[2]), np.array([[0.5]]))
-    assert rot.quat_angle(q[2], mid[0]).max() < 1e-6
+    # between model frames the Catmull-Rom cubic, past the last frame along the line through
+    # the last two: at 1.5, (-p0 + 9 p1 + 9 p2 - (2 p2 - p1)) / 16
+    np.testing.assert_allclose(t[2], (-root[0] + 10 * root[1] + 7 * root[2]) / 16, atol=1e-6)
+    k = rot.aa_to_quat(aa).astype(np.float64)  # (3, J, 4), each aligned with the one before
+    for i in (1, 2):
+        k[i] *= np.where((k[i] * k[i - 1]).sum(-1, keepdims=True) < 0, -1.0, 1.0)
+    k[0] *= np.where((k[0] * k[1]).sum(-1, keepdims=True) < 0, -1.0, 1.0)
+    want = rot.normalize((-k[0] + 10 * k[1] + 7 * k[2]) / 16)
+    assert rot.quat_angle(q[2], want).max() < 1e-6
 
 
 class _Calls:
@@ -268,3 +274,26 @@ def test_a_window_filled_before_is_not_filled_again():
     spy.fill(aa[:1], root[:1], known[:1], "pipeline", 8, False)  # other options: filled anew
     assert windows() == 2
     assert len(spy.windows) <= models.WINDOWS
+
+
+def test_a_scene_at_another_rate_plays_the_model_frames_through_a_cubic():
+    """On the model's frames, resample is resample_quats bit for bit (a 30 fps scene fills as it
+    did); between them a cubic, whose speed carries through each model frame (the root's third
+    difference at 60 and 120 fps a fraction of SLERP and lerp's), with unit quaternions."""
+    from sar_addon.core import rotations as rot
+    t = np.arange(25.0)
+    aa = np.stack([np.sin(0.3 * t)[:, None] * [0.5, 0.2, 0.1], np.cos(0.2 * t)[:, None] * [0.1, 0.4, 0.0]], 1)
+    root = np.stack([np.sin(0.2 * t), np.cos(0.2 * t), 0.1 * t], 1)
+    grid = sequence.resample(aa, root, t)
+    plain = sequence.resample_quats(rot.aa_to_quat(aa), root, t)
+    assert all(np.array_equal(a, b) for a, b in zip(grid, plain))
+    for k in (0.5, 0.25):
+        u = np.arange(0, 24 / k + 1) * k
+        q, r = sequence.resample(aa, root, u)
+        ql, rl = sequence.resample_quats(rot.aa_to_quat(aa), root, u)
+        on = u == np.round(u)
+        assert np.array_equal(q[on], ql[on]) and np.array_equal(r[on], rl[on])
+        np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-12)
+        jerk = lambda x: np.linalg.norm(np.diff(x, 3, axis=0), axis=-1)[2:-2].mean()
+        assert jerk(r) < 0.4 * jerk(rl)
+        assert jerk(q.reshape(len(u), -1)) < 0.4 * jerk(ql.reshape(len(u), -1))

@@ -226,9 +226,41 @@ def _middle(out, first, a, b):
 
 
 def resample(rotations, root, u):
-    """A chain's output on the model grid, (M, J, 3) and (M, 3), at model times `u` (n,): SLERP
-    and lerp between the two nearest model frames. Returns quats (n, J, 4) and root (n, 3)."""
-    return resample_quats(rot.aa_to_quat(rotations), root, u)
+    """A chain's output on the model grid, (M, J, 3) and (M, 3), at model times `u` (n,), as a
+    scene at another rate plays it: a Catmull-Rom cubic through the model frames (quaternions
+    sign-aligned, then normalised; the root per coordinate), so that the speed carries through
+    every model frame where SLERP and lerp would break it. On a model frame itself the value is
+    resample_quats', bit for bit. Returns quats (n, J, 4) and root (n, 3)."""
+    quats = rot.aa_to_quat(rotations)
+    u = np.asarray(u, dtype=np.float64)
+    on_grid = u == np.round(u)
+    q_lin, r_lin = resample_quats(quats, root, u)
+    if on_grid.all() or len(root) < 2:
+        return q_lin, r_lin
+    m = len(root)
+    i1 = np.clip(np.floor(u).astype(int), 0, m - 2)
+    idx = i1[:, None] + np.arange(-1, 3)  # (n, 4): the frames around each u
+    w = np.clip(u - i1, 0.0, 1.0)[:, None]
+    cq = np.array(quats[np.clip(idx, 0, m - 1)], dtype=np.float64)  # (n, 4, J, 4)
+    for k in (0, 2, 3):  # each aligned with its neighbour
+        ref = cq[:, 1] if k == 0 else cq[:, k - 1]
+        cq[:, k] *= np.where((cq[:, k] * ref).sum(-1, keepdims=True) < 0, -1.0, 1.0)
+    cr = np.asarray(root, dtype=np.float64)[np.clip(idx, 0, m - 1)]  # (n, 4, 3)
+    for c in (cq, cr):  # beyond either end, the line through the last two frames: no easing
+        c[:, 0] = np.where((idx[:, 0] < 0).reshape(-1, *[1] * (c.ndim - 2)), 2 * c[:, 1] - c[:, 2], c[:, 0])
+        c[:, 3] = np.where((idx[:, 3] > m - 1).reshape(-1, *[1] * (c.ndim - 2)), 2 * c[:, 2] - c[:, 1], c[:, 3])
+    q = rot.normalize(_catmull_rom(cq, w[:, :, None, None]))
+    r = _catmull_rom(cr, w[:, :, None])
+    return (np.where(on_grid[:, None, None], q_lin, q),
+            np.where(on_grid[:, None], r_lin, r))
+
+
+def _catmull_rom(p, w):
+    """The Catmull-Rom cubic through p[:, 1] (w = 0) and p[:, 2] (w = 1), p (n, 4, ...)."""
+    w = w[:, 0]
+    p0, p1, p2, p3 = p[:, 0], p[:, 1], p[:, 2], p[:, 3]
+    return 0.5 * (2 * p1 + (p2 - p0) * w + (2 * p0 - 5 * p1 + 4 * p2 - p3) * w ** 2
+                  + (3 * (p1 - p2) + p3 - p0) * w ** 3)
 
 
 def resample_quats(quats, root, u):
