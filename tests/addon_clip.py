@@ -56,7 +56,7 @@ def model_file(path, bvh, base="slerp"):
     import torch
     from model.net.export import script
     from model.net.network import SARConfig
-    from model.train.trainer import make_model
+    from model.net.build import make_model
     from sar_addon.core.skeleton import Skeleton
     torch.manual_seed(0)
     cfg = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2,

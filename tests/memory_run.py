@@ -15,7 +15,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from model.train import data  # noqa: E402
-from model.train.trainer import TrainConfig, sample_batch, sample_task  # noqa: E402
+from model.train.config import TrainConfig  # noqa: E402
+from model.train.tasks import sample_batch, sample_task  # noqa: E402
 
 
 def rss():

@@ -12,6 +12,7 @@ import torch
 
 from model.net.network import SARConfig
 from model.train import data, distributed
+from model.net.build import make_model
 from model.train import trainer as T
 from test_train import TINY, clips  # noqa: F401  (the fixture: tiny clips, isolated cache and runs)
 
@@ -45,7 +46,7 @@ def result(run):
 
 
 def gap(a, b):
-    return max((a[k] - b[k]).abs().max().item() for k in a)
+    return max((a[k] - b[k]).abs().max().item() for k in a if a[k].numel())
 
 
 def test_two_processes_train_one_process_weights_and_resume_exactly(clips):
@@ -62,7 +63,7 @@ def test_two_processes_train_one_process_weights_and_resume_exactly(clips):
         assert a["n"] == b["n"] and abs(a["tf"] - b["tf"]) < 1e-6 * a["tf"]
 
     torch.manual_seed(0)
-    untrained = T.make_model(SARConfig(**one["config"]["net"]), data.load_motion(clips).skeleton)
+    untrained = make_model(SARConfig(**one["config"]["net"]), data.load_motion(clips).skeleton)
     assert gap(one["model"], untrained.state_dict()) > 100 * TOL  # the steps did move the weights
     assert gap(two["model"], one["model"]) < TOL
     assert two["step"] == 4 and two["rng"] == one["rng"] and two["config"] == one["config"]

@@ -49,7 +49,7 @@ def test_clip_sources_name_every_clip_as_the_loader_does(bandai_dir, motion):
 def tiny_model(motion, tmp_path_factory):
     from model.net.export import script
     from model.net.network import SARConfig
-    from model.train.trainer import make_model
+    from model.net.build import make_model
     cfg = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2)
     path = tmp_path_factory.mktemp("model") / "tiny.pt"
     script(make_model(cfg, motion.skeleton).eval()).save(str(path))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from model.train import data, libraries
-from model.train.trainer import sample_batch
+from model.train.tasks import sample_batch
 from sar_addon.core import mapping, retarget, rotations as rot
 from sar_addon.core.bvh import BVH, format_bvh, parse_bvh
 from sar_addon.core.sequence import resample_quats
@@ -134,6 +134,16 @@ def test_a_first_library_on_another_skeleton_is_refused_with_the_fix(libs):
     with pytest.raises(ValueError, match=r"^walk_0\.bvh: its joints differ from the first "
                                          r"library's, which is not on the canonical skeleton"):
         data.load_motion([daz, canon], use_cache=False)
+
+
+def test_hdm05_repetitions_share_their_subject_and_action_and_a_split():
+    assert data.take_of("HDM_bd_kickLFront1Reps_003.bvh") == "HDM_bd_kickLFront1Reps"
+    assert data.take_of("x/HDM_tr_squat1Reps_012.bvh") == "x/HDM_tr_squat1Reps"
+    takes = [f"HDM_{s}_{a}" for s in ("bd", "bk", "dg", "mm", "tr")
+             for a in ("squat1Reps", "grabHighR", "hopBothLegs1hops", "throwBasketball")]
+    for t in takes:
+        assert len({data.split_of(f"{t}_{i:03d}.bvh") for i in range(1, 13)}) == 1
+    assert len({data.split_of(f"{t}_001.bvh") for t in takes}) > 1  # takes go to both sides
 
 
 def test_salsa_partners_share_a_take_and_a_split():

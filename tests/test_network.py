@@ -14,7 +14,7 @@ from model.net.network import SARConfig
 from model.net.inbetween import _rotate, config_of
 from model.net.rotations import aa_to_quat as t_aa_to_quat
 from model.net.rotations import matrix_to_6d, quat_mul, quat_to_aa, quat_to_matrix
-from model.train.trainer import make_model
+from model.net.build import make_model
 from sar_addon.core.rotations import aa_to_quat, quat_angle
 from sar_addon.core.skeleton import Skeleton, mirror
 
@@ -378,3 +378,31 @@ def test_an_untrained_model_is_its_base():
     assert (out_root - br).abs().max() < 1e-5
     with pytest.raises(ValueError, match="base must be slerp or spline"):
         make_model(replace(CFG, base="bezier"), Skeleton(NAMES, PARENTS, OFFSETS, 1))
+
+
+def test_a_variation_code_moves_the_generated_frames_alone_and_zero_is_the_one_fill():
+    """z = 0 (and no z) is the one fill bit for bit; another z moves the generated frames and
+    keeps the known ones; the scripted file fills each z as the eager model does; a model
+    without a latent refuses a z, in one line."""
+    torch.manual_seed(3)
+    model = make_model(replace(CFG, latent=4), Skeleton(NAMES, PARENTS, OFFSETS, 1)).eval()
+    torch.nn.init.normal_(model.net.decoder[2].weight, std=0.3)
+    rot, root = motion(2, 25)
+    known = torch.zeros(2, 25, dtype=torch.bool)
+    known[:, [0, 12, 24]] = True
+    one = model.fill(rot, root, known, "pairs")
+    zero = model.fill(rot, root, known, "pairs", z=torch.zeros(2, 4))
+    assert all(torch.equal(a, b) for a, b in zip(one, zero))
+    z = torch.randn(2, 4, generator=torch.Generator().manual_seed(1))
+    other = model.fill(rot, root, known, "pairs", z=z)
+    moved = (other[0] - one[0]).abs().amax((-1, -2))  # (B, N)
+    assert (moved[:, ~known[0]] > 1e-4).all() and torch.equal(other[0][known], rot[known])
+    scripted = script(model)
+    for code in (None, z):
+        a, b = model.fill(rot, root, known, "pairs", z=code), scripted.fill(rot, root, known, "pairs", 8, True, code)
+        assert (a[0] - b[0]).abs().max() < 1e-5
+    assert scripted.latent == 4 and config_of(scripted).latent == 4
+    with pytest.raises(ValueError, match=r"z must be \(B, 4\)"):
+        model.fill(rot, root, known, "pairs", z=torch.zeros(2, 3))
+    with pytest.raises(ValueError, match="this model has none"):
+        random_model().fill(rot, root, known, "pairs", z=torch.zeros(2, 4))

@@ -7,7 +7,9 @@ import torch
 from model.net.export import script
 from model.net.inbetween import PER_JOINT_WEIGHTS, config_of, load_weights
 from model.train import tasks
-from model.train import trainer as T
+from model.net.build import make_model
+from model.train.config import TrainConfig
+from model.train.objective import Objective
 from sar_addon.core.models import DEFAULT_MODEL, load_torchscript
 from test_network import motion, random_model
 
@@ -98,7 +100,7 @@ def test_the_shipped_weights_fill_as_their_file_does_in_the_per_joint_model():
         pytest.skip("no shipped model")
     from model.tools.canonical import skeleton
     shipped = load_torchscript(DEFAULT_MODEL)
-    model = T.make_model(config_of(shipped), skeleton()).eval()
+    model = make_model(config_of(shipped), skeleton()).eval()
     load_weights(model, shipped.state_dict())
     g = torch.Generator().manual_seed(3)
     aa = torch.randn(1, 31, 22, 3, generator=g) * 0.3
@@ -138,7 +140,7 @@ def test_the_loss_ignores_known_joints_of_generated_frames():
     from model.net.network import SARConfig
     from model.tools.canonical import skeleton
     cfg = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2)
-    tr = T.Trainer(T.make_model(cfg, skeleton()), T.TrainConfig())
+    tr = Objective(make_model(cfg, skeleton()), TrainConfig())
     rng = np.random.default_rng(0)
     gt6d = torch.from_numpy(rng.normal(size=(1, 10, 22, 6)).astype(np.float32))
     gt_root = torch.zeros(1, 10, 3)

@@ -34,7 +34,7 @@ from model.eval.variations import evaluate_variations
 from model.eval.report import LAFAN_ROWS, render, write_figures, write_long_figure
 from model.eval.baselines import BASELINES
 from model.train.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_motion, split_names, window_starts
-from model.train.trainer import hip_pair
+from model.net.build import hip_pair
 from sar_addon.core.rotations import aa_to_quat, quat_to_aa
 from sar_addon.core.skeleton import forward_kinematics
 from sar_addon.core.models import DEFAULT_GRAPH, DEFAULT_MODEL, load_torchscript

@@ -16,7 +16,8 @@ from model.train.data import gather_windows, load_motion
 from model.net.inbetween import config_of, load_weights
 from model.net.network import SARConfig
 from model.net.rotations import quat_to_aa
-from model.train.trainer import RUNS, make_model
+from model.net.build import make_model
+from model.train.trainer import RUNS
 from sar_addon.core.models import DEFAULT_MODEL, GRAPHS, load_torchscript
 
 VERSION = "0.1.0"

@@ -77,6 +77,7 @@ class Inbetween(nn.Module):
     level_ratio: int
     base_kind: str
     known_per_joint: bool
+    latent: int
     graph_kinds: List[str]
     mirror_pairs: Tensor
     mirror_sign: Tensor
@@ -100,6 +101,7 @@ class Inbetween(nn.Module):
             raise ValueError(f"base must be slerp or spline, not {cfg.base!r}")
         self.base_kind = cfg.base
         self.known_per_joint = True  # fill takes known (B, N, J + 1); files before it do not
+        self.latent = cfg.latent  # width of fill's variation code z; 0: one fill per keys
         # an attribute: TorchScript reads no globals. "smoothing" is stage three alone, over the
         # frames as given: the key windows of sar_addon.core.sequence
         self.graph_kinds = list(GRAPHS) + ["parallel", "smoothing"]
@@ -240,33 +242,36 @@ class Inbetween(nn.Module):
                 torch.stack(targets).to(dev))
 
     def generate(self, rot6d: Tensor, root: Tensor, base6d: Tensor, base_root: Tensor,
-                 known: Tensor, order: Tensor, mask: Tensor, target: Tensor, lag: int = 1
-                 ) -> Tuple[Tensor, Tensor, Tensor]:
+                 known: Tensor, order: Tensor, mask: Tensor, target: Tensor, lag: int = 1,
+                 z: Optional[Tensor] = None) -> Tuple[Tensor, Tensor, Tensor]:
         """Stages one and two, `lag` frames per step along `order` (G.lag: the row `lag` places
         back predicts each), with cached keys and values (known (B, N, J + 1); a generated frame
         keeps its known joints). Also returns every frame's encoded pose (B, N, C) as it ends:
         each frame is encoded once, when it is fed, and the smoothing pass that follows reads
-        them rather than encoding the window again. A window's steps start at its first
+        them rather than encoding the window again. z (B, latent): the variation code.
+        A window's steps start at its first
         generated frame, so with two frames a step the windows whose known frames differ in
         number by an odd count go in calls of their own."""
         known = self.per_joint(known)
         nk = known.all(-1).sum(1)  # (B,)
         parity = (nk - nk.min()) % lag
         if not bool((parity > 0).any()):
-            return self._generate(rot6d, root, base6d, base_root, known, order, mask, target, lag)
+            return self._generate(rot6d, root, base6d, base_root, known, order, mask, target, lag,
+                                  z)
         poses = rot6d.new_zeros(rot6d.shape[0], rot6d.shape[1], self.net.width)
         rot6d, root = rot6d.clone(), root.clone()
         for p in range(lag):
             at = torch.nonzero(parity == p).flatten()
             if len(at) > 0:
                 g6, gr, gp = self._generate(rot6d[at], root[at], base6d[at], base_root[at],
-                                            known[at], order[at], mask[at], target[at], lag)
+                                            known[at], order[at], mask[at], target[at], lag,
+                                            None if z is None else z[at])
                 rot6d[at], root[at], poses[at] = g6, gr, gp
         return rot6d, root, poses
 
     def _generate(self, rot6d: Tensor, root: Tensor, base6d: Tensor, base_root: Tensor,
-                  known: Tensor, order: Tensor, mask: Tensor, target: Tensor, lag: int
-                  ) -> Tuple[Tensor, Tensor, Tensor]:
+                  known: Tensor, order: Tensor, mask: Tensor, target: Tensor, lag: int,
+                  z: Optional[Tensor]) -> Tuple[Tensor, Tensor, Tensor]:
         """`generate` for windows whose first generated frames are a multiple of `lag` apart in
         the order. The wholly known frames lead every order, so the rows that predict only
         known frames go through in one call (a prefill, as a language model reads its prompt):
@@ -280,7 +285,7 @@ class Inbetween(nn.Module):
         # a row's token but its frame's pose, for all rows in two calls, not two per step; then
         # everything a step reads but the frame it is fed, in step order (row order[:, i]
         # predicts tgt[:, i]), so that a step indexes only the frames being generated
-        terms = self.net.row_terms(rot6d, root, known, target, 0)  # (B, N, C)
+        terms = self.net.row_terms(rot6d, root, known, target, 0, z)  # (B, N, C)
         joint_terms = self.net.encoder.joint_terms(known)  # (B, N, J + 1, d)
         bb = torch.arange(bsz, device=known.device).unsqueeze(1)
         tgt = target[bb, order]  # (B, N)
@@ -315,7 +320,8 @@ class Inbetween(nn.Module):
         return rot6d, root, poses
 
     def smooth(self, rot6d: Tensor, root: Tensor, base6d: Tensor, base_root: Tensor,
-               known: Tensor, poses: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
+               known: Tensor, poses: Optional[Tensor] = None, z: Optional[Tensor] = None
+               ) -> Tuple[Tensor, Tensor]:
         """Stage three: every frame again, in parallel, conditioned on every frame. Like every
         other output it is a residual over the base, not over its own noisy input: a
         correction of the input would have to reproduce each frame's noise to cancel it.
@@ -325,7 +331,7 @@ class Inbetween(nn.Module):
         bsz, n = known.shape[:2]
         full = torch.ones(bsz, n, n, dtype=torch.bool, device=known.device)
         tgt = torch.arange(n, device=known.device).expand(bsz, n)
-        d6, dr = self.net(rot6d, root, known, tgt, 1, full, poses)
+        d6, dr = self.net(rot6d, root, known, tgt, 1, full, poses, z)
         return (torch.where(known[..., :-1, None], rot6d, base6d + d6),
                 torch.where(known[..., -1:], root, base_root + dr))
 
@@ -344,9 +350,9 @@ class Inbetween(nn.Module):
         return rot6d, root_in, base6d, br, qy, shift
 
     def fill_quats(self, quats: Tensor, root: Tensor, known: Tensor, kind: str,
-                   spacing: int = 8) -> Tuple[Tensor, Tensor]:
+                   spacing: int = 8, z: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
         """known (B, N) or (B, N, J + 1); `kind` "smoothing" is stage three alone, over the
-        unknown frames as given."""
+        unknown frames as given; z (B, latent) the variation code, None the one fill."""
         known = self.per_joint(known)
         rot6d, root_c, base6d, base_root, qy, shift = self.prepare(quats, root, known,
                                                                    kind == "smoothing")
@@ -354,25 +360,28 @@ class Inbetween(nn.Module):
         if kind != "parallel" and kind != "smoothing":
             order, mask, target = self.graphs(known, kind, spacing)
             rot6d, root_c, poses = self.generate(rot6d, root_c, base6d, base_root, known, order,
-                                                 mask, target, G.lag(kind))
+                                                 mask, target, G.lag(kind), z)
         if G.smooths(kind) or kind == "parallel" or kind == "smoothing":
-            rot6d, root_c = self.smooth(rot6d, root_c, base6d, base_root, known, poses)
+            rot6d, root_c = self.smooth(rot6d, root_c, base6d, base_root, known, poses, z)
         q = matrix_to_quat(sixd_to_matrix(rot6d))
         return self.uncanonical(q, root_c, qy, shift)
 
     def fill_both(self, quats: Tensor, root: Tensor, known: Tensor, kind: str,
-                  spacing: int, mirrored: bool) -> Tuple[Tensor, Tensor]:
+                  spacing: int, mirrored: bool, z: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
         """The fill of the poses and of their mirror image in one batch, averaged (`join`), or,
         without `mirrored`, the first alone. Trained on both sides, the model errs differently
         on each; the average is more accurate and smoother, and the fill is exactly
         mirror-symmetric (docs/MODEL.md)."""
         if not mirrored:
-            return self.fill_quats(quats, root, known, kind, spacing)
+            return self.fill_quats(quats, root, known, kind, spacing, z)
         b = quats.shape[0]
         mq, mr = self.mirror(quats, root)
         known = self.per_joint(known)
+        zz: Optional[Tensor] = None
+        if z is not None:
+            zz = torch.cat([z, z])
         q, r = self.fill_quats(torch.cat([quats, mq]), torch.cat([root, mr]),
-                               torch.cat([known, self.mirror_known(known)]), kind, spacing)
+                               torch.cat([known, self.mirror_known(known)]), kind, spacing, zz)
         return self.join(q[:b], r[:b], q[b:], r[b:])
 
     def join(self, q: Tensor, r: Tensor, mq: Tensor, mr: Tensor) -> Tuple[Tensor, Tensor]:
@@ -384,7 +393,7 @@ class Inbetween(nn.Module):
         return q / q.norm(p=2, dim=-1, keepdim=True), 0.5 * (r + back_r)
 
     def fill_long(self, quats: Tensor, root: Tensor, known: Tensor, kind: str,
-                  spacing: int, mirrored: bool) -> Tuple[Tensor, Tensor]:
+                  spacing: int, mirrored: bool, z: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
         """Sequences longer than max_frames, one at a time. A gap too long for one window first
         gets coarse keyframes from a pass over a time-downsampled window (an extra keyframe level);
         then the sequence is cut at wholly known frames into windows of at most max_frames frames
@@ -394,6 +403,9 @@ class Inbetween(nn.Module):
         out_r: List[Tensor] = []
         for b in range(quats.shape[0]):
             q, r, k = quats[b:b + 1].clone(), root[b:b + 1].clone(), known[b:b + 1].clone()
+            zb: Optional[Tensor] = None
+            if z is not None:
+                zb = z[b:b + 1]
             keys: List[int] = torch.nonzero(k[0].all(-1)).flatten().tolist()
             for i in range(len(keys) - 1):
                 a, e = keys[i], keys[i + 1]
@@ -402,7 +414,7 @@ class Inbetween(nn.Module):
                     m = (e - a + step - 1) // step
                     idx = torch.tensor([a + (j * (e - a) + m // 2) // m for j in range(m + 1)])
                     ck = k[:, idx].clone()
-                    cq, cr = self.fill_both(q[:, idx], r[:, idx], ck, kind, spacing, mirrored)
+                    cq, cr = self.fill_both(q[:, idx], r[:, idx], ck, kind, spacing, mirrored, zb)
                     q[:, idx], r[:, idx] = cq, cr
                     k[0, idx] = True
             cuts: List[int] = torch.nonzero(k[0].all(-1)).flatten().tolist()
@@ -412,14 +424,15 @@ class Inbetween(nn.Module):
                     i += 1
                 e = cuts[i]
                 wq, wr = self.fill_both(q[:, s:e + 1], r[:, s:e + 1], k[:, s:e + 1], kind,
-                                        spacing, mirrored)
+                                        spacing, mirrored, zb)
                 q[:, s:e + 1], r[:, s:e + 1] = wq, wr
                 s = e
             out_q.append(q)
             out_r.append(r)
         return torch.cat(out_q), torch.cat(out_r)
 
-    def _checked(self, rotations: Tensor, root: Tensor, known: Tensor, graph: str) -> Tensor:
+    def _checked(self, rotations: Tensor, root: Tensor, known: Tensor, graph: str,
+                 z: Optional[Tensor] = None) -> Tensor:
         """known as (B, N, J + 1), once the inputs are found to be what `fill` takes."""
         if graph not in self.graph_kinds:
             raise ValueError("graph must be one of " + ", ".join(self.graph_kinds))
@@ -430,6 +443,10 @@ class Inbetween(nn.Module):
                 known.shape == frames or known.shape == frames + (len(self.joint_names) + 1,)):
             raise ValueError("root must be (B, N, 3) and known (B, N) or (B, N, J + 1), matching "
                              "rotations")
+        if z is not None and (z.dim() != 2 or z.shape[0] != rotations.shape[0]
+                              or z.shape[1] != self.latent):
+            raise ValueError(f"z must be (B, {self.latent}): one variation code a window"
+                             + ("" if self.latent else "; this model has none, leave z out"))
         known = self.per_joint(known)
         if not bool(known[:, 0].all()) or not bool(known[:, -1].all()):
             raise ValueError("the first and last frames of every window must be wholly known")
@@ -443,37 +460,42 @@ class Inbetween(nn.Module):
 
     @torch.jit.export
     def fill(self, rotations: Tensor, root: Tensor, known: Tensor, graph: str = "pipeline",
-             spacing: int = 8, mirrored: bool = True) -> Tuple[Tensor, Tensor]:
+             spacing: int = 8, mirrored: bool = True, z: Optional[Tensor] = None
+             ) -> Tuple[Tensor, Tensor]:
         """rotations (B, N, J, 3) axis-angle, root (B, N, 3) metres, known (B, N) bool, or
         (B, N, J + 1) for knowledge per joint (the root's position last);
         `spacing` is the pipeline's stage-one keyframe spacing in frames; `mirrored` averages
-        the fill with its mirror image's (fill_both). Every graph reads only the known frames
-        but "smoothing", which refines the unknown frames as given."""
-        known = self._checked(rotations, root, known, graph)
+        the fill with its mirror image's (fill_both); z (B, latent) is a variation code per
+        window (None, or zeros: the one fill). Every graph reads only the known frames but
+        "smoothing", which refines the unknown frames as given."""
+        known = self._checked(rotations, root, known, graph, z)
         with torch.no_grad():
             if rotations.shape[1] > self.max_frames:
-                q, r = self.fill_long(aa_to_quat(rotations), root, known, graph, spacing, mirrored)
+                q, r = self.fill_long(aa_to_quat(rotations), root, known, graph, spacing, mirrored,
+                                      z)
             else:
-                q, r = self.fill_both(aa_to_quat(rotations), root, known, graph, spacing, mirrored)
+                q, r = self.fill_both(aa_to_quat(rotations), root, known, graph, spacing, mirrored,
+                                      z)
         return self._output(rotations, root, known, q, r)
 
     @torch.jit.export
     def fill_side(self, rotations: Tensor, root: Tensor, known: Tensor, graph: str = "pipeline",
-                  spacing: int = 8, side: int = 0) -> Tuple[Tensor, Tensor]:
+                  spacing: int = 8, side: int = 0, z: Optional[Tensor] = None
+                  ) -> Tuple[Tensor, Tensor]:
         """One half of `fill`'s mirror average, for windows of at most max_frames frames: side 0
         the windows' fill, side 1 their mirror image's (quats (B, N, J, 4), root), to be averaged
         by `join_sides`. The two halves of one window run as two calls side by side
         (sar_addon.core.sequence.TorchModel), where one call of both is a chain of steps that a
         second thread cannot share."""
-        known = self._checked(rotations, root, known, graph)
+        known = self._checked(rotations, root, known, graph, z)
         if rotations.shape[1] > self.max_frames:
             raise ValueError("fill_side takes windows of at most max_frames frames; use fill")
         quats = aa_to_quat(rotations)
         with torch.no_grad():
             if side == 0:
-                return self.fill_quats(quats, root, known, graph, spacing)
+                return self.fill_quats(quats, root, known, graph, spacing, z)
             mq, mr = self.mirror(quats, root)
-            return self.fill_quats(mq, mr, self.mirror_known(known), graph, spacing)
+            return self.fill_quats(mq, mr, self.mirror_known(known), graph, spacing, z)
 
     @torch.jit.export
     def join_sides(self, rotations: Tensor, root: Tensor, known: Tensor, q: Tensor, r: Tensor,
@@ -486,13 +508,15 @@ class Inbetween(nn.Module):
 
 # weights that models from before per-joint knowledge lack; they start at zero (network.py)
 PER_JOINT_WEIGHTS = ("net.encoder.joint_known", "net.cond.weight")
+# and the variation code's projection, which files without a latent lack (empty: latent 0)
+OPTIONAL_WEIGHTS = PER_JOINT_WEIGHTS + ("net.latent_in",)
 
 
 def load_weights(model: Inbetween, state: dict) -> None:
     """Load `state` into `model`, which may be newer than the weights by the per-joint terms
-    alone (they then stay at zero and the model fills as the weights' own model did)."""
+    and an empty latent alone (the model then fills as the weights' own model did)."""
     missing, unexpected = model.load_state_dict(state, strict=False)
-    wrong = [k for k in missing if k not in PER_JOINT_WEIGHTS] + list(unexpected)
+    wrong = [k for k in missing if k not in OPTIONAL_WEIGHTS] + list(unexpected)
     if wrong:
         raise KeyError(f"weights do not fit the model: {', '.join(wrong[:5])}")
 
@@ -509,5 +533,6 @@ def config_of(scripted) -> SARConfig:
                      spatial_layers=count("net.encoder.blocks."),
                      spatial_heads=int(getattr(scripted.net.encoder.blocks, "0").heads),
                      width=sd["net.ln_f.weight"].shape[0], layers=count("net.blocks."),
+                     latent=sd["net.latent_in"].shape[0] if "net.latent_in" in sd else 0,
                      heads=int(getattr(scripted.net.blocks, "0").heads), max_frames=int(scripted.max_frames),
                      base=str(getattr(scripted, "base_kind", "slerp")))  # files before 0.1.0+sar-v14

@@ -8,7 +8,10 @@ Additions to the paper:
   (row refines its own frame);
 - knowledge per joint: each joint token carries whether that joint is known, and the row that
   generates a frame also sees that frame's known joints (`cond`), so that a partly known frame is
-  generated like any other, conditioned on what is known of it (docs/MODEL.md, "Per-joint keys").
+  generated like any other, conditioned on what is known of it (docs/MODEL.md, "Per-joint keys");
+- a variation code z (`latent`): every row adds a projection of it, and z = 0 adds nothing, so
+  the fill with z = 0 is the one fill; training draws z from a posterior over the whole window
+  (`posterior`), a conditional VAE's, so that z ~ N(0, I) draws other plausible fills.
 The decoder's last layer and both per-joint terms start at zero, so an untrained model returns its
 input interpolation, and a model trained before the per-joint terms existed loads unchanged.
 """
@@ -35,6 +38,7 @@ class SARConfig:
     dropout: float = 0.0
     base: str = "slerp"       # what the residual is over: "slerp" gap by gap, or "spline", a cubic
                               # through the known frames, smooth across keys (Inbetween.base)
+    latent: int = 0           # width of the variation code z; 0: one fill per keys
 
 
 class Block(nn.Module):
@@ -156,6 +160,14 @@ class SARNet(nn.Module):
         # the known joints of the frame a row generates (6D and root, masked, with the mask)
         self.cond = nn.Linear(cfg.n_joints * 7 + 4, cfg.width, bias=False)
         nn.init.zeros_(self.cond.weight)
+        self.latent = cfg.latent
+        if cfg.latent:  # z = 0 adds nothing
+            self.latent_in = nn.Parameter(torch.randn(cfg.latent, cfg.width) * 0.02)
+        else:  # a buffer: an unused parameter would stall DDP's reduction
+            self.register_buffer("latent_in", torch.zeros(0, cfg.width))
+        # q(z | window): from the encoded poses of the whole window, the capture's in training
+        self.posterior = nn.Sequential(nn.Linear(cfg.width, cfg.width), nn.GELU(),
+                                       nn.Linear(cfg.width, 2 * cfg.latent)) if cfg.latent else nn.Identity()
         self.blocks = nn.ModuleList([Block(cfg.width, cfg.heads, cfg.dropout)
                                      for _ in range(cfg.layers)])
         self.ln_f = nn.LayerNorm(cfg.width)
@@ -172,11 +184,21 @@ class SARNet(nn.Module):
         x = torch.cat([(rot6d * kj).flatten(2), kj.flatten(2), root * kr, kr], dim=-1)
         return self.cond(x)
 
+    def encode_posterior(self, poses: Tensor, known: Tensor) -> Tuple[Tensor, Tensor]:
+        """Mean and log-variance (B, latent) of q(z | window) from its encoded poses (B, N, C),
+        averaged over the frames not wholly known (known (B, N, J + 1)): what the gap does."""
+        h = self.posterior[0](poses)
+        w = (~known.all(-1)).to(h.dtype).unsqueeze(-1)
+        h = (h * w).sum(1) / w.sum(1).clamp_min(1.0)
+        out = self.posterior[2](self.posterior[1](h))
+        return out[:, :self.latent], out[:, self.latent:]
+
     def row_terms(self, rot6d: Tensor, root: Tensor, known: Tensor, target: Tensor,
-                  stage: int) -> Tensor:
+                  stage: int, z: Optional[Tensor] = None) -> Tensor:
         """What row i's token adds to its frame's encoded pose, for every row i of the window at
         once (B, N, C): its position, the frame it predicts (`target` (B, N)), whether it is
-        known (known (B, N, J + 1)), the stage, and the known joints of its target (`condition`).
+        known (known (B, N, J + 1)), the stage, the known joints of its target (`condition`) and
+        the variation code z (B, latent), where given.
         None of it changes while a generation fills the unknown joints, so the steps of
         `Inbetween.generate` read it from here rather than each computing its own."""
         b, n = target.shape
@@ -186,7 +208,10 @@ class SARNet(nn.Module):
                               root.gather(1, at.expand(root.shape)),
                               known.gather(1, at.expand(known.shape)))
         x = sinusoid(pos, self.width) + self.target_proj(sinusoid(target, self.width))
-        return x + self.known_emb(known.all(-1).long()) + self.stage_emb.weight[stage] + cond
+        x = x + self.known_emb(known.all(-1).long()) + self.stage_emb.weight[stage] + cond
+        if z is not None:
+            x = x + (z @ self.latent_in).unsqueeze(1)
+        return x
 
     def decode(self, h: Tensor) -> Tuple[Tensor, Tensor]:
         out = self.decoder(self.ln_f(h))
@@ -194,15 +219,16 @@ class SARNet(nn.Module):
         return out[..., :-3].reshape(b, t, self.n_joints, 6), out[..., -3:]  # deltas
 
     def forward(self, rot6d: Tensor, root: Tensor, known: Tensor, target: Tensor, stage: int,
-                mask: Tensor, poses: Optional[Tensor] = None) -> Tuple[Tensor, Tensor]:
+                mask: Tensor, poses: Optional[Tensor] = None, z: Optional[Tensor] = None
+                ) -> Tuple[Tensor, Tensor]:
         """All rows at once: rot6d (B, N, J, 6), root (B, N, 3), known (B, N, J + 1), target
         (B, N), mask (B, N, N); `poses` (B, N, C), their SpatialEncoder output where the caller
-        has it already. Returns the deltas (B, N, J, 6), (B, N, 3) that row i predicts for frame
-        target[i]."""
+        has it already; z (B, latent) the variation code. Returns the deltas (B, N, J, 6),
+        (B, N, 3) that row i predicts for frame target[i]."""
         known = per_joint(known, self.n_joints)
         if poses is None:
             poses = self.encoder(rot6d, root, known)
-        x = poses + self.row_terms(rot6d, root, known, target, stage)
+        x = poses + self.row_terms(rot6d, root, known, target, stage, z)
         for blk in self.blocks:
             x = blk(x, mask)
         return self.decode(x)

@@ -125,7 +125,7 @@ def untrained_file(path, cfg=None):
     from model.tools.canonical import skeleton
     from model.net.export import script
     from model.net.network import SARConfig
-    from model.train.trainer import make_model
+    from model.net.build import make_model
     torch.manual_seed(0)
     script(make_model(cfg or SARConfig(), skeleton()).eval()).save(str(path))
     return Path(path)
@@ -136,7 +136,7 @@ def load(path, loads):
     (first and median), and the add-on's load_model time."""
     from model.net.inbetween import config_of, load_weights
     from model.tools.canonical import skeleton
-    from model.train.trainer import make_model
+    from model.net.build import make_model
     from sar_addon.core import models
     times = []
     for _ in range(max(loads, 1)):

@@ -40,6 +40,8 @@ SHARD_FRAMES = 1 << 18  # frames per cache shard: 92 MiB of quaternions, 2.4 hou
 RETARGET_VERSION = 2    # in the cache key of retargeted libraries: bump when their clips change
 # CMU's salsa clips come in partner pairs, salsa_NN and salsa_(NN+15): one take, one split
 PARTNERS = (re.compile(r"^(?P<head>(?:.*/)?salsa_)(?P<n>\d+)(?P<tail>\.bvh)$"), 15)
+# HDM05's clips are repetitions of one take, HDM_<subject>_<action>_<nnn>: split by subject and action
+REPETITION = re.compile(r"^(?P<take>(?:.*/)?HDM_[a-z]+_[A-Za-z0-9]+)_\d+\.bvh$")
 
 
 class Frames:
@@ -308,7 +310,11 @@ def load_motion(source=DEFAULT_DATA, use_cache=True, verbose=False, cache_dir=No
 
 def take_of(name):
     """The name of the take a clip belongs to: its own, but for a salsa partner (PARTNERS) the
-    name of the first dancer's clip."""
+    name of the first dancer's clip, and for an HDM05 repetition (REPETITION) its subject and
+    action."""
+    rep = REPETITION.match(name)
+    if rep:
+        return rep.group("take")
     pattern, apart = PARTNERS
     m = pattern.match(name)
     if m and int(m.group("n")) > apart:

@@ -1,8 +1,8 @@
 """What a training step is given: the known frames (the tasks, shared by a batch or, for keys
 at each window's own extremes, per window), which body parts are known apart from the keys, and
 the windows themselves (drawn per library weight, slowed, held, mirrored). Numpy, the windows
-handed back as torch tensors; each draw comes from the run's one generator, in an order that
-older runs resume with unchanged.
+handed back as torch tensors; every draw comes from the run's one generator, so that a resumed
+run and a run over several processes draw what one uninterrupted process draws.
 """
 import numpy as np
 import torch
@@ -44,14 +44,26 @@ def sample_task(rng, tc, max_frames: int):
         known[rng.choice(np.arange(2, n - 2), size=int(rng.integers(1, 4)), replace=False)] = True
     else:
         c = int(rng.integers(2, tc.max_context + 1))
-        after = 1  # no draw without after_context: older runs resume with their draws
-        if tc.after_context > 0 and rng.random() < tc.after_context:
+        after = 1
+        if rng.random() < tc.after_context:
             after = int(rng.integers(2, tc.max_context + 1))
         n = c + int(rng.integers(5, tc.max_gap + 1)) + after
         known = np.zeros(n, bool)
         known[:c] = True
         known[n - after:] = True
     known[0] = known[-1] = True
+    return known
+
+
+def long_task(rng, tc, max_frames: int):
+    """One gap longer than the others, max_gap to long_gap frames (a key every 120 frames is one
+    such gap), with 1 to 10 known frames on either side, in at most max_frames frames."""
+    before, after = (int(x) for x in rng.integers(1, tc.max_context + 1, size=2))
+    top = min(tc.long_gap, max_frames - before - after)
+    n = before + int(rng.integers(min(tc.max_gap + 1, top), top + 1)) + after
+    known = np.zeros(n, bool)
+    known[:before] = True
+    known[n - after:] = True
     return known
 
 
@@ -92,11 +104,8 @@ def sample_batch(rng, motion, lengths, n, batch, skeleton, part=slice(None), slo
     clips = rng.choice(ok, size=batch, p=draw / draw.sum())
     starts = (rng.random(batch) * (lengths[clips] - n + 1)).astype(np.int64)
     flip = rng.random(batch) < 0.5
-    pace = np.ones(batch)
-    if slow[0] > 0:  # no draws otherwise: runs from before the option resume unchanged
-        pace = np.where(rng.random(batch) < slow[0], rng.uniform(slow[1], 1.0, batch), 1.0)
-    if hold[0] > 0:
-        pace = np.where(rng.random(batch) < hold[0], rng.uniform(0.0, hold[1], batch), pace)
+    pace = np.where(rng.random(batch) < slow[0], rng.uniform(slow[1], 1.0, batch), 1.0)
+    pace = np.where(rng.random(batch) < hold[0], rng.uniform(0.0, hold[1], batch), pace)
     clips, starts, flip, pace = clips[part], starts[part], flip[part], pace[part]
     q, r = gather_windows(motion, np.stack([clips, starts], 1), n)
     if (pace < 1).any():
@@ -113,7 +122,7 @@ def slowed(q, r, pace):
     their first frame (sequence.resample_quats). Without it a gap of slow motion is rare in
     training, and the model adds motion where interpolation is already right."""
     rows = [sequence.resample_quats(q[i], r[i], np.arange(q.shape[1]) * pace[i])
-            for i in range(len(q))]  # every row, as the run that trained v10 did
+            for i in range(len(q))]
     return np.stack([a for a, _ in rows]), np.stack([b for _, b in rows])
 
 
