@@ -46,6 +46,23 @@ def run(folder, *extra):
     return torch.load(T.RUNS / "tiny" / "ckpt.pt", weights_only=False), log
 
 
+def killed_after_step_4(folder, *extra):
+    """A run of `extra` killed just after its step-4 checkpoint (TINY validates every 2 steps)."""
+    real_lr = T.lr_at
+
+    def interrupted(step, tc):
+        if step == 4:
+            raise KeyboardInterrupt
+        return real_lr(step, tc)
+
+    T.lr_at = interrupted
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run(folder, *extra)
+    finally:
+        T.lr_at = real_lr
+
+
 def test_resumed_training_equals_an_uninterrupted_run(clips):
     whole, whole_log = run(clips, "--steps", "6", "--tf-fraction", "0.5")
     assert whole["step"] == 6 and whole["config"]["net"]["width"] == 16
@@ -53,19 +70,7 @@ def test_resumed_training_equals_an_uninterrupted_run(clips):
     assert "smooth" in whole_log[-2] and "val_mpjpe" in whole_log[-1]  # step two ran, and validation
     (T.RUNS / "tiny").rename(T.RUNS / "whole")
 
-    real_lr = T.lr_at
-
-    def interrupted(step, tc):
-        if step == 4:  # killed just after the step-4 checkpoint
-            raise KeyboardInterrupt
-        return real_lr(step, tc)
-
-    T.lr_at = interrupted
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            run(clips, "--steps", "6", "--tf-fraction", "0.5")
-    finally:
-        T.lr_at = real_lr
+    killed_after_step_4(clips, "--steps", "6", "--tf-fraction", "0.5")
     resumed, log = run(clips)
     assert resumed["step"] == 6 and [r["step"] for r in log] == list(range(6))
     for k, v in whole["model"].items():
@@ -301,19 +306,7 @@ def test_a_carried_checkpoint_resumes_a_run_on_a_machine_without_its_folder(clip
     whole, _ = run(clips, "--steps", "6", "--tf-fraction", "0.5")
     (T.RUNS / "tiny").rename(T.RUNS / "whole")
     carry = tmp_path / "carry"
-    real_lr = T.lr_at
-
-    def interrupted(step, tc):
-        if step == 4:  # killed just after the step-4 checkpoint
-            raise KeyboardInterrupt
-        return real_lr(step, tc)
-
-    T.lr_at = interrupted
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            run(clips, "--steps", "6", "--tf-fraction", "0.5", "--carry", str(carry))
-    finally:
-        T.lr_at = real_lr
+    killed_after_step_4(clips, "--steps", "6", "--tf-fraction", "0.5", "--carry", str(carry))
     small = torch.load(carry / "tiny.pt", weights_only=False)
     moments = [v for s in small["optim"]["state"].values() for v in s.values() if v.dim()]
     assert moments and all(v.dtype == torch.bfloat16 for v in moments)
