@@ -55,7 +55,7 @@ def key_poses(rig, keys, ik=(), seed=0, spine=0.12, limbs=0.3, pole=False):
     solver (as an animator snaps with Rigify's IK/FK buttons), then keyed there; with `pole`,
     the IK limbs aim their knees and elbows at pole targets."""
     import bpy
-    from sar_addon.blender import controls
+    from sar_addon.blender import control_read, control_solve, controls
     from sar_addon.core.models import SlerpModel
     rng = np.random.default_rng(seed)
     pose, scene = rig.pose.bones, bpy.context.scene
@@ -86,12 +86,12 @@ def key_poses(rig, keys, ik=(), seed=0, spine=0.12, limbs=0.3, pole=False):
         for limb in LIMBS:
             pose[LIMBS[limb]]["IK_FK"] = 1.0
         bpy.context.view_layer.update()
-        R, H = control._chains_now()
+        R, H = control_read.evaluated_chains(rig, control.chains)
         for limb in ik:
             pose[LIMBS[limb]]["IK_FK"] = 0.0
         bpy.context.view_layer.update()
         control.bones = [c for c in control.controls(every=True) if c.limb in ik and c.ik]
-        control._solve(R, H[0])
+        control_solve.solve(control, R, H[0])
         for c in control.bones:
             pb = pose[c.name]
             _key_rotation(pb, pb.matrix_basis.to_quaternion(), f)
@@ -107,18 +107,19 @@ def chain_heads(rig, keys):
     """{metarig bone: [(rotation away from rest (3, 3), head (3,)) per key]} of the rig's deform
     chains at `keys` (armature axes), the rig's bones in between from their own deform bone."""
     import bpy
-    from sar_addon.blender import controls
+    from sar_addon.blender import control_read, controls
+    from sar_addon.core.controls_math import orthonormal
     from sar_addon.core.models import SlerpModel
     control = controls.ControlRig(rig, SlerpModel(), *controls.find_table(rig))
     out = {}
     for f in keys:
         bpy.context.scene.frame_set(f)
-        R, H = control._chains_now()
+        R, H = control_read.evaluated_chains(rig, control.chains)
         for k, c in enumerate(control.chains):
             out.setdefault(c.bones[0][4:], []).append((R[k] @ c.rest.T, H[k]))
         for name in ("spine.002", "spine.005"):
             d = rig.pose.bones["DEF-" + name]
-            r = controls._orthonormal(np.array(d.matrix)[:3, :3])
+            r = orthonormal(np.array(d.matrix)[:3, :3])
             rest = np.array(d.bone.matrix_local)[:3, :3]
             out.setdefault(name, []).append((r @ rest.T, np.array(d.head)))
     return out

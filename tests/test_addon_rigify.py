@@ -12,7 +12,7 @@ import addon_rigify as rigify  # noqa: E402
 from addon_rigs import key_random_poses, mixamo_armature  # noqa: E402
 import sar_addon  # noqa: E402
 from sar_addon import batch  # noqa: E402
-from sar_addon.blender import controls, fill, rig as rigging  # noqa: E402
+from sar_addon.blender import control_solve, controls, fill, rig as rigging  # noqa: E402
 from sar_addon.blender.fcurves import snapshot  # noqa: E402
 from sar_addon.core.models import DEFAULT_MODEL  # noqa: E402
 
@@ -89,7 +89,7 @@ def test_a_filled_twist_is_held_by_the_controls(rig_file):
         q[:, j] = rot.quat_mul(q[:, j], rot.aa_to_quat(np.array([0.0, 0.4, 0.0])))
     previous = [np.zeros((1, len(c.curves))) for c in control.bones]
     control.from_canonical(q, r, previous, np.array([5.0]), np.zeros(1, int))
-    assert control.passes[0] < controls.PASSES
+    assert control.passes[0] < control_solve.PASSES
 
 
 def test_fk_limbs_follow_the_metarig(rig_file):
