@@ -41,9 +41,10 @@ from .blender.fcurves import KEY_FIELDS
 from .core import mapping, quality
 from .core.frames import consecutive_runs
 from .core.bvh import BVHError, parse_bvh, read_text
+from .core.errors import FillError
 from .core.files import replacing
 from .core.progress import TerminalProgress
-from .core.models import DEFAULT_GRAPH, DEFAULT_MODEL, FILL_GRAPHS
+from .core.models import DEFAULT_GRAPH, DEFAULT_MODEL, FILL_GRAPHS, SlerpModel, load_model
 
 _KEY = bpy.types.Keyframe.bl_rna.properties
 _BEZIER = _KEY["interpolation"].enum_items["BEZIER"].value
@@ -118,34 +119,34 @@ def check_paths(args):
     """(input, output) paths, or the error that stops the run before anything is read or written."""
     src, out = Path(args.input), Path(args.output)
     if src.is_dir():
-        raise fill.FillError(f"input {src} is a folder; give a .bvh or .blend file")
+        raise FillError(f"input {src} is a folder; give a .bvh or .blend file")
     if not src.exists():
-        raise fill.FillError(f"input {src} does not exist")
+        raise FillError(f"input {src} does not exist")
     if not src.is_file():
-        raise fill.FillError(f"input {src} is not a regular file; give a .bvh or .blend file")
+        raise FillError(f"input {src} is not a regular file; give a .bvh or .blend file")
     if src.suffix.lower() not in SUFFIXES:
-        raise fill.FillError(f"input {src} is neither a .blend nor a .bvh file")
+        raise FillError(f"input {src} is neither a .blend nor a .bvh file")
     if out.is_dir():
-        raise fill.FillError(f"output {out} is a folder; give a file name ending in .blend or .bvh")
+        raise FillError(f"output {out} is a folder; give a file name ending in .blend or .bvh")
     if out.suffix.lower() not in SUFFIXES:
-        raise fill.FillError(f"output {out} must end in .blend or .bvh")
+        raise FillError(f"output {out} must end in .blend or .bvh")
     folder = out.resolve().parent
     if not folder.is_dir():
         what = "is not a folder" if folder.exists() else "does not exist"
-        raise fill.FillError(f"output folder {folder} {what}; create it or choose another --output")
+        raise FillError(f"output folder {folder} {what}; create it or choose another --output")
     try:
         with tempfile.TemporaryFile(dir=folder):
             pass
     except OSError as e:
-        raise fill.FillError(f"output folder {folder} is not writable ({e.strerror}); "
+        raise FillError(f"output folder {folder} is not writable ({e.strerror}); "
                              f"choose another --output") from None
     if out.exists() and os.path.samefile(src, out):
         backup = backup_path(src)
         if not args.overwrite:
-            raise fill.FillError(f"output {out} is the input; give another --output, or "
+            raise FillError(f"output {out} is the input; give another --output, or "
                                  f"--overwrite to replace it (the input is kept as {backup.name})")
         if backup.exists():
-            raise fill.FillError(f"backup {backup} already exists and --overwrite never replaces a "
+            raise FillError(f"backup {backup} already exists and --overwrite never replaces a "
                                  f"backup; move it away first")
     return src, out
 
@@ -160,9 +161,9 @@ def read_bvh_input(src):
         text = read_text(src, source=str(src))
         bvh = parse_bvh(text, source=str(src))
     except BVHError as e:
-        raise fill.FillError(str(e)) from None
+        raise FillError(str(e)) from None
     if len(bvh.values) < 3:
-        raise fill.FillError(f"{src}: the clip has {len(bvh.values)} frame(s); a fill needs at least "
+        raise FillError(f"{src}: the clip has {len(bvh.values)} frame(s); a fill needs at least "
                              f"two keys with a frame between them")
     return text, bvh
 
@@ -175,7 +176,7 @@ def load_input(path, bvh_input=None):
     try:
         bpy.ops.wm.open_mainfile(filepath=str(path))
     except RuntimeError as e:
-        raise fill.FillError(f"{path}: Blender cannot open it: {_last_line(e)}") from None
+        raise FillError(f"{path}: Blender cannot open it: {_last_line(e)}") from None
 
 
 def _last_line(error):
@@ -188,10 +189,10 @@ def find_armature(name):
     if name is not None:
         found = [o for o in arms if o.name == name]
         if not found:
-            raise fill.FillError(f"no armature named {name!r}; the file has {[o.name for o in arms]}")
+            raise FillError(f"no armature named {name!r}; the file has {[o.name for o in arms]}")
         return found[0]
     if len(arms) != 1:
-        raise fill.FillError(f"the file has {len(arms)} armatures; pick one with --armature")
+        raise FillError(f"the file has {len(arms)} armatures; pick one with --armature")
     return arms[0]
 
 
@@ -200,18 +201,18 @@ def check_key_options(args):
     keys = every = frame_range = None
     if args.keys is not None:
         if not args.keys.strip(" ,"):
-            raise fill.FillError("--keys is empty; give the frames to keep separated by commas, "
+            raise FillError("--keys is empty; give the frames to keep separated by commas, "
                                  "e.g. --keys 1,31,61")
         try:
             keys = sorted({int(v) for v in args.keys.split(",") if v.strip()})
         except ValueError:
-            raise fill.FillError(f"--keys {args.keys!r} must be whole frames separated by commas, "
+            raise FillError(f"--keys {args.keys!r} must be whole frames separated by commas, "
                                  f"e.g. 1,31,61") from None
         if len(keys) < 2:
-            raise fill.FillError(f"--keys {args.keys!r} names one frame; a fill needs at least two")
+            raise FillError(f"--keys {args.keys!r} names one frame; a fill needs at least two")
     if args.key_every is not None:
         if args.key_every < 1:
-            raise fill.FillError(f"--key-every must be at least 1 frame, not {args.key_every}")
+            raise FillError(f"--key-every must be at least 1 frame, not {args.key_every}")
         every = args.key_every
     if args.frames is not None:
         try:
@@ -219,10 +220,10 @@ def check_key_options(args):
             if len(frame_range) != 2:
                 raise ValueError
         except ValueError:
-            raise fill.FillError(f"--frames {args.frames!r} must be START:END with whole frames, "
+            raise FillError(f"--frames {args.frames!r} must be START:END with whole frames, "
                                  f"e.g. 1:120") from None
         if frame_range[1] < frame_range[0]:
-            raise fill.FillError(f"--frames {args.frames} is empty: the end comes before the start")
+            raise FillError(f"--frames {args.frames} is empty: the end comes before the start")
     return keys, every, frame_range
 
 
@@ -232,7 +233,7 @@ def check_animator_options(args):
     lock = args.method == "sar" if args.foot_lock is None else args.foot_lock
     out = {"strength": strength.parse(args.strength), "foot_lock": lock, "bake": args.bake}
     if args.foot_lock and args.method != "sar":
-        raise fill.FillError(f"--foot-lock needs --method sar (the model's skeleton), not "
+        raise FillError(f"--foot-lock needs --method sar (the model's skeleton), not "
                              f"{args.method}; drop --foot-lock")
     if args.tolerance is not None:
         try:
@@ -240,15 +241,15 @@ def check_animator_options(args):
             if len(values) > 2:
                 raise ValueError
         except ValueError:
-            raise fill.FillError(f"--tolerance {args.tolerance!r} must be DEGREES or DEGREES,MM, "
+            raise FillError(f"--tolerance {args.tolerance!r} must be DEGREES or DEGREES,MM, "
                                  f"e.g. --tolerance 0.5,2") from None
         degrees, mm = values + [keyreduce.DEGREES, keyreduce.MILLIMETRES][len(values):]
         if not (degrees > 0 and mm > 0):
-            raise fill.FillError(f"--tolerance {args.tolerance} must be above 0 degrees and 0 mm")
+            raise FillError(f"--tolerance {args.tolerance} must be above 0 degrees and 0 mm")
         out["tolerance"] = (degrees, mm)
     seed = args.seed.strip()
     if not seed.isdigit():
-        raise fill.FillError(f"--seed {args.seed!r} must be a whole number, 0 or more, e.g. "
+        raise FillError(f"--seed {args.seed!r} must be a whole number, 0 or more, e.g. "
                              f"--seed 3 (0 is the one fill)")
     out["seed"] = int(seed)
     return out
@@ -266,7 +267,7 @@ def key_table(rig):
         frames[fc.data_path, fc.array_index] = np.unique(np.round(co[0::2]).astype(int))
     every = np.concatenate(list(frames.values())) if frames else np.zeros(0, int)
     if not len(every):
-        raise fill.FillError(f"no keys on the mapped bones of {rig.obj.name!r}; key at least two poses")
+        raise FillError(f"no keys on the mapped bones of {rig.obj.name!r}; key at least two poses")
     full = None
     for fc in read:
         f = frames[fc.data_path, fc.array_index]
@@ -288,7 +289,7 @@ def kept_frames(rig, options):
     if frame_range is not None:
         lo, hi = max(frame_range[0], first), min(frame_range[1], last)
         if hi < lo:
-            raise fill.FillError(f"--frames {frame_range[0]}:{frame_range[1]} lies outside {clip}; "
+            raise FillError(f"--frames {frame_range[0]}:{frame_range[1]} lies outside {clip}; "
                                  f"choose a range inside it")
         if (lo, hi) != frame_range:
             note = f"--frames {frame_range[0]}:{frame_range[1]} clipped to {lo}:{hi}, {clip}"
@@ -297,7 +298,7 @@ def kept_frames(rig, options):
         if outside:
             hint = " (a BVH's first frame is frame 1)" if 0 in outside and first == 1 else ""
             where = clip if frame_range is None else f"frames {lo}..{hi} (--frames within {clip})"
-            raise fill.FillError(f"--keys {_frames(outside)} lie(s) outside {where}{hint}; "
+            raise FillError(f"--keys {_frames(outside)} lie(s) outside {where}{hint}; "
                                  f"keep frames inside it")
         keep = np.array(keys)
     elif every is not None:
@@ -306,13 +307,13 @@ def kept_frames(rig, options):
         keep = keyed[(keyed >= lo) & (keyed <= hi)]
     unkeyed = np.setdiff1d(keep, keyed)
     if len(unkeyed):
-        raise fill.FillError(f"frame(s) {_frames(unkeyed)} hold no key on every mapped bone's "
+        raise FillError(f"frame(s) {_frames(unkeyed)} hold no key on every mapped bone's "
                              f"channel (whole-pose keys are on {_frames(keyed)}); keep keyed frames "
                              f"(--keys), or key the whole pose there first")
     if len(keep) < 2:
-        raise fill.FillError(f"only {len(keep)} key(s) in frames {lo}..{hi}; a fill needs at least two")
+        raise FillError(f"only {len(keep)} key(s) in frames {lo}..{hi}; a fill needs at least two")
     if every is None and keep[-1] - keep[0] + 1 == len(keep):
-        raise fill.FillError(f"every frame of {lo}..{hi} holds a key, so there is nothing to fill; "
+        raise FillError(f"every frame of {lo}..{hi} holds a key, so there is nothing to fill; "
                              f"choose the frames to keep with --keys or --key-every")
     return keep, note
 
@@ -348,11 +349,11 @@ def thin(rig, keep, only=None):
 def read_previous(path, src, out, bvh_input):
     """The text of --previous, an earlier output of this BVH input: same hierarchy and frames."""
     if bvh_input is None or src.suffix.lower() != ".bvh" or out.suffix.lower() != ".bvh":
-        raise fill.FillError("--previous needs a .bvh input and a .bvh output")
+        raise FillError("--previous needs a .bvh input and a .bvh output")
     text, bvh = read_bvh_input(Path(path))
     head = lambda t: t[:t.index("MOTION")]
     if head(text) != head(bvh_input[0]) or len(bvh.values) != len(bvh_input[1].values):
-        raise fill.FillError(f"--previous {path} is not an output of {src}: its hierarchy or frame "
+        raise FillError(f"--previous {path} is not an output of {src}: its hierarchy or frame "
                              f"count differs; leave --previous out to fill every gap")
     return text
 
@@ -391,7 +392,7 @@ def save_output(path, obj, filled, bvh_input=None, reuse=None):
                     bpy.ops.export_anim.bvh(filepath=str(tmp), frame_start=int(start),
                                             frame_end=int(end), rotate_mode="NATIVE")
         except RuntimeError as e:
-            raise fill.FillError(f"could not write {path}: {_last_line(e)}; nothing was "
+            raise FillError(f"could not write {path}: {_last_line(e)}; nothing was "
                                  f"written") from None
 
 
@@ -415,14 +416,14 @@ def run(args):
     if args.show_map:
         return show_map(args)
     if args.output is None:
-        raise fill.FillError("--output is required (or --show-map to print the bone mapping)")
+        raise FillError("--output is required (or --show-map to print the bone mapping)")
     src, out = check_paths(args)
     options = check_key_options(args)
     animator = check_animator_options(args)
     bvh_input = read_bvh_input(src) if src.suffix.lower() == ".bvh" else None
     previous = read_previous(args.previous, src, out, bvh_input) if args.previous else None
     model_path, graph = quality.choose(args.quality, args.model, args.graph)
-    model = fill.SlerpModel() if args.method != "sar" else fill.load_model(model_path)
+    model = SlerpModel() if args.method != "sar" else load_model(model_path)
     load_input(src, bvh_input)
     obj = find_armature(args.armature)
     bones_map = rigging.read_map_file(args.map, obj) if args.map else None
@@ -468,7 +469,7 @@ def show_map(args):
     """Print the bone mapping a run would use, with its coverage and reasons; writes nothing."""
     src = Path(args.input)
     if not src.is_file() or src.suffix.lower() not in SUFFIXES:
-        raise fill.FillError(f"input {src} must be an existing .blend or .bvh file")
+        raise FillError(f"input {src} must be an existing .blend or .bvh file")
     bvh_input = read_bvh_input(src) if src.suffix.lower() == ".bvh" else None
     load_input(src, bvh_input)
     obj = find_armature(args.armature)
@@ -496,7 +497,7 @@ def main(argv=None):
         register()
     try:
         run(args)
-    except fill.FillError as e:
+    except FillError as e:
         print(f"sar_addon.batch: error: {e}", file=sys.stderr)
         return 1
     finally:

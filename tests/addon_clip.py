@@ -67,7 +67,7 @@ def model_file(path, bvh, base="slerp"):
 
 def curves_co(obj):
     """{(data_path, index): (K, 2) float32 keys} of obj's action."""
-    from sar_addon.blender.fill import channelbag
+    from sar_addon.blender.fcurves import channelbag
     out = {}
     for fc in channelbag(obj).fcurves:
         co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
@@ -78,7 +78,7 @@ def curves_co(obj):
 
 def thin(obj, keep):
     """Keep only the keys at frames `keep`."""
-    from sar_addon.blender.fill import channelbag
+    from sar_addon.blender.fcurves import channelbag
     for fc in channelbag(obj).fcurves:
         kp = fc.keyframe_points
         for i in reversed(range(len(kp))):

@@ -25,7 +25,7 @@ for m in modules:
 addon_utils.enable("io_anim_bvh", default_set=True)
 bpy.ops.import_anim.bvh(filepath=bvh_path, rotate_mode="NATIVE", frame_start=1, use_fps_scale=False, update_scene_fps=True)
 arm = bpy.context.object
-curves = list(pkg.blender.fill.channelbag(arm).fcurves)
+curves = list(pkg.blender.fcurves.channelbag(arm).fcurves)
 for fc in curves:
     for i in reversed(range(len(fc.keyframe_points))):
         if round(fc.keyframe_points[i].co[0]) not in (1, 31, 61):
@@ -33,8 +33,8 @@ for fc in curves:
     fc.update()
 kept = {f"{fc.data_path}[{fc.array_index}]": [list(k.co) for k in fc.keyframe_points] for fc in curves}
 result = bpy.ops.anim.sar_fill()  # no model path: the model bundled in the extension
-model = pkg.blender.fill.load_model(pkg.core.models.DEFAULT_MODEL)
-quats, root = pkg.blender.fill.Rig(arm, model).pose(np.arange(1, 62, dtype=np.float64))
+model = pkg.core.models.load_model(pkg.core.models.DEFAULT_MODEL)
+quats, root = pkg.blender.rig.Rig(arm, model).pose(np.arange(1, 62, dtype=np.float64))
 torch = sys.modules["torch"]
 found = pkg.ui.preferences.torch_found()
 print(json.dumps({

@@ -14,6 +14,8 @@ bpy = pytest.importorskip("bpy")
 from addon_clip import curves_co, import_bvh, model_file, synthetic_bvh, thin  # noqa: E402
 import sar_addon  # noqa: E402
 from sar_addon.blender import background, fcurves, fill, refill  # noqa: E402
+from sar_addon.blender.fcurves import channelbag  # noqa: E402
+from sar_addon.core.models import load_model  # noqa: E402
 from sar_addon.ui import operators  # noqa: E402
 
 KEYS = list(range(1, 122, 12))  # ten gaps
@@ -23,7 +25,7 @@ KEYS = list(range(1, 122, 12))  # ten gaps
 def clip(tmp_path_factory):
     d = tmp_path_factory.mktemp("background")
     bvh = synthetic_bvh(d / "clip.bvh", n_frames=121)
-    return d / "clip.bvh", fill.load_model(model_file(d / "model.pt", bvh, base="spline"))
+    return d / "clip.bvh", load_model(model_file(d / "model.pt", bvh, base="spline"))
 
 
 @pytest.fixture
@@ -40,7 +42,7 @@ def arm(clip):
 
 def state(obj):
     """Every stored field of every key of obj's action (fcurves.snapshot), comparable."""
-    curves, groups = fcurves.snapshot(fill.channelbag(obj))
+    curves, groups = fcurves.snapshot(channelbag(obj))
     return {k: (n, [(name, v.tolist()) for name, v in fields]) for k, (n, fields) in curves.items()}, groups
 
 
@@ -119,7 +121,7 @@ def test_keys_changed_while_the_model_runs_are_kept_and_nothing_is_written(clip,
     job = job_of(arm, clip[1])
     while job.future is None:
         job.tick()
-    fc = fill.channelbag(arm).fcurves[5]
+    fc = channelbag(arm).fcurves[5]
     fc.keyframe_points[3].co[1] += 0.25
     fc.update()
     edited = state(arm)
@@ -141,7 +143,7 @@ def test_one_undo_takes_back_a_finished_background_fill(clip, arm):
 
 def test_an_undo_during_the_fill_stops_it(clip, arm):
     bpy.ops.ed.undo_push(message="the keys")
-    fc = fill.channelbag(arm).fcurves[5]
+    fc = channelbag(arm).fcurves[5]
     fc.keyframe_points[3].co[1] += 0.25
     bpy.ops.ed.undo_push(message="an edit")
     job = job_of(arm, clip[1])

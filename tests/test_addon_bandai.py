@@ -19,9 +19,10 @@ from model.eval.blender_baseline import blender_default_fill, extracted  # noqa:
 from model.train.data import split_names  # noqa: E402
 from model.eval.evaluate import clip_sources, load_model as eval_model  # noqa: E402
 from model.eval.long_sequences import addon_fill, finished  # noqa: E402
-from sar_addon.blender import fill  # noqa: E402
+from sar_addon.blender.rig import Rig  # noqa: E402
 from sar_addon.core import models  # noqa: E402
 from sar_addon.core.bvh import read_bvh, write_bvh  # noqa: E402
+from sar_addon.core.models import load_model  # noqa: E402
 from sar_addon.core.skeleton import Skeleton, forward_kinematics  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,7 +64,7 @@ def score(bvh, quats, root):
 
 
 def read_back(obj):
-    rig = fill.Rig(obj, fill.load_model(MODEL))
+    rig = Rig(obj, load_model(MODEL))
     return rig.pose(np.arange(1, FRAMES + 1, dtype=np.float64))
 
 

@@ -143,5 +143,5 @@ def test_bulk_import_matches_blenders_importer(clip, tmp_path, which):
 
 
 def fill_channelbag(obj):
-    from sar_addon.blender.fill import channelbag
+    from sar_addon.blender.fcurves import channelbag
     return channelbag(obj)

@@ -9,6 +9,7 @@ bpy = pytest.importorskip("bpy")
 from addon_clip import model_file, synthetic_bvh  # noqa: E402
 from sar_addon import batch  # noqa: E402
 from sar_addon.core.bvh import split_lines  # noqa: E402
+from sar_addon.core.errors import FillError  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +63,7 @@ def test_a_previous_output_of_another_clip_is_refused(clip, tmp_path):
     src, model = clip
     other = tmp_path / "other.bvh"
     synthetic_bvh(other, n_frames=50)
-    with pytest.raises(batch.fill.FillError) as e:
+    with pytest.raises(FillError) as e:
         batch.run(batch.parse_args([str(src), "--key-every", "10", "--previous", str(other),
                                     "--output", str(tmp_path / "out.bvh")]))
     assert "is not an output of" in str(e.value) and "frame count differs" in str(e.value)

@@ -17,6 +17,7 @@ from addon_clip import curves_co, import_bvh, model_file, synthetic_bvh, thin  #
 import sar_addon  # noqa: E402
 from sar_addon import batch  # noqa: E402
 from sar_addon.blender import fcurves, fill  # noqa: E402
+from sar_addon.blender.fcurves import channelbag  # noqa: E402
 from sar_addon.core.bvh import read_bvh, split_lines  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -196,7 +197,6 @@ def test_4_non_finite_bvh_values_are_refused(files, tmp_path, capsys, method, co
 
 def test_4_non_finite_blend_key_is_refused_with_bezier(files, tmp_path, capsys):
     bpy.ops.wm.open_mainfile(filepath=str(files["blend"]))
-    from sar_addon.blender.fill import channelbag
     fc = channelbag(bpy.data.objects["clip"]).fcurves.find('pose.bones["Hips"].location', index=2)
     co = np.empty(2 * len(fc.keyframe_points), np.float32)
     fc.keyframe_points.foreach_get("co", co)
@@ -349,7 +349,7 @@ def keyed(files):
 
 
 def key_state(obj):
-    cbag = fill.channelbag(obj)
+    cbag = channelbag(obj)
     curves, groups = fcurves.snapshot(cbag)
     return {k: (n, [(name, v.tolist()) for name, v in state]) for k, (n, state) in curves.items()}, groups
 

@@ -11,6 +11,8 @@ import sar_addon  # noqa: E402
 from sar_addon import batch  # noqa: E402
 from sar_addon.blender import fill, rig  # noqa: E402
 from sar_addon.core import mapping  # noqa: E402
+from sar_addon.core.errors import FillError  # noqa: E402
+from sar_addon.core.models import SlerpModel  # noqa: E402
 from sar_addon.ui import panels as ui  # noqa: E402
 
 KEYS = [1, 31, 61]
@@ -42,11 +44,11 @@ def test_auto_map_saves_one_row_per_joint(renamed):
 
 def test_edited_mapping_drives_the_fill(renamed):
     arm, names = renamed
-    with pytest.raises(fill.FillError, match=r"core joint\(s\) Hips, Spine"):
-        fill.fill_action(arm, model=fill.SlerpModel())
+    with pytest.raises(FillError, match=r"core joint\(s\) Hips, Spine"):
+        fill.fill_action(arm, model=SlerpModel())
     rig.store_bone_map(arm.data, {j: names[j] for j in mapping.CANONICAL})
     before = curves_co(arm)
-    result = fill.fill_action(arm, model=fill.SlerpModel())
+    result = fill.fill_action(arm, model=SlerpModel())
     assert result.bones == 22 and result.keys == KEYS
     after = curves_co(arm)
     for key, co in before.items():
@@ -87,17 +89,17 @@ def test_bad_saved_mapping_is_refused(renamed, edit, message):
     rig.store_bone_map(arm.data, {j: names[j] for j in mapping.CANONICAL})
     edit(arm.data.sar_bone_map)
     before = curves_co(arm)
-    with pytest.raises(fill.FillError, match=message):
-        fill.fill_action(arm, model=fill.SlerpModel())
+    with pytest.raises(FillError, match=message):
+        fill.fill_action(arm, model=SlerpModel())
     assert all(np.array_equal(before[k], v) for k, v in curves_co(arm).items())
 
 
 def test_bones_map_argument_overrides_the_saved_mapping(renamed):
     arm, names = renamed
     rig.store_bone_map(arm.data, {})  # saved, but empty: nothing mapped
-    with pytest.raises(fill.FillError, match=r"core joint\(s\) Hips"):
-        fill.fill_action(arm, model=fill.SlerpModel())
-    result = fill.fill_action(arm, model=fill.SlerpModel(), bones_map={j: names[j] for j in mapping.CORE})
+    with pytest.raises(FillError, match=r"core joint\(s\) Hips"):
+        fill.fill_action(arm, model=SlerpModel())
+    result = fill.fill_action(arm, model=SlerpModel(), bones_map={j: names[j] for j in mapping.CORE})
     assert result.bones == len(mapping.CORE)
 
 

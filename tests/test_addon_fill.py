@@ -5,8 +5,12 @@ bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, model_file, slerp_reference, synthetic_bvh, thin  # noqa: E402
 from sar_addon.blender import fcurves, fill  # noqa: E402
-from sar_addon.core import rotations as rot  # noqa: E402
+from sar_addon.blender.fcurves import channelbag  # noqa: E402
+from sar_addon.blender.rig import Rig  # noqa: E402
+from sar_addon.core import rotations as rot, sequence  # noqa: E402
+from sar_addon.core.errors import FillError  # noqa: E402
 from sar_addon.core.frames import among  # noqa: E402
+from sar_addon.core.models import SlerpModel, load_model  # noqa: E402
 
 KEYS = [1, 31, 61]  # Blender frames; the clip's frame 0 is frame 1
 
@@ -15,7 +19,7 @@ KEYS = [1, 31, 61]  # Blender frames; the clip's frame 0 is frame 1
 def clip(tmp_path_factory):
     d = tmp_path_factory.mktemp("clip")
     bvh = synthetic_bvh(d / "clip.bvh")
-    return d / "clip.bvh", bvh, fill.load_model(model_file(d / "model.pt", bvh))
+    return d / "clip.bvh", bvh, load_model(model_file(d / "model.pt", bvh))
 
 
 @pytest.fixture
@@ -25,7 +29,7 @@ def arm(clip):
 
 
 def canonical(obj, model, frames):
-    rig = fill.Rig(obj, model)
+    rig = Rig(obj, model)
     return rig.pose(np.asarray(frames, dtype=np.float64))
 
 
@@ -38,14 +42,14 @@ def test_import_maps_exactly_to_the_bvh(clip, arm):
 
 def set_rotation_mode(obj, mode, keys):
     """Re-key every bone at `keys` in `mode`, with the same poses."""
-    rig = fill.Rig(obj, fill.SlerpModel())
+    rig = Rig(obj, SlerpModel())
     quats, root = rig.pose(np.asarray(keys, dtype=np.float64))
-    cbag = fill.channelbag(obj)
+    cbag = channelbag(obj)
     for fc in [fc for fc in cbag.fcurves if "rotation" in fc.data_path]:
         cbag.fcurves.remove(fc)
     for pb in obj.pose.bones:
         pb.rotation_mode = mode
-    rig = fill.Rig(obj, fill.SlerpModel())
+    rig = Rig(obj, SlerpModel())
     new = rig.from_canonical(quats, root, [np.r_[1.0, 0, 0, 0, 0, 0, 0][:len(b.curves)] for b in rig.bones],
                              keys)
     for b, v in zip(rig.bones, new):
@@ -63,7 +67,7 @@ def test_every_rotation_mode_fills_slerp(clip, arm, mode):
     thin(arm, KEYS)
     set_rotation_mode(arm, mode, KEYS)
     before = curves_co(arm)
-    result = fill.fill_action(arm, model=fill.SlerpModel())
+    result = fill.fill_action(arm, model=SlerpModel())
     assert result.keys == KEYS and result.written == 58
     q, r = canonical(arm, model, np.arange(1, 62))
     rq, rr = slerp_reference(bvh.rotations, bvh.positions[:, 1] * 0.01, [0, 30, 60])
@@ -108,11 +112,11 @@ def test_model_fills_windows_and_leaves_the_rest(clip, tmp_path):
 
 
 def test_keyframe_sets(clip, arm):
-    rig = fill.Rig(arm, clip[2])
+    rig = Rig(arm, clip[2])
     assert fill.key_frames(rig, keyframes="EVERY", key_every=25).tolist() == [1, 26, 51]
     assert fill.key_frames(rig, keyframes="MARKERS", markers=[5, 9, 90]).tolist() == [5, 9]
     thin(arm, KEYS)
-    for fc in fill.channelbag(arm).fcurves:
+    for fc in channelbag(arm).fcurves:
         for kp in fc.keyframe_points:
             kp.select_control_point = kp.co[0] != 31
     assert fill.key_frames(rig, keyframes="SELECTED").tolist() == [1, 61]
@@ -123,7 +127,7 @@ def test_undo_restores_the_action(clip, arm):
     thin(arm, KEYS)
     before = curves_co(arm)
     bpy.ops.ed.undo_push(message="before fill")
-    fill.fill_action(arm, model=fill.SlerpModel())
+    fill.fill_action(arm, model=SlerpModel())
     bpy.ops.ed.undo_push(message="Fill with SAR")  # what the operator's UNDO flag does
     assert len(curves_co(arm)['pose.bones["Head"].rotation_euler', 0]) == 61
     name = arm.name
@@ -135,7 +139,7 @@ def test_undo_restores_the_action(clip, arm):
 
 
 def set_key(obj, bone, frame, value, path="rotation_euler", index=0):
-    fc = fill.channelbag(obj).fcurves.find(f'pose.bones["{bone}"].{path}', index=index)
+    fc = channelbag(obj).fcurves.find(f'pose.bones["{bone}"].{path}', index=index)
     fc.keyframe_points.insert(frame, value)
 
 
@@ -155,7 +159,7 @@ def set_key(obj, bone, frame, value, path="rotation_euler", index=0):
 def test_bad_input_changes_nothing(clip, arm, prepare, kwargs, message):
     prepare(arm)
     before = curves_co(arm) if arm.animation_data.action else None
-    with pytest.raises(fill.FillError, match=message):
+    with pytest.raises(FillError, match=message):
         fill.fill_action(arm, model=clip[2], **kwargs)
     if before is not None:
         after = curves_co(arm)
@@ -175,7 +179,7 @@ def test_linked_action_is_refused(clip, arm, tmp_path):
     if hasattr(arm.animation_data, "action_slot") and linked.slots:
         arm.animation_data.action_slot = linked.slots[0]
     del slot
-    with pytest.raises(fill.FillError, match="is linked from .*lib.blend; make it local"):
+    with pytest.raises(FillError, match="is linked from .*lib.blend; make it local"):
         fill.fill_action(arm, model=clip[2])
 
 
@@ -187,15 +191,15 @@ def test_bad_model_file(tmp_path, content, message):
     path = tmp_path / "m.pt"
     if content is not None:
         path.write_bytes(content)
-    with pytest.raises(fill.FillError, match=message):
-        fill.load_model(path)
+    with pytest.raises(FillError, match=message):
+        load_model(path)
 
 
 def test_missing_torch(monkeypatch, tmp_path):
     import sys
     monkeypatch.setitem(sys.modules, "torch", None)
-    with pytest.raises(fill.FillError, match="PyTorch is not installed"):
-        fill.load_model(tmp_path / "m.pt")
+    with pytest.raises(FillError, match="PyTorch is not installed"):
+        load_model(tmp_path / "m.pt")
 
 
 @pytest.mark.parametrize("fps, keys", [(24, [1, 25, 49]), (60, [1, 31, 61])])
@@ -227,7 +231,7 @@ def test_keys_closer_than_one_model_frame_are_refused(clip, arm):
     thin(arm, [1, 2, 31])
     bpy.context.scene.render.fps = 60  # frames 1 and 2 are half a model frame apart
     before = curves_co(arm)
-    with pytest.raises(fill.FillError, match="closer than one model frame"):
+    with pytest.raises(FillError, match="closer than one model frame"):
         fill.fill_action(arm, model=clip[2])
     assert all(np.array_equal(before[k], v) for k, v in curves_co(arm).items())
 
@@ -244,7 +248,7 @@ def test_context_frames_are_the_animation_beside_the_chosen_keys():
     got = fill.context_frames(dense, [101, 221], 0.25)
     assert got.tolist() == [81, 85, 89, 93, 97, 225, 229, 233, 237, 241]
     seen = np.union1d(got, [101, 221])
-    assert len(set(fill.sequence.model_grid(seen, 0.25))) == len(seen)
+    assert len(set(sequence.model_grid(seen, 0.25))) == len(seen)
     assert fill.context_frames(np.r_[100, 101, 221], [101, 221], 0.25).tolist() == []
 
 
@@ -253,7 +257,7 @@ def test_a_range_fill_sees_the_keys_beside_it_and_writes_only_inside(tmp_path):
     it does in a fill of the whole action, and the keys outside it are left as they were."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     bvh = synthetic_bvh(tmp_path / "long.bvh", n_frames=91)
-    model = fill.load_model(model_file(tmp_path / "spline.pt", bvh, base="spline"))
+    model = load_model(model_file(tmp_path / "spline.pt", bvh, base="spline"))
     keys = [1, 31, 61, 91]
     arm = import_bvh(tmp_path / "long.bvh")
     thin(arm, keys)
@@ -299,17 +303,17 @@ def test_rests_read_at_once_are_each_bones_own(arm):
 def test_a_rig_opened_again_gets_the_same_fit_and_a_moved_one_a_new_one(clip, arm):
     from sar_addon.blender import rig as rigging
     model = clip[2]
-    first = fill.Rig(arm, model)
+    first = Rig(arm, model)
     first.align[:] = 0.0  # a caller's own copy: the kept fit must not change with it
-    again = fill.Rig(arm, model)
+    again = Rig(arm, model)
     rigging._FITS.clear()
-    fresh = fill.Rig(arm, model)
+    fresh = Rig(arm, model)
     assert np.array_equal(again.align, fresh.align) and again.scale == fresh.scale
     assert np.abs(fresh.align).max() > 0.5
     bpy.ops.object.mode_set(mode="EDIT")
     arm.data.edit_bones["LowerLeg_L"].head.y -= 5.0
     bpy.ops.object.mode_set(mode="OBJECT")
-    moved = fill.Rig(arm, model)
+    moved = Rig(arm, model)
     assert not np.array_equal(moved.align, fresh.align)
 
 
@@ -325,7 +329,7 @@ def test_curve_values_at_frames_are_what_evaluate_gives(seed):
     bpy.context.scene.collection.objects.link(obj)
     for j in range(3):
         obj.keyframe_insert("location", index=j, frame=1)
-    curves = list(fill.channelbag(obj).fcurves)
+    curves = list(channelbag(obj).fcurves)
     for n, fc in enumerate(curves):
         times = np.unique(rng.integers(1, 400, 60)).astype(np.float32)
         if n == 2:

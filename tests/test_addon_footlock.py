@@ -12,8 +12,11 @@ from addon_clip import curves_co, import_bvh, thin  # noqa: E402
 import sar_addon  # noqa: E402
 from sar_addon import batch  # noqa: E402
 from sar_addon.blender import fcurves, fill  # noqa: E402
+from sar_addon.blender.fcurves import channelbag  # noqa: E402
+from sar_addon.blender.rig import Rig  # noqa: E402
 from sar_addon.core import footlock, rotations as rot  # noqa: E402
 from sar_addon.core.mapping import CANONICAL  # noqa: E402
+from sar_addon.core.models import load_model  # noqa: E402
 from sar_addon.core.pipeline import skeleton_of  # noqa: E402
 from sar_addon.core.skeleton import forward_kinematics  # noqa: E402
 
@@ -28,7 +31,7 @@ def walk(bandai_dir, tmp_path_factory):
     with zipfile.ZipFile(bandai_dir / "dataset-1" / "data.zip") as z:
         (d / "walk.bvh").write_bytes(z.read(CLIP))
     # the shipped model: an untrained one is SLERP, whose feet glide through every step
-    return d / "walk.bvh", fill.load_model(Path(sar_addon.__file__).parent / "sar_model.pt")
+    return d / "walk.bvh", load_model(Path(sar_addon.__file__).parent / "sar_model.pt")
 
 
 def skating(model, quats, root, known):
@@ -45,15 +48,15 @@ def test_fill_locks_feet_in_canonical_space(walk):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     arm = import_bvh(path)
     thin(arm, KEYS)
-    cbag = fill.channelbag(arm)
+    cbag = channelbag(arm)
     saved, before = fcurves.snapshot(cbag), curves_co(arm)
     frames = np.arange(KEYS[0], KEYS[-1] + 1, dtype=np.float64)
     known = np.isin(frames, KEYS)
     fill.fill_action(arm, model=model)
-    q0, r0 = fill.Rig(arm, model).pose(frames)
+    q0, r0 = Rig(arm, model).pose(frames)
     fcurves.restore(cbag, saved)
     fill.fill_action(arm, model=model, foot_lock=True)
-    q1, r1 = fill.Rig(arm, model).pose(frames)
+    q1, r1 = Rig(arm, model).pose(frames)
     ref_q, ref_r = footlock.lock_feet(q0, r0, known, skeleton_of(model), 30)
     assert rot.quat_angle(q1, ref_q).max() < 1e-4  # what the numpy module gives, through the rig
     np.testing.assert_allclose(r1, ref_r, atol=1e-5)

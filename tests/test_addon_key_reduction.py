@@ -9,6 +9,9 @@ bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, model_file, synthetic_bvh, thin  # noqa: E402
 from sar_addon.blender import fcurves, fill, keyreduce, strength  # noqa: E402
+from sar_addon.blender.fcurves import channelbag, new_curve  # noqa: E402
+from sar_addon.blender.rig import Rig  # noqa: E402
+from sar_addon.core.models import SlerpModel, load_model  # noqa: E402
 
 KEYS = [1, 31, 61, 91, 121]
 TOL = (0.5, 2.0)
@@ -18,13 +21,13 @@ TOL = (0.5, 2.0)
 def clip(tmp_path_factory):
     d = tmp_path_factory.mktemp("kr")
     bvh = synthetic_bvh(d / "clip.bvh", n_frames=121)
-    return d / "clip.bvh", fill.load_model(model_file(d / "model.pt", bvh))
+    return d / "clip.bvh", load_model(model_file(d / "model.pt", bvh))
 
 
 def key_state(obj):
     """{(path, index): {frame: (every stored property but the auto handles)}} of obj's keys."""
     out = {}
-    for fc in fill.channelbag(obj).fcurves:
+    for fc in channelbag(obj).fcurves:
         keys = {}
         for k in fc.keyframe_points:
             auto = {"AUTO", "AUTO_CLAMPED", "VECTOR"}
@@ -42,7 +45,7 @@ def dense_and_reduced(path, model, keys, tol=TOL, **kwargs):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     arm = import_bvh(path)
     thin(arm, keys)
-    cbag = fill.channelbag(arm)
+    cbag = channelbag(arm)
     saved, user = fcurves.snapshot(cbag), key_state(arm)
     fill.fill_action(arm, model=model, **kwargs)
     filled = [f for f in range(keys[0], keys[-1] + 1) if f not in keys]
@@ -58,8 +61,8 @@ def dense_and_reduced(path, model, keys, tol=TOL, **kwargs):
 
 
 def check(dense, arm, result, user, keys, model, tol=TOL):
-    rig = fill.Rig(arm, model)
-    cbag = fill.channelbag(arm)
+    rig = Rig(arm, model)
+    cbag = channelbag(arm)
     filled = keys[-1] - keys[0] + 1 - len(keys)
     n_keys, worst = 0, 0.0
     metres = rig.scale if model.offsets is not None else 1.0
@@ -79,8 +82,8 @@ def check(dense, arm, result, user, keys, model, tol=TOL):
 
 
 def test_slerp_fill_is_few_keys_within_tolerance(clip):
-    dense, arm, result, user = dense_and_reduced(clip[0], fill.SlerpModel(), KEYS)
-    per_frame, worst = check(dense, arm, result, user, KEYS, fill.SlerpModel())
+    dense, arm, result, user = dense_and_reduced(clip[0], SlerpModel(), KEYS)
+    per_frame, worst = check(dense, arm, result, user, KEYS, SlerpModel())
     assert per_frame <= 0.25 and 0 < worst <= 1
 
 
@@ -98,7 +101,7 @@ def test_wiggly_curve_around_any_user_key(interp, handle):
     type: Blender's evaluation stays within the tolerance and the user's keys do not move."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     action = bpy.data.actions.new("a")
-    fc = fill.new_curve(strength.new_channelbag(action), 'pose.bones["B"].rotation_euler', 0, "B")
+    fc = new_curve(strength.new_channelbag(action), 'pose.bones["B"].rotation_euler', 0, "B")
     user = [(0, 0.3), (40, -0.2), (100, 0.5)]
     fc.keyframe_points.add(len(user))
     fc.keyframe_points.foreach_set("co", np.ravel(user).astype(np.float32))
@@ -126,7 +129,7 @@ def test_wiggly_curve_around_any_user_key(interp, handle):
 def test_fitted_keys_are_editable_bezier():
     """Fitted keys are Bezier with aligned handles a third of the way to each neighbour."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    fc = fill.new_curve(strength.new_channelbag(bpy.data.actions.new("a")), 'pose.bones["B"].location', 1, "B")
+    fc = new_curve(strength.new_channelbag(bpy.data.actions.new("a")), 'pose.bones["B"].location', 1, "B")
     fc.keyframe_points.add(2)
     fc.keyframe_points.foreach_set("co", np.array([0, 0, 60, 1], dtype=np.float32))
     fc.update()
@@ -190,7 +193,7 @@ def test_held_out_walk_with_the_shipped_model(bandai_dir, tmp_path):
     import sar_addon
     with zipfile.ZipFile(bandai_dir / "dataset-1" / "data.zip") as z:
         (tmp_path / "walk.bvh").write_bytes(z.read("data/dataset-1_walk_normal_001.bvh"))
-    model = fill.load_model(Path(sar_addon.__file__).parent / "sar_model.pt")
+    model = load_model(Path(sar_addon.__file__).parent / "sar_model.pt")
     keys = list(range(1, 152, 30))
     tol = keyreduce.DEGREES, keyreduce.MILLIMETRES
     dense, arm, result, user = dense_and_reduced(tmp_path / "walk.bvh", model, keys, tol=tol)

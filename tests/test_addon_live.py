@@ -8,7 +8,8 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, model_file, synthetic_bvh, thin  # noqa: E402
-from sar_addon.blender import fill, refill  # noqa: E402
+from sar_addon.blender import refill  # noqa: E402
+from sar_addon.blender.fcurves import channelbag  # noqa: E402
 from sar_addon.ui import live  # noqa: E402
 
 KEYS = [1, 11, 21, 31, 41, 51, 61]
@@ -37,7 +38,7 @@ def arm(paths):
 
 
 def rotation_curves(obj, bone="UpperArm_L"):
-    return [fc for fc in fill.channelbag(obj).fcurves
+    return [fc for fc in channelbag(obj).fcurves
             if f'"{bone}"' in fc.data_path and "rotation" in fc.data_path]
 
 
@@ -65,7 +66,7 @@ def viewport_key(obj, frame=31):
 
 def dope_sheet_move(obj, frame=31, to=34):
     """Every key at `frame` moved to `to`, the generated key there replaced, as a transform does."""
-    for fc in fill.channelbag(obj).fcurves:
+    for fc in channelbag(obj).fcurves:
         kp = fc.keyframe_points
         for i in reversed(range(len(kp))):
             if round(kp[i].co[0]) == to:
@@ -138,11 +139,11 @@ def test_the_fills_own_keys_start_no_refill(arm, monkeypatch):
 
 def test_a_first_key_is_no_error(arm):
     s = bpy.context.scene.sar
-    for fc in fill.channelbag(arm).fcurves:  # the animator starts again: one key left
+    for fc in channelbag(arm).fcurves:  # the animator starts again: one key left
         kp = fc.keyframe_points
         for i in reversed(range(1, len(kp))):
             kp.remove(kp[i], fast=True)
         fc.update()
     bpy.context.view_layer.update()
     assert s.live_fill and s.live_message == ""
-    assert all(len(fc.keyframe_points) == 1 for fc in fill.channelbag(arm).fcurves)
+    assert all(len(fc.keyframe_points) == 1 for fc in channelbag(arm).fcurves)

@@ -99,8 +99,8 @@ def test_menus_come_and_go_with_the_add_on(arm):
 
 
 def select(obj, frames):
-    from sar_addon.blender import fill
-    for fc in fill.channelbag(obj).fcurves:
+    from sar_addon.blender.fcurves import channelbag
+    for fc in channelbag(obj).fcurves:
         for k in fc.keyframe_points:
             k.select_control_point = round(k.co[0]) in frames
 
@@ -119,8 +119,8 @@ def test_selected_gap_refuses_other_selections(arm, frames, message):
 
 
 def test_selected_gap_of_neighbours(arm):
-    from sar_addon.blender import fill
-    fc = fill.channelbag(arm).fcurves.find(HEAD[0], index=HEAD[1])
+    from sar_addon.blender.fcurves import channelbag
+    fc = channelbag(arm).fcurves.find(HEAD[0], index=HEAD[1])
     fc.keyframe_points.insert(32, 0.1)
     select(arm, [31, 32])
     with pytest.raises(RuntimeError, match="frames 31 and 32 are next to each other"):

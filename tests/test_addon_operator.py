@@ -9,10 +9,11 @@ bpy = pytest.importorskip("bpy")
 from addon_clip import curves_co, import_bvh, model_file, slerp_reference, synthetic_bvh, thin  # noqa: E402
 import sar_addon  # noqa: E402
 from sar_addon import batch  # noqa: E402
-from sar_addon.blender import fill  # noqa: E402
+from sar_addon.blender.rig import Rig  # noqa: E402
 from sar_addon.core import models, rotations as rot  # noqa: E402
-from sar_addon.ui import operators  # noqa: E402
 from sar_addon.core.bvh import read_bvh  # noqa: E402
+from sar_addon.core.models import load_model  # noqa: E402
+from sar_addon.ui import operators  # noqa: E402
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 
@@ -56,7 +57,7 @@ def test_operator_fills_with_the_model(clip, registered):
     before = curves_co(arm)
     assert bpy.ops.anim.sar_fill(model_path=str(model), graph="PIPELINE",
                                  use_foot_lock=False) == {"FINISHED"}
-    rig = fill.Rig(arm, fill.load_model(model))
+    rig = Rig(arm, load_model(model))
     q, r = rig.pose(np.arange(1, 62.0))
     rq, rr = slerp_reference(bvh.rotations, bvh.positions[:, 1] * 0.01, [0, 30, 60])
     assert rot.quat_angle(q, rq).max() < 1e-4

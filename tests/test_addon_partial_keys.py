@@ -10,9 +10,12 @@ bpy = pytest.importorskip("bpy")
 from addon_clip import curves_co, import_bvh, synthetic_bvh  # noqa: E402
 from sar_addon import batch  # noqa: E402
 from sar_addon.blender import fill  # noqa: E402
+from sar_addon.blender.fcurves import channelbag  # noqa: E402
+from sar_addon.blender.rig import Rig  # noqa: E402
 from sar_addon.core import rotations as rot  # noqa: E402
 from sar_addon.core.bvh import read_bvh  # noqa: E402
 from sar_addon.core.mapping import CANONICAL, PARTS  # noqa: E402
+from sar_addon.core.models import SlerpModel, load_model  # noqa: E402
 from sar_addon.core.pins import pin_targets  # noqa: E402
 from sar_addon.core.pipeline import skeleton_of  # noqa: E402
 from sar_addon.core.skeleton import forward_kinematics  # noqa: E402
@@ -33,7 +36,7 @@ def keyed(path, frames_of):
     """The clip imported with each bone's keys only at frames_of(bone)."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     arm = import_bvh(path)
-    for fc in fill.channelbag(arm).fcurves:
+    for fc in channelbag(arm).fcurves:
         keep = frames_of(fc.data_path.split('"')[1])
         kp = fc.keyframe_points
         for i in reversed(range(len(kp))):
@@ -63,12 +66,12 @@ def per_joint_slerp(q, r, frames_of):
 def test_staggered_keys_are_known_per_bone_and_each_bone_fills_between_its_own(clip):
     frames = np.arange(1, 62, dtype=np.float64)
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    q, r = fill.Rig(import_bvh(clip), fill.SlerpModel()).pose(frames)  # the capture
+    q, r = Rig(import_bvh(clip), SlerpModel()).pose(frames)  # the capture
     arm = keyed(clip, staggered)
     before = curves_co(arm)
-    result = fill.fill_action(arm, model=fill.SlerpModel())
+    result = fill.fill_action(arm, model=SlerpModel())
     assert result.keys == [1, 61] and result.partial == 3  # 21, 31 and 41 are partly known
-    got_q, got_r = fill.Rig(arm, fill.SlerpModel()).pose(frames)
+    got_q, got_r = Rig(arm, SlerpModel()).pose(frames)
     ref_q, ref_r = per_joint_slerp(q, r, staggered)
     assert rot.quat_angle(got_q, ref_q).max() < 1e-4
     np.testing.assert_allclose(got_r, ref_r, atol=1e-5)
@@ -83,23 +86,23 @@ def test_staggered_keys_are_known_per_bone_and_each_bone_fills_between_its_own(c
 
 
 def test_a_limb_keyed_alone_is_a_pin_the_body_moves_to_meet(clip):
-    model = fill.load_model(MODEL)
+    model = load_model(MODEL)
 
     def pinned(bone):
         return [1, 16, 31] if bone in LEG_L else [1, 31]
 
     arm = keyed(clip, pinned)
-    rig = fill.Rig(arm, model)
+    rig = Rig(arm, model)
     shown_q, shown_r = rig.pose(np.array([16.0]))  # the pose Blender shows at the pin
     sk = rig_skeleton(model)
     foot = CANONICAL.index("Foot_L")
     target = forward_kinematics(shown_q, shown_r, sk)[1][0, foot]
     fill.fill_action(arm, model=model, foot_lock=True)
-    q, r = fill.Rig(arm, model).pose(np.array([16.0]))
+    q, r = Rig(arm, model).pose(np.array([16.0]))
     assert np.linalg.norm(forward_kinematics(q, r, sk)[1][0, foot] - target) < 0.01
     free = keyed(clip, lambda bone: [1, 31])
     fill.fill_action(free, model=model, foot_lock=True)
-    fq, fr = fill.Rig(free, model).pose(np.array([16.0]))
+    fq, fr = Rig(free, model).pose(np.array([16.0]))
     assert np.linalg.norm(fr - r) > 1e-3  # the hips moved to meet the pin
 
 
@@ -125,7 +128,7 @@ def test_fill_selected_bones_leaves_every_other_bone_as_it_is(clip, tmp_path, me
 
 
 def test_a_pin_is_one_limb_keyed_alone_and_staggered_limbs_are_not():
-    model = fill.load_model(MODEL)
+    model = load_model(MODEL)
     J = len(CANONICAL)
 
     def row(*parts, root=False):

@@ -11,7 +11,9 @@ import sar_addon  # noqa: E402
 from model.eval import long_sequences as L  # noqa: E402
 from model.eval.evaluate import load_model as eval_model  # noqa: E402
 from sar_addon.blender import fill  # noqa: E402
+from sar_addon.blender.rig import Rig  # noqa: E402
 from sar_addon.core import models  # noqa: E402
+from sar_addon.core.models import load_model  # noqa: E402
 
 KEYS = np.array([1, 31, 61, 91])
 
@@ -31,7 +33,7 @@ def filled(tmp_path):
         bpy.context.view_layer.objects.active = arm
         # from cold: windows the add-on's model kept from earlier fills were filled in other
         # batches, which changes them by float rounding (docs/BENCH.md, "Throughput")
-        fill.load_model(models.DEFAULT_MODEL).windows.clear()
+        load_model(models.DEFAULT_MODEL).windows.clear()
         assert bpy.ops.anim.sar_fill(keyframes="KEYED", range="KEYS") == {"FINISHED"}
         yield arm
     finally:
@@ -43,7 +45,7 @@ def test_the_operator_keys_what_the_evaluation_scores(filled):
         pytest.skip("sar_addon/sar_model.pt is absent; run `python3 build.py export`")
     arm = filled
     written = curves_co(arm)
-    rig = fill.Rig(arm, fill.load_model(models.DEFAULT_MODEL))
+    rig = Rig(arm, load_model(models.DEFAULT_MODEL))
     keyed = rig.sample(KEYS.astype(np.float64))  # the keys, which the fill leaves as they are
     q, r = rig.to_canonical(keyed, KEYS)
     # the evaluation's path: the same keys from frame 0, a model loaded as build.py eval does

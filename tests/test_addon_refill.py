@@ -9,7 +9,8 @@ bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, model_file, synthetic_bvh, thin  # noqa: E402
 from sar_addon.blender import fcurves, fill, refill  # noqa: E402
-from sar_addon.blender.fcurves import GENERATED  # noqa: E402
+from sar_addon.blender.fcurves import GENERATED, channelbag  # noqa: E402
+from sar_addon.core.models import load_model  # noqa: E402
 
 KEYS = [1, 11, 21, 31, 41, 51, 61]
 
@@ -19,7 +20,7 @@ def clip(tmp_path_factory):
     d = tmp_path_factory.mktemp("refill")
     bvh = synthetic_bvh(d / "clip.bvh")
     # the spline base reads the keys beyond each gap: a gap's fill depends on its neighbours
-    return d / "clip.bvh", fill.load_model(model_file(d / "model.pt", bvh, base="spline"))
+    return d / "clip.bvh", load_model(model_file(d / "model.pt", bvh, base="spline"))
 
 
 def keyed(path):
@@ -31,7 +32,7 @@ def keyed(path):
 
 def edit_key(arm, frame, delta=0.3):
     """Change every rotation channel of the left upper arm at `frame`, as a drag would."""
-    for fc in fill.channelbag(arm).fcurves:
+    for fc in channelbag(arm).fcurves:
         if "UpperArm_L" in fc.data_path and "rotation" in fc.data_path:
             for k in fc.keyframe_points:
                 if round(k.co[0]) == frame:
@@ -76,7 +77,7 @@ def test_filled_keys_are_typed_generated_and_the_animators_stay_as_they_were(cli
     arm = keyed(path)
     user = {k: co.copy() for k, co in curves_co(arm).items()}
     refill.refill_action(arm, model=model)
-    for fc in fill.channelbag(arm).fcurves:
+    for fc in channelbag(arm).fcurves:
         co = curves_co(arm)[fc.data_path, fc.array_index]
         gen = fcurves.is_generated(fc)
         np.testing.assert_array_equal(np.round(co[~gen, 0]), KEYS)
@@ -97,7 +98,7 @@ def test_a_generated_frame_posed_again_becomes_a_key(clip):
     pb.keyframe_insert("rotation_quaternion" if pb.rotation_mode == 'QUATERNION' else "rotation_euler",
                        frame=26)
     posed = {k: co[np.round(co[:, 0]) == 26] for k, co in curves_co(arm).items()}
-    fcs = [fc for fc in fill.channelbag(arm).fcurves if "UpperArm_L" in fc.data_path
+    fcs = [fc for fc in channelbag(arm).fcurves if "UpperArm_L" in fc.data_path
            and "rotation" in fc.data_path]
     assert all(fc.keyframe_points[25].type == 'GENERATED' for fc in fcs)  # as Blender leaves it
     res = refill.refill_action(arm, model=model)
@@ -125,7 +126,7 @@ def test_a_missing_generated_key_fills_its_gap_again(clip):
     path, model = clip
     arm = keyed(path)
     refill.refill_action(arm, model=model)
-    fc = next(fc for fc in fill.channelbag(arm).fcurves if "rotation" in fc.data_path)
+    fc = next(fc for fc in channelbag(arm).fcurves if "rotation" in fc.data_path)
     kp = fc.keyframe_points
     kp.remove(kp[45], fast=True)  # frame 46, in 41..51
     fc.update()

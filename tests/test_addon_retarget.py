@@ -10,8 +10,12 @@ bpy = pytest.importorskip("bpy")
 from addon_clip import curves_co, import_bvh, synthetic_bvh  # noqa: E402
 from addon_rigs import _MIXAMO, key_random_poses, mixamo_armature, rigify_metarig  # noqa: E402
 from sar_addon.blender import fill  # noqa: E402
+from sar_addon.blender.fcurves import channelbag  # noqa: E402
+from sar_addon.blender.rig import Rig  # noqa: E402
 from sar_addon.core import retarget, rotations as rot  # noqa: E402
 from sar_addon.core.channels import channels_to_quat  # noqa: E402
+from sar_addon.core.errors import FillError  # noqa: E402
+from sar_addon.core.models import DEFAULT_GRAPH, load_model  # noqa: E402
 
 MODEL = Path(__file__).resolve().parents[1] / "sar_addon" / "sar_model.pt"
 CMU_CLIP = Path(__file__).resolve().parent / "fixtures" / "cmu" / "131_02.bvh"
@@ -27,16 +31,16 @@ def moved_bandai(tmp_path):
     bones["Hand_L"].head.z -= 20.0
     bones["LowerLeg_L"].head.y -= 5.0
     bpy.ops.object.mode_set(mode="OBJECT")
-    for fc in list(fill.channelbag(arm).fcurves):
-        fill.channelbag(arm).fcurves.remove(fc)
+    for fc in list(channelbag(arm).fcurves):
+        channelbag(arm).fcurves.remove(fc)
     return arm
 
 
 def cmu_rig(tmp_path):
     """The CMU clip's rig (zero-length hip, spine, neck and collar joints), its motion removed."""
     arm = import_bvh(CMU_CLIP)
-    for fc in list(fill.channelbag(arm).fcurves):
-        fill.channelbag(arm).fcurves.remove(fc)
+    for fc in list(channelbag(arm).fcurves):
+        channelbag(arm).fcurves.remove(fc)
     return arm
 
 
@@ -60,7 +64,7 @@ def rig_obj(request, tmp_path):
 
 @pytest.fixture(scope="module")
 def model():
-    return fill.load_model(MODEL)
+    return load_model(MODEL)
 
 
 def blender_pose(obj, frame):
@@ -83,7 +87,7 @@ def test_bones_point_where_blender_puts_them(rig_obj, model):
     """Every mapped bone that has one mapped child points the same way in the canonical skeleton
     as in Blender's evaluated pose, and the hips sit where Blender puts them. (Where unmapped bones
     lie between two mapped ones, as Mixamo's Spine1, their own turn bends the segment.)"""
-    rig = fill.Rig(rig_obj, model)
+    rig = Rig(rig_obj, model)
     names = model.joint_names
     quats, root = rig.pose(np.array(KEYS + [16], dtype=np.float64))
     pos, G = canonical_positions(quats, root, model)
@@ -110,7 +114,7 @@ def test_bones_point_where_blender_puts_them(rig_obj, model):
 
 
 def test_round_trip_reproduces_the_channels(rig_obj, model):
-    rig = fill.Rig(rig_obj, model)
+    rig = Rig(rig_obj, model)
     frames = np.array([1.0, 9.0, 23.0, 31.0])
     vals = rig.sample(frames)
     quats, root = rig.to_canonical(vals, frames)
@@ -126,14 +130,14 @@ def test_round_trip_reproduces_the_channels(rig_obj, model):
 def test_rest_pose_is_carried_over(rig_obj, model):
     """At the rig's rest pose, each canonical bone takes the rig's rest direction: an A-pose
     rig gives the model an A-pose, a T-pose rig a T-pose."""
-    for fc in list(fill.channelbag(rig_obj).fcurves):
-        fill.channelbag(rig_obj).fcurves.remove(fc)
+    for fc in list(channelbag(rig_obj).fcurves):
+        channelbag(rig_obj).fcurves.remove(fc)
     for pb in rig_obj.pose.bones:
         pb.rotation_quaternion, pb.rotation_euler, pb.location = (1, 0, 0, 0), (0, 0, 0), (0, 0, 0)
         pb.rotation_axis_angle = (0, 0, 1, 0)
         pb.keyframe_insert("location", frame=1)
         pb.keyframe_insert("location", frame=2)
-    rig = fill.Rig(rig_obj, model)
+    rig = Rig(rig_obj, model)
     quats, root = rig.pose(np.array([1.0]))
     pos, _ = canonical_positions(quats, root, model)
     bones = rig_obj.data.bones
@@ -146,7 +150,7 @@ def test_rest_pose_is_carried_over(rig_obj, model):
 
 
 def test_fill_writes_the_models_poses_and_keeps_the_users_keys(rig_obj, model):
-    rig = fill.Rig(rig_obj, model)
+    rig = Rig(rig_obj, model)
     quats, root = rig.pose(np.array(KEYS, dtype=np.float64))
     before = curves_co(rig_obj)
     result = fill.fill_action(rig_obj, model=model)
@@ -157,9 +161,9 @@ def test_fill_writes_the_models_poses_and_keeps_the_users_keys(rig_obj, model):
     r_in[0, [0, -1]], t_in[0, [0, -1]] = rot.quat_to_aa(quats), root
     known = np.zeros((1, n), dtype=bool)
     known[0, [0, -1]] = True
-    r_out, t_out = model.fill(r_in, t_in, known, fill.DEFAULT_GRAPH, 8)
+    r_out, t_out = model.fill(r_in, t_in, known, DEFAULT_GRAPH, 8)
     frames = np.arange(KEYS[0] + 1, KEYS[1], dtype=np.float64)
-    got_q, got_r = fill.Rig(rig_obj, model).pose(frames)  # anew: the fill may add curves
+    got_q, got_r = Rig(rig_obj, model).pose(frames)  # anew: the fill may add curves
     _, G_want = canonical_positions(rot.aa_to_quat(r_out[0, 1:-1].astype(np.float64)), t_out[0, 1:-1], model)
     _, G_got = canonical_positions(got_q, got_r, model)
     mapped = [model.joint_names.index(j) for j in rig.map]
@@ -183,11 +187,11 @@ def test_at_rest_the_model_sees_a_standing_body(rig_obj, model):
     sees are within 40 degrees of retarget.STANDING, joint by joint (aligned from the canonical
     rest instead, legs would be half turned, their twist arbitrary). A rig that rests in the
     canonical rest keeps it where its rest was not edited."""
-    for fc in list(fill.channelbag(rig_obj).fcurves):
-        fill.channelbag(rig_obj).fcurves.remove(fc)
+    for fc in list(channelbag(rig_obj).fcurves):
+        channelbag(rig_obj).fcurves.remove(fc)
     for pb in rig_obj.pose.bones:
         pb.matrix_basis.identity()
-    rig = fill.Rig(rig_obj, model)
+    rig = Rig(rig_obj, model)
     quats, _ = rig.pose(np.array([1.0]))
     names = model.joint_names
     canonical_rest = rig_obj.name == "clip"  # the Bandai import, its left arm and knee edited
@@ -213,10 +217,10 @@ def test_stretched_mirrored_and_scaled_armatures_fill(scale, model):
     bpy.context.view_layer.update()
     bpy.context.scene.render.fps = 30
     key_random_poses(obj, KEYS, seed=2)
-    reference = fill.Rig(obj, model).pose(np.array(KEYS, dtype=np.float64))
+    reference = Rig(obj, model).pose(np.array(KEYS, dtype=np.float64))
     result = fill.fill_action(obj, model=model)
     assert result.written == 29
-    quats, root = fill.Rig(obj, model).pose(np.arange(KEYS[0], KEYS[1] + 1, dtype=np.float64))
+    quats, root = Rig(obj, model).pose(np.arange(KEYS[0], KEYS[1] + 1, dtype=np.float64))
     assert np.isfinite(quats).all() and np.isfinite(root).all()
     assert rot.quat_angle(quats[[0, -1]], reference[0]).max() < 1e-5  # the keys kept
 
@@ -235,12 +239,12 @@ def test_a_rig_with_no_direction_at_the_hips_is_refused_by_bone_before_the_model
 
     class Untouchable:  # a model that must not be called
         def __getattr__(self, name):
-            return getattr(fill.load_model(MODEL), name)
+            return getattr(load_model(MODEL), name)
 
         def fill(self, *a, **k):
             raise AssertionError("the model ran")
 
-    with pytest.raises(fill.FillError) as e:
+    with pytest.raises(FillError) as e:
         fill.fill_action(obj, model=Untouchable())
     assert str(e.value).startswith("bone 'hips' cannot be aligned with the model's skeleton (joint "
                                    "Hips: every mapped child (Spine, UpperLeg_L, UpperLeg_R) sits on")

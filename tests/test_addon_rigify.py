@@ -13,8 +13,10 @@ from addon_rigs import key_random_poses, mixamo_armature  # noqa: E402
 import sar_addon  # noqa: E402
 from sar_addon import batch  # noqa: E402
 from sar_addon.blender import control_solve, controls, fill, rig as rigging  # noqa: E402
-from sar_addon.blender.fcurves import snapshot  # noqa: E402
-from sar_addon.core.models import DEFAULT_MODEL  # noqa: E402
+from sar_addon.blender.fcurves import channelbag, snapshot  # noqa: E402
+from sar_addon.blender.rig import Rig  # noqa: E402
+from sar_addon.core.errors import FillError  # noqa: E402
+from sar_addon.core.models import DEFAULT_MODEL, SlerpModel, load_model  # noqa: E402
 
 KEYS = [1, 9, 17]
 
@@ -33,7 +35,7 @@ def _deform(rig):
 
 
 def _curves(obj):
-    return [fc for fc in fill.channelbag(obj).fcurves]
+    return [fc for fc in channelbag(obj).fcurves]
 
 
 def _filled_against_metarig(rig_file, ik, pole=False):
@@ -46,7 +48,7 @@ def _filled_against_metarig(rig_file, ik, pole=False):
     frames = np.arange(KEYS[0], KEYS[-1] + 1)
     before = rigify.heads(rig, deform, frames)
     keyed = {(fc.data_path, fc.array_index): [fc.evaluate(k) for k in KEYS] for fc in _curves(rig)}
-    model = fill.SlerpModel()
+    model = SlerpModel()
     fill.fill_action(meta, model=model)
     result = fill.fill_action(rig, model=model)
     assert result.keys == KEYS and result.written == KEYS[-1] - KEYS[0] + 1 - len(KEYS)
@@ -67,10 +69,10 @@ def test_the_rig_reads_as_the_metarig_with_its_deform_poses(rig_file):
     rig, meta = rigify.open_rig(rig_file)
     rigify.key_poses(rig, KEYS, ik=("leg_l", "leg_r"))
     rigify.copy_to_metarig(rig, meta, KEYS)
-    model = fill.load_model(DEFAULT_MODEL)  # the canonical skeleton's axes matter
+    model = load_model(DEFAULT_MODEL)  # the canonical skeleton's axes matter
     frames = np.array(KEYS, dtype=np.float64)
     got_q, got_r = controls.open_rig(rig, model).pose(frames)
-    want_q, want_r = fill.Rig(meta, model).pose(frames)
+    want_q, want_r = Rig(meta, model).pose(frames)
     np.testing.assert_allclose(np.abs((got_q * want_q).sum(-1)), 1.0, atol=1e-6)
     np.testing.assert_allclose(got_r, want_r, atol=1e-5)
 
@@ -81,7 +83,7 @@ def test_a_filled_twist_is_held_by_the_controls(rig_file):
     from sar_addon.core import rotations as rot
     rig, _ = rigify.open_rig(rig_file)
     rigify.key_poses(rig, KEYS, ik=("leg_l", "leg_r"))
-    control = controls.open_rig(rig, fill.SlerpModel())
+    control = controls.open_rig(rig, SlerpModel())
     q, r = control.pose(np.array([5.0]))
     names = control.model.joint_names
     for joint in ("UpperArm_L", "UpperLeg_R"):
@@ -128,10 +130,10 @@ def test_foot_lock_key_reduction_and_strength_work_on_the_controls(rig_file):
     rigify.key_poses(rig, KEYS, ik=("leg_l", "leg_r"))
     joints, deform = _deform(rig)
     before = rigify.heads(rig, deform, KEYS)
-    fill.fill_action(rig, model=fill.load_model(DEFAULT_MODEL), foot_lock=True,
+    fill.fill_action(rig, model=load_model(DEFAULT_MODEL), foot_lock=True,
                      tolerance=(0.5, 2.0), strength={"arm_l": 0.0})
     np.testing.assert_allclose(rigify.heads(rig, deform, KEYS), before, atol=1e-5)
-    bag = fill.channelbag(rig).fcurves
+    bag = channelbag(rig).fcurves
     foot = bag.find('pose.bones["foot_ik.L"].location', index=2)
     assert 3 < len(foot.keyframe_points) < KEYS[-1] - KEYS[0] + 1  # Key Reduction: few keys
     arm = bag.find('pose.bones["upper_arm_fk.L"].rotation_quaternion', index=1)
@@ -151,13 +153,13 @@ def test_operator_fills_the_controls_and_one_undo_restores(rig_file):
         lines = [text for _, text in panels.status_lines(rig, "")]
         assert "Controls keyed through rigify.json" in lines and "Bones mapped: 21/22" in lines
         bpy.ops.ed.undo_push(message="keys")
-        before = snapshot(fill.channelbag(rig))
+        before = snapshot(channelbag(rig))
         assert bpy.ops.anim.sar_fill('EXEC_DEFAULT', True, use_foot_lock=False) == {'FINISHED'}
-        fc = fill.channelbag(rig).fcurves.find('pose.bones["thigh_fk.L"].rotation_quaternion')
+        fc = channelbag(rig).fcurves.find('pose.bones["thigh_fk.L"].rotation_quaternion')
         assert len(fc.keyframe_points) == KEYS[-1] - KEYS[0] + 1
         bpy.ops.ed.undo()
         rig = bpy.data.objects["rig"]
-        after = snapshot(fill.channelbag(rig))
+        after = snapshot(channelbag(rig))
         assert after[0].keys() == before[0].keys()
         for key, (n, state) in before[0].items():
             assert after[0][key][0] == n
@@ -178,7 +180,7 @@ def test_batch_fills_the_rig_in_a_blend(rig_file, tmp_path, capsys):
     assert batch.main([str(src), "--armature", "rig", "--method", "slerp",
                        "--output", str(out)]) == 0
     bpy.ops.wm.open_mainfile(filepath=str(out))
-    fc = fill.channelbag(bpy.data.objects["rig"]).fcurves.find(
+    fc = channelbag(bpy.data.objects["rig"]).fcurves.find(
         'pose.bones["thigh_fk.L"].rotation_quaternion', index=0)
     co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
     fc.keyframe_points.foreach_get("co", co)
@@ -194,16 +196,16 @@ def test_deform_bones_driven_by_unknown_constraints_are_refused(tmp_path):
     con = arm.pose.bones["mixamorig:LeftArm"].constraints.new("COPY_ROTATION")
     con.target = target
     arm.pose.bones["mixamorig:LeftLeg"].driver_add("rotation_quaternion", 1)
-    before = snapshot(fill.channelbag(arm))
-    with pytest.raises(fill.FillError) as e:
-        fill.fill_action(arm, model=fill.SlerpModel())
+    before = snapshot(channelbag(arm))
+    with pytest.raises(FillError) as e:
+        fill.fill_action(arm, model=SlerpModel())
     msg = str(e.value)
     assert "\n" not in msg and "UpperArm_L (mixamorig:LeftArm: copy rotation)" in msg, msg
     assert "LowerLeg_L (mixamorig:LeftLeg: a driver)" in msg, msg
     assert "control table" in msg and "Bake to Deform Bones" in msg, msg
-    after = snapshot(fill.channelbag(arm))
+    after = snapshot(channelbag(arm))
     assert {k: v[0] for k, v in after[0].items()} == {k: v[0] for k, v in before[0].items()}
-    result = fill.fill_action(arm, model=fill.SlerpModel(), bake=True)
+    result = fill.fill_action(arm, model=SlerpModel(), bake=True)
     assert result.written == 7
 
 
@@ -251,21 +253,21 @@ def test_another_control_rig_is_filled_through_a_table_of_its_own(tmp_path, monk
         obj.animation_data_create()
     _key_twins([(arm.pose.bones["CTRL_" + pb.name], pb) for pb in plain.pose.bones], KEYS)
     monkeypatch.setattr(controls, "user_tables", lambda: tmp_path)
-    with pytest.raises(fill.FillError, match=r"follow constraints or drivers.*control table in "):
-        fill.fill_action(arm, model=fill.SlerpModel())
+    with pytest.raises(FillError, match=r"follow constraints or drivers.*control table in "):
+        fill.fill_action(arm, model=SlerpModel())
     hips = found["Hips"]
     table = {"detect": ["CTRL_" + hips], "root": "CTRL_" + hips, "limbs": {},
              "joints": {j: {"deform": b, "fk": "CTRL_" + b} for j, b in found.items()
                         if j != "joint_Root"}}
     broken = {**table, "joints": {"Hips": {"fk": "CTRL_" + hips}}}
     (tmp_path / "twin.json").write_text(json.dumps(broken), encoding="utf-8")
-    with pytest.raises(fill.FillError, match=r"twin.json: an entry lacks 'deform'"):
-        fill.fill_action(arm, model=fill.SlerpModel())
+    with pytest.raises(FillError, match=r"twin.json: an entry lacks 'deform'"):
+        fill.fill_action(arm, model=SlerpModel())
     (tmp_path / "twin.json").write_text(json.dumps(table), encoding="utf-8")
     rows = dict((j, (b, w)) for j, b, w in controls.mapping_rows(arm))
     assert rows["Hips"] == (hips, f"writes CTRL_{hips} (root)"), rows["Hips"]
-    fill.fill_action(arm, model=fill.SlerpModel())
-    fill.fill_action(plain, model=fill.SlerpModel())
+    fill.fill_action(arm, model=SlerpModel())
+    fill.fill_action(plain, model=SlerpModel())
     names = [b for j, b in found.items() if j != "joint_Root"]
     frames = np.arange(KEYS[0], KEYS[-1] + 1)
     got, want = rigify.heads(arm, names, frames), rigify.heads(plain, names, frames)

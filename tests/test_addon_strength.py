@@ -7,7 +7,10 @@ bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, synthetic_bvh, thin  # noqa: E402
 from sar_addon.blender import fcurves, fill, strength  # noqa: E402
+from sar_addon.blender.fcurves import channelbag  # noqa: E402
 from sar_addon.core import rotations as rot  # noqa: E402
+from sar_addon.core.errors import FillError  # noqa: E402
+from sar_addon.core.models import SlerpModel  # noqa: E402
 
 KEYS = [1, 31, 61]
 FRAMES = range(1, 62)
@@ -39,9 +42,9 @@ def poses(obj):
 
 
 def plain_fill(obj):
-    cbag = fill.channelbag(obj)
+    cbag = channelbag(obj)
     saved = fcurves.snapshot(cbag)
-    fill.fill_action(obj, model=fill.SlerpModel())
+    fill.fill_action(obj, model=SlerpModel())
     filled = poses(obj)
     fcurves.restore(cbag, saved)
     return filled
@@ -57,7 +60,7 @@ def test_zero_is_blenders_interpolation_and_full_the_plain_fill(arm, zero):
     full = plain_fill(arm)
     before = curves_co(arm)
     strengths = dict.fromkeys(strength.PARTS, 1.0) | {zero: 0.0}
-    fill.fill_action(arm, model=fill.SlerpModel(), strength=strengths)
+    fill.fill_action(arm, model=SlerpModel(), strength=strengths)
     got = poses(arm)
     for bone in got:
         ref = blender[bone] if bone in bones_of(zero) else full[bone]
@@ -72,7 +75,7 @@ def test_zero_is_blenders_interpolation_and_full_the_plain_fill(arm, zero):
 def test_half_is_halfway(arm):
     blender = poses(arm)
     full = plain_fill(arm)
-    fill.fill_action(arm, model=fill.SlerpModel(), strength={"spine": 0.5, "root": 0.5})
+    fill.fill_action(arm, model=SlerpModel(), strength={"spine": 0.5, "root": 0.5})
     got = poses(arm)
     for bone in ("Spine", "Head", "Hips"):
         q = [rot.matrix_to_quat(p[:, :3, :3]) for p in (blender[bone], got[bone], full[bone])]
@@ -85,7 +88,7 @@ def test_half_is_halfway(arm):
 
 def test_zero_with_key_reduction_writes_no_keys_on_that_part(arm):
     before = curves_co(arm)
-    fill.fill_action(arm, model=fill.SlerpModel(), strength={"arm_r": 0.0}, tolerance=(1.0, 5.0))
+    fill.fill_action(arm, model=SlerpModel(), strength={"arm_r": 0.0}, tolerance=(1.0, 5.0))
     after = curves_co(arm)
     for key in before:
         if key[0].split('"')[1] in bones_of("arm_r"):
@@ -95,14 +98,14 @@ def test_zero_with_key_reduction_writes_no_keys_on_that_part(arm):
 def test_blender_interpolation_of_the_kept_keys_only(arm):
     """Keys inside a gap that the fill replaces do not shape the 0 % part: Blender's
     interpolation is of the keys kept (here 1 and 61 of 1, 31, 61)."""
-    cbag = fill.channelbag(arm)
+    cbag = channelbag(arm)
     ref = arm.animation_data.action.copy()  # the reference: Blender's own remove() of key 31
-    fill.fill_action(arm, model=fill.SlerpModel(), keyframes="MARKERS", markers=[1, 61],
+    fill.fill_action(arm, model=SlerpModel(), keyframes="MARKERS", markers=[1, 61],
                      strength={"arm_l": 0.0})
     co = curves_co(arm)['pose.bones["Hand_L"].rotation_euler', 0]
     assert 31 in co[:, 0]  # dense keys, none of them the old key at 31
     arm.animation_data.action = ref
-    fc = fill.channelbag(arm).fcurves.find('pose.bones["Hand_L"].rotation_euler', index=0)
+    fc = channelbag(arm).fcurves.find('pose.bones["Hand_L"].rotation_euler', index=0)
     fc.keyframe_points.remove(fc.keyframe_points[1])
     fc.update()
     for f in range(2, 61):
@@ -117,7 +120,7 @@ def test_parse(text, message):
     if message is None:
         assert strength.parse(text) == {"leg_l": 1.0, "leg_r": 1.0, "arm_l": 0.5, "arm_r": 0.5}
         return
-    with pytest.raises(fill.FillError, match=message):
+    with pytest.raises(FillError, match=message):
         strength.parse(text)
 
 

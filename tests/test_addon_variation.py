@@ -12,6 +12,9 @@ from variation_model import latent_model_file  # noqa: E402
 import sar_addon  # noqa: E402
 from sar_addon import batch  # noqa: E402
 from sar_addon.blender import fill, refill, seeds  # noqa: E402
+from sar_addon.blender.fcurves import channelbag  # noqa: E402
+from sar_addon.core.errors import FillError  # noqa: E402
+from sar_addon.core.models import SlerpModel, load_model  # noqa: E402
 from sar_addon.ui import variation  # noqa: E402
 
 KEYS = [1, 31, 61, 91]
@@ -34,7 +37,7 @@ def arm(files):
         bpy.context.view_layer.objects.active = obj
         bpy.context.scene.sar.model_path = str(files[1])
         bpy.context.scene.sar.use_foot_lock = False
-        fill.load_model(files[1]).windows.clear()
+        load_model(files[1]).windows.clear()
         yield obj
     finally:
         sar_addon.unregister()
@@ -71,7 +74,7 @@ def test_next_variation_refills_with_the_next_seed_keeps_the_keys_and_one_undo_t
 def test_next_variation_of_the_selected_gap_leaves_the_other_gaps_as_they_are(arm):
     assert bpy.ops.anim.sar_fill() == {"FINISHED"}
     one = curves_co(arm)
-    for fc in fill.channelbag(arm).fcurves:
+    for fc in channelbag(arm).fcurves:
         for kp in fc.keyframe_points:
             kp.select_control_point = round(kp.co[0]) in (31, 61)
     assert bpy.ops.anim.sar_next_variation(selected_gap=True) == {"FINISHED"}
@@ -99,8 +102,8 @@ def test_the_seed_kept_on_the_action_refills_the_reopened_file_with_the_same_cho
     action = obj.animation_data.action
     assert seeds.stored(action) == {(1, 31): 3, (31, 61): 3, (61, 91): 3}
     del action[refill.MEMORY]  # every gap filled again, as Live Fill would after an edit
-    fill.load_model(files[1]).windows.clear()
-    model = fill.load_model(files[1])
+    load_model(files[1]).windows.clear()
+    model = load_model(files[1])
     assert refill.refill_action(obj, model=model, foot_lock=False).windows == 3  # stored seeds
     assert same(curves_co(obj), three)
 
@@ -109,12 +112,12 @@ def test_a_failed_next_variation_leaves_the_action_and_its_seeds_as_they_were(ar
     assert bpy.ops.anim.sar_fill(seed=2) == {"FINISHED"}
     before, stored = curves_co(arm), seeds.stored(arm.animation_data.action)
     with pytest.raises(RuntimeError, match="Fill Selected Gap needs keys selected"):
-        for fc in fill.channelbag(arm).fcurves:
+        for fc in channelbag(arm).fcurves:
             for kp in fc.keyframe_points:
                 kp.select_control_point = False
         bpy.ops.anim.sar_next_variation(selected_gap=True)
-    with pytest.raises(fill.FillError, match="seed must be a whole number"):
-        fill.fill_action(arm, model=fill.SlerpModel(), seed=-1)
+    with pytest.raises(FillError, match="seed must be a whole number"):
+        fill.fill_action(arm, model=SlerpModel(), seed=-1)
     assert same(curves_co(arm), before) and seeds.stored(arm.animation_data.action) == stored
     assert bpy.context.scene.sar.seed == 0
 
@@ -122,7 +125,7 @@ def test_a_failed_next_variation_leaves_the_action_and_its_seeds_as_they_were(ar
 def test_next_variation_as_a_function_counts_the_panel_seed_up(arm, files):
     s = bpy.context.scene.sar
     s.seed = 5
-    seed, result = variation.next_variation(arm, s, fill.load_model(files[1]))
+    seed, result = variation.next_variation(arm, s, load_model(files[1]))
     assert seed == 6 == s.seed and result.windows == 3
 
 
@@ -142,7 +145,7 @@ def test_the_batch_seed_fills_as_the_add_on_and_a_bad_seed_is_one_line(files, tm
     bpy.ops.wm.read_factory_settings(use_empty=True)
     obj = import_bvh(src)
     thin(obj, KEYS)
-    fill.fill_action(obj, model=fill.load_model(model), seed=2)
+    fill.fill_action(obj, model=load_model(model), seed=2)
     mine = curves_co(obj)  # the batch thins its keys to Bezier first: float rounding apart
     assert mine.keys() == got["two"].keys()
     for k, co in mine.items():  # degrees and centimetres

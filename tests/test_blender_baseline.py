@@ -4,7 +4,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from model.eval.blender_baseline import blender_default_fill, extracted  # noqa: E402
-from sar_addon.blender.fill import channelbag  # noqa: E402
+from sar_addon.blender.fcurves import channelbag  # noqa: E402
 from sar_addon.core.bvh import read_bvh  # noqa: E402
 from sar_addon.core.rotations import quat_angle  # noqa: E402
 

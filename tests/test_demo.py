@@ -8,10 +8,12 @@ import bpy  # noqa: E402
 from addon_clip import curves_co, model_file, slerp_reference  # noqa: E402
 from model.tools import demo  # noqa: E402
 from model.tools.canonical import canonical_bvh, skeleton  # noqa: E402
-from sar_addon.blender.fill import Rig, channelbag, load_model  # noqa: E402
+from sar_addon.blender.fcurves import channelbag  # noqa: E402
+from sar_addon.blender.rig import Rig  # noqa: E402
 from sar_addon.core import footlock, rotations as rot  # noqa: E402
-from sar_addon.core.pipeline import skeleton_of  # noqa: E402
 from sar_addon.core.mapping import CANONICAL  # noqa: E402
+from sar_addon.core.models import load_model  # noqa: E402
+from sar_addon.core.pipeline import skeleton_of  # noqa: E402
 from sar_addon.core.skeleton import forward_kinematics  # noqa: E402
 
 FRAMES = np.arange(demo.KEY_FRAMES[0], demo.KEY_FRAMES[-1] + 1)

@@ -16,7 +16,7 @@ import addon_utils  # importable only once bpy has put Blender's scripts on the 
 import numpy as np
 from bpy_extras.io_utils import axis_conversion
 
-from sar_addon.blender.fill import channelbag
+from sar_addon.blender.fcurves import channelbag
 from sar_addon.core.rotations import euler_to_matrix, matrix_to_quat
 
 # The importer's defaults, spelled out: they fix the inverse mapping below.

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from model.tools import bench_fill, bench_report
-from sar_addon.core.models import DEFAULT_GRAPH, DEFAULT_MODEL, GRAPHS, load_torchscript
+from sar_addon.core.models import DEFAULT_GRAPH, DEFAULT_MODEL, GRAPHS, load_model, load_torchscript
 
 ROOT = Path(__file__).resolve().parents[2]
 GAP = 30                     # frames to fill between two keys: N = 32
@@ -353,8 +353,9 @@ def empty_copy(obj, name):
 
 def curve_values(obj, n_frames, seed=0):
     """Per mapped bone: (rotation property, has location, values (F, C)) of a smooth motion."""
-    from sar_addon.blender import fill
-    rig = fill.Rig(obj, fill.SlerpModel())
+    from sar_addon.blender.rig import Rig
+    from sar_addon.core.models import SlerpModel
+    rig = Rig(obj, SlerpModel())
     t = np.arange(n_frames)[:, None] / 30.0
     rng = np.random.default_rng(seed)
     out = []
@@ -394,7 +395,7 @@ def write_naive(obj, frames, bones):
 
 def curve_state(obj):
     """{(data_path, index): (group, co, left handles, right handles, interpolations)}."""
-    from sar_addon.blender.fill import channelbag
+    from sar_addon.blender.fcurves import channelbag
     out = {}
     for fc in channelbag(obj).fcurves:
         kp, n = fc.keyframe_points, len(fc.keyframe_points)
@@ -441,7 +442,6 @@ def run_all(model_path, size, rss_bpy, model_source, name=None, addon_threads=No
     `addon_threads` torch's own thread count (the add-on's), also timed when it differs."""
     import torch
     from model.net import graph as G
-    from sar_addon.blender import fill
     sz = SIZES[size]
     fig = {"size": size, "model": str(name or model_path), "model_source": model_source,
            "rss_bpy_mib": rss_bpy, "gap": GAP}
@@ -470,7 +470,7 @@ def run_all(model_path, size, rss_bpy, model_source, name=None, addon_threads=No
                     "per_gap": gap_flops(cfg, GAP + 2, fed, p["passes"]),
                     "no_attention": gap_flops(cfg, GAP + 2, fed, p["passes"], False),
                     "counted": counted_flops(eager), "fed": fed}
-    model = fill.load_model(model_path)
+    model = load_model(model_path)
     fill_times(model, GAP)  # warm-up: the first fill pays for bpy's and TorchScript's first calls
     fig["fill"] = {f: fill_times(model, f) for f in sz["fill_frames"]}
     fig["write"] = write_speed(sz["write_frames"])

@@ -38,7 +38,7 @@ MODEL_ID = ("model_version", "model_sha256")  # which file each code's figures w
 
 
 def _modules(root):
-    """bpy, the root's fill module and its refill module, or None."""
+    """bpy, the root's fill module, its refill module (or None) and its load_model."""
     sys.path.insert(0, str(root))
     import bpy
     try:
@@ -49,7 +49,11 @@ def _modules(root):
         from sar_addon.blender import refill
     except ImportError:
         refill = None
-    return bpy, fill, refill
+    try:
+        from sar_addon.core.models import load_model
+    except ImportError:  # before core.models: the fill module had it
+        load_model = fill.load_model
+    return bpy, fill, refill, load_model
 
 
 def _peak_mib():
@@ -70,7 +74,7 @@ def demo_rig(n_keys, every):
     import bpy
     from model.tools.canonical import canonical_bvh
     from model.tools.demo import key_poses
-    from sar_addon.blender.fill import channelbag
+    from sar_addon.blender.fcurves import channelbag
     from sar_addon.core.bvh import write_bvh
     q, r = key_poses()
     idx = np.arange(n_keys) % len(q)
@@ -108,9 +112,10 @@ def _median(runs):
     return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
 
 
-def _edit_key(fill, obj, frame):
+def _edit_key(obj, frame):
     """Turn the left upper arm's rotation channels at `frame`, as a drag in the Graph Editor."""
-    for fc in fill.channelbag(obj).fcurves:
+    from sar_addon.blender.fcurves import channelbag
+    for fc in channelbag(obj).fcurves:
         if "UpperArm_L" in fc.data_path and "rotation" in fc.data_path:
             for k in fc.keyframe_points:
                 if round(k.co[0]) == frame:
@@ -120,9 +125,9 @@ def _edit_key(fill, obj, frame):
 
 def measure(root, model_path, size, only=None):
     """The figures of this process's code (`root`)."""
-    _, fill, refill = _modules(root)
+    _, fill, refill, load_model = _modules(root)
     rss_bpy = _rss_mib()
-    model = fill.load_model(model_path)
+    model = load_model(model_path)
     sz = SIZES[size]
     out = {"rss_bpy_mib": rss_bpy, "model_version": str(model.version),
            "model_sha256": hashlib.sha256(Path(model_path).read_bytes()).hexdigest()[:16]}
@@ -140,7 +145,7 @@ def measure(root, model_path, size, only=None):
             refill.refill_action(obj, model=model, foot_lock=True)
             runs = []
             for e in range(sz["edits"]):
-                _edit_key(fill, obj, 1 + (GAP + 1) * (n_keys // 2 + 2 * e))
+                _edit_key(obj, 1 + (GAP + 1) * (n_keys // 2 + 2 * e))
                 spent = {}
                 t = time.perf_counter()
                 res = refill.refill_action(obj, model=model, timings=spent, foot_lock=True)

@@ -91,7 +91,7 @@ def build_armature(quats, root):
     the one a Bandai clip gets), with the poses keyed at KEY_FRAMES as auto-clamped Bezier keys."""
     import addon_utils
     import bpy
-    from sar_addon.blender.fill import channelbag
+    from sar_addon.blender.fcurves import channelbag
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "keys.bvh"
         write_bvh(path, canonical_bvh(quats, root * 100.0, 1 / FPS))
@@ -138,7 +138,7 @@ def make_scene(quats, root, model):
 
 def sample_motion(obj, model):
     """Canonical (quats (F, J, 4), root (F, 3) metres) of obj at every frame of the keys' range."""
-    from sar_addon.blender.fill import Rig
+    from sar_addon.blender.rig import Rig
     rig = Rig(obj, model)
     frames = np.arange(KEY_FRAMES[0], KEY_FRAMES[-1] + 1, dtype=np.float64)
     return rig.pose(frames)
@@ -202,7 +202,8 @@ def parse_args(argv):
 
 def main(argv=None):
     import bpy
-    from sar_addon.blender.fill import FillError, load_model
+    from sar_addon.core.errors import FillError
+    from sar_addon.core.models import load_model
     args = parse_args(sys.argv[1:] if argv is None else argv)
     if not args.model.is_file():
         print(f"model.tools.demo: no model at {args.model}; make one with `python3 build.py export` "

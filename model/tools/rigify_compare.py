@@ -44,14 +44,13 @@ def compare(path, keys, model, ik, pole):
 
 def main(argv=None):
     import bpy  # noqa: F401 (before the add-on's modules)
-    from sar_addon.blender import fill
-    from sar_addon.core.models import DEFAULT_MODEL
+    from sar_addon.core.models import DEFAULT_MODEL, SlerpModel, load_model
     p = argparse.ArgumentParser(prog="python -m model.tools.rigify_compare")
     p.add_argument("--keys", default="1,9,17")
     p.add_argument("--methods", default="slerp,sar")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     keys = [int(k) for k in args.keys.split(",")]
-    models = {"slerp": fill.SlerpModel, "sar": lambda: fill.load_model(DEFAULT_MODEL)}
+    models = {"slerp": SlerpModel, "sar": lambda: load_model(DEFAULT_MODEL)}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "rig.blend"
         rigify.generate(path)

@@ -70,12 +70,12 @@ def main(argv=None):
     import bpy
     import addon_utils  # after bpy, which provides it
     from sar_addon.blender import fill
-    from sar_addon.core.models import DEFAULT_MODEL
+    from sar_addon.core.models import DEFAULT_MODEL, load_model
     p = argparse.ArgumentParser(prog="python -m model.tools.rigify_demo")
     p.add_argument("--out", type=Path, default=Path("docs"))
     p.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
-    model = fill.load_model(args.model)
+    model = load_model(args.model)
     bpy.ops.wm.read_factory_settings(use_empty=True)
     addon_utils.enable("rigify", default_set=True)
     bpy.ops.object.armature_human_metarig_add()

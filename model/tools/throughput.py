@@ -63,14 +63,14 @@ def latency(reps=7):
     """{size: (end to end, model stage) median seconds} of one 30-frame gap's fill."""
     import statistics
     from model.tools import bench
-    from sar_addon.blender import fill
+    from sar_addon.core.models import load_model
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         for size, flags in SIZES.items():
             net = dict(zip((f[len("--net-"):].replace("-", "_") for f in (flags or SMALL)[::2]),
                            map(int, (flags or SMALL)[1::2])))
             path = bench.untrained_file(Path(tmp) / f"{size}.pt", SARConfig(base="spline", **net))
-            model = fill.load_model(path)
+            model = load_model(path)
             times = [bench.fill_times(model, bench.GAP) for _ in range(reps + 2)][2:]
             out[size] = tuple(statistics.median(t[k] for t in times) for k in ("total", "model"))
     return out

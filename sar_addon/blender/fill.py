@@ -15,12 +15,11 @@ from ..core import pipeline, sequence, variation
 from ..core.errors import FillError
 from ..core.frames import among
 from ..core.quality import DRAFT_GRAPH
-from ..core.models import DEFAULT_GRAPH, FILL_GRAPHS, SlerpModel, TorchModel, load_model  # noqa: F401 (API)
+from ..core.models import DEFAULT_GRAPH, FILL_GRAPHS
 from . import keyreduce, seeds
 from .controls import open_rig
-from .fcurves import (bone_curves, channelbag, new_curve,  # noqa: F401 (channelbag: API)
-                      read_keys, reading, selected_keys, stale, write_curve)
-from .rig import Rig  # noqa: F401 (API)
+from .fcurves import (bone_curves, new_curve, read_keys, reading, selected_keys, stale,
+                      write_curve)
 from .strength import blend as blend_strength
 
 MAX_RANGE = 100_000          # frames; beyond this a fill is surely a typo

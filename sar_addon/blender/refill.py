@@ -21,6 +21,7 @@ import numpy as np
 from . import fcurves, fill, seeds
 from ..core import variation
 from ..core.frames import among, consecutive_runs
+from .controls import open_rig
 from .fcurves import KEY_TYPES
 
 MEMORY = "sar_fill"  # the action's custom property
@@ -176,7 +177,7 @@ def refill_steps(obj, *, model, fps=None, timings=None, seed=None, **options):
         fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
     spent = {"check": 0.0}
     start = time.perf_counter()
-    rig = fill.open_rig(obj, model, options.get("bones_map"), options.get("bake", False))
+    rig = open_rig(obj, model, options.get("bones_map"), options.get("bake", False))
     action = obj.animation_data.action
     incremental = options.get("tolerance") is None and options.get("step", 1) == 1
     memory = recall(action) if incremental else {}

@@ -12,10 +12,11 @@ import numpy as np
 from bpy.app.handlers import persistent
 from bpy.props import BoolProperty, StringProperty
 
-from ..blender import fill, refill
+from ..blender import refill
 from ..blender import background
 from ..blender.fcurves import channelbag, fingerprint, key_times
 from ..core.errors import FillError
+from ..core.models import load_model
 from . import operators
 
 RETRY = 0.2  # seconds between looks while an edit is still running
@@ -50,7 +51,7 @@ def live_fill(scene, obj):
         return None
     s = scene.sar
     try:
-        model = fill.load_model(bpy.path.abspath(s.model_path) if s.model_path
+        model = load_model(bpy.path.abspath(s.model_path) if s.model_path
                                 else operators.DEFAULT_MODEL)
         kwargs = operators.fill_kwargs(s)
         kwargs.pop("keyframes")

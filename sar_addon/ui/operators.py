@@ -6,7 +6,8 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, St
 from ..blender import background, fill, keyreduce, refill, rig
 from ..blender.fcurves import restore, snapshot
 from ..core import mapping
-from ..core.models import DEFAULT_GRAPH, DEFAULT_MODEL
+from ..core.errors import FillError
+from ..core.models import DEFAULT_GRAPH, DEFAULT_MODEL, load_model
 from .menus import selected_bones, selected_gap
 
 KEYFRAME_ITEMS = (
@@ -148,7 +149,7 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
         refill.refill_steps for the whole action), the model loaded and the options read now."""
         scene, obj = context.scene, context.active_object
         o = _Options(self, scene.sar)
-        model = fill.load_model(bpy.path.abspath(o.model_path) if o.model_path else DEFAULT_MODEL)
+        model = load_model(bpy.path.abspath(o.model_path) if o.model_path else DEFAULT_MODEL)
         kwargs = fill_kwargs(o)
         span = frame_range(scene, o.range, o.frame_start, o.frame_end)
         if self.selected_gap:
@@ -167,7 +168,7 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
         wm = context.window_manager
         try:
             cbag = rig.channelbag(context.active_object)
-        except fill.FillError as e:
+        except FillError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
         saved = snapshot(cbag)
@@ -176,7 +177,7 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
             result = fill.run_steps(self.steps(context)(wm.progress_update))
         except Exception as e:  # a FillError is expected; anything else is a bug, still undone
             restore(cbag, saved)
-            self.report({'ERROR'}, str(e) if isinstance(e, fill.FillError) else
+            self.report({'ERROR'}, str(e) if isinstance(e, FillError) else
                         f"the fill failed ({type(e).__name__}: {e}); the action is unchanged. "
                         f"Please report this")
             return {'CANCELLED'}
@@ -191,7 +192,7 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
         try:
             rig.channelbag(context.active_object)
             self.job = background.FillJob(context.active_object, self.steps(context))
-        except fill.FillError as e:
+        except FillError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
         wm = context.window_manager

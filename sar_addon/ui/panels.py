@@ -5,8 +5,10 @@ import os
 import bpy
 from bpy.props import CollectionProperty, PointerProperty, StringProperty
 
-from ..blender import controls, fill, rig
+from ..blender import controls, rig
 from ..core import mapping
+from ..core.errors import FillError
+from ..core.models import load_model
 from . import live, operators, preferences
 
 
@@ -46,16 +48,16 @@ def status_lines(obj, model_path):
     else:
         lines.append(("CHECKMARK", torch.label))
         try:
-            model = fill.load_model(bpy.path.abspath(model_path) if model_path else operators.DEFAULT_MODEL)
+            model = load_model(bpy.path.abspath(model_path) if model_path else operators.DEFAULT_MODEL)
             lines.append(("CHECKMARK", f"Model {model.version}"))
-        except fill.FillError as e:
+        except FillError as e:
             lines.append(("ERROR", str(e)))
     if obj is not None and obj.type == 'ARMATURE':
         try:
             table = controls.find_table(obj)
             found = rig.bone_map(obj) if table is None else \
                 {j: b for j, b, _ in controls.mapping_rows(obj) if b}
-        except fill.FillError as e:
+        except FillError as e:
             return lines + [("ERROR", str(e))]
         if table is not None:
             lines.append(("CON_ARMATURE", f"Controls keyed through {table[0].name}"))

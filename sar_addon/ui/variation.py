@@ -3,10 +3,11 @@ with the next seed (core.variation), in an undo step that names the seed."""
 import bpy
 from bpy.props import BoolProperty
 
-from ..blender import fill, refill, rig, seeds
+from ..blender import refill, rig, seeds
 from ..blender.fcurves import restore, snapshot
 from ..core import variation
-from ..core.models import DEFAULT_MODEL
+from ..core.errors import FillError
+from ..core.models import DEFAULT_MODEL, load_model
 from . import operators
 from .menus import selected_gap
 
@@ -54,18 +55,18 @@ class ANIM_OT_sar_next_variation(bpy.types.Operator):
         obj, s = context.active_object, context.scene.sar
         try:
             cbag = rig.channelbag(obj)
-        except fill.FillError as e:
+        except FillError as e:
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
         saved = snapshot(cbag)
         try:
-            model = fill.load_model(bpy.path.abspath(s.model_path) if s.model_path
+            model = load_model(bpy.path.abspath(s.model_path) if s.model_path
                                     else DEFAULT_MODEL)
             gap = selected_gap(obj) if self.selected_gap else None
             seed, result = next_variation(obj, s, model, gap)
         except Exception as e:  # a FillError is expected; anything else is a bug, still undone
             restore(cbag, saved)
-            self.report({'ERROR'}, str(e) if isinstance(e, fill.FillError) else
+            self.report({'ERROR'}, str(e) if isinstance(e, FillError) else
                         f"the fill failed ({type(e).__name__}: {e}); the action is unchanged. "
                         f"Please report this")
             return {'CANCELLED'}
