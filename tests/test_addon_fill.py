@@ -150,7 +150,7 @@ def set_key(obj, bone, frame, value, path="rotation_euler", index=0):
     (lambda a: thin(a, [1, 2, 3]), {}, "consecutive frames; there is nothing between them"),
     (lambda a: (thin(a, KEYS), set_key(a, "Spine", 12.5, 0.1)), {}, "key at frame 12.5, between whole"),
     (lambda a: (thin(a, KEYS), set_key(a, "Head", 31, float("nan"))), {}, "bone 'Head' has a NaN .* frame 31"),
-    (lambda a: thin(a, KEYS), {"graph": "parallel"}, "graph must be one of pipeline"),
+    (lambda a: thin(a, KEYS), {"graph": "spline"}, "graph must be one of pipeline"),
     (lambda a: thin(a, KEYS), {"step": 0}, "step must be at least 1"),
     (lambda a: thin(a, KEYS), {"keyframes": "EVERY", "key_every": 0}, "key_every must be at least 1"),
     (lambda a: setattr(a.animation_data, "action", None), {}, "has no action; key at least two"),

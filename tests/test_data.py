@@ -166,5 +166,6 @@ def test_bandai_loads_as_the_split_file_says(bandai_dir):
     motion = data.load_motion(bandai_dir)
     written = json.loads(data.SPLIT_FILE.read_text())
     split = data.split_names(motion.names)
-    assert all(sorted(split[k]) == written[k] for k in ("train", "val", "test"))
+    mine = set(motion.names)  # the file lists every library the cache was last given
+    assert all(sorted(split[k]) == [n for n in written[k] if n in mine] for k in ("train", "val", "test"))
     assert len(motion.quats) == 370775 and len(motion.quats.arrays) == 2

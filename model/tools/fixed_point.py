@@ -32,7 +32,7 @@ SETTINGS = {"two keys, 29-frame gap": (31, [0, 30]),
 
 def fixed_point(net, passes):
     """An Inbetween.generate that runs `passes` masked passes instead of one step per frame."""
-    def generate(rot6d, root, base6d, base_root, known, order, mask, target, lag=1):
+    def generate(rot6d, root, base6d, base_root, known, order, mask, target, lag=1, z=None):
         known = net.per_joint(known)
         bb = torch.arange(known.shape[0])[:, None]
         first = int(known.all(-1).sum(1).min())
@@ -41,7 +41,7 @@ def fixed_point(net, passes):
         keep = known[bb, frames]
         x6, xr = rot6d.clone(), root.clone()
         for _ in range(passes):
-            d6, dr = net.net(x6, xr, known, target, 0, mask)
+            d6, dr = net.net(x6, xr, known, target, 0, mask, None, z)
             x6[bb, frames] = torch.where(keep[..., :-1, None], rot6d[bb, frames],
                                          base6d[bb, frames] + d6[bb, rows])
             xr[bb, frames] = torch.where(keep[..., -1:], root[bb, frames],
