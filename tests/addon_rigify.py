@@ -34,13 +34,13 @@ def open_rig(path):
     return rig, bpy.data.objects["metarig"]
 
 
-def _turn(rng, amount):
+def random_turn(rng, amount):
     from mathutils import Quaternion
     aa = rng.normal(size=3) * amount
     return Quaternion(aa / max(np.linalg.norm(aa), 1e-12), float(np.linalg.norm(aa)))
 
 
-def _key_rotation(pb, q, frame):
+def key_rotation(pb, q, frame):
     if pb.rotation_mode == "QUATERNION":
         pb.rotation_quaternion = q
         pb.keyframe_insert("rotation_quaternion", frame=frame)
@@ -66,17 +66,17 @@ def key_poses(rig, keys, ik=(), seed=0, spine=0.12, limbs=0.3, pole=False):
     for f in keys:
         scene.frame_set(f)
         for name in SPINE:
-            _key_rotation(pose[name], _turn(rng, spine), f)
+            key_rotation(pose[name], random_turn(rng, spine), f)
         pose["torso"].location = rng.normal(size=3) * 0.03 + [0.0, 0.0, -0.08]
         pose["torso"].keyframe_insert("location", frame=f)
         for limb in LIMBS:
             for name in FK[limb[:3]]:
                 pb = pose[f"{name}.{limb[-1].upper()}"]
-                q = _turn(rng, limbs)
+                q = random_turn(rng, limbs)
                 if limb in ik:
                     pb.rotation_quaternion = q
                 else:
-                    _key_rotation(pb, q, f)
+                    key_rotation(pb, q, f)
     bpy.context.view_layer.update()
     if not ik:
         return
@@ -94,7 +94,7 @@ def key_poses(rig, keys, ik=(), seed=0, spine=0.12, limbs=0.3, pole=False):
         control_solve.solve(control, R, H[0])
         for c in control.bones:
             pb = pose[c.name]
-            _key_rotation(pb, pb.matrix_basis.to_quaternion(), f)
+            key_rotation(pb, pb.matrix_basis.to_quaternion(), f)
             pb.keyframe_insert("location", frame=f)
     for limb in ik:
         pose[LIMBS[limb]]["IK_FK"] = 0.0
@@ -146,7 +146,7 @@ def copy_to_metarig(rig, meta, keys):
         for name in names:
             pb = meta.pose.bones[name]
             pb.scale = (1.0, 1.0, 1.0)
-            _key_rotation(pb, pb.rotation_quaternion.copy() if pb.rotation_mode == "QUATERNION"
+            key_rotation(pb, pb.rotation_quaternion.copy() if pb.rotation_mode == "QUATERNION"
                           else pb.rotation_euler.to_quaternion(), f)
             if pb.parent is None:
                 pb.keyframe_insert("location", frame=f)

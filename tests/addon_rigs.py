@@ -4,14 +4,14 @@ import math
 import numpy as np
 
 # a T-pose in metres, Blender axes (Z up, facing -Y): (name, parent, head)
-_MIXAMO = [
+MIXAMO = [
     ("Hips", None, (0, 0, 1.0)), ("Spine", "Hips", (0, 0.01, 1.1)),
     ("Spine1", "Spine", (0, 0.01, 1.22)), ("Spine2", "Spine1", (0, 0.0, 1.34)),
     ("Neck", "Spine2", (0, 0.0, 1.5)), ("Head", "Neck", (0, -0.01, 1.6)),
     ("HeadTop_End", "Head", (0, -0.01, 1.78)),
 ]
 for side, x in (("Left", 1.0), ("Right", -1.0)):
-    _MIXAMO += [
+    MIXAMO += [
         (f"{side}Shoulder", "Spine2", (0.06 * x, 0.0, 1.45)), (f"{side}Arm", f"{side}Shoulder", (0.17 * x, 0.0, 1.45)),
         (f"{side}ForeArm", f"{side}Arm", (0.45 * x, 0.0, 1.45)), (f"{side}Hand", f"{side}ForeArm", (0.70 * x, 0.0, 1.45)),
         (f"{side}HandIndex1", f"{side}Hand", (0.78 * x, -0.02, 1.45)),
@@ -30,7 +30,7 @@ def mixamo_armature(seed=0, prefix="mixamorig:", rename=None):
         return 100.0 * np.array([v[0], v[2], -v[1]])
 
     spec = [((rename or {}).get(n, prefix + n), p and (rename or {}).get(p, prefix + p), to_data(h))
-            for n, p, h in _MIXAMO]
+            for n, p, h in MIXAMO]
     obj = armature("mixamo", spec, seed, up=(0, 1, 0))
     obj.rotation_euler = (math.pi / 2, 0, 0)
     obj.scale = (0.01, 0.01, 0.01)

@@ -306,7 +306,7 @@ def test_a_rig_opened_again_gets_the_same_fit_and_a_moved_one_a_new_one(clip, ar
     first = Rig(arm, model)
     first.align[:] = 0.0  # a caller's own copy: the kept fit must not change with it
     again = Rig(arm, model)
-    rigging._FITS.clear()
+    rigging.FITTED.clear()
     fresh = Rig(arm, model)
     assert np.array_equal(again.align, fresh.align) and again.scale == fresh.scale
     assert np.abs(fresh.align).max() > 0.5

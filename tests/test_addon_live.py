@@ -109,7 +109,7 @@ def test_nothing_runs_while_blender_is_busy_and_it_catches_up_after(arm, monkeyp
     edited = curves_co(arm)
     assert changed(before, edited) == [31]  # the edit alone
     monkeypatch.setattr(live, "busy", lambda: "")
-    live._retry()  # the timer's next look, once playback stopped
+    live.retry()  # the timer's next look, once playback stopped
     assert set(changed(before, curves_co(arm))) > {31}
 
 

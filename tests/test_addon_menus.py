@@ -143,7 +143,7 @@ def test_status_is_computed_once_per_change(arm, monkeypatch):
     calls = []
     real = ui.status_lines
     monkeypatch.setattr(ui, "status_lines", lambda *a: calls.append(a) or real(*a))
-    ui._STATUS.clear()
+    ui.STATUS.clear()
     panel = type("Panel", (), {"layout": Layout()})()
     for _ in range(3):
         ui.VIEW3D_PT_sar.draw(panel, bpy.context)
@@ -154,9 +154,9 @@ def test_status_is_computed_once_per_change(arm, monkeypatch):
     assert len(calls) == 2
     bpy.ops.anim.sar_map_bones()
     ui.VIEW3D_PT_sar.draw(panel, bpy.context)
-    mapped = [t for _, t in next(iter(ui._STATUS.values())) if t.startswith("Bones mapped")]
+    mapped = [t for _, t in next(iter(ui.STATUS.values())) if t.startswith("Bones mapped")]
     arm.data.sar_bone_map[3].bone = ""  # Chest unmapped by hand
     ui.VIEW3D_PT_sar.draw(panel, bpy.context)
     assert len(calls) == 4
-    now = [t for _, t in next(iter(ui._STATUS.values())) if t.startswith("Bones mapped")]
+    now = [t for _, t in next(iter(ui.STATUS.values())) if t.startswith("Bones mapped")]
     assert mapped == ["Bones mapped: 22/22"] and now == ["Bones mapped: 21/22"]

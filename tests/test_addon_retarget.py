@@ -8,7 +8,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, synthetic_bvh  # noqa: E402
-from addon_rigs import _MIXAMO, key_random_poses, mixamo_armature, rigify_metarig  # noqa: E402
+from addon_rigs import MIXAMO, key_random_poses, mixamo_armature, rigify_metarig  # noqa: E402
 from sar_addon.blender import fill  # noqa: E402
 from sar_addon.blender.fcurves import channelbag  # noqa: E402
 from sar_addon.blender.rig import Rig  # noqa: E402
@@ -46,7 +46,7 @@ def cmu_rig(tmp_path):
 
 def renamed_mixamo(tmp_path):
     """Mixamo with meaningless bone names: mapped by structure alone."""
-    return mixamo_armature(rename={n: f"bone_{i:03d}" for i, (n, _, _) in enumerate(_MIXAMO)})
+    return mixamo_armature(rename={n: f"bone_{i:03d}" for i, (n, _, _) in enumerate(MIXAMO)})
 
 
 RIGS = {"mixamo": lambda tmp: mixamo_armature(), "rigify": lambda tmp: rigify_metarig(),

@@ -235,9 +235,9 @@ def _key_twins(pairs, keys, seed=3):
     rng = np.random.default_rng(seed)
     for f in keys:
         for a, b in pairs:
-            q = rigify._turn(rng, 0.3)
+            q = rigify.random_turn(rng, 0.3)
             for pb in (a, b):
-                rigify._key_rotation(pb, q, f)
+                rigify.key_rotation(pb, q, f)
             if a.parent is None:
                 a.location = b.location = rng.normal(size=3) * 10.0
                 for pb in (a, b):

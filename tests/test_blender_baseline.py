@@ -62,7 +62,7 @@ def test_two_blender_keys_ease_in_and_out():
 
 def test_bulk_keys_equal_keyframe_insert():
     """The fast path (bulk keys, then explicit Bezier and auto-clamped) gives what the UI gives."""
-    from model.eval.blender_baseline import _fill, _scratch_curves
+    from model.eval.blender_baseline import fill_curves, scratch_curves
     bpy.ops.wm.read_factory_settings(use_empty=True)
     keys, values, frames = np.array([1.0, 5, 9, 20]), np.array([0.0, 1, 0.5, 2]), np.arange(0, 23.0)
     ob = bpy.data.objects.new("o", None)
@@ -70,7 +70,7 @@ def test_bulk_keys_equal_keyframe_insert():
         ob.location.x = value
         ob.keyframe_insert("location", index=0, frame=frame)
     fc = channelbag(ob).fcurves[0]
-    got = _fill(_scratch_curves(1), keys, values[:, None], frames)[:, 0]
+    got = fill_curves(scratch_curves(1), keys, values[:, None], frames)[:, 0]
     np.testing.assert_allclose(got, [fc.evaluate(f) for f in frames], atol=1e-7)
 
 

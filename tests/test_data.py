@@ -48,7 +48,7 @@ def test_folder_and_zip_clips_are_all_read_and_cached(source):
     assert quat_angle(q, clip.rotations).max() < 1e-4
     assert np.abs(r - clip.positions[:, 1] * 0.01).max() < 1e-6  # centimetres -> metres
     cached = data.load_motion(source)  # the first load wrote the cache; this one maps it
-    assert [p.name for p in data.CACHE_DIR.iterdir()] == [data._cache_path(source).name]
+    assert len(list(data.CACHE_DIR.iterdir())) == 1  # the source's one cache folder
     assert all(isinstance(a, np.memmap) for a in cached.quats.arrays + cached.root.arrays)
     assert cached.names == motion.names and np.array_equal(cached.quats, motion.quats)
     assert np.array_equal(cached.starts, motion.starts) and np.array_equal(cached.root, motion.root)
@@ -116,8 +116,9 @@ def test_several_libraries_make_one_dataset_of_mapped_shards(source, tmp_path, m
     alone = [data.load_motion(s, use_cache=False) for s in (source, other)]
     assert both.names == alone[0].names + ["x/d.bvh", "x/e.bvh"]  # each library's own names
     assert list(np.diff(both.starts)) == [40, 25, 33, 30, 20]
-    shards = sorted(p.name for p in data._cache_path(source).glob("quats-*.npy"))
-    assert shards == ["quats-000.npy", "quats-001.npy", "quats-002.npy"]  # whole clips each
+    shards = sorted(sorted(p.name for p in folder.glob("quats-*.npy"))
+                    for folder in data.CACHE_DIR.iterdir())  # whole clips each: other's, source's
+    assert shards == [["quats-000.npy"], ["quats-000.npy", "quats-001.npy", "quats-002.npy"]]
     assert [len(a) for a in both.quats.arrays] == [40, 25, 33, 50]  # 30 + 20 fit in one
     assert np.array_equal(both.quats, np.concatenate([m.quats for m in alone]))
     assert np.array_equal(both.root, np.concatenate([m.root for m in alone]))
@@ -139,10 +140,9 @@ def test_several_libraries_make_one_dataset_of_mapped_shards(source, tmp_path, m
 
 def test_the_cache_key_hashes_the_sources(source):
     first = data.load_motion(source)
-    key = data._cache_path(source)
     (source / "c.bvh").write_text(format_bvh(small_clip(12, 9)))
-    assert data._cache_path(source) != key
     again = data.load_motion(source)
+    assert len(list(data.CACHE_DIR.iterdir())) == 2  # a cache folder of its own
     assert list(np.diff(again.starts)) == [40, 25, 12] and len(first.quats) == 98
 
 

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from model.eval.evaluate import merged
-from model.eval.report import _noted
+from model.eval.report import noted
 
 
 def report(command, sections, sha="a", seconds=1.0):
@@ -36,7 +36,7 @@ def test_a_merged_run_replaces_its_sections_and_keeps_the_others(tmp_path):
 def test_a_section_from_another_run_names_its_command_under_its_heading():
     page = dict(report("eval", ["long"]), commands={"long": "eval --section long --limit 5"})
     lines = ["", "## Long sequences", "", "| table |"]
-    assert _noted(page, "long", lines) == ["", "## Long sequences", "",
+    assert noted(page, "long", lines) == ["", "## Long sequences", "",
                                            "*This section comes from `eval --section long "
                                            "--limit 5` (1 s).*", "", "| table |"]
-    assert _noted(dict(page, commands={"long": "eval"}), "long", lines) == lines
+    assert noted(dict(page, commands={"long": "eval"}), "long", lines) == lines

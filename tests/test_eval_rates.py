@@ -76,7 +76,7 @@ def test_the_library_tables_show_step_precision_and_floating_toes():
     assert "| SAR (ours) | 0.0500 | 0.50 | 0.1000 | 1.00 | 0.200 | 0.100 | 2.0 cm, 5.0 % | " \
            "25.0 %, 3.1 cm | 50 % of 10 / 80 % of 5 |" in lines
     assert any(line.endswith("toes 0.6 cm over it on its contacts.") for line in lines)
-    glide = R._floor_cells(dict(r, steps_precision=float("nan"), steps_lifts=0))
+    glide = R.floor_cells(dict(r, steps_precision=float("nan"), steps_lifts=0))
     assert glide.endswith("50 % of 10 / n/a of 0")
     assert R.render_hdm05({})[1] == "## HDM05"
 

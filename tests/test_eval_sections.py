@@ -89,15 +89,15 @@ def test_blender_fills_another_rig_on_its_own_channels_and_carries_it_as_the_cap
 def test_the_report_says_plainly_where_sar_is_not_ahead_of_bezier():
     rows = {R.BEZIER: {"mpjpe": 0.10}, "BERT-like (full attention)": {"mpjpe": 0.09},
             "SAR (ours)": {"mpjpe": 0.11}, "SAR + foot lock": {"mpjpe": 0.105}}
-    assert R._plainly(rows) == ("SAR is not ahead of Blender's default here: its MPJPE is 1.10 x "
+    assert R.plainly(rows) == ("SAR is not ahead of Blender's default here: its MPJPE is 1.10 x "
                                 "Bezier's and 1.22 x the BERT-like baseline's; with foot lock 1.05 x.")
     rows["SAR (ours)"]["mpjpe"] = 0.075
-    assert R._plainly(rows).startswith("SAR is ahead of Blender's default here: its MPJPE is 0.75 x")
+    assert R.plainly(rows).startswith("SAR is ahead of Blender's default here: its MPJPE is 0.75 x")
 
 
 def test_each_clip_gets_its_own_ratio_to_bezier():
     clips = {R.BEZIER: {"a/131_02.bvh": 0.10, "131_03.bvh": 0.20},
              "SAR (ours)": {"a/131_02.bvh": 0.106, "131_03.bvh": 0.10}}
-    assert R._by_clip({"mpjpe_by_clip": clips}) == [
+    assert R.by_clip({"mpjpe_by_clip": clips}) == [
         "", "Per clip, MPJPE over Bezier's: SAR (ours) 131_02 1.06, 131_03 0.50."]
-    assert R._by_clip({}) == []  # a run that did not measure them
+    assert R.by_clip({}) == []  # a run that did not measure them

@@ -176,7 +176,7 @@ def test_contacts_close_together_are_one_and_short_ones_none():
     mask = np.zeros(40, bool)
     mask[2:8] = mask[9:15] = True  # a one-frame flicker
     mask[20:24] = True             # too short to be planted
-    assert footlock._runs(mask, footlock.MIN_CONTACT) == [(2, 15)]
+    assert footlock.contact_runs(mask, footlock.MIN_CONTACT) == [(2, 15)]
 
 
 def test_a_pin_out_of_reach_gives_way_instead_of_straightening_the_knee():
@@ -223,7 +223,7 @@ def test_the_distance_to_the_nearest_key_matches_every_key_checked():
         keys = np.unique(rng.integers(0, 400, rng.integers(1, 12)))
         frames = rng.integers(-30, 430, 60)
         brute = np.abs(frames[:, None] - keys[None]).min(axis=1)
-        np.testing.assert_array_equal(footlock._nearest(frames, keys), brute)
+        np.testing.assert_array_equal(footlock.key_distance(frames, keys), brute)
 
 
 @pytest.mark.parametrize("drop", [None, 2])

@@ -11,7 +11,7 @@ from model.net import graph as G
 from model.eval.baselines import slerp
 from model.net.export import script
 from model.net.network import SARConfig
-from model.net.inbetween import _rotate, config_of
+from model.net.inbetween import config_of
 from model.net.rotations import aa_to_quat as t_aa_to_quat
 from model.net.rotations import matrix_to_6d, quat_mul, quat_to_aa, quat_to_matrix
 from model.net.build import make_model
@@ -182,6 +182,11 @@ def test_known_frames_come_back_bit_for_bit_and_untrained_model_is_slerp():
     assert np.abs(out_root.numpy() - ref_root).max() < 1e-5
 
 
+def rotate(q, v):
+    """Vectors v (..., 3) turned by unit quaternions q (..., 4)."""
+    return (quat_to_matrix(q) @ v[..., None])[..., 0]
+
+
 def test_fill_is_equivariant_to_where_the_character_stands_and_faces():
     model = random_model(4)
     rot, root = motion(1, 24, seed=11)
@@ -191,12 +196,12 @@ def test_fill_is_equivariant_to_where_the_character_stands_and_faces():
     qy = torch.tensor([np.cos(yaw / 2), 0.0, np.sin(yaw / 2), 0.0], dtype=torch.float32)
     moved_q = _quats(rot).clone()
     moved_q[:, :, 1] = quat_mul(qy.expand(1, 24, 4), moved_q[:, :, 1])
-    moved_root = _rotate(qy.expand(1, 24, 4), root) + torch.tensor([3.0, 0.0, -2.0])
+    moved_root = rotate(qy.expand(1, 24, 4), root) + torch.tensor([3.0, 0.0, -2.0])
     out_rot, out_root = model.fill(rot, root, known, "pipeline")
     mv_rot, mv_root = model.fill(quat_to_aa(moved_q), moved_root, known, "pipeline")
     expect_q = _quats(out_rot)
     expect_q[:, :, 1] = quat_mul(qy.expand(1, 24, 4), expect_q[:, :, 1])
-    expect_root = _rotate(qy.expand(1, 24, 4), out_root) + torch.tensor([3.0, 0.0, -2.0])
+    expect_root = rotate(qy.expand(1, 24, 4), out_root) + torch.tensor([3.0, 0.0, -2.0])
     assert quat_angle(_quats(mv_rot).double().numpy(), expect_q.double().numpy()).max() < 1e-3
     assert (mv_root - expect_root).abs().max() < 1e-4
 

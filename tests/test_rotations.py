@@ -206,5 +206,5 @@ def test_axis_matrices_are_the_rotations_about_x_y_z(angle):
            2: [c, -s, z, s, c, z, z, z, o]}
     for axis, rows in ref.items():
         m = np.stack(rows, -1).reshape(np.shape(c) + (3, 3))
-        got = rot._axis_matrix(axis, angle)
+        got = rot.axis_matrix(axis, angle)
         assert got.dtype == m.dtype and np.array_equal(got, m)

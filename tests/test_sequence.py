@@ -45,7 +45,7 @@ def test_a_second_pass_fills_each_gap_again_between_the_first_fills_frames():
         for j, (s, rows) in enumerate(members):
             np.testing.assert_array_equal(np.flatnonzero(known[j]), rows)
             np.testing.assert_allclose(t_in[j], first[s:s + rows[-1] + 1], atol=1e-5)
-    # the second pass's near the keys, eased onto the first fill in the middle (_middle)
+    # the second pass's near the keys, eased onto the first fill in the middle (ease_middle)
     second = lerp + lift((0, 10, 3), (10, 30, 4), (30, 45, 5))
     i = np.clip(np.searchsorted(at, frames, side="right") - 1, 0, len(at) - 2)
     x = np.clip((np.minimum(frames - at[i], at[i + 1] - frames) - sequence.MIDDLE[0])
@@ -65,7 +65,7 @@ def test_a_long_gap_keeps_its_second_pass_near_the_keys_and_its_first_fill_in_th
     first = [rng.normal(0, 0.5, (80, 3, 3)), rng.normal(0, 1, (80, 3))]
     second = [rng.normal(0, 0.5, (80, 3, 3)), rng.normal(0, 1, (80, 3))]
     out = [x.copy() for x in second]
-    sequence._middle(out, first, a, b)
+    sequence.ease_middle(out, first, a, b)
     near, far = sequence.MIDDLE[0], sum(sequence.MIDDLE)
     t = np.arange(a + 1, b)
     d = np.minimum(t - a, b - t)

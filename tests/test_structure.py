@@ -1,10 +1,12 @@
-"""The code's shape, read from its sources: no module reaches another's private names, no
-file imports a file that imports it back, and no function of the add-on runs past a screen."""
+"""The code's shape, read from its sources: no module reaches another's private names (nor does
+a test), no file imports a file that imports it back, and no function of the add-on runs past a
+screen."""
 import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCES = sorted([*ROOT.glob("sar_addon/**/*.py"), *ROOT.glob("model/**/*.py"), ROOT / "build.py"])
+TESTS = sorted(ROOT.glob("tests/*.py"))
 LONGEST = 80  # lines a function of sar_addon/ may take, its docstring included
 
 
@@ -30,12 +32,21 @@ def imported(path):
             yield node.lineno, name, tuple(a.name for a in node.names)
 
 
+def ours(module):
+    """Whether `module` is the project's (the add-on, the model, build.py or a test helper), not
+    the standard library's or a package's, whose underscored names (os._exit) are their API."""
+    top = module.split(".")[0]
+    return top in ("sar_addon", "model", "build") or (ROOT / "tests" / f"{top}.py").exists()
+
+
 def test_no_module_reaches_a_private_name_of_another():
     found = []
-    for path in SOURCES:
+    for path in [*SOURCES, *TESTS]:
         tree = ast.parse(path.read_text())
         aliases = set()
         for line, module, names in imported(path):
+            if not ours(module):
+                continue
             for name in names:
                 if name.startswith("_") and not name.startswith("__"):
                     found.append(f"{path.relative_to(ROOT)}:{line}: from {module} import {name}")
@@ -44,9 +55,9 @@ def test_no_module_reaches_a_private_name_of_another():
                 aliases.add(module.split(".")[0])
         for node in ast.walk(tree):
             if isinstance(node, ast.Import):
-                aliases |= {a.asname for a in node.names if a.asname}
+                aliases |= {a.asname for a in node.names if a.asname and ours(a.name)}
             elif isinstance(node, ast.ImportFrom):
-                aliases |= {a.asname for a in node.names if a.asname}
+                aliases |= {a.asname for a in node.names if a.asname and ours(node.module or "")}
         for node in ast.walk(tree):
             if (isinstance(node, ast.Attribute) and node.attr.startswith("_")
                     and not node.attr.startswith("__") and isinstance(node.value, ast.Name)

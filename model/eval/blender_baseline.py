@@ -109,7 +109,7 @@ class _Clip:
         return quats, root
 
 
-def _scratch_curves(count):
+def scratch_curves(count):
     """F-curves in an unassigned action, refilled per window, so nothing in the scene changes."""
     action = bpy.data.actions.new("sar_baseline_scratch")
     slot = action.slots.new("OBJECT", "Scratch")
@@ -118,7 +118,7 @@ def _scratch_curves(count):
     return [cbag.fcurves.new(f"scratch{c}", index=0) for c in range(count)]
 
 
-def _fill(curves, key_frames, key_values, frames, known=None):
+def fill_curves(curves, key_frames, key_values, frames, known=None):
     """Keys (K,) at key_frames with key_values (K, C), evaluated at frames (N,) -> (N, C); with
     `known` (K, C), curve c keys only the rows where known[:, c] (keys on some bones only)."""
     out = np.empty((len(frames), len(curves)))
@@ -153,7 +153,7 @@ def blender_default_fill(bvh_path, windows, root_joint="Hips") -> tuple:
         raise ValueError("every window's known must be a bool array of one common length N, "
                          "(N,) or (N, J + 1)")
     clip = _Clip(_import(bvh_path), root_joint)
-    curves = _scratch_curves(clip.values.shape[1])
+    curves = scratch_curves(clip.values.shape[1])
     j = len(clip.names)
     column = np.append(np.repeat(np.arange(j), 3), [j] * 3)  # each curve's joint; location: J
     if knowns[0].ndim == 2 and knowns[0].shape[1] != j + 1:
@@ -173,5 +173,5 @@ def blender_default_fill(bvh_path, windows, root_joint="Hips") -> tuple:
                              f"frame of every joint as known")
         idx = np.flatnonzero(mask.any(1))
         frames = _FRAME_START + start + np.arange(n, dtype=np.float64)
-        out[w] = _fill(curves, frames[idx], clip.values[start + idx], frames, mask[idx])
+        out[w] = fill_curves(curves, frames[idx], clip.values[start + idx], frames, mask[idx])
     return clip.to_bvh(out)

@@ -82,7 +82,7 @@ def _long_table(heading, rows, npss=True):
         lines.append(f"| {m} | {_f(r['mpjpe'], '.4f')} | " + (f"{_f(r['npss'], '.4f')} | " if npss else "")
                      + f"{_f(r['jerk_ratio'], '.2f')} | {_f(r['pop_rate'] and 100 * r['pop_rate'], '.1f')} % | "
                      f"{_f(r['key_hitch'], '.2f')} | {_f(r['foot_skating'], '.3f')} | "
-                     f"{_f(r['skating_own'], '.3f')} | {_floor_cells(r)} |")
+                     f"{_f(r['skating_own'], '.3f')} | {floor_cells(r)} |")
     return lines + ["", _capture_feet(rows)]
 
 
@@ -98,7 +98,7 @@ def render_extremes(ext):
         lo, mid, hi = v["gaps"]
         lines += _long_table(f"Keys about every {k} frames ({v['clips']} clips, {v['frames']} "
                              f"frames; gaps {lo} to {hi}, median {mid:g})", v["results"], npss=False)
-        lines += ["", _plainly(v["results"])]
+        lines += ["", plainly(v["results"])]
     return lines
 
 
@@ -124,7 +124,7 @@ def _of(share, count):
     return f"{cell} % of {count}" if cell != "n/a" else f"n/a of {count}"
 
 
-def _floor_cells(r):
+def floor_cells(r):
     """The cells: skating on the floor | toes below it | floating toes | steps, recall and
     precision (of how many)."""
     steps = "" if not r.get("steps_count") else _of(r["steps"], r["steps_count"])
@@ -183,8 +183,8 @@ def library_tables(entries):
             for m, r in rows.items():
                 lines.append(f"| {m} | {_f(r['mpjpe'], '.4f')} | {_f(_versus(rows, m), '.2f')} | "
                              f"{_f(r['npss'], '.4f')} | {_f(r['jerk_ratio'], '.2f')} | "
-                             f"{_f(r['foot_skating'], '.3f')} | {_floor_cells(r)} |")
-            lines += ["", _capture_feet(rows), "", _plainly(rows) + _behind(rows)] + _by_clip(v)
+                             f"{_f(r['foot_skating'], '.3f')} | {floor_cells(r)} |")
+            lines += ["", _capture_feet(rows), "", plainly(rows) + _behind(rows)] + by_clip(v)
     return lines
 
 
@@ -253,7 +253,7 @@ def render_rates(rates):
                              f"{_f(_versus(b['results'], m), '.2f')} | "
                              f"{_f(r30.get('jerk_ratio'), '.2f')} | {_f(r['jerk_ratio'], '.2f')} | "
                              f"{_pct(r['pop_rate'])} % | {_f(r['key_hitch'], '.2f')} |")
-            lines += ["", _plainly(b["results"]) + _behind(b["results"]) + _at_rate(a, b)]
+            lines += ["", plainly(b["results"]) + _behind(b["results"]) + _at_rate(a, b)]
     return lines
 
 
@@ -274,7 +274,7 @@ def _at_rate(low, high, method="SAR + foot lock"):
             f"fps one ({'no worse' if worse <= 1 else 'worse'}).")
 
 
-def _by_clip(entry):
+def by_clip(entry):
     """A line on SAR's MPJPE over Bezier's on each clip, where the run measured them."""
     clips = entry.get("mpjpe_by_clip")
     bezier = clips and clips.get(BEZIER)
@@ -286,7 +286,7 @@ def _by_clip(entry):
     return ["", "Per clip, MPJPE over Bezier's: " + "; ".join(parts) + "."] if parts else []
 
 
-def _plainly(rows):
+def plainly(rows):
     """One honest sentence on SAR against Bezier and the BERT-like baseline."""
     sar, bert = _versus(rows, "SAR (ours)"), _versus(rows, "BERT-like (full attention)")
     if sar is None:
@@ -359,7 +359,7 @@ def render_variations(var):
     return lines
 
 
-def _noted(report, section, lines):
+def noted(report, section, lines):
     """A section's lines with, under its heading, the command that scored it where another run
     than the page's made it (merged)."""
     command = report.get("commands", {}).get(section, report["command"])
@@ -389,7 +389,7 @@ def render(report):
                      f"{info['bytes'] / 2**20:.2f} MiB, sha256 {info['sha256']}.")
     lines += [f"- Skipped {s}." for s in report["skipped"]]
     if report.get("long"):
-        lines += _noted(report, "long", render_long(report["long"]))
+        lines += noted(report, "long", render_long(report["long"]))
         fig = report.get("figures", {}).get("long")
         if fig:
             lines += ["", f"Heights of the hips, the left hand and the right toes over "
@@ -400,10 +400,10 @@ def render(report):
                           ("holds", render_holds), ("partial", render_partial),
                           ("variations", render_variations)):
         if report.get(section):
-            lines += _noted(report, section, draw(report[section]))
+            lines += noted(report, section, draw(report[section]))
     t1 = [s for s in report["settings"] if s["table"] == "table1"]
     if t1:
-        lines += _noted(report, "tables", ["", "## Paper's Table 1 layout"]) + ["",
+        lines += noted(report, "tables", ["", "## Paper's Table 1 layout"]) + ["",
                   "Known: the first " + ("frame" if t1[0]["context"] == 1 else f"{t1[0]['context']} frames")
                   + " and the last; MPJAE and MPJPE over the body joints (Hips and below). Neighbour L2 is "
                   "prediction minus ground truth (nearer 0 is better); foot skating is the prediction's "

@@ -319,7 +319,7 @@ class Rig:
         euler_continuity(out, [b.mode for b in self.bones], previous, segment)
         return out
 
-_FITS = {}  # fit_skeleton's last FITS results by their inputs: a refill opens the same rig again
+FITTED = {}  # fit_skeleton's last FITS results by their inputs: a refill opens the same rig again
 FITS = 8
 
 
@@ -333,11 +333,11 @@ def fit_skeleton(model, heads, bone_of):
         return np.repeat(np.eye(3)[None], len(names), axis=0), 1.0
     key = (tuple(names), tuple(model.parents), np.asarray(model.offsets).tobytes(),
            tuple((j, np.asarray(h).tobytes()) for j, h in sorted(heads.items())))
-    if key not in _FITS:
-        _FITS[key] = _fit(model, heads, bone_of)
-        while len(_FITS) > FITS:
-            _FITS.pop(next(iter(_FITS)))
-    align, scale = _FITS[key]
+    if key not in FITTED:
+        FITTED[key] = _fit(model, heads, bone_of)
+        while len(FITTED) > FITS:
+            FITTED.pop(next(iter(FITTED)))
+    align, scale = FITTED[key]
     return align.copy(), scale
 
 

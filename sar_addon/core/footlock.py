@@ -82,7 +82,7 @@ def floor_lift(height, known, floor, blend):
                       depth)
 
 
-def _runs(mask, min_len, merge=MERGE):
+def contact_runs(mask, min_len, merge=MERGE):
     """[(start, stop)] of the runs of True at least `min_len` long, once runs at most `merge`
     frames apart are joined."""
     edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(int), 0]))
@@ -105,7 +105,7 @@ def toe_shift(toe, known, fps, blend=BLEND, height=CONTACT_HEIGHT, speed=CONTACT
     blend, least, merge = (max(1, round(n * fps / RATE)) for n in (blend, MIN_CONTACT, MERGE))
     ends = np.arange(1, blend + 1)  # frames before a contact and after it that fade
     fade = _smooth(1 - ends / (blend + 1))
-    for s, e in _runs(contacts(toe, fps, height, speed, floor), least, merge):
+    for s, e in contact_runs(contacts(toe, fps, height, speed, floor), least, merge):
         inside = keys[(keys >= s) & (keys < e)]
         frames = np.arange(s, e)
         if len(inside):
@@ -135,10 +135,10 @@ def _let_go(frames, keys, blend):
     blend + 1 frames beside it; all ones without keys."""
     if not len(keys):
         return np.ones(len(frames))
-    return np.minimum(1.0, _nearest(frames, keys) / (blend + 1))
+    return np.minimum(1.0, key_distance(frames, keys) / (blend + 1))
 
 
-def _nearest(frames, keys):
+def key_distance(frames, keys):
     """Distance of each of `frames` to the nearest of the sorted `keys`, in O(n log k)."""
     i = np.searchsorted(keys, frames)
     before = keys[np.maximum(i - 1, 0)]

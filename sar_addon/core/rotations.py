@@ -191,7 +191,7 @@ def sixd_to_matrix(d6):
 _AXES = {"X": 0, "Y": 1, "Z": 2}
 
 
-def _axis_matrix(axis, angle):
+def axis_matrix(axis, angle):
     c, s = np.cos(angle), np.sin(angle)
     i, k = ((1, 2), (2, 0), (0, 1))[axis]  # the plane it turns, from i towards k
     m = np.zeros(np.shape(c) + (3, 3), dtype=np.result_type(c))
@@ -209,9 +209,9 @@ def euler_to_matrix(angles, order="ZXY"):
     """angles (..., 3) in radians, angles[..., i] about axis order[i]."""
     _check_order(order)
     angles = np.asarray(angles, dtype=np.float64)
-    m = _axis_matrix(_AXES[order[0]], angles[..., 0])
+    m = axis_matrix(_AXES[order[0]], angles[..., 0])
     for i in (1, 2):
-        m = m @ _axis_matrix(_AXES[order[i]], angles[..., i])
+        m = m @ axis_matrix(_AXES[order[i]], angles[..., i])
     return m
 
 

@@ -18,7 +18,7 @@ BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at onc
 ANGLE_LIMIT = 4 * np.pi  # radians of axis-angle; the model's own output stays within pi
 ROOT_REACH = 10.0        # metres a filled hip may stray beyond its window's known hips
 # where a gap keeps its second pass: within MIDDLE[0] model frames of a key, eased onto the
-# first fill over the next MIDDLE[1] (_middle). The second pass carries the motion through the
+# first fill over the next MIDDLE[1] (ease_middle). The second pass carries the motion through the
 # keys; in the middle of a gap the first fill was the more accurate (docs/MODEL.md)
 MIDDLE = (3, 16)
 
@@ -151,7 +151,7 @@ def fill_chains(model, chains, *, graph=DEFAULT_GRAPH, spacing=8, around=AROUND,
     Returns per chain the rotations (M, J, 3) and root (M, 3) of model frames 0..at[-1], keys as
     given. Each gap is a window of its own; with `around`, a second pass fills each gap again
     with up to `around` frames of the first pass's fill known on either side (_around_window),
-    every gap from the same first fill, and keeps it near the keys (_middle). `only` (per chain,
+    every gap from the same first fill, and keeps it near the keys (ease_middle). `only` (per chain,
     gap indices g: at[g]..at[g + 1]) fills those gaps as a fill of every gap would, and the
     others with their first fill alone (the context that a fill of a range shows Foot Lock
     beside it). `progress` gets the share of windows done. `draws` (per chain, per gap, a
@@ -208,11 +208,11 @@ def fill_chains(model, chains, *, graph=DEFAULT_GRAPH, spacing=8, around=AROUND,
         first = [(r.copy(), t.copy()) for r, t in outs]
         run([(c, *w, *drawn(c, g)) for (c, g), w in again.items()], first)
         for c, g in again:
-            _middle(outs[c], first[c], int(chains[c][2][g]), int(chains[c][2][g + 1]))
+            ease_middle(outs[c], first[c], int(chains[c][2][g]), int(chains[c][2][g + 1]))
     return [(r.astype(np.float64), t.astype(np.float64)) for r, t in outs]
 
 
-def _middle(out, first, a, b):
+def ease_middle(out, first, a, b):
     """Gap a..b of a chain's second-pass fill `out` (rotations, root), its middle eased onto the
     first fill `first`: the second pass's frames within MIDDLE[0] model frames of a key, the
     first fill's from MIDDLE[0] + MIDDLE[1] frames in, a smoothstep between (SLERP, lerp)."""

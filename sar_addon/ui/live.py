@@ -85,12 +85,14 @@ def _look():
     if busy():
         if not _state["waiting"]:
             _state["waiting"] = True
-            bpy.app.timers.register(_retry, first_interval=RETRY)
+            bpy.app.timers.register(retry, first_interval=RETRY)
         return None
     return live_fill(scene, obj)
 
 
-def _retry():
+def retry():
+    """The timer's look once Blender is free (a transform, playback or a render over): again
+    in RETRY seconds while it is not."""
     if busy():
         return RETRY
     _state["waiting"] = False

@@ -17,7 +17,7 @@ class SARSettings(bpy.types.PropertyGroup):
     __annotations__ = {**operators.options(), **live.settings()}
 
 
-_STATUS = {}  # (what the lines depend on) -> lines: computed once per change, not per redraw
+STATUS = {}  # (what the lines depend on) -> lines: computed once per change, not per redraw
 
 
 def cached_status(obj, model_path):
@@ -33,10 +33,10 @@ def cached_status(obj, model_path):
         bones = tuple((b.name, b.parent and b.parent.name) for b in obj.data.bones)
         saved = tuple((r.joint, r.bone) for r in getattr(obj.data, "sar_bone_map", ()))
         key += (obj.name, obj.data.name, bones, saved)
-    if key not in _STATUS:
-        _STATUS.clear()
-        _STATUS[key] = status_lines(obj, model_path)
-    return _STATUS[key]
+    if key not in STATUS:
+        STATUS.clear()
+        STATUS[key] = status_lines(obj, model_path)
+    return STATUS[key]
 
 
 def status_lines(obj, model_path):
