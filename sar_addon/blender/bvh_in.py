@@ -1,11 +1,11 @@
 """BVH in, fast: Blender's importer builds the armature from the file's first frame, and the keys of
 every frame are written in bulk from the project's own parse of the file.
 
-Blender's importer sets each key with one Python assignment, 18 of the 43 s a 30,000-frame clip
-took through the batch command. Here it runs on a one-frame copy (the armature, rests, rotation
-modes, action, slots and scene frame rate are its own), then each curve it made gets every frame
-at once with the importer's own conversion: basis R^T E R for the file's local rotation E and the
-bone's rest rotation R (file axes), location R^T (p - offset), linear interpolation.
+Blender's importer sets each key with one Python assignment, a large share of a long clip's
+import. Here it runs on a one-frame copy (the armature, rests, rotation modes, action, slots and
+scene frame rate are its own), then each curve it made gets every frame at once with the
+importer's own conversion: basis R^T E R for the file's local rotation E and the bone's rest
+rotation R (file axes), location R^T (p - offset), linear interpolation.
 """
 import contextlib
 import io

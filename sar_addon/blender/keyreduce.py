@@ -23,8 +23,8 @@ _BEZIER, _LINEAR, _CONSTANT = keyfit.BEZIER, keyfit.LINEAR, keyfit.CONSTANT
 assert all(_KEY["interpolation"].enum_items[n].value == v for n, v in
            (("BEZIER", _BEZIER), ("LINEAR", _LINEAR), ("CONSTANT", _CONSTANT)))
 _ALIGNED = _KEY["handle_left_type"].enum_items["ALIGNED"].value
-# The default tolerance. With the model 0.1.0+sar-v2.1200 and a key every 30 frames it
-# writes a key in 4 to 7 filled frames on held-out walks (the motion capture itself needs one in 3).
+# The default tolerance: on held-out walks keyed every 30 frames it writes a key in 4 to 7 filled
+# frames, where the motion capture itself needs one in 3.
 DEGREES, MILLIMETRES = 0.5, 2.0
 
 

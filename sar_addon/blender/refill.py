@@ -1,14 +1,10 @@
-"""Refill only what changed: what a fill leaves on its action so that the next fill of that action
-recomputes only the gaps whose inputs changed, and leaves every other gap's keys as they are.
-
-A fill stores, per gap it wrote (a custom property on the action, so it survives saving, and undo
-takes it back with the keys), a hash of everything that gap's fill reads: the options and the
-model, and the frames and channel values of the keys from the one before the gap to the one after
-it (the second pass reads the first fill of each neighbouring gap, which reads those keys), and a
-checksum of each frame's generated keys as written. A gap is filled again when its hash differs,
-or when its keys were changed since: a generated frame whose checksum differs holds a pose the
-animator set (Blender keeps a key's GENERATED type when a key is inserted over it), so it becomes
-a key; a generated key that is missing makes its gap be filled again.
+"""Refill only what changed: a fill leaves on its action (a custom property, so it survives saving
+and undo takes it back with the keys) a hash of what each gap's fill read (gap_hashes) and a
+checksum of the keys it wrote (frame_sums); the next fill of that action fills again only the
+gaps whose hash differs or whose generated keys were changed or removed since (dirty), and
+leaves every other gap's keys alone. A changed generated frame is a pose the animator set (Blender
+keeps a key's GENERATED type when a key is inserted over it, so only its checksum tells): it
+becomes a key.
 """
 import hashlib
 import json

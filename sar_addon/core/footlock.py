@@ -23,9 +23,8 @@ import numpy as np
 from . import rotations as rot
 from .skeleton import forward_kinematics
 
-# Chosen with 0.1.0+sar-v2.1200, a key every 30 frames, gaps filled on their own: on the first 40
-# held-out clips skating on the fill's own contacts 2.8 -> 1.45 x the capture's, MPJPE -2.3 %,
-# jerk ratio +0.09; on 60 other held-out walks and runs 4.7 -> 3.3 x, MPJPE +0.2 %, jerk +0.005.
+# What a contact is: chosen on held-out clips, cutting the fill's skating at next to no cost in
+# accuracy.
 CONTACT_HEIGHT = 0.03  # metres above the floor
 CONTACT_SPEED = 1.0    # m/s horizontal: a fill's skating stance foot is slower, a swinging one faster
 # Frame counts, at RATE frames per second: other frame rates scale them, so that a 120 fps rig
@@ -33,10 +32,8 @@ CONTACT_SPEED = 1.0    # m/s horizontal: a fill's skating stance foot is slower,
 RATE = 30.0
 MIN_CONTACT = 6        # frames: a shorter contact is a foot brushing the floor, not planted
 MERGE = 2              # frames: contacts this close are one (a flicker is no lift)
-# On 150 validation clips with a key every 60 frames, the contacts whose pin moved the toe more
-# than 10 cm lost accuracy when locked (-1.4 mm on their frames; the capture's toe was down on
-# 79 % of them, against 98 % in all); every 30 frames they gained (+3.5 mm, 98 %). CMU's shuffle
-# (131_02) has five, at 14 to 24 cm (scratch measurements, docs/MODEL.md).
+# Locking a contact whose pin moves the toe far costs accuracy where keys are far apart: such a
+# contact is mostly a step the fill took low and slow, a shuffle (docs/MODEL.md, Foot Lock).
 STRAY = 0.15           # metres: a contact whose pin would move the toe further is a step
 BLEND = 4              # frames to fade the lock in before a contact and out after it
 DIP = 0.10             # metres: a fill further below its keys' floor has keys off the floor

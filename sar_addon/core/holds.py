@@ -17,10 +17,8 @@ from . import rotations as rot
 from .skeleton import forward_kinematics
 
 ROUNDS = 4  # a blend's reach is nearly linear in its weight: a few corrections settle it
-# metres: keys whose joints all lie this close are a hold. On the first 150 test clips with Foot
-# Lock, a key every 30 / 60 frames, MPJPE 0.02339 / 0.03176 m unlimited, 0.02338 / 0.03175 with
-# 2 cm, 0.02337 / 0.03241 with 3 cm, 0.02440 / 0.03434 with every gap limited
-# (python -m model.tools.hold_tolerance).
+# metres: keys whose joints all lie this close are a hold; the widest that cost no accuracy on
+# test clips (3 cm cost some with keys 60 frames apart; python -m model.tools.hold_tolerance)
 HOLD = 0.02
 
 

@@ -29,7 +29,7 @@ class TorchModel:
 
     def __init__(self, module, path=""):
         self.module, self.path = module, str(path)
-        schema = str(getattr(module.fill, "schema", ""))  # older files have no `mirrored`
+        schema = str(getattr(module.fill, "schema", ""))  # without `mirrored`: always averaged
         self.unmirrored = "mirrored" in schema
         try:
             self.joint_names = tuple(module.joint_names)
@@ -41,15 +41,15 @@ class TorchModel:
         except (AttributeError, RuntimeError) as e:
             raise FillError(f"model file {self.path} lacks the SAR interface ({e}); "
                             f"export it with `python3 build.py export`") from None
-        self.graph_kinds = tuple(getattr(module, "graph_kinds", ()))  # older files lack it
-        self.per_joint = bool(getattr(module, "known_per_joint", False))  # and this
-        self.sides = hasattr(module, "fill_side")  # and this
-        self.latent = int(getattr(module, "latent", 0))  # the variation code's width; older: none
+        self.graph_kinds = tuple(getattr(module, "graph_kinds", ()))  # () where a file names none
+        self.per_joint = bool(getattr(module, "known_per_joint", False))  # per-joint knowledge
+        self.sides = hasattr(module, "fill_side")  # a half of the mirror average alone
+        self.latent = int(getattr(module, "latent", 0))  # the variation code's width (0: none)
         self.windows = OrderedDict()  # the last WINDOWS windows' fills, by their inputs
 
     def fill(self, rotations, root, known, graph, spacing=8, mirrored=True, z=None):
-        """`mirrored` is the module's own default; a model file older than it takes no such
-        argument and always runs mirror-averaged. `z` (B, latent) float32: each window's
+        """`mirrored` is the module's own default; a model file whose fill takes no such
+        argument always runs mirror-averaged. `z` (B, latent) float32: each window's
         variation code, for a model with one. A window filled before, with the same inputs
         and options, is not filled again: a refill's first pass reads the gaps beside the
         edited key, which the fill before it filled already."""

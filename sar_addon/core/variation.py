@@ -1,11 +1,11 @@
-"""Variations: other plausible fills of the same keys, one seed each (issue 41).
+"""Variations: other plausible fills of the same keys, one seed each.
 
 Seed 0 is the one fill. Any other seed gives each gap its own draws, hashed from (seed, the
 gap's first key frame) rather than taken from a global generator, so that a seed fills the same
 on every machine and thread count, and a refill of one gap gives it what a fill of every gap
 does. The draws go where the model can use them: a model with a variation code (`latent` > 0)
-takes z ~ N(0, I) per window; one without (files exported before the code) takes the graph's
-own order, the keyframe level's spacing, which conditions every frame generated after it.
+takes z ~ N(0, I) per window; one without takes the graph's own order, the keyframe level's
+spacing, which conditions every frame generated after it.
 Which source, and whether a seed's fill is mirror-averaged, is SOURCES' choice, measured by
 `build.py eval --section variations` (model/eval/variations.py).
 """
