@@ -111,6 +111,25 @@ def fill_kwargs(o):
             "strength": {p: getattr(o, f"strength_{p}") / 100.0 for p in STRENGTH_LABELS}}
 
 
+
+def restoring(op, obj, run):
+    """run()'s result, or None with `op` reporting why in one line and `obj`'s action put back
+    exactly as it was: a FillError is expected, anything else is a bug, still undone."""
+    try:
+        cbag = rig.channelbag(obj)
+    except FillError as e:
+        op.report({'ERROR'}, str(e))
+        return None
+    saved = snapshot(cbag)
+    try:
+        return run()
+    except Exception as e:
+        restore(cbag, saved)
+        op.report({'ERROR'}, str(e) if isinstance(e, FillError) else
+                  f"the fill failed ({type(e).__name__}: {e}); the action is unchanged. "
+                  f"Please report this")
+        return None
+
 class _Options:
     """Each option: the operator's property where the caller set it, else the scene's setting."""
 
@@ -166,24 +185,13 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
 
     def execute(self, context):
         wm = context.window_manager
-        try:
-            cbag = rig.channelbag(context.active_object)
-        except FillError as e:
-            self.report({'ERROR'}, str(e))
-            return {'CANCELLED'}
-        saved = snapshot(cbag)
         wm.progress_begin(0.0, 1.0)
         try:
-            result = fill.run_steps(self.steps(context)(wm.progress_update))
-        except Exception as e:  # a FillError is expected; anything else is a bug, still undone
-            restore(cbag, saved)
-            self.report({'ERROR'}, str(e) if isinstance(e, FillError) else
-                        f"the fill failed ({type(e).__name__}: {e}); the action is unchanged. "
-                        f"Please report this")
-            return {'CANCELLED'}
+            result = restoring(self, context.active_object,
+                               lambda: fill.run_steps(self.steps(context)(wm.progress_update)))
         finally:
             wm.progress_end()
-        return self.finished(context, result)
+        return {'CANCELLED'} if result is None else self.finished(context, result)
 
     def invoke(self, context, event):
         """From the UI: the fill in the background (blender.background), Esc cancels it."""

@@ -3,10 +3,8 @@ with the next seed (core.variation), in an undo step that names the seed."""
 import bpy
 from bpy.props import BoolProperty
 
-from ..blender import refill, rig, seeds
-from ..blender.fcurves import restore, snapshot
+from ..blender import refill, seeds
 from ..core import variation
-from ..core.errors import FillError
 from ..core.models import DEFAULT_MODEL, load_model
 from . import operators
 from .menus import selected_gap
@@ -53,23 +51,15 @@ class ANIM_OT_sar_next_variation(bpy.types.Operator):
 
     def execute(self, context):
         obj, s = context.active_object, context.scene.sar
-        try:
-            cbag = rig.channelbag(obj)
-        except FillError as e:
-            self.report({'ERROR'}, str(e))
+
+        def run():
+            model = load_model(bpy.path.abspath(s.model_path) if s.model_path else DEFAULT_MODEL)
+            return next_variation(obj, s, model, selected_gap(obj) if self.selected_gap else None)
+
+        done = operators.restoring(self, obj, run)
+        if done is None:
             return {'CANCELLED'}
-        saved = snapshot(cbag)
-        try:
-            model = load_model(bpy.path.abspath(s.model_path) if s.model_path
-                                    else DEFAULT_MODEL)
-            gap = selected_gap(obj) if self.selected_gap else None
-            seed, result = next_variation(obj, s, model, gap)
-        except Exception as e:  # a FillError is expected; anything else is a bug, still undone
-            restore(cbag, saved)
-            self.report({'ERROR'}, str(e) if isinstance(e, FillError) else
-                        f"the fill failed ({type(e).__name__}: {e}); the action is unchanged. "
-                        f"Please report this")
-            return {'CANCELLED'}
+        seed, result = done
         bpy.ops.ed.undo_push(message=f"Next Variation (seed {seed})")
         self.report({'INFO'}, f"Variation seed {seed}: filled {result.written} frames in "
                               f"{result.windows} gaps")
