@@ -8,7 +8,7 @@ torch = pytest.importorskip("torch")
 
 from model.tools import bench, bench_fill, bench_report  # noqa: E402
 from model.net.network import SARConfig  # noqa: E402
-from sar_addon.core.models import GRAPHS  # noqa: E402
+from sar_addon.core.models import GRAPHS, KINDS  # noqa: E402
 
 TINY = SARConfig(joint_dim=4, spatial_layers=1, spatial_heads=1, width=16, layers=1, heads=2)
 
@@ -50,7 +50,7 @@ def test_report_has_every_figure(figures, tmp_path):
 
 
 def test_figures_are_consistent(figures):
-    assert bench.KINDS == (*GRAPHS, "parallel")
+    assert bench.KINDS == (*GRAPHS, "parallel") == KINDS
     st = figures["stages"]
     for kind in ("pipeline", "pipeline_nosmooth", "binary", "ar"):
         assert st[kind]["steps"] == bench.GAP + 1  # every frame but the last feeds one step

@@ -10,7 +10,7 @@ import numpy as np
 
 from sar_addon.core import rotations as rot
 from sar_addon.core.errors import FillError
-from sar_addon.core.models import DEFAULT_GRAPH, GRAPHS
+from sar_addon.core.models import DEFAULT_GRAPH, KINDS
 from sar_addon.core.sequence import trimmed, batches, call
 
 FADE = 7.0     # model frames from the key over which the key's window fades out
@@ -58,8 +58,8 @@ def fill_ablation(model, chains, *, graph=DEFAULT_GRAPH, spacing=8, context=1, s
     window), each key between two gaps that fit one window together gets their window, the
     graph's KEY_PASS over their fills, faded in near the key (FADE); models without that pass
     skip it. Every window is mirror-averaged. Returns what fill_chains returns."""
-    if graph not in GRAPHS + ("parallel",):
-        raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
+    if graph not in KINDS:
+        raise FillError(f"graph must be one of {', '.join(KINDS)}, not {graph!r}")
     if context < 1:
         raise FillError(f"context must be at least the gap's own key (1), not {context}")
     if span < 1 or span % 2 == 0 or (span > 1 and context > 1):

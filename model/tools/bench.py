@@ -29,11 +29,10 @@ from pathlib import Path
 import numpy as np
 
 from model.tools import bench_fill, bench_report
-from sar_addon.core.models import DEFAULT_GRAPH, DEFAULT_MODEL, GRAPHS, load_model, load_torchscript
+from sar_addon.core.models import DEFAULT_GRAPH, DEFAULT_MODEL, KINDS, load_model, load_torchscript
 
 ROOT = Path(__file__).resolve().parents[2]
 GAP = 30                     # frames to fill between two keys: N = 32
-KINDS = GRAPHS + ("parallel",)
 SIZES = {  # full run / --quick
     "full": dict(reps=100, warm=10, batches=(64, 256), batch_reps=5, stage_reps=20,
                  thread_batches=(1, 4, 16), thread_reps=10,

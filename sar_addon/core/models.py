@@ -18,6 +18,7 @@ WINDOWS = 2048  # windows' fills a TorchModel keeps (TorchModel.fill): 2,000 gap
 GRAPHS = ("pipeline", "pipeline_nosmooth", "pairs", "binary", "ar")  # the SAR graph kinds, everywhere
 ABLATIONS = ("pipeline_nosmooth",)  # kinds a model file takes for the evaluation's rows alone
 FILL_GRAPHS = tuple(g for g in GRAPHS if g not in ABLATIONS)  # the orders a user fills by
+KINDS = GRAPHS + ("parallel",)  # every graph a model file fills on: the SAR kinds, one pass
 # what a fill runs unless told: the pipeline's order two frames a step, half its sequential
 # steps for the same accuracy (docs/MODEL.md, run v21)
 DEFAULT_GRAPH = "pairs"

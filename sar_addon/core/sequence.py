@@ -11,7 +11,7 @@ import numpy as np
 
 from . import rotations as rot
 from .errors import FillError
-from .models import DEFAULT_GRAPH, GRAPHS, per_joint
+from .models import DEFAULT_GRAPH, KINDS, per_joint
 
 AROUND = 5     # frames of the first fill known on either side of a gap in its second pass
 BATCH = 128    # windows per model call: a 30,000-frame clip's 1,000 gaps at once cost 0.4 GB more
@@ -158,8 +158,8 @@ def fill_chains(model, chains, *, graph=DEFAULT_GRAPH, spacing=8, around=AROUND,
     core.variation Draw, or None for the chain: the fill's own `graph` and `spacing`) fills
     both passes of each gap with its Draw.
     """
-    if graph not in GRAPHS + ("parallel",):
-        raise FillError(f"graph must be one of {', '.join(GRAPHS)}, not {graph!r}")
+    if graph not in KINDS:
+        raise FillError(f"graph must be one of {', '.join(KINDS)}, not {graph!r}")
     outs, joints = [], []
     for aa, root, at, *partial in chains:
         r = np.zeros((at[-1] + 1,) + aa.shape[1:], dtype=np.float32)
