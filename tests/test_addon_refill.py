@@ -134,3 +134,103 @@ def test_a_missing_generated_key_fills_its_gap_again(clip):
     assert res.windows == 1 and 46 in np.round(curves_co(arm)[fc.data_path, fc.array_index][:, 0])
     assert fcurves.is_generated(fc).sum() == len(kp) - len(KEYS)
     assert GENERATED == 5
+
+
+def key_fields(obj):
+    """{(data_path, index): {field: (K, width) array}} of every key's frame, value, handles and
+    types, as the write path leaves them."""
+    out = {}
+    for fc in channelbag(obj).fcurves:
+        kp, got = fc.keyframe_points, {}
+        for name, width, dtype in fcurves.KEY_FIELDS:
+            values = np.empty(len(kp) * width, dtype=dtype)
+            kp.foreach_get(name, values)
+            got[name] = values.reshape(len(kp), width)
+        out[fc.data_path, fc.array_index] = got
+    return out
+
+
+LONG = list(range(1, 802, 10))  # 80 gaps: a refill's 4 gaps are few of each curve's keys
+
+
+def test_a_refill_of_a_long_action_writes_the_changed_gaps_alone_as_a_whole_fill_would(clip, tmp_path):
+    _, model = clip
+    path = tmp_path / "long.bvh"
+    synthetic_bvh(path, n_frames=801)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    arm = import_bvh(path)
+    thin(arm, LONG)
+    refill.refill_action(arm, model=model)
+    for fc in list(channelbag(arm).fcurves)[::2]:  # no smoothing: handles read neighbours alone
+        fc.auto_smoothing = 'NONE'
+        fc.update()
+    smoothing = {(fc.data_path, fc.array_index): fc.auto_smoothing for fc in channelbag(arm).fcurves}
+    before = key_fields(arm)
+    edit_key(arm, 401)
+    edited = key_fields(arm)  # the edit's own update() recalculates the handles
+    res = refill.refill_action(arm, model=model)
+    assert res.windows == 4  # 381..391 to 411..421
+    after = key_fields(arm)
+    frames = np.arange(370.0, 432.0, 0.25)
+    shown = {(fc.data_path, fc.array_index): [fc.evaluate(f) for f in frames]
+             for fc in channelbag(arm).fcurves}
+    # a fill of the whole action, the same edit made before it
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    fresh = import_bvh(path)
+    thin(fresh, LONG)
+    for fc in channelbag(fresh).fcurves:
+        fc.auto_smoothing = smoothing[fc.data_path, fc.array_index]
+    edit_key(fresh, 401)
+    fill.fill_action(fresh, model=model)
+    whole = key_fields(fresh)
+    for fc in channelbag(fresh).fcurves:
+        key = fc.data_path, fc.array_index
+        for name in ("co", "handle_left", "handle_right", "handle_left_type", "interpolation", "type"):
+            # a range's fill and the whole action's differ by float rounding (the bulk write's
+            # equality, bit for bit, is the test below)
+            np.testing.assert_allclose(after[key][name], whole[key][name], rtol=1e-6, atol=1e-4,
+                                       err_msg=name)
+        np.testing.assert_allclose(shown[key], [fc.evaluate(f) for f in frames], rtol=1e-6,
+                                   atol=1e-4)
+        # outside the refilled gaps every key is as it was, and without smoothing its handles too
+        frame = before[key]["co"][:, 0]
+        outside = (frame < 381) | (frame > 421)
+        near = (frame < 380) | (frame > 422)  # one key further: handles read their neighbours
+        for name, _, _ in fcurves.KEY_FIELDS:
+            keep = near if name.startswith("handle_") and smoothing[key] == 'NONE' else outside
+            if not name.startswith("handle_") or smoothing[key] == 'NONE':
+                np.testing.assert_array_equal(after[key][name][keep], edited[key][name][keep],
+                                              err_msg=f"{key} {name}")
+
+
+def test_the_write_of_a_few_keys_of_a_long_curve_equals_a_whole_rewrite():
+    """write_curve's key-by-key path (a refill's) against a rewrite of every key in bulk: the same
+    values, types and handles, and the keys it was not given untouched."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    obj = bpy.data.objects.new("E", None)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.keyframe_insert("location", frame=1)
+    obj.keyframe_insert("rotation_euler", index=0, frame=1)
+    fcs = list(channelbag(obj).fcurves)
+    frames = np.arange(1, 3001)
+    for fc, smoothing in zip(fcs, ("CONT_ACCEL", "CONT_ACCEL", "NONE", "NONE")):
+        fc.auto_smoothing = smoothing
+        fcurves.write_curve(fc, frames, np.sin(frames / 40.0), set(), frames)
+    some = np.arange(1400, 1520)
+    new = np.sin(some / 40.0) + 0.01 * np.cos(some)
+    for one, bulk in (fcs[:2], fcs[2:]):
+        was = {name: v.copy() for name, v in key_fields(obj)[one.data_path, one.array_index].items()}
+        fcurves.write_curve(one, some, new, set(), some)  # key by key
+        co = fcurves.key_co(bulk.keyframe_points)
+        co[some - 1, 1] = new
+        bulk.keyframe_points.foreach_set("co", co.ravel())
+        bulk.update()
+        got = key_fields(obj)
+        for name, _, _ in fcurves.KEY_FIELDS:
+            np.testing.assert_array_equal(got[one.data_path, one.array_index][name],
+                                          got[bulk.data_path, bulk.array_index][name], err_msg=name)
+        far = (frames < 1398) | (frames > 1521)
+        for name, _, _ in fcurves.KEY_FIELDS:
+            if one.auto_smoothing == 'NONE' or not name.startswith("handle"):
+                np.testing.assert_array_equal(got[one.data_path, one.array_index][name][far],
+                                              was[name][far], err_msg=name)

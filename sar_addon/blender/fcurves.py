@@ -22,6 +22,7 @@ KEY_TYPES = ("KEYFRAME", "BREAKDOWN", "MOVING_HOLD", "EXTREME", "JITTER", "GENER
 GENERATED = KEY_TYPES.index("GENERATED")  # the type of the keys a fill writes (Blender's own)
 MEMO = "_keys_read"  # a rig's attribute while `reading` it
 SORT_WORK = 100_000  # old keys x new keys above which a write sorts them (in_time_order)
+PER_KEY = 20  # a key set alone costs about what a read and a write of 20 keys in bulk cost
 
 
 def snapshot(cbag):
@@ -120,9 +121,10 @@ def reading(rig):
 
 
 def stale(rig):
-    """What `reading` has read of rig's curves is out of date (they were written): from here
-    every read is fresh."""
-    rig.__dict__.pop(MEMO, None)
+    """What `reading` has read of rig's curves is out of date (they are about to be written):
+    from here every read is fresh. Returns what it had read, {curve pointer: read_keys}, which
+    stays true of each curve until that curve is written (write_curve's `known`)."""
+    return rig.__dict__.pop(MEMO, None) or {}
 
 
 def read_keys(rig, fc):
@@ -200,19 +202,23 @@ def selected_keys(fc):
     return sel
 
 
-def write_curve(fc, frames, values, drop, generated=(), fill_in=None):
+def write_curve(fc, frames, values, drop, generated=(), fill_in=None, known=None):
     """Set keys (frames (n,), values (n,)) in bulk; overwrite keys at those frames, remove keys at
     `drop` frames; every other key keeps its exact values. `fill_in` (frames, values): keys set
     only where fc has none. The keys at `generated` frames are typed GENERATED, so that the next
     fill can tell them from the animator's. Each of the curve's fields is read once (after a
-    removal, twice): on a long curve each read costs tens of microseconds."""
+    removal, twice), or not at all given `known`, fc's read_keys since it was last written: on a
+    long curve each read costs a fifth of a millisecond."""
     kp = fc.keyframe_points
-    co = key_co(kp)
+    if known is not None and len(known[0]) == len(kp):
+        co = np.stack(known[:2], -1).astype(np.float32)
+    else:
+        co, known = key_co(kp), None
     gone = np.flatnonzero(among(np.round(co[:, 0]), list(drop))) if drop else ()
     for i in gone[::-1]:
         kp.remove(kp[int(i)], fast=True)
     if len(gone):
-        co = key_co(kp)
+        co, known = key_co(kp), None
     n = len(kp)
     frames, values = np.asarray(frames).astype(np.int64), np.asarray(values, dtype=np.float32)
     have = np.round(co[:, 0]).astype(np.int64)
@@ -223,8 +229,11 @@ def write_curve(fc, frames, values, drop, generated=(), fill_in=None):
     order = np.argsort(have, kind="stable")  # the last key of a frame, should there be two
     at = np.searchsorted(have[order], frames, side="right") - 1
     hit = (at >= 0) & (have[order][np.maximum(at, 0)] == frames) if n else np.zeros(len(frames), bool)
-    if hit.all() and 8 * len(frames) < n:  # a few keys of a long curve (a refill): one by one
-        set_keys(fc, order[at], values, among(frames, generated))
+    if hit.all() and PER_KEY * len(frames) < n:  # a few keys of a long curve (a refill)
+        index = order[at]
+        retype = among(frames, generated) & ~(is_generated(fc) if known is None else known[2])[index]
+        todo = (co[index, 1] != values) | retype
+        set_keys(fc, index[todo], values[todo], retype[todo])
         return
     sel = selected_keys(fc)
     co[order[at[hit]], 1] = values[hit]
@@ -257,12 +266,21 @@ def in_time_order(kp, times):
 
 
 def set_keys(fc, index, values, generated):
-    """Set the values of fc's keys at `index` (and type GENERATED where `generated`) one by one:
-    for a few keys of a long curve, cheaper than reading and writing all of it."""
+    """Set the values of fc's keys at `index` (typed GENERATED where `generated`) one by
+    one, through one slice of the keys, and recalculate the handles, without the sort of
+    F-Curve.update(): the keys keep their frames. Nothing at all for no keys. bpy can neither
+    write a slice of a curve nor recalculate the handles of some keys only, and Blender's
+    recalculation of a whole curve (0.2 us a key) costs less than writing a key's two handles
+    from here (10 us) until a key in 50 changes; with Continuous Acceleration, the default, a
+    key's handles also depend on every key of its run, so only Blender's equal a full write's."""
+    if not len(index):
+        return
     kp = fc.keyframe_points
-    for i, v, g in zip(index.tolist(), values.tolist(), generated.tolist()):
-        k = kp[i]
+    first = int(index.min())
+    keys = kp[first:int(index.max()) + 1]
+    for i, v, g in zip((index - first).tolist(), values.tolist(), generated.tolist()):
+        k = keys[i]
         k.co[1] = v
-        if g and k.type != 'GENERATED':
+        if g:
             k.type = 'GENERATED'
-    fc.update()
+    kp.handles_recalc()

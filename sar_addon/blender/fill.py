@@ -329,7 +329,7 @@ def write_steps(rig, keys, known_vals, frames, values, *, step=1, tolerance=None
     keys written over all channels)."""
     every = (frames - keys[0]) % step == 0 if tolerance is None else np.zeros(len(frames), bool)
     written = 0
-    stale(rig)
+    read = stale(rig)  # each curve's keys as read, true until write_curve writes it
     # metres per armature unit: the rig's legs against the model's, else the scene's Unit Scale
     metres = rig.scale if rig.model.offsets is not None else bpy.context.scene.unit_settings.scale_length
     for b, bone in enumerate(rig.bones):
@@ -347,7 +347,7 @@ def write_steps(rig, keys, known_vals, frames, values, *, step=1, tolerance=None
             if fc is None:
                 fc = new_curve(rig.cbag, path, i, bone.name)
             write_curve(fc, frames[keep], vals[:, c], drop, frames[keep],
-                         fill_in=(keys, known_vals[b][:, c]))
+                        fill_in=(keys, known_vals[b][:, c]), known=read.get(fc.as_pointer()))
             if tolerance is None:
                 written += int(keep.sum())
                 continue
