@@ -89,8 +89,9 @@ def parse_args(argv):
                    help="print the bone mapping, its coverage and why each bone was chosen, then "
                         "exit without writing anything")
     p.add_argument("--tolerance", metavar="DEGREES,MM", nargs="?", const="",
-                   help="Key Reduction: as few Bezier keys as keep each channel within DEGREES and "
-                        "MM millimetres of the fill (alone: the panel's default, "
+                   help="Key Reduction: as few Bezier keys as keep each rotation channel within "
+                        "DEGREES and every joint within MM millimetres of the fill (alone: the "
+                        "panel's default, "
                         f"{keyreduce.DEGREES:g},{keyreduce.MILLIMETRES:g})")
     p.add_argument("--strength", metavar="PART=PCT,...", default="",
                    help="how much of the fill each body part takes, 0 to 100 (default 100; 0 is "

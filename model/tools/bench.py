@@ -9,8 +9,9 @@ Figures: model latency of one 30-frame gap, batched throughput, one and two thre
 size (the add-on's choice), the split between the fill's
 stages with the network steps per gap, the add-on's fill in bpy (read / model / convert / write),
 the interactive figures beside the previous release's (bench_fill: a lone gap, a refill after
-one key edit, 3,000 and 30,000 frames with peak memory),
-bulk F-curve writes against a keyframe_insert loop, memory, model file size and load time, and
+one key edit, 3,000 and 30,000 frames with peak memory), Key Reduction's joints against the
+dense fill's (bench_keys), bulk F-curve writes against a keyframe_insert loop, memory, model
+file size and load time, and
 the forward pass's FLOPs against the CPU's peak. `--quick` runs tiny sizes, for tests only.
 """
 import argparse
@@ -28,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from model.tools import bench_fill, bench_report
+from model.tools import bench_fill, bench_keys, bench_report
 from sar_addon.core.models import DEFAULT_GRAPH, DEFAULT_MODEL, KINDS, load_model, load_torchscript
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -472,6 +473,7 @@ def run_all(model_path, size, rss_bpy, model_source, name=None, addon_threads=No
     model = load_model(model_path)
     fill_times(model, GAP)  # warm-up: the first fill pays for bpy's and TorchScript's first calls
     fig["fill"] = {f: fill_times(model, f) for f in sz["fill_frames"]}
+    fig["key_reduction"] = bench_keys.key_reduction(model, frames=sz["fill_frames"][1])
     fig["write"] = write_speed(sz["write_frames"])
     fig["interactive"] = bench_fill.figures(model_path, size)
     fig["machine"] = machine()

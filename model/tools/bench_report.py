@@ -272,8 +272,21 @@ def interactive(fig):
 GAP_FRAMES = 30
 
 
+def key_reduction(fig):
+    """The section of bench_keys' figures (none in figures measured before it)."""
+    k = fig.get("key_reduction")
+    if k is None:
+        return ""
+    return (f"\n## Key Reduction where the animator sees it\n\n`model/tools/bench_keys.py`, run "
+            f"by the bench: the demo rig filled with Foot Lock, densely and then with Key Reduction "
+            f"at its default, each mapped bone's head read from Blender's own pose on every filled "
+            f"frame. Joints from the dense fill: {k['max_cm']:.2f} cm at most, {k['mean_cm']:.2f} "
+            f"cm on average; {k['keys_per_filled_frame']:.3f} keys per channel and filled frame; "
+            f"the reduced fill {k['seconds']:.2f} s.\n")
+
+
 def render(fig):
-    return TEMPLATE.format(**fields(fig), interactive=interactive(fig))
+    return TEMPLATE.format(**fields(fig), interactive=interactive(fig)) + key_reduction(fig)
 
 
 def main(argv=None):

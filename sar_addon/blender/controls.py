@@ -236,6 +236,11 @@ class ControlRig(rigging.Rig):
         return control_read.Control(self.model.joint_names.index(joint), name, mode,
                                     self._curves(name, chans), kind, limb, ik, follows)
 
+    def joint_positions(self, values, frames):
+        """None: the controls pose the deform chains through constraints and IK, which only
+        Blender evaluates, so Key Reduction bounds each of their channels instead."""
+        return None
+
     def to_canonical(self, values, frames):
         """The deform chains' poses as Blender evaluates the rig at `frames` (constraints, IK
         and drivers included; `values`, the controls' channels there, are what it shows)."""

@@ -323,7 +323,8 @@ def write_steps(rig, keys, known_vals, frames, values, *, step=1, tolerance=None
     """Key every `step`th generated frame (counted from the first key) in bulk; keys of mapped
     bones at the dropped generated frames are removed, and a channel without a key on one of
     `keys` gets one there. With `tolerance` (degrees, millimetres), Key Reduction: each channel
-    gets as few Bezier keys as keep it within the tolerance (keyreduce). `own` (per bone, the
+    gets as few Bezier keys as keep it within the angle, and every joint within the distance, of
+    the dense fill (keyreduce.Reduction). `own` (per bone, the
     frames of its own keys among `frames`, or None: a bone not filled) leaves those alone.
     Yields after each bone (`spent["write"]` gets the seconds); returns (frames keyed, generated
     keys written over all channels)."""
@@ -332,6 +333,7 @@ def write_steps(rig, keys, known_vals, frames, values, *, step=1, tolerance=None
     read = stale(rig)  # each curve's keys as read, true until write_curve writes it
     # metres per armature unit: the rig's legs against the model's, else the scene's Unit Scale
     metres = rig.scale if rig.model.offsets is not None else bpy.context.scene.unit_settings.scale_length
+    reduction = tolerance and keyreduce.Reduction(rig, frames, values, tolerance, metres)
     for b, bone in enumerate(rig.bones):
         mine = np.ones(len(frames), bool) if own is None else ~among(frames, own[b]) \
             if own[b] is not None else np.zeros(len(frames), bool)
@@ -351,8 +353,14 @@ def write_steps(rig, keys, known_vals, frames, values, *, step=1, tolerance=None
             if tolerance is None:
                 written += int(keep.sum())
                 continue
-            tol = keyreduce.channel_tolerance(path, *tolerance, metres)
-            written += len(keyreduce.reduce_curve(fc, frames[mine], values[b][mine, c], tol))
+            reduction.reduce(b, c, fc, mine)
+        if spent is not None:
+            spent["write"] += time.perf_counter() - start
+    if reduction:
+        start = time.perf_counter()
+        for _ in reduction.bound_joints():
+            yield
+        written = reduction.written()
         if spent is not None:
             spent["write"] += time.perf_counter() - start
     return (int(every.sum()) if tolerance is None else len(frames)), written

@@ -237,12 +237,11 @@ class Rig:
     def _parent(self, b, M, F):
         return np.broadcast_to(b.rel, (F, 4, 4)) if b.parent < 0 else M[b.parent] @ b.rel
 
-    def to_canonical(self, values, frames):
-        """Mapped bones' channel values at `frames` -> (quats (F, J, 4), root (F, 3) metres)."""
-        frames = np.asarray(frames, dtype=np.float64)
-        F, J = len(frames), len(self.model.joint_names)
-        M, G = {}, np.repeat(np.eye(3)[None, None], F, axis=0).repeat(J, axis=1)  # (F, J, 3, 3)
-        given = {id(b): v for b, v in zip(self.bones, values)}
+    def _matrices(self, values, frames):
+        """{chain index: (F, 4, 4) pose matrix, armature space} of every bone of the chain, the
+        mapped ones posed by their channel values `values` at `frames`."""
+        F = len(frames)
+        M, given = {}, {id(b): v for b, v in zip(self.bones, values)}
         for i, b in enumerate(self.chain):
             if b.joint < 0:
                 M[i] = self._posed_through(b, frames, M)
@@ -250,8 +249,35 @@ class Rig:
             vals = given[id(b)]
             loc = vals[:, b.n_rot:] if b.is_root else self._context(b, frames)
             M[i] = self._parent(b, M, F) @ self._basis(b, vals[:, :b.n_rot], loc)
-            D = self.axes @ M[i][:, :3, :3] @ b.rest.T  # posed rotation away from rest, canonical axes
-            G[:, b.joint] = D @ self.align[b.joint]
+        return M
+
+    def joint_positions(self, values, frames):
+        """(F, B, 3) heads of the mapped bones, armature units, posed by their channel values
+        `values` at `frames`: where the animator sees a fill's joints (Key Reduction's bound)."""
+        M = self._matrices(values, np.asarray(frames, dtype=np.float64))
+        return np.stack([M[i][:, :3, 3] for i, b in enumerate(self.chain) if b.joint >= 0], axis=1)
+
+    def mapped_parents(self):
+        """Per mapped bone, the index in `bones` of the nearest mapped bone above it, or -1."""
+        index = {i: k for k, i in enumerate(i for i, b in enumerate(self.chain) if b.joint >= 0)}
+        out = []
+        for b in self.bones:
+            p = b.parent
+            while p >= 0 and p not in index:
+                p = self.chain[p].parent
+            out.append(index.get(p, -1))
+        return out
+
+    def to_canonical(self, values, frames):
+        """Mapped bones' channel values at `frames` -> (quats (F, J, 4), root (F, 3) metres)."""
+        frames = np.asarray(frames, dtype=np.float64)
+        F, J = len(frames), len(self.model.joint_names)
+        G = np.repeat(np.eye(3)[None, None], F, axis=0).repeat(J, axis=1)  # (F, J, 3, 3)
+        M = self._matrices(values, frames)
+        for i, b in enumerate(self.chain):
+            if b.joint >= 0:
+                D = self.axes @ M[i][:, :3, :3] @ b.rest.T  # posed rotation away from rest, canonical axes
+                G[:, b.joint] = D @ self.align[b.joint]
         hips = self.scale * (M[self.hips][:, :3, 3] @ self.axes.T)  # (F, 3) metres, canonical axes
         return self.canonical(G, {b.joint for b in self.bones}, hips, frames)
 

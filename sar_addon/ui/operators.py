@@ -74,15 +74,17 @@ def options(flags=frozenset()):
         "model_path": StringProperty(name="Model", description="TorchScript model; empty for the "
                                      "bundled one", subtype='FILE_PATH', default="", **f),
         "use_key_reduction": BoolProperty(
-            name="Key Reduction", description="Write as few Bezier keys as keep each channel "
-            "within the tolerance of the fill, rather than a key on every frame", default=False, **f),
+            name="Key Reduction", description="Write as few Bezier keys as keep every joint and "
+            "channel within the tolerance of the fill, rather than a key on every frame",
+            default=False, **f),
         "tolerance_degrees": FloatProperty(
             name="Angle Tolerance", description="Largest change of a rotation channel Key "
             "Reduction allows, in degrees", default=keyreduce.DEGREES, min=0.001, soft_max=5.0, **f),
         "tolerance_mm": FloatProperty(
-            name="Distance Tolerance", description="Largest change of the hips' location Key "
-            "Reduction allows, in millimetres", default=keyreduce.MILLIMETRES, min=0.001,
-            soft_max=50.0, **f),
+            name="Distance Tolerance", description="Farthest any joint may land from where the "
+            "fill puts it with Key Reduction, in millimetres (on a rig filled through its "
+            "controls, the largest change of a location channel)", default=keyreduce.MILLIMETRES,
+            min=0.001, soft_max=50.0, **f),
         "use_foot_lock": BoolProperty(
             name="Foot Lock", description="Pin planted feet in the filled frames with two-bone IK "
             "on the legs, blended in and out; the keys' own contacts are the anchors",
