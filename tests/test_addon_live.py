@@ -1,16 +1,20 @@
 """Live Fill (sar_addon.ui.live), headless: keys edited through the API as each editor edits them
 (a pose keyed in the viewport, a key dragged in value in the Graph Editor, a column moved in time
 in the Dope Sheet) refill the gaps that read them and nothing else; one undo takes back the edit
-and the refill; nothing runs while Blender is busy, on the fill's own keys, or after an error."""
+and the refill; nothing runs while Blender is busy, on the fill's own keys, or after an error.
+A drag is a look told that a transform runs (live.look's `doing`, what busy() reads from the
+window manager's modal operators, which bpy as a module has none of): the gaps beside the moving
+key hold the draft's fill of the keys as they are, or of the pose standing for a key in the
+viewport, and on release the final fill."""
 import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
 
 from addon_clip import curves_co, import_bvh, model_file, synthetic_bvh, thin  # noqa: E402
-from sar_addon.blender import refill  # noqa: E402
-from sar_addon.blender.fcurves import channelbag  # noqa: E402
-from sar_addon.ui import live  # noqa: E402
+from sar_addon.blender import fill, refill  # noqa: E402
+from sar_addon.blender.fcurves import channelbag, restore, snapshot  # noqa: E402
+from sar_addon.ui import live, operators  # noqa: E402
 
 KEYS = [1, 11, 21, 31, 41, 51, 61]
 
@@ -93,7 +97,7 @@ def test_an_edit_refills_the_gaps_that_read_it_and_one_undo_takes_both_back(arm,
     after = curves_co(arm)
     moved = changed(before, after)
     assert moved and set(moved) <= set(region) and {29, 33} <= set(moved)
-    assert live.live_fill(bpy.context.scene, arm) is None  # its own keys start nothing
+    assert live.look(bpy.context.scene, arm) is None  # its own keys start nothing
     bpy.ops.ed.undo()
     arm = bpy.data.objects[name]
     back = curves_co(arm)
@@ -147,3 +151,112 @@ def test_a_first_key_is_no_error(arm):
     bpy.context.view_layer.update()
     assert s.live_fill and s.live_message == ""
     assert all(len(fc.keyframe_points) == 1 for fc in channelbag(arm).fcurves)
+
+
+def test_the_plan_drafts_during_a_drag_and_fills_once_blender_is_free():
+    assert live.plan("drag", changed=True, posed=False, owed=False) == "draft"
+    assert live.plan("drag", changed=False, posed=True, owed=True) == "draft"
+    assert live.plan("drag", changed=False, posed=False, owed=True) == ""  # nothing moved since
+    assert live.plan("edit", changed=True, posed=True, owed=True) == ""
+    assert live.plan("playback", changed=True, posed=False, owed=False) == ""
+    assert live.plan("", changed=False, posed=False, owed=True) == "final"  # the release
+    assert live.plan("", changed=True, posed=False, owed=False) == "final"
+    assert live.plan("", changed=False, posed=False, owed=False) == ""
+
+
+def gap_values(obj, frames):
+    """{curve: values at `frames`} of obj's rotation and location curves."""
+    return {k: co[np.isin(co[:, 0], frames), 1] for k, co in curves_co(obj).items()}
+
+
+def expected(obj, tier, pose=None, span=(21, 41)):
+    """What the plain fill function writes over `span` at `tier`, the keys as they are (and
+    `pose` (bone, channel values) keyed at frame 31), the action put back after."""
+    s = bpy.context.scene.sar
+    kwargs = operators.fill_kwargs(s, tier)
+    del kwargs["keyframes"], kwargs["seed"]
+    saved = snapshot(channelbag(obj))
+    if pose is not None:
+        obj.pose.bones[pose[0]].rotation_euler = pose[1]
+        obj.pose.bones[pose[0]].keyframe_insert("rotation_euler", frame=31)
+    fill.fill_action(obj, model=operators.fill_model(s, tier), frame_range=span, **kwargs)
+    got = gap_values(obj, np.setdiff1d(np.arange(span[0] + 1, span[1]), [31]))
+    restore(channelbag(obj), saved)
+    return got
+
+
+def select_key(obj, frame):
+    for fc in channelbag(obj).fcurves:
+        for k in fc.keyframe_points:
+            k.select_control_point = round(k.co[0]) == frame and k.type != 'GENERATED'
+
+
+def test_a_drag_drafts_the_gaps_beside_the_key_and_the_release_fills_them_final(arm, monkeypatch):
+    scene, name = bpy.context.scene, arm.name
+    bpy.ops.ed.undo_push(message="filled")
+    before = curves_co(arm)
+    select_key(arm, 31)
+    graph_editor_drag(arm)  # the transform has moved the key; Live Fill looks mid-drag
+    draft = expected(arm, "draft")
+    assert live.look(scene, arm, "drag") == (21, 41)
+    inside = np.setdiff1d(np.arange(22, 41), [31])  # the gaps' generated frames
+    assert all(np.array_equal(v, draft[k]) for k, v in gap_values(arm, inside).items())
+    assert changed(before, curves_co(arm)) and set(changed(before, curves_co(arm))) <= set(range(22, 41))
+    assert live.look(scene, arm, "drag") is None  # nothing moved since: nothing drafted
+    graph_editor_drag(arm, delta=0.1)  # the drag goes on
+    monkeypatch.setattr(live, "FRAME", 0.0)  # a frame later
+    assert live.look(scene, arm, "drag") == (21, 41)
+    bpy.ops.ed.undo_push(message="edit")  # the transform's step, as its release pushes it
+    bpy.context.view_layer.update()  # released: the depsgraph update runs the final fill
+    assert live.look(scene, arm, "") is None and scene.sar.live_message == ""  # nothing owed
+    final = curves_co(arm)
+    assert {12, 29, 33, 50} <= set(changed(before, final)) <= set(range(12, 51))
+    bpy.ops.ed.undo()  # one undo: as before the drag
+    arm = bpy.data.objects[name]
+    assert all(np.array_equal(before[k], v) for k, v in curves_co(arm).items())
+    graph_editor_drag(arm)  # the same edit, released without a draft
+    graph_editor_drag(arm, delta=0.1)
+    bpy.context.view_layer.update()
+    assert all(np.array_equal(final[k], v) for k, v in curves_co(arm).items())
+
+
+def test_a_bone_dragged_in_the_viewport_drafts_with_its_pose_and_keeps_it(arm):
+    scene, name = bpy.context.scene, arm.name
+    bpy.ops.object.mode_set(mode='POSE')
+    scene.frame_set(31)
+    bpy.ops.ed.undo_push(message="filled")
+    before = curves_co(arm)
+    pose = ("UpperArm_L", (0.5, 0.2, -0.3))
+    draft, final = expected(arm, "draft", pose), expected(arm, "final", pose)
+    bpy.context.view_layer.update()
+    pb = arm.pose.bones[pose[0]]
+    pb.rotation_euler = pose[1]  # moved, not keyed
+    assert live.look(scene, arm, "drag") == (21, 41)
+    inside = np.setdiff1d(np.arange(22, 41), [31])  # the gaps' generated frames
+    assert all(np.array_equal(v, draft[k]) for k, v in gap_values(arm, inside).items())
+    assert set(changed(before, curves_co(arm))) <= set(inside)
+    assert all(np.array_equal(before[k][before[k][:, 0] == 31], co[co[:, 0] == 31])
+               for k, co in curves_co(arm).items())  # the key itself as it was
+    bpy.context.view_layer.update()
+    assert np.allclose(pb.rotation_euler, pose[1])  # the pose stays: the draft did not fight it
+    bpy.ops.ed.undo_push(message="Rotate")
+    bpy.context.view_layer.update()  # released: the final fill, with the pose
+    assert all(np.array_equal(v, final[k]) for k, v in gap_values(arm, inside).items())
+    bpy.context.view_layer.update()
+    assert np.allclose(pb.rotation_euler, pose[1])
+    bpy.ops.ed.undo()
+    assert all(np.array_equal(before[k], v) for k, v in curves_co(bpy.data.objects[name]).items())
+
+
+def test_a_pose_left_unkeyed_gives_its_gaps_back_to_the_keys_at_a_frame_change(arm):
+    scene = bpy.context.scene
+    bpy.ops.object.mode_set(mode='POSE')
+    scene.frame_set(31)
+    before = curves_co(arm)
+    arm.pose.bones["UpperArm_L"].rotation_euler = (0.5, 0.2, -0.3)  # set, never keyed
+    assert live.look(scene, arm) == (21, 41)  # the final fill with the pose
+    moved = changed(before, curves_co(arm))
+    assert moved and set(moved) <= set(range(22, 41)) - {31}
+    scene.frame_set(21)  # the pose is gone: the gaps are filled from the keys again
+    after = curves_co(arm)
+    assert all(np.allclose(before[k], v, atol=1e-5) for k, v in after.items())

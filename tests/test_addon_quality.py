@@ -36,3 +36,37 @@ def test_batch_quality(tmp_path, capsys):
     final, draft = (read_bvh(tmp_path / f"{q}.bvh") for q in ("final", "draft"))
     assert np.array_equal(final.values[[0, 30, 60]], draft.values[[0, 30, 60]])
     assert np.isfinite(draft.values).all()
+
+
+def test_fill_with_sar_fills_at_the_panels_quality(tmp_path):
+    import sar_addon
+    from addon_clip import curves_co, import_bvh, thin
+    from sar_addon.blender import fill
+    from sar_addon.ui import operators
+    synthetic_bvh(tmp_path / "clip.bvh", n_frames=61)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    sar_addon.register()
+    try:
+        s, got = bpy.context.scene.sar, {}
+
+        def armature():
+            arm = import_bvh(tmp_path / "clip.bvh")
+            thin(arm, [1, 31, 61])
+            bpy.context.view_layer.objects.active = arm
+            return arm
+
+        assert s.quality == "FINAL"  # the default: SAR as it was
+        for q in ("FINAL", "DRAFT"):
+            arm, s.quality = armature(), q
+            assert bpy.ops.anim.sar_fill() == {"FINISHED"}
+            got[q] = curves_co(arm)
+        kwargs = operators.fill_kwargs(s)
+        del kwargs["keyframes"]
+        assert kwargs["graph"] == quality.DRAFT_GRAPH
+        arm = armature()
+        fill.fill_action(arm, model=operators.fill_model(s), **kwargs)
+        want = curves_co(arm)
+        assert all(np.array_equal(want[k], v) for k, v in got["DRAFT"].items())
+        assert not all(np.array_equal(got["FINAL"][k], v) for k, v in got["DRAFT"].items())
+    finally:
+        sar_addon.unregister()

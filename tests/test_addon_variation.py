@@ -2,6 +2,8 @@
 and keeps the keys, one undo takes it back, the seed is kept on the action so that a file
 reopened refills with the same choice, seed 0 is the one fill, and the batch command's --seed
 fills the same and refuses a bad seed in one line before it writes anything."""
+import re
+
 import numpy as np
 import pytest
 
@@ -69,6 +71,37 @@ def test_next_variation_refills_with_the_next_seed_keeps_the_keys_and_one_undo_t
     name = arm.name
     bpy.ops.ed.undo()
     assert same(curves_co(bpy.data.objects[name]), one)
+
+
+def undo_names(capfd):
+    """The names of the undo steps, oldest first: WindowManager.print_undo_steps prints them
+    (Blender's own stdout), the one view of the undo history that bpy gives a script."""
+    capfd.readouterr()
+    bpy.context.window_manager.print_undo_steps()
+    return re.findall(r"name='([^']*)'", capfd.readouterr().out)
+
+
+def test_the_fill_and_next_variation_name_their_seed_in_one_undo_step_each(arm, capfd, tmp_path):
+    s = bpy.context.scene.sar
+    bpy.ops.ed.undo_push(message="keys")
+    s.seed = 3
+    assert bpy.ops.anim.sar_fill() == {"FINISHED"}
+    assert undo_names(capfd)[-2:] == ["keys", "Fill with SAR (seed 3)"]  # one step, named
+    assert bpy.ops.anim.sar_next_variation() == {"FINISHED"}
+    assert undo_names(capfd)[-3:] == ["keys", "Fill with SAR (seed 3)", "Next Variation (seed 4)"]
+    s.quality = "DRAFT"
+    assert bpy.ops.anim.sar_fill(seed=7) == {"FINISHED"}
+    assert undo_names(capfd)[-1] == "Fill with SAR (draft, seed 7)"
+    steps = len(undo_names(capfd))
+    s.model_path = str(tmp_path / "missing.pt")
+    with pytest.raises(RuntimeError, match="missing.pt does not exist"):
+        bpy.ops.anim.sar_fill()  # a failed fill pushes no step
+    assert len(undo_names(capfd)) == steps
+    filled = curves_co(arm)
+    name = arm.name
+    bpy.ops.ed.undo()  # the draft fill's one step
+    bpy.ops.ed.redo()
+    assert same(curves_co(bpy.data.objects[name]), filled)
 
 
 def test_next_variation_of_the_selected_gap_leaves_the_other_gaps_as_they_are(arm):

@@ -88,6 +88,20 @@ def remember(action, gaps):
                       for (a, b), (h, frames, sums) in sorted(keep.items())}
 
 
+DRAFTED = "drafted"  # the hash of gaps written by a fill that no refill trusts (a draft)
+
+
+def mark(rig, gaps):
+    """Remember `gaps` [(first key, last key)] of rig's action as DRAFTED, with the checksums of
+    their keys as they are now: the next refill fills them again, and does not take the keys a
+    draft wrote there for poses the animator set (edited_frames)."""
+    spans = [np.arange(a + 1, b) for a, b in gaps]
+    sums = np.split(frame_sums(_curves(rig, written=True), np.concatenate(spans)),
+                    np.cumsum([len(f) for f in spans])[:-1])
+    remember(rig.obj.animation_data.action,
+             {(int(a), int(b)): (DRAFTED, f, s) for (a, b), f, s in zip(gaps, spans, sums)})
+
+
 def current_sums(memory, curves):
     """{gap: frame_sums now} for every remembered gap, in one pass over the curves."""
     if not memory:

@@ -5,7 +5,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, St
 
 from ..blender import background, fill, keyreduce, refill, rig
 from ..blender.fcurves import restore, snapshot
-from ..core import mapping
+from ..core import mapping, quality
 from ..core.errors import FillError
 from ..core.models import DEFAULT_GRAPH, DEFAULT_MODEL, load_model
 from .menus import selected_bones, selected_gap
@@ -28,6 +28,11 @@ GRAPH_ITEMS = (
     ("PIPELINE", "Pipeline", "Coarse-to-fine generation, a frame a step (the paper's)"),
     ("BINARY", "Binary", "Midpoints first, recursively"),
     ("AR", "Autoregressive", "Left to right, frame by frame"),
+)
+QUALITY_ITEMS = (
+    ("FINAL", "Final", "SAR's generation, step by step over the graph: the best fill"),
+    ("DRAFT", "Draft", "One pass of the network over each gap (core.quality): a fill in a few "
+     "milliseconds, what Live Fill shows while a key is dragged"),
 )
 
 
@@ -66,6 +71,7 @@ def options(flags=frozenset()):
         "spacing": IntProperty(name="Keyframe Spacing", description="Frames between the "
                                "pipeline's first-stage keyframes", default=8, min=1, max=64, **f),
         "graph": EnumProperty(name="Graph", items=GRAPH_ITEMS, default=DEFAULT_GRAPH.upper(), **f),
+        "quality": EnumProperty(name="Quality", items=QUALITY_ITEMS, default="FINAL", **f),
         "seed": IntProperty(name="Variation Seed", description="Which of the plausible fills of "
                             "the same keys: 0 is the one fill, each other seed another "
                             "(Next Variation counts them up)", default=0, min=0, **f),
@@ -104,13 +110,28 @@ STRENGTH_LABELS = {"root": "Root", "spine": "Spine and Head", "arm_l": "Left Arm
                    "arm_r": "Right Arm", "leg_l": "Left Leg", "leg_r": "Right Leg"}
 
 
-def fill_kwargs(o):
-    """fill_action's keyword arguments from an object carrying the options (settings or op)."""
+def fill_kwargs(o, tier=None):
+    """fill_action's keyword arguments from an object carrying the options (settings or op), at
+    its Quality or at `tier` ("final", "draft"): a draft fills on the draft's graph."""
+    graph = quality.choose(tier or o.quality.lower(), None, o.graph.lower())[1]
     return {"keyframes": o.keyframes, "key_every": o.key_every, "step": o.step,
-            "graph": o.graph.lower(), "spacing": o.spacing, "seed": o.seed,
+            "graph": graph, "spacing": o.spacing, "seed": o.seed,
             "tolerance": (o.tolerance_degrees, o.tolerance_mm) if o.use_key_reduction else None,
             "foot_lock": o.use_foot_lock, "bake": o.use_bake,
             "strength": {p: getattr(o, f"strength_{p}") / 100.0 for p in STRENGTH_LABELS}}
+
+
+def fill_model(o, tier=None):
+    """The model the options `o` fill with at their Quality (or `tier`), loaded: the draft's
+    network may be another file (core.quality)."""
+    path = bpy.path.abspath(o.model_path) if o.model_path else DEFAULT_MODEL
+    return load_model(quality.choose(tier or o.quality.lower(), path, None)[0])
+
+
+def undo_name(label, seed, tier):
+    """The name of a fill's undo step: it says which variation (and a draft) it wrote, so that
+    the history tells the choices apart (Edit > Undo History)."""
+    return f"{label} ({'draft, ' if tier == 'draft' else ''}seed {seed})"
 
 
 
@@ -147,7 +168,8 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
     """Generate the frames between the armature's keys with the SAR model"""
     bl_idname = "anim.sar_fill"
     bl_label = "Fill with SAR"
-    bl_options = {'REGISTER', 'UNDO'}
+    # no 'UNDO': Blender would name the step bl_label; `finished` pushes it, named with the seed
+    bl_options = {'REGISTER'}
     __annotations__ = {
         **options({'SKIP_SAVE'}),
         "selected_gap": BoolProperty(name="Selected Gap", description="Fill only between the two "
@@ -170,7 +192,7 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
         refill.refill_steps for the whole action), the model loaded and the options read now."""
         scene, obj = context.scene, context.active_object
         o = _Options(self, scene.sar)
-        model = load_model(bpy.path.abspath(o.model_path) if o.model_path else DEFAULT_MODEL)
+        model = fill_model(o)
         kwargs = fill_kwargs(o)
         span = frame_range(scene, o.range, o.frame_start, o.frame_end)
         if self.selected_gap:
@@ -237,8 +259,10 @@ class ANIM_OT_sar_fill(bpy.types.Operator):
             context.workspace.status_text_set(None)
 
     def finished(self, context, result):
+        o = _Options(self, context.scene.sar)
+        bpy.ops.ed.undo_push(message=undo_name(self.bl_label, o.seed, o.quality.lower()))
         baked = "; keys baked on the deform bones show once their constraints are muted" \
-            if _Options(self, context.scene.sar).use_bake else ""
+            if o.use_bake else ""
         self.report({'INFO'}, f"Filled {result.written} frames between {len(result.keys)} keys "
                               f"on {result.bones} bones{baked}")
         return {'FINISHED'}

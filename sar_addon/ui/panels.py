@@ -86,6 +86,7 @@ class VIEW3D_PT_sar(bpy.types.Panel):
             layout.prop(s, "frame_start")
             layout.prop(s, "frame_end")
         layout.prop(s, "graph")
+        layout.prop(s, "quality")
         if s.graph in {"PAIRS", "PIPELINE"}:
             layout.prop(s, "spacing")
         layout.prop(s, "use_foot_lock")

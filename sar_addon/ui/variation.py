@@ -5,7 +5,6 @@ from bpy.props import BoolProperty
 
 from ..blender import refill, seeds
 from ..core import variation
-from ..core.models import DEFAULT_MODEL, load_model
 from . import operators
 from .menus import selected_gap
 
@@ -53,14 +52,14 @@ class ANIM_OT_sar_next_variation(bpy.types.Operator):
         obj, s = context.active_object, context.scene.sar
 
         def run():
-            model = load_model(bpy.path.abspath(s.model_path) if s.model_path else DEFAULT_MODEL)
+            model = operators.fill_model(s)
             return next_variation(obj, s, model, selected_gap(obj) if self.selected_gap else None)
 
         done = operators.restoring(self, obj, run)
         if done is None:
             return {'CANCELLED'}
         seed, result = done
-        bpy.ops.ed.undo_push(message=f"Next Variation (seed {seed})")
+        bpy.ops.ed.undo_push(message=operators.undo_name(self.bl_label, seed, s.quality.lower()))
         self.report({'INFO'}, f"Variation seed {seed}: filled {result.written} frames in "
                               f"{result.windows} gaps")
         return {'FINISHED'}
