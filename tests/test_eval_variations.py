@@ -40,3 +40,26 @@ def test_the_section_renders_from_a_small_results_dict():
     assert "| latent (shipped) | 0.0550 | 0.0400 | 0.0600 | 1.12 | 0.75 | 1.00 to 1.20 | 0.100 to 0.100 |" in text
     assert "gives 5.5 cm between seeds: at or above the 5 cm target" in text
     assert "CMU dance, test split: skipped, cmu-dance.zip is absent." in text
+
+
+def test_the_picture_shows_the_gap_of_median_variety_and_is_drawn_from_the_report(tmp_path):
+    from model.tools.canonical import skeleton
+    sk = skeleton()
+    rng = np.random.default_rng(0)
+    gt = rng.normal(size=(2, 7, len(sk.names), 3))
+    keys = [np.array([0, 3, 6]), np.array([0, 3])]
+    fills = [gt.copy() for _ in range(4)]
+    for s, f in enumerate(fills):  # gap variety 0 (clip 0, first), 0.1 s (second), 0.3 s (clip 1)
+        f[0, 4:6] += 0.1 * s
+        f[1, 1:3] += 0.3 * s
+    fig = V.figure_gap(fills, gt, keys, sk, [5, 2], [f"clip{i}" for i in range(6)])
+    assert fig["clip"] == "clip5" and fig["keys"] == [3, 6]
+    assert list(fig["positions"]) == ["capture", "seed 0", "seed 1", "seed 2", "seed 3"]
+    pos = {k: np.array(v) for k, v in fig["positions"].items()}
+    assert pos["capture"].shape == (4, len(sk.names), 3)
+    moved = np.linalg.norm(pos["seed 3"] - pos["seed 0"], axis=-1)  # a shift turned, not scaled
+    assert np.allclose(moved[1:3], 0.3 * np.sqrt(3), atol=1e-3) and np.allclose(moved[[0, 3]], 0)
+    var = {"Bandai, test split": {"figure": fig}, "CMU dance, test split": {"figure": None}}
+    got = R.write_variations_figure(tmp_path, var)
+    assert got == {"file": "variations.png", "clip": "clip5", "keys": [3, 6]}
+    assert (tmp_path / "variations.png").stat().st_size > 1000 and all("figure" not in v for v in var.values())

@@ -8,6 +8,7 @@ torch = pytest.importorskip("torch")
 from model.eval import evaluate as E  # noqa: E402
 from model.eval.baselines import slerp  # noqa: E402
 from model.train.data import gather_windows, load_motion, split_names, window_starts  # noqa: E402
+from model.eval import metrics as M  # noqa: E402
 from model.eval.metrics import mpjpe  # noqa: E402
 from sar_addon.core.skeleton import forward_kinematics  # noqa: E402
 
@@ -26,7 +27,7 @@ def test_canonical_positions_root_at_origin_facing_plus_z():
     for b, theta in enumerate((0.7, -2.5)):
         for n in range(3):
             pos[b, n] = (_yaw(theta) @ body.T).T + np.array([2.0 + n, 0.9, -1.0 + 2 * b])
-    out = E.canonical_positions(pos, ref=1, root=0, hips=(1, 2))
+    out = M.canonical_positions(pos, ref=1, root=0, hips=(1, 2))
     np.testing.assert_allclose(out[:, 1], np.broadcast_to(body + [0, 0.9, 0], (2, 4, 3)), atol=1e-12)
     # the other frames share frame 1's transform: the root's +1 m world x step turned by -theta
     for b, theta in enumerate((0.7, -2.5)):

@@ -31,7 +31,8 @@ from model.eval.other_libraries import HDM05, LIBRARIES, evaluate_other, library
 from model.eval.partial_keys import evaluate_partial
 from model.eval.sparse_keys import evaluate_sparse
 from model.eval.variations import evaluate_variations
-from model.eval.report import LAFAN_ROWS, render, write_figures, write_long_figure
+from model.eval.report import (LAFAN_ROWS, render, write_figures, write_long_figure,
+                               write_variations_figure)
 from model.eval.baselines import BASELINES
 from model.train.data import DEFAULT_DATA, ROOT, SPLITS, gather_windows, load_motion, split_names, window_starts
 from model.net.build import hip_pair
@@ -89,18 +90,6 @@ class Setting:
     @property
     def key(self):
         return f"context{self.context}_gap{self.gap}"
-
-
-def canonical_positions(pos, ref, root, hips):
-    """Positions (B, N, J, 3) in each window's frame at frame `ref`: root over the origin (height
-    kept), facing +Z, the facing being cross(across, up) with across = left hip - right hip (the hip
-    offsets turned by the root's rotation), as the model's own canonical frame."""
-    pos = np.asarray(pos, dtype=np.float64)
-    across = pos[:, ref, hips[0]] - pos[:, ref, hips[1]]  # (B, 3)
-    yaw = np.arctan2(-across[:, 2], across[:, 0])  # heading of (-a_z, 0, a_x) about +Y
-    c, s = np.cos(yaw)[:, None, None], np.sin(yaw)[:, None, None]
-    p = pos - pos[:, ref, root][:, None, None] * np.array([1.0, 0.0, 1.0])
-    return np.stack([c * p[..., 0] - s * p[..., 2], p[..., 1], s * p[..., 0] + c * p[..., 2]], axis=-1)
 
 
 def clip_sources(source):
@@ -228,7 +217,7 @@ def score(pred_q, pred_r, truth, skeleton, feet, stats, setting, pop_threshold):
     b = len(known)
     fs = M.foot_skating(pos, truth.pos, known, feet)
     hips = hip_pair(skeleton)
-    canon = canonical_positions(pos, setting.context - 1, skeleton.root, hips)
+    canon = M.canonical_positions(pos, setting.context - 1, skeleton.root, hips)
     return {k: _nan_to_none(v) for k, v in {
         "mpjae": M.mpjae(pred_q, truth.quats, known, body),
         "mpjpe": M.mpjpe(pos, truth.pos, known, body),
@@ -260,7 +249,7 @@ def position_stats(motion, train_clips, settings, rng_seed=STATS_SEED):
         pick = np.random.default_rng(rng_seed).choice(len(win), min(STATS_WINDOWS, len(win)), replace=False)
         q, r = gather_windows(motion, win[np.sort(pick)], n)
         _, pos = forward_kinematics(q, r, sk)
-        out[context] = M.position_stats(canonical_positions(pos, context - 1, sk.root, hip_pair(sk)))
+        out[context] = M.position_stats(M.canonical_positions(pos, context - 1, sk.root, hip_pair(sk)))
     return out
 
 
@@ -390,7 +379,7 @@ def evaluate(args, argv):
         q, r = gather_windows(test, jobs[s], s.n)
         known = np.ascontiguousarray(np.broadcast_to(s.known, q.shape[:2]))
         gq, pos = forward_kinematics(q, r, sk)
-        truth = Truth(q, gq, pos, canonical_positions(pos, s.context - 1, sk.root, hip_pair(sk)), known)
+        truth = Truth(q, gq, pos, M.canonical_positions(pos, s.context - 1, sk.root, hip_pair(sk)), known)
         pop = M.pop_threshold(pos, known)
         results[s] = {}
         if s == figure_setting:  # the window that travels furthest: its motion shows best
@@ -415,7 +404,7 @@ def evaluate(args, argv):
             score_s += time.perf_counter() - t0
             if s == figure_setting and m in STRIP_METHODS:
                 w = slice(strip_window, strip_window + 1)
-                strip[m] = canonical_positions(forward_kinematics(pq[w], pr[w], sk)[1], 0, sk.root,
+                strip[m] = M.canonical_positions(forward_kinematics(pq[w], pr[w], sk)[1], 0, sk.root,
                                                hip_pair(sk))[0]
     plain = {k: m for k, (m, _) in models.items()}
     scored, long_figure = score_sections(sections, data, split, motion.subset(splits_all(
@@ -450,6 +439,10 @@ def evaluate(args, argv):
                                           int(jobs[figure_setting][strip_window][1]))
     if long_figure is not None:
         report.setdefault("figures", {})["long"] = write_long_figure(out, long_figure)
+    if report.get("variations"):
+        picture = write_variations_figure(out, report["variations"])
+        if picture:
+            report.setdefault("figures", {})["variations"] = picture
     (out / "results.json").write_text(json.dumps(report, indent=1) + "\n")
     (out / "RESULTS.md").write_text(render(report))
     print(f"evaluate: {len(test.names)} clips in {seconds:.1f} s -> "

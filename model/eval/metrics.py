@@ -403,3 +403,15 @@ def key_hitch(pred_pos, gt_pos, known):
     if not inner.any():
         return float("nan")
     return float(ap[inner].mean() / ag[inner].mean())
+
+
+def canonical_positions(pos, ref, root, hips):
+    """Positions (B, N, J, 3) in each window's frame at frame `ref`: root over the origin (height
+    kept), facing +Z, the facing being cross(across, up) with across = left hip - right hip (the hip
+    offsets turned by the root's rotation), as the model's own canonical frame."""
+    pos = np.asarray(pos, dtype=np.float64)
+    across = pos[:, ref, hips[0]] - pos[:, ref, hips[1]]  # (B, 3)
+    yaw = np.arctan2(-across[:, 2], across[:, 0])  # heading of (-a_z, 0, a_x) about +Y
+    c, s = np.cos(yaw)[:, None, None], np.sin(yaw)[:, None, None]
+    p = pos - pos[:, ref, root][:, None, None] * np.array([1.0, 0.0, 1.0])
+    return np.stack([c * p[..., 0] - s * p[..., 2], p[..., 1], s * p[..., 0] + c * p[..., 2]], axis=-1)

@@ -47,6 +47,20 @@ def write_long_figure(out, fig):
     return {"file": "long_heights.png", "clip": fig["clip"], "frames": fig["frames"]}
 
 
+def write_variations_figure(out, var):
+    """Stick figures of 4 seeds of one gap beside the capture, from the first data set that drew
+    one; each set's figure data is taken out of the report (its positions are the picture's)."""
+    drawn = [v.pop("figure", None) for v in var.values()]
+    fig = next((f for f in drawn if f), None)
+    if fig is None:
+        return None
+    a, b = fig["keys"]
+    figures.stick_strip(out / "variations.png", {k: np.array(v) for k, v in fig["positions"].items()},
+                        np.arange(a, b + 1), [a, b], f"{fig['clip']}, frames {a}-{b}: the capture "
+                        "and seeds 0-3 of the gap (side view; blue left, red right limbs)", every=4)
+    return {"file": "variations.png", "clip": fig["clip"], "keys": fig["keys"]}
+
+
 def render_long(long):
     """The long-sequence section of RESULTS.md."""
     lines = ["", "## Long sequences: the animator's case", "",
@@ -395,12 +409,18 @@ def render(report):
             lines += ["", f"Heights of the hips, the left hand and the right toes over "
                           f"{fig['clip']} ({fig['frames']} frames): motion capture, SAR and "
                           "Blender's default.", "", f"![Joint heights over a long clip]({fig['file']})"]
+    picture = report.get("figures", {}).get("variations")
     for section, draw in (("extremes", render_extremes), ("sparse", render_sparse),
                           ("other", render_other), ("hdm05", render_hdm05), ("fps60", render_rates),
                           ("holds", render_holds), ("partial", render_partial),
                           ("variations", render_variations)):
         if report.get(section):
             lines += noted(report, section, draw(report[section]))
+        if section == "variations" and report.get(section) and picture:
+            lines += ["", f"The capture and 4 seeds of one gap of {picture['clip']} (frames "
+                          f"{picture['keys'][0]}-{picture['keys'][1]}; the gap whose variety "
+                          "between the 4 is the median):", "",
+                      f"![4 seeds of one gap]({picture['file']})"]
     t1 = [s for s in report["settings"] if s["table"] == "table1"]
     if t1:
         lines += noted(report, "tables", ["", "## Paper's Table 1 layout"]) + ["",

@@ -16,6 +16,7 @@ import numpy as np
 from model.eval import long_sequences as L
 from model.eval import metrics as M
 from model.eval.other_libraries import LIBRARIES, library_clips
+from model.net.build import hip_pair
 from sar_addon.core import pipeline, variation
 from sar_addon.core.models import DEFAULT_GRAPH, TorchModel
 from sar_addon.core.skeleton import forward_kinematics
@@ -47,6 +48,26 @@ def gap_errors(pos, gt, keys, body):
         for a, b in zip(k[:-1], k[1:]):
             out.append(np.linalg.norm(pos[i, a + 1:b, body] - gt[i, a + 1:b, body], axis=-1).mean())
     return np.array(out)
+
+
+def figure_gap(fills, gt, keys, skeleton, clips, names, shown=4):
+    """The picture's gap: of every gap, the one whose variety between the first `shown` seeds is
+    the median (not the most varied: the picture shows what a gap typically gets), as
+    {"clip", "keys", "positions": {row: (frames, J, 3)}} from the gap's first key to its last,
+    in the first key's facing."""
+    body, gaps, spread = skeleton.body, [], []
+    for i, k in enumerate(keys):
+        for a, b in zip(k[:-1], k[1:]):
+            d = [np.linalg.norm(x[i, a + 1:b, body] - y[i, a + 1:b, body], axis=-1).mean()
+                 for x, y in itertools.combinations(fills[:shown], 2)]
+            gaps.append((i, a, b))
+            spread.append(np.mean(d))
+    i, a, b = gaps[int(np.argsort(spread)[len(spread) // 2])]
+    rows = np.stack([gt[i, a:b + 1]] + [f[i, a:b + 1] for f in fills[:shown]])
+    rows = M.canonical_positions(rows, 0, skeleton.root, hip_pair(skeleton))
+    labels = ["capture"] + [f"seed {s}" for s in range(shown)]
+    return {"clip": names[clips[i]], "keys": [int(a), int(b)],
+            "positions": {r: np.round(v, 4).tolist() for r, v in zip(labels, rows)}}
 
 
 def score_seeds(fills, gt, known, keys, skeleton, feet):
@@ -87,14 +108,16 @@ def evaluate_set(test, model, feet, seeds=SEEDS, methods=None, log=print):
         return L.padded([forward_kinematics(q, r, sk)[1] for q, r in done], n)
 
     one = fill(0, None)
-    results = {}
+    results, picture = {}, None
     for label, source in chosen.items():
         log(f"evaluate: variations, {label}: {len(clips)} clips, {seeds} seeds", flush=True)
         fills = [one] + [fill(s, source) for s in range(1, seeds)]
         results[label] = score_seeds(fills, gt, known, keys, sk, feet)
+        if label == shipped(model):
+            picture = figure_gap(fills, gt, keys, sk, clips, test.names)
     return {"clips": len(clips), "frames": int(sum(len(q) for q in quats)),
             "gaps": int(sum(len(k) - 1 for k in keys)), "seeds": seeds,
-            "shipped": shipped(model), "results": results}
+            "shipped": shipped(model), "results": results, "figure": picture}
 
 
 def evaluate_variations(test, canonical_source, model, feet, limit=None, log=print):
