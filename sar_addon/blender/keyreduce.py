@@ -50,8 +50,9 @@ class Reduction:
     the joints checked (`bound_joints`). `tolerance` is (degrees, millimetres): no rotation
     channel strays more than the angle, no joint (the heads of the mapped bones, hands and toes
     included) further than the distance from where the dense fill puts it. A rig whose joints
-    only Blender can pose from its channels (controls through constraints and IK) gets the
-    distance on its locations and the angle on its rotations, channel by channel."""
+    only Blender can pose from its channels (controls through constraints and IK) cannot be
+    checked so: each of its channels gets SHARE of the angle or of the distance, about what the
+    first tolerances give the bones that reach furthest."""
 
     def __init__(self, rig, frames, values, tolerance, metres):
         self.rig, self.frames, self.values, self.metres = rig, frames, values, metres
@@ -67,10 +68,11 @@ class Reduction:
     def reduce(self, b, c, fc, mine):
         """Reduce channel c of mapped bone b (its curve `fc`) on the frames `mine` within its first
         tolerance: the degrees shared out by what the bone moves, and the location's SHARE of the
-        distance, where the joints are checked."""
+        distance, where the joints are checked (else SHARE of either)."""
         path = self.rig.bones[b].curves[c][0]
         if self.positions is None:
-            tol = channel_tolerance(path, self.degrees, self.millimetres, self.metres)
+            tol = jointbound.SHARE * channel_tolerance(path, self.degrees, self.millimetres,
+                                                       self.metres)
         else:
             tol = channel_tolerance(path, math.degrees(self.radians[b]),
                                     jointbound.SHARE * self.millimetres, self.metres)

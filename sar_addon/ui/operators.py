@@ -89,7 +89,7 @@ def options(flags=frozenset()):
         "tolerance_mm": FloatProperty(
             name="Distance Tolerance", description="Farthest any joint may land from where the "
             "fill puts it with Key Reduction, in millimetres (on a rig filled through its "
-            "controls, the largest change of a location channel)", default=keyreduce.MILLIMETRES,
+            "controls, a share of it bounds each location channel)", default=keyreduce.MILLIMETRES,
             min=0.001, soft_max=50.0, **f),
         "use_foot_lock": BoolProperty(
             name="Foot Lock", description="Pin planted feet in the filled frames with two-bone IK "
