@@ -27,8 +27,8 @@ assert all(_KEY["interpolation"].enum_items[n].value == v for n, v in
            (("BEZIER", _BEZIER), ("LINEAR", _LINEAR), ("CONSTANT", _CONSTANT)))
 _ALIGNED = _KEY["handle_left_type"].enum_items["ALIGNED"].value
 # The default tolerance: no rotation channel more than 2 degrees off, no joint more than 15 mm.
-# On held-out Bandai clips keyed every 30 frames the joints land 0.15 to 0.26 cm from the dense
-# fill on average (1.2 cm at most) with a key per channel in 4 to 70 filled frames
+# On 15 held-out Bandai clips keyed every 30 frames the joints land 0.09 to 0.26 cm from the
+# dense fill on average (1.3 cm at most) with a key per channel in 4 to 80 filled frames
 # (python -m model.tools.bench_keys).
 DEGREES, MILLIMETRES = 2.0, 15.0
 
