@@ -40,7 +40,9 @@ def test_report_has_every_figure(figures, tmp_path):
         assert needle in text, needle
     for kind in bench.KINDS:
         assert f"| {kind} |" in text
-    assert text.count("MET") + text.count("MISSED") + text.count("not measured") == 4 + 6 + 6
+    # the targets' table, then the interactive table's 14 rows with no previous release, and
+    # the verdicts of its 10 rows with a target
+    assert text.count("MET") + text.count("MISSED") + text.count("not measured") == 4 + 14 + 10
     f, lat = figures["flops"], figures["latency"]["add-on executor"]
     peak, _ = bench_report.peak_gflops(figures["machine"])
     share = 100 * f["per_gap"] / (lat["median_ms"] / 1e3) / 1e9 / peak
@@ -75,6 +77,13 @@ def test_figures_are_consistent(figures):
     assert it["current"]["refill"]["gaps"] == 4  # the edited key's gaps and the next ones out
     assert set(it["current"]["lone"]) == {"read", "model", "convert", "write", "total"}
     assert it["current"]["peak_big_mib"] > 0 and {"fill_60", "fill_120"} <= set(it["current"])
+    cur = it["current"]  # draft beside final, the drag's two gaps, the background's stall
+    assert {"lone_draft", "refill_draft", "fill_draft_60", "fill_draft_120"} <= set(cur)
+    assert cur["drag_draft"]["gaps"] == 2 and 0 < cur["drag_draft"]["model"]
+    for frames in (60, 120):  # final fills through the background path, with progress
+        fill = cur[f"fill_{frames}"]
+        assert 0 < fill["longest_tick"] <= fill["stall"] < fill["total"]
+        assert fill["progress"] >= 2
 
 
 def test_flops_by_hand():

@@ -5,12 +5,16 @@ over rounds in which the codes take turns, each figure from its fastest round):
 
     python model/tools/bench_fill.py --root DIR --model PATH --json OUT [--quick] [--only big]
 
-Figures, on the demo rig with a key every 31 frames and the panel's defaults (Foot Lock on):
-a lone 30-frame gap (fill_action: total and its read / model / convert / write stages, median of
-REPS fills); a refill after one key of a 3,000-frame action is changed (refill_action, median
-over EDITS keys; the previous release has no refill, so its figure is a fill of the whole action
-again); 3,000 and 30,000 frames filled at once, with the process's peak memory above bpy's own.
-`bench.run_all` runs it and bench_report renders the table; `demo_rig` is both benches' rig.
+Figures, on the demo rig with a key every 31 frames and the panel's defaults (Foot Lock on),
+in final quality and, where the code has core.quality, in draft: a lone 30-frame gap (fill_action:
+total and its read / model / convert / write stages, median of REPS fills); a refill after one
+key of a 3,000-frame action is changed (refill_action, median over EDITS keys; a code without
+refill fills the whole action again); the draft's update during a drag (the key moved again and
+the gaps beside it drafted, draft.fill_beside, with the model stage of the same two gaps); 3,000
+and 30,000 frames filled at once, the final fill through the background path where the code has
+one (background.FillJob ticked as the operator's timer ticks it, with the main thread's longest
+stall and the progress it saw), with the process's peak memory above bpy's own. `bench.run_all`
+runs it and bench_report renders the table; `demo_rig` is both benches' rig.
 """
 import argparse
 import hashlib
@@ -25,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-PREVIOUS = "0b7e66e"  # the previous release: v15 on the pipeline, a frame a step
+PREVIOUS = "7dc75dc"  # the previous release: v21 on the pairs graph, before the draft tier
 ROOT = Path(__file__).resolve().parents[2]
 # rounds: the small figures' processes, the two codes taking turns, each figure from the round
 # where it was fastest: this VM's speed drifts by up to 2 x within minutes, which one process
@@ -34,7 +38,24 @@ SIZES = {"full": dict(reps=10, edits=3, refill=3000, big=(3000, 30000), rounds=2
          "quick": dict(reps=1, edits=1, refill=124, big=(60, 120), rounds=1)}
 GAP = 30
 STAGES = ("read", "model", "convert", "write", "check")
-MODEL_ID = ("model_version", "model_sha256")  # which file each code's figures were measured with
+# what a process reports that no round changes: bpy's memory, the background tick, and which
+# model file the code's figures were measured with
+ONCE = ("rss_bpy_mib", "tick", "model_version", "model_sha256")
+
+
+def tiers(root, model, model_path, load_model):
+    """{quality: (model, fill options)} the root's code fills in: "final" and, where it has
+    core.quality, "draft" (quality.choose's model file and graph), and its background and draft
+    modules (or None where it has none)."""
+    out = {"final": (model, {})}
+    try:
+        from sar_addon.core import quality
+        from sar_addon.blender import background, draft
+    except ImportError:  # a release before the draft tier and the background fill
+        return out, None, None
+    path, graph = quality.choose("draft", model_path, None)
+    out["draft"] = (model if Path(path) == Path(model_path) else load_model(path), {"graph": graph})
+    return out, background, draft
 
 
 def _modules(root):
@@ -123,39 +144,125 @@ def _edit_key(obj, frame):
             fc.update()
 
 
+def refills(fill, refill, model, sz, **options):
+    """A refill after one key edit, median over sz["edits"] edits of a sz["refill"]-frame action
+    (a code without refill fills the whole action again), and the action it leaves."""
+    n_keys = sz["refill"] // GAP + 1
+    obj = demo_rig(n_keys, GAP + 1)
+    if refill is None:
+        out = _median([_timed_fill(fill, demo_rig(n_keys, GAP + 1), model, **options)
+                       for _ in range(sz["edits"])])
+        out["gaps"] = n_keys - 1
+        return out, None
+    refill.refill_action(obj, model=model, foot_lock=True, **options)
+    runs = []
+    for e in range(sz["edits"]):
+        _edit_key(obj, 1 + (GAP + 1) * (n_keys // 2 + 2 * e))
+        spent = {}
+        t = time.perf_counter()
+        res = refill.refill_action(obj, model=model, timings=spent, foot_lock=True, **options)
+        spent["total"] = time.perf_counter() - t
+        spent["gaps"] = res.windows
+        runs.append(spent)
+    return _median(runs), obj
+
+
+def drags(fill, draft, obj, model, sz, **options):
+    """The draft's update during a drag of the key in the middle of `obj`'s action: the key moved
+    again and the gaps beside it drafted in place (draft.fill_beside), end to end, median over
+    sz["edits"] updates; its model stage (model calls, Foot Lock, holds) is that of the same two
+    gaps filled by fill_action, which reads and fills them as the draft does."""
+    frame = 1 + (GAP + 1) * ((sz["refill"] // GAP + 1) // 2)
+    runs = []
+    for _ in range(sz["edits"]):
+        _edit_key(obj, frame)
+        getattr(model, "windows", {}).clear()
+        t = time.perf_counter()
+        draft.fill_beside(obj, frame, model=model, foot_lock=True, **options)
+        runs.append({"total": time.perf_counter() - t})
+    stages = _timed_fill(fill, obj, model, frame_range=(frame - GAP - 1, frame + GAP + 1), **options)
+    return {**_median(runs), "model": stages["model"], "gaps": 2}
+
+
+def background_fill(fill, background, obj, model, **options):
+    """A fill through the background path: background.FillJob, ticked every background.TICK
+    seconds as the operator's timer ticks it, its model on the job's worker thread. Its stage
+    timings and total; `stall`, the main thread's longest stall: the longest time between two
+    ticks' starts beyond the timer's interval (a tick's own work, and any wait for the GIL that
+    the worker holds), or the last tick's where longer; `longest_tick`; `progress`, the progress
+    shares the main thread saw."""
+    getattr(model, "windows", {}).clear()
+    spent, shares, stall, last = {}, set(), 0.0, None
+    t = time.perf_counter()
+    job = background.FillJob(obj, lambda progress: fill.fill_steps(
+        obj, model=model, timings=spent, foot_lock=True, progress=progress, **options))
+    while True:
+        start = time.perf_counter()
+        if last is not None:
+            stall = max(stall, start - last - background.TICK)
+        last = start
+        done = job.tick()
+        shares.add(round(job.share, 6))
+        if done:
+            break
+        time.sleep(background.TICK)
+    spent["total"] = time.perf_counter() - t
+    if job.state != "done":
+        raise RuntimeError(f"the background fill ended {job.state}: {job.message}")
+    spent.update(stall=max(stall, job.longest), longest_tick=job.longest, progress=len(shares))
+    return spent
+
+
+def small_figures(fill, refill, draft, kinds, sz):
+    """The lone gap and the refill in each quality of `kinds` (tiers), and the draft's drag."""
+    out = {}
+    for quality, (model, options) in kinds.items():
+        name = "" if quality == "final" else f"_{quality}"
+        _timed_fill(fill, demo_rig(2, GAP + 1), model, **options)  # warm-up: first calls
+        out[f"lone{name}"] = _median([_timed_fill(fill, demo_rig(2, GAP + 1), model, **options)
+                                      for _ in range(sz["reps"])])
+        out[f"refill{name}"], obj = refills(fill, refill, model, sz, **options)
+        if quality == "final" and draft is not None:
+            out["drag_draft"] = drags(fill, draft, obj, model, sz, **kinds["draft"][1])
+    return out
+
+
+def big_figures(fill, background, kinds, sizes):
+    """Each of `sizes` frames filled at once in each quality: the final fill through the
+    background path where the code has one, with the peak memory after the final fills."""
+    out = {}
+    for frames in sizes:
+        obj = demo_rig(frames // GAP + 1, GAP + 1)
+        model = kinds["final"][0]
+        if background is None:  # a fill on the main thread stalls it from start to end
+            out[f"fill_{frames}"] = _timed_fill(fill, obj, model)
+            out[f"fill_{frames}"]["stall"] = out[f"fill_{frames}"]["total"]
+        else:
+            out[f"fill_{frames}"] = background_fill(fill, background, obj, model)
+    out["peak_final_mib"] = _peak_mib()
+    for frames in sizes if "draft" in kinds else ():
+        model, options = kinds["draft"]
+        out[f"fill_draft_{frames}"] = _timed_fill(fill, demo_rig(frames // GAP + 1, GAP + 1),
+                                                  model, **options)
+    return out
+
+
 def measure(root, model_path, size, only=None):
     """The figures of this process's code (`root`)."""
     _, fill, refill, load_model = _modules(root)
     rss_bpy = _rss_mib()
     model = load_model(model_path)
+    kinds, background, draft = tiers(root, model, model_path, load_model)
     sz = SIZES[size]
     out = {"rss_bpy_mib": rss_bpy, "model_version": str(model.version),
            "model_sha256": hashlib.sha256(Path(model_path).read_bytes()).hexdigest()[:16]}
     if only != "big":
-        _timed_fill(fill, demo_rig(2, GAP + 1), model)  # warm-up: first calls of bpy, torch
-        out["lone"] = _median([_timed_fill(fill, demo_rig(2, GAP + 1), model)
-                               for _ in range(sz["reps"])])
-        n_keys = sz["refill"] // GAP + 1
-        obj = demo_rig(n_keys, GAP + 1)
-        if refill is None:  # no refill: the whole action again
-            out["refill"] = _median([_timed_fill(fill, demo_rig(n_keys, GAP + 1), model)
-                                     for _ in range(sz["edits"])])
-            out["refill"]["gaps"] = n_keys - 1
-        else:
-            refill.refill_action(obj, model=model, foot_lock=True)
-            runs = []
-            for e in range(sz["edits"]):
-                _edit_key(obj, 1 + (GAP + 1) * (n_keys // 2 + 2 * e))
-                spent = {}
-                t = time.perf_counter()
-                res = refill.refill_action(obj, model=model, timings=spent, foot_lock=True)
-                spent["total"] = time.perf_counter() - t
-                spent["gaps"] = res.windows
-                runs.append(spent)
-            out["refill"] = _median(runs)
-    for frames in {None: sz["big"], "small": sz["big"][:-1], "big": sz["big"][-1:]}[only]:
-        out[f"fill_{frames}"] = _timed_fill(fill, demo_rig(frames // GAP + 1, GAP + 1), model)
-    out["peak_above_bpy_mib"] = _peak_mib() - rss_bpy
+        out.update(small_figures(fill, refill, draft, kinds, sz))
+    if background is not None:
+        out["tick"] = background.TICK
+    sizes = {None: sz["big"], "small": sz["big"][:-1], "big": sz["big"][-1:]}[only]
+    out.update(big_figures(fill, background, kinds, sizes))
+    out["peak_above_bpy_mib"] = out.pop("peak_final_mib") - rss_bpy
     return out
 
 
@@ -187,13 +294,11 @@ def figures(model_path, size):
         for i, (name, root, path) in enumerate(codes):
             runs = [r[i] for r in rounds]
             small = {k: min((r[k] for r in runs), key=lambda f: f["total"])
-                     for k in runs[0] if k not in ("rss_bpy_mib", "peak_above_bpy_mib", *MODEL_ID)}
+                     for k in runs[0] if k not in ("peak_above_bpy_mib", *ONCE)}
             big = _run(root, path, size, "big")
-            big_frames = max(SIZES[size]["big"])
-            small["rss_bpy_mib"] = runs[0]["rss_bpy_mib"]
-            small.update({k: runs[0][k] for k in MODEL_ID})
+            small.update({k: runs[0][k] for k in ONCE if k in runs[0]})
             small["peak_3000_mib"] = max(r["peak_above_bpy_mib"] for r in runs)
-            small[f"fill_{big_frames}"] = big[f"fill_{big_frames}"]
+            small.update({k: v for k, v in big.items() if k.startswith("fill_")})
             small["peak_big_mib"] = big["peak_above_bpy_mib"]
             out[name] = small
     finally:

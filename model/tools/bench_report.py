@@ -12,9 +12,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 
 TARGETS = {"gap_ms": 30.0, "fill3000_s": 1.0, "write_ratio": 20.0, "mem_mib": 1024.0}
-# issue 27's: the model's part of a lone gap, a refill after one key edit (3,000 frames), and
-# 30,000 frames end to end
-INTERACTIVE = {"model_ms": 15.0, "refill_ms": 60.0, "fill30000_s": 10.0}
+# issue 27's: the model's part of a lone gap; issue 40's: a final refill after one key edit
+# (3,000 frames), 30,000 final frames end to end, the main thread's longest stall during a
+# 3,000-frame final fill, the draft's update during a drag (end to end and its model stage) and
+# 3,000 frames in draft
+INTERACTIVE = {"model_ms": 15.0, "refill_ms": 100.0, "fill30000_s": 15.0, "stall_ms": 50.0,
+               "drag_ms": 25.0, "drag_model_ms": 10.0, "draft3000_s": 0.5}
 
 TEMPLATE = """\
 # SAR Inbetween: speed and memory
@@ -210,49 +213,88 @@ def fields(fig):
     }
 
 
+def interactive_figures(rf, small, big):
+    """The interactive table's rows, final then draft, for a refill of `rf` frames and fills of
+    `small` and `big` frames: each (figure, key path into bench_fill's figures, format, target
+    or None, whether the target's size was measured)."""
+    ms = lambda v: f"{1e3 * v:.1f} ms"
+    sec = lambda v: f"{v:.2f} s"
+    return [  # (figure, key path, format, target in the figure's unit or None, at the full sizes)
+        (f"final: one {GAP_FRAMES}-frame gap, end to end", ("lone", "total"), ms,
+         TARGETS["gap_ms"] / 1e3, True),
+        ("final: its model stage (model calls, Foot Lock, holds)", ("lone", "model"), ms,
+         INTERACTIVE["model_ms"] / 1e3, True),
+        (f"final: refill after one key edit, {rf} frames", ("refill", "total"), ms,
+         INTERACTIVE["refill_ms"] / 1e3, rf == 3000),
+        (f"final: {small} frames, end to end", (f"fill_{small}", "total"), sec,
+         TARGETS["fill3000_s"], small == 3000),
+        (f"final: the main thread's longest stall during {small} frames", (f"fill_{small}", "stall"),
+         ms, INTERACTIVE["stall_ms"] / 1e3, small == 3000),
+        (f"final: {big} frames, end to end", (f"fill_{big}", "total"), sec,
+         INTERACTIVE["fill30000_s"], big == 30000),
+        (f"final: peak memory above bpy's, {big} frames", ("peak_big_mib",),
+         lambda v: f"{v:.0f} MiB", TARGETS["mem_mib"], big == 30000),
+        (f"draft: one {GAP_FRAMES}-frame gap, end to end", ("lone_draft", "total"), ms, None, True),
+        ("draft: its model stage", ("lone_draft", "model"), ms, None, True),
+        (f"draft: refill after one key edit, {rf} frames", ("refill_draft", "total"), ms, None, True),
+        ("draft: update during a drag (the two gaps beside the key), end to end",
+         ("drag_draft", "total"), ms, INTERACTIVE["drag_ms"] / 1e3, rf == 3000),
+        ("draft: the drag update's model stage", ("drag_draft", "model"), ms,
+         INTERACTIVE["drag_model_ms"] / 1e3, rf == 3000),
+        (f"draft: {small} frames, end to end", (f"fill_draft_{small}", "total"), sec,
+         INTERACTIVE["draft3000_s"], small == 3000),
+        (f"draft: {big} frames, end to end", (f"fill_draft_{big}", "total"), sec, None, True),
+    ]
+
+
 def interactive(fig):
     """The section of bench_fill's figures: this code beside the previous release's, measured in
-    the same run, with issue 27's targets; empty without them (older JSON)."""
+    the same run, with issue 27's and issue 40's targets; empty without them (older JSON)."""
     it = fig.get("interactive")
     if not it:
         return ""
     cur, prev = it["current"], it.get("previous")
-    big = max(int(k[5:]) for k in cur if k.startswith("fill_"))
-    small = min(int(k[5:]) for k in cur if k.startswith("fill_"))
+    sizes = [int(k[5:]) for k in cur if k.startswith("fill_") and k[5:].isdigit()]
+    big, small = max(sizes), min(sizes)
     ms = lambda v: f"{1e3 * v:.1f} ms"
-    sec = lambda v: f"{v:.2f} s"
-    figs = [  # (figure, key path, format, target in the same unit as the figure, unit scale)
-        (f"one {GAP_FRAMES}-frame gap, end to end", ("lone", "total"), ms, TARGETS["gap_ms"] / 1e3),
-        ("its model stage (model calls, Foot Lock, holds)", ("lone", "model"), ms,
-         INTERACTIVE["model_ms"] / 1e3),
-        (f"refill after one key edit, {it['refill_frames']} frames", ("refill", "total"), ms,
-         INTERACTIVE["refill_ms"] / 1e3 if it["refill_frames"] == 3000 else None),
-        (f"{small} frames, end to end", (f"fill_{small}", "total"), sec,
-         TARGETS["fill3000_s"] if small == 3000 else None),
-        (f"{big} frames, end to end", (f"fill_{big}", "total"), sec,
-         INTERACTIVE["fill30000_s"] if big == 30000 else None),
-        (f"peak memory above bpy's, {big} frames", ("peak_big_mib",), lambda v: f"{v:.0f} MiB",
-         TARGETS["mem_mib"] if big == 30000 else None),
-    ]
-    get = lambda d, path: d[path[0]] if len(path) == 1 else d[path[0]][path[1]]
+    figs = interactive_figures(it["refill_frames"], small, big)
+    get = lambda d, path: d.get(path[0]) if len(path) == 1 else d.get(path[0], {}).get(path[1])
     rows = []
-    for name, path, fmt, target in figs:
-        now = get(cur, path)
-        rows.append((name, fmt(now), fmt(get(prev, path)) if prev else "not measured (quick)",
+    for name, path, fmt, target, full in figs:
+        now, then = get(cur, path), get(prev, path) if prev else None
+        if now is None:
+            continue
+        rows.append((name, fmt(now), fmt(then) if then is not None else
+                     "not in that release" if prev else "not measured (quick)",
                      fmt(target) if target else "-",
-                     verdict(now, target) if target else "not measured (quick)"))
+                     "-" if not target else verdict(now, target) if full else "not measured (quick)"))
     stages = []
     for what, key in (("one gap", "lone"), ("refill", "refill"), (f"{small} frames", f"fill_{small}"),
-                      (f"{big} frames", f"fill_{big}")):
+                      (f"{big} frames", f"fill_{big}"), ("one gap, draft", "lone_draft"),
+                      ("refill, draft", "refill_draft"), (f"{small} frames, draft", f"fill_draft_{small}"),
+                      (f"{big} frames, draft", f"fill_draft_{big}")):
+        then = prev.get(key, {}) if prev else {}
         for stage in ("check", "read", "model", "convert", "write"):
-            if stage in cur[key] or (prev and stage in prev[key]):
+            if stage in cur.get(key, {}) or stage in then:
                 stages.append((what, stage, ms(cur[key].get(stage, 0.0)),
-                               ms(prev[key].get(stage, 0.0)) if prev else "-"))
+                               ms(then[stage]) if stage in then else "-"))
     table = lambda head, items: "\n".join(
         ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         + ["| " + " | ".join(map(str, r)) + " |" for r in items])
     refill_prev = (f" The previous release has no refill: its figure is a fill of the whole "
-                   f"action again ({prev['refill']['gaps']:.0f} gaps)." if prev else "")
+                   f"action again ({prev['refill']['gaps']:.0f} gaps)."
+                   if prev and prev["refill"]["gaps"] != cur["refill"]["gaps"] else "")
+    background = (f" Final fills of {small} frames and more run through the background path "
+                  f"(background.FillJob, its model on a worker thread, ticked every "
+                  f"{1e3 * cur.get('tick', 0.0):.0f} ms as the operator's timer ticks it; "
+                  f"{cur[f'fill_{small}'].get('progress', 0):.0f} progress shares seen on the main "
+                  f"thread during {small} frames); the longest stall is the longest time between "
+                  f"two ticks' starts beyond that interval, and a fill on the main thread stalls "
+                  f"it from start to end." if "tick" in cur else "")
+    draft = (" Draft: the one-pass fill (core.quality); its update during a drag moves the key "
+             "in the middle of the refill's action again and drafts the gaps beside it in place "
+             "(draft.fill_beside), and its model stage is that of the same two gaps through "
+             "fill_action." if "drag_draft" in cur else "")
     return (f"## Interactive fill: this code beside the previous release ({it['previous_commit']})\n\n"
             f"`model/tools/bench_fill.py`, run by the bench: the add-on's fill_action in bpy on the "
             f"demo rig, a key every {GAP_FRAMES + 1} frames, Foot Lock on; each code with its own "
@@ -262,7 +304,7 @@ def interactive(fig):
             f"frames is its code's fastest round (this VM's speed drifts). One gap: median of "
             f"fills; refill: refill_action after one key's arm rotation is changed, "
             f"{cur['refill']['gaps']:.0f} gaps filled (the key's two and the next ones out, "
-            f"whose second pass reads them), median over edits.{refill_prev}\n\n"
+            f"whose second pass reads them), median over edits.{refill_prev}{background}{draft}\n\n"
             + table(("figure", "this code", "previous release", "target", "verdict"), rows)
             + "\n\nPer stage (check: refill's look at what changed; model: the model's calls, "
             "Foot Lock and holds):\n\n"
