@@ -162,6 +162,9 @@ def test_the_plan_drafts_during_a_drag_and_fills_once_blender_is_free():
     assert live.plan("", changed=False, posed=False, owed=True) == "final"  # the release
     assert live.plan("", changed=True, posed=False, owed=False) == "final"
     assert live.plan("", changed=False, posed=False, owed=False) == ""
+    assert not live.draft_due(1.0, 1.0 - live.FRAME / 2, 0.0)  # at most one draft a frame
+    assert live.draft_due(1.0, 1.0 - 1.5 * live.FRAME, 0.0)
+    assert not live.draft_due(1.0, 0.9, 0.2)  # nor more often than one takes
 
 
 def gap_values(obj, frames):
@@ -169,9 +172,9 @@ def gap_values(obj, frames):
     return {k: co[np.isin(co[:, 0], frames), 1] for k, co in curves_co(obj).items()}
 
 
-def expected(obj, tier, pose=None, span=(21, 41)):
-    """What the plain fill function writes over `span` at `tier`, the keys as they are (and
-    `pose` (bone, channel values) keyed at frame 31), the action put back after."""
+def expected(obj, tier, pose=None, span=(21, 41), skip=(31,)):
+    """What the plain fill function writes over `span` at `tier` (but at frames `skip`), the keys
+    as they are (and `pose` (bone, channel values) keyed at frame 31), the action put back."""
     s = bpy.context.scene.sar
     kwargs = operators.fill_kwargs(s, tier)
     del kwargs["keyframes"], kwargs["seed"]
@@ -180,7 +183,7 @@ def expected(obj, tier, pose=None, span=(21, 41)):
         obj.pose.bones[pose[0]].rotation_euler = pose[1]
         obj.pose.bones[pose[0]].keyframe_insert("rotation_euler", frame=31)
     fill.fill_action(obj, model=operators.fill_model(s, tier), frame_range=span, **kwargs)
-    got = gap_values(obj, np.setdiff1d(np.arange(span[0] + 1, span[1]), [31]))
+    got = gap_values(obj, np.setdiff1d(np.arange(span[0] + 1, span[1]), skip))
     restore(channelbag(obj), saved)
     return got
 
@@ -204,7 +207,7 @@ def test_a_drag_drafts_the_gaps_beside_the_key_and_the_release_fills_them_final(
     assert changed(before, curves_co(arm)) and set(changed(before, curves_co(arm))) <= set(range(22, 41))
     assert live.look(scene, arm, "drag") is None  # nothing moved since: nothing drafted
     graph_editor_drag(arm, delta=0.1)  # the drag goes on
-    monkeypatch.setattr(live, "FRAME", 0.0)  # a frame later
+    monkeypatch.setattr(live, "draft_due", lambda *times: True)  # a frame later
     assert live.look(scene, arm, "drag") == (21, 41)
     bpy.ops.ed.undo_push(message="edit")  # the transform's step, as its release pushes it
     bpy.context.view_layer.update()  # released: the depsgraph update runs the final fill
@@ -260,3 +263,21 @@ def test_a_pose_left_unkeyed_gives_its_gaps_back_to_the_keys_at_a_frame_change(a
     scene.frame_set(21)  # the pose is gone: the gaps are filled from the keys again
     after = curves_co(arm)
     assert all(np.allclose(before[k], v, atol=1e-5) for k, v in after.items())
+
+
+def test_a_key_dragged_in_time_drafts_the_gaps_it_now_parts(arm):
+    scene = bpy.context.scene
+    before = curves_co(arm)
+    select_key(arm, 31)
+    dope_sheet_move(arm)  # 31 -> 34, mid-drag
+    draft = expected(arm, "draft", skip=(31, 34))
+    assert live.look(scene, arm, "drag") == (21, 41)
+    inside = np.setdiff1d(np.arange(22, 41), [31, 34])  # 31 has no key left to write
+    assert all(np.array_equal(v, draft[k]) for k, v in gap_values(arm, inside).items())
+    assert set(changed(before, curves_co(arm))) <= set(range(22, 41))
+    live.look(scene, arm, "")  # released
+    drafted_then_final = curves_co(arm)
+    assert refill.refill_action(arm, model=operators.fill_model(scene.sar), **{
+        k: v for k, v in operators.fill_kwargs(scene.sar).items()
+        if k not in ("keyframes", "seed")}).windows == 0  # nothing left to refill
+    assert all(np.array_equal(drafted_then_final[k], v) for k, v in curves_co(arm).items())

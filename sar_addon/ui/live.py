@@ -28,7 +28,7 @@ EDITING = DRAG + ("ACTION_OT", "GRAPH_OT", "ANIM_OT", "POSE_OT")
 _seen = {}     # action name -> fingerprint of its keys when Live Fill last looked
 _posed = {}    # action name -> the pose that stood for a key when Live Fill last filled (pose_print)
 _owed = set()  # action names with drafted gaps that the final fill has yet to refill
-_state = {"busy": False, "waiting": False, "drafted": 0.0}
+_state = {"busy": False, "waiting": False, "drafted": 0.0, "cost": 0.0}  # drafted: the last draft's end
 
 
 def busy():
@@ -58,6 +58,13 @@ def plan(doing, changed, posed, owed):
     return "final" if changed or posed or owed else ""
 
 
+def draft_due(now, drafted, cost):
+    """Whether a drag's next draft may run at `now`: a frame after the last one ended
+    (`drafted`), and no sooner than it took (`cost`), so that drafts take at most half of
+    Blender's time while the animator drags and the transform keeps up."""
+    return now - drafted >= max(FRAME, cost)
+
+
 def look(scene, obj, doing=""):
     """Live Fill's look at obj while Blender is doing `doing` (busy()): fills as `plan` decides
     with the scene's settings. Returns the FillResult of a refill, the (first, last) keys of
@@ -68,8 +75,10 @@ def look(scene, obj, doing=""):
         return None
     name = obj.animation_data.action.name
     pose = pose_print(obj, scene.frame_current) if obj.mode == 'POSE' else None
-    todo = plan(doing, _seen.get(name) != now, _posed.get(name) != pose, name in _owed)
-    if not todo or (todo == "draft" and time.perf_counter() - _state["drafted"] < FRAME):
+    changed = _seen.get(name) != now
+    todo = plan(doing, changed, _posed.get(name) != pose, name in _owed)
+    start = time.perf_counter()
+    if not todo or (todo == "draft" and not draft_due(start, _state["drafted"], _state["cost"])):
         return None  # nothing to do, or a draft too soon after the last: the timer looks again
     if not _fillable(obj):  # a first key, or keys side by side: nothing to fill yet
         _seen[name] = now
@@ -78,7 +87,10 @@ def look(scene, obj, doing=""):
     try:
         _state["busy"] = True
         try:
-            result = fill_now(obj, s, todo, None if pose is None else pose[0])
+            # keys changed once a drag is over: a refill of what changed (Blender's own
+            # evaluation of the edited action has put the pose back on its keys)
+            posed = pose is not None and not (changed and todo == "final")
+            result = fill_now(obj, s, todo, pose[0] if posed else None)
         finally:
             _state["busy"] = False
     except Exception as e:  # stop on any error rather than fail again on every edit
@@ -89,6 +101,7 @@ def look(scene, obj, doing=""):
         if result is None:  # nothing drafted (keys on several frames move): the final on release
             return None
         _state["drafted"] = time.perf_counter()
+        _state["cost"] = _state["drafted"] - start
         _owed.add(name)
     else:
         _owed.discard(name)
