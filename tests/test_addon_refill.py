@@ -203,9 +203,11 @@ def test_a_refill_of_a_long_action_writes_the_changed_gaps_alone_as_a_whole_fill
                                               err_msg=f"{key} {name}")
 
 
-def test_the_write_of_a_few_keys_of_a_long_curve_equals_a_whole_rewrite():
-    """write_curve's key-by-key path (a refill's) against a rewrite of every key in bulk: the same
-    values, types and handles, and the keys it was not given untouched."""
+@pytest.mark.parametrize("count", [30, 120])  # one by one, and in one bulk write
+def test_the_write_of_some_keys_of_a_long_curve_equals_a_whole_rewrite(count):
+    """write_curve's path for keys that all exist (a refill's) against a rewrite of every key in
+    bulk and F-Curve.update(): the same values, types and handles, bit for bit, and the keys it
+    was not given untouched (their handles too, without auto smoothing)."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     obj = bpy.data.objects.new("E", None)
     bpy.context.scene.collection.objects.link(obj)
@@ -216,21 +218,47 @@ def test_the_write_of_a_few_keys_of_a_long_curve_equals_a_whole_rewrite():
     for fc, smoothing in zip(fcs, ("CONT_ACCEL", "CONT_ACCEL", "NONE", "NONE")):
         fc.auto_smoothing = smoothing
         fcurves.write_curve(fc, frames, np.sin(frames / 40.0), set(), frames)
-    some = np.arange(1400, 1520)
+        fc.keyframe_points[1410].type = 'KEYFRAME'  # a key the write types GENERATED again
+    some = np.arange(1400, 1400 + count)
     new = np.sin(some / 40.0) + 0.01 * np.cos(some)
     for one, bulk in (fcs[:2], fcs[2:]):
         was = {name: v.copy() for name, v in key_fields(obj)[one.data_path, one.array_index].items()}
-        fcurves.write_curve(one, some, new, set(), some)  # key by key
+        fcurves.write_curve(one, some, new, set(), some)
         co = fcurves.key_co(bulk.keyframe_points)
         co[some - 1, 1] = new
         bulk.keyframe_points.foreach_set("co", co.ravel())
+        bulk.keyframe_points[1410].type = 'GENERATED'
         bulk.update()
         got = key_fields(obj)
         for name, _, _ in fcurves.KEY_FIELDS:
             np.testing.assert_array_equal(got[one.data_path, one.array_index][name],
                                           got[bulk.data_path, bulk.array_index][name], err_msg=name)
-        far = (frames < 1398) | (frames > 1521)
+        far = (frames < some[0] - 2) | (frames > some[-1] + 2)
         for name, _, _ in fcurves.KEY_FIELDS:
             if one.auto_smoothing == 'NONE' or not name.startswith("handle"):
                 np.testing.assert_array_equal(got[one.data_path, one.array_index][name][far],
                                               was[name][far], err_msg=name)
+
+
+def test_handles_computed_from_the_keys_equal_blenders_only_without_smoothing():
+    """Why the write leaves the handles to Blender (fcurves.set_keys): AUTO_CLAMPED handles
+    computed from the keys alone (model/tools/refill_write) are Blender's bit for bit without
+    auto smoothing, and not with Continuous Acceleration, the default, where each key's handles
+    read its whole run of keys."""
+    from model.tools.refill_write import auto_clamped
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    obj = bpy.data.objects.new("E", None)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.keyframe_insert("location", frame=1)
+    frames = np.arange(1, 301)
+    worst = {}
+    for fc, smoothing in zip(channelbag(obj).fcurves, ("NONE", "CONT_ACCEL")):
+        fc.auto_smoothing = smoothing
+        fcurves.write_curve(fc, frames, np.sin(frames / 17.0) + 0.1 * np.cos(frames / 3.0), set(),
+                            frames)
+        got = key_fields(obj)[fc.data_path, fc.array_index]
+        x, y = got["co"].T
+        left, right = auto_clamped(x, y, np.arange(len(x)))
+        worst[smoothing] = max(np.abs(left - got["handle_left"]).max(),
+                               np.abs(right - got["handle_right"]).max())
+    assert worst["NONE"] == 0.0 and worst["CONT_ACCEL"] > 1e-4

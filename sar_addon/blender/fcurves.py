@@ -22,7 +22,7 @@ KEY_TYPES = ("KEYFRAME", "BREAKDOWN", "MOVING_HOLD", "EXTREME", "JITTER", "GENER
 GENERATED = KEY_TYPES.index("GENERATED")  # the type of the keys a fill writes (Blender's own)
 MEMO = "_keys_read"  # a rig's attribute while `reading` it
 SORT_WORK = 100_000  # old keys x new keys above which a write sorts them (in_time_order)
-PER_KEY = 20  # a key set alone costs about what a read and a write of 20 keys in bulk cost
+PER_KEY = 40  # a key's value set alone costs about what 40 keys' values written in bulk cost
 
 
 def snapshot(cbag):
@@ -211,7 +211,7 @@ def write_curve(fc, frames, values, drop, generated=(), fill_in=None, known=None
     long curve each read costs a fifth of a millisecond."""
     kp = fc.keyframe_points
     if known is not None and len(known[0]) == len(kp):
-        co = np.stack(known[:2], -1).astype(np.float32)
+        co = np.stack(known[:2], -1).astype(np.float32, copy=False)
     else:
         co, known = key_co(kp), None
     gone = np.flatnonzero(among(np.round(co[:, 0]), list(drop))) if drop else ()
@@ -222,18 +222,23 @@ def write_curve(fc, frames, values, drop, generated=(), fill_in=None, known=None
     n = len(kp)
     frames, values = np.asarray(frames).astype(np.int64), np.asarray(values, dtype=np.float32)
     have = np.round(co[:, 0]).astype(np.int64)
+    # the keys in time order (a curve's keys are, but for keys just added), the last key of a
+    # frame where there are two
+    in_order = not (np.diff(have) < 0).any()
+    order = np.arange(n) if in_order else np.argsort(have, kind="stable")
+    ordered = have if in_order else have[order]
     if fill_in is not None:
-        lack = ~among(fill_in[0], have)
-        frames = np.concatenate([frames, np.asarray(fill_in[0], np.int64)[lack]])
+        wanted = np.asarray(fill_in[0], np.int64)
+        lack = ordered[np.minimum(np.searchsorted(ordered, wanted), n - 1)] != wanted if n \
+            else np.ones(len(wanted), bool)
+        frames = np.concatenate([frames, wanted[lack]])
         values = np.concatenate([values, np.asarray(fill_in[1], np.float32)[lack]])
-    order = np.argsort(have, kind="stable")  # the last key of a frame, should there be two
-    at = np.searchsorted(have[order], frames, side="right") - 1
-    hit = (at >= 0) & (have[order][np.maximum(at, 0)] == frames) if n else np.zeros(len(frames), bool)
-    if hit.all() and PER_KEY * len(frames) < n:  # a few keys of a long curve (a refill)
+    at = np.searchsorted(ordered, frames, side="right") - 1
+    hit = (at >= 0) & (ordered[np.maximum(at, 0)] == frames) if n else np.zeros(len(frames), bool)
+    if hit.all() and in_order and not len(gone):  # every frame has its key (a refill)
         index = order[at]
         retype = among(frames, generated) & ~(is_generated(fc) if known is None else known[2])[index]
-        todo = (co[index, 1] != values) | retype
-        set_keys(fc, index[todo], values[todo], retype[todo])
+        set_keys(fc, co, index, values, retype)
         return
     sel = selected_keys(fc)
     co[order[at[hit]], 1] = values[hit]
@@ -265,22 +270,30 @@ def in_time_order(kp, times):
         kp.foreach_set(name, values.reshape(len(kp), width)[order].ravel())
 
 
-def set_keys(fc, index, values, generated):
-    """Set the values of fc's keys at `index` (typed GENERATED where `generated`) one by
-    one, through one slice of the keys, and recalculate the handles, without the sort of
-    F-Curve.update(): the keys keep their frames. Nothing at all for no keys. bpy can neither
-    write a slice of a curve nor recalculate the handles of some keys only, and Blender's
-    recalculation of a whole curve (0.2 us a key) costs less than writing a key's two handles
-    from here (10 us) until a key in 50 changes; with Continuous Acceleration, the default, a
-    key's handles also depend on every key of its run, so only Blender's equal a full write's."""
+def set_keys(fc, co, index, values, retype):
+    """Set the changed values of fc's keys at `index` (`co`: all its keys as read, changed in
+    place), type GENERATED those at `retype`, and recalculate the handles without update()'s
+    sort (no key moves): one by one for a few keys of a long curve, else in one bulk write
+    (PER_KEY). bpy writes no slice in bulk and recalculates no fewer handles than the curve's,
+    yet Blender's recalculation (0.2 us a key) costs less than two handles set from here (10 us)
+    until a key in 50 changes, and with Continuous Acceleration, the default, a key's handles
+    read its whole run: only Blender's equal a full write's (model/tools/refill_write)."""
+    changed = (co[index, 1] != values) | retype
+    index, values, retype = index[changed], values[changed], retype[changed]
     if not len(index):
         return
     kp = fc.keyframe_points
-    first = int(index.min())
-    keys = kp[first:int(index.max()) + 1]
-    for i, v, g in zip((index - first).tolist(), values.tolist(), generated.tolist()):
-        k = keys[i]
-        k.co[1] = v
-        if g:
-            k.type = 'GENERATED'
+    if PER_KEY * len(index) < len(kp):
+        first = int(index.min())
+        keys = kp[first:int(index.max()) + 1]
+        for i, v in zip((index - first).tolist(), values.tolist()):
+            keys[i].co[1] = v
+    else:
+        co[index, 1] = values
+        kp.foreach_set("co", co.ravel())
+    if retype.any():
+        types = np.empty(len(kp), dtype=np.int32)
+        kp.foreach_get("type", types)
+        types[index[retype]] = GENERATED
+        kp.foreach_set("type", types)
     kp.handles_recalc()
