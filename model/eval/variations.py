@@ -55,13 +55,9 @@ def figure_gap(fills, gt, keys, skeleton, clips, names, shown=4):
     the median (not the most varied: the picture shows what a gap typically gets), as
     {"clip", "keys", "positions": {row: (frames, J, 3)}} from the gap's first key to its last,
     in the first key's facing."""
-    body, gaps, spread = skeleton.body, [], []
-    for i, k in enumerate(keys):
-        for a, b in zip(k[:-1], k[1:]):
-            d = [np.linalg.norm(x[i, a + 1:b, body] - y[i, a + 1:b, body], axis=-1).mean()
-                 for x, y in itertools.combinations(fills[:shown], 2)]
-            gaps.append((i, a, b))
-            spread.append(np.mean(d))
+    gaps = [(i, a, b) for i, k in enumerate(keys) for a, b in zip(k[:-1], k[1:])]  # gap_errors' order
+    spread = np.mean([gap_errors(x, y, keys, skeleton.body)
+                      for x, y in itertools.combinations(fills[:shown], 2)], axis=0)
     i, a, b = gaps[int(np.argsort(spread)[len(spread) // 2])]
     rows = np.stack([gt[i, a:b + 1]] + [f[i, a:b + 1] for f in fills[:shown]])
     rows = M.canonical_positions(rows, 0, skeleton.root, hip_pair(skeleton))
